@@ -1,0 +1,144 @@
+//! Criterion benchmarks of the per-tick step and of offline replay.
+//!
+//! Target (issue 2): the whole step — fault injection, observer, residual, alarm —
+//! at most 10 ns per tick. `step/*` runs batches of ticks on a recorded-like speed
+//! signal and reports time per tick (throughput in elements = ticks); `replay` runs
+//! one 1,000,000-sample record, the same size the scipy comparison uses
+//! (`bench/replay_vs_lfilter.py`).
+
+use std::hint::black_box;
+
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use motorlab_fdd::{
+    AlarmConfig, Band, Detector, Fault, FaultInjector, MotorDesign, MotorParams, Pole, PoleSpec,
+    Pulse, Target,
+};
+
+const BATCH: usize = 10_000;
+
+fn design() -> MotorDesign {
+    MotorDesign::new(
+        MotorParams::PAPER,
+        0.005,
+        &PoleSpec::S(vec![Pole::Real(-15.0), Pole::Real(-115.0)]),
+    )
+    .expect("the paper's design is valid")
+}
+
+fn alarm() -> AlarmConfig {
+    AlarmConfig {
+        band: Band {
+            lower: -0.15,
+            upper: -0.06,
+        },
+        raise_after: 1,
+        clear_after: 20,
+        arm_after_s: 1.0,
+    }
+}
+
+/// A speed record like the bench's: a first-order rise to 4.76 rad/s plus a
+/// deterministic pseudo-noise (no RNG crate needed here).
+fn record(n: usize) -> Vec<f64> {
+    let mut state: u64 = 0x9E37_79B9_7F4A_7C15;
+    (0..n)
+        .map(|k| {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            let noise = (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5;
+            4.76 * (1.0 - (-(k as f64) * 0.005 / 0.138).exp()) + 0.02 * noise
+        })
+        .collect()
+}
+
+fn all_faults() -> Vec<Fault> {
+    vec![
+        Fault::Abrupt {
+            target: Target::Sensor,
+            start_s: 3.0,
+            end_s: Some(20.0),
+            magnitude: 0.5,
+        },
+        Fault::Incipient {
+            target: Target::Sensor,
+            start_s: 25.0,
+            end_s: None,
+            slope_per_s: 0.12,
+        },
+        Fault::Intermittent {
+            target: Target::Sensor,
+            pulses: vec![
+                Pulse {
+                    start_s: 5.0,
+                    duration_s: 0.25,
+                    magnitude: 1.0,
+                },
+                Pulse {
+                    start_s: 7.0,
+                    duration_s: 0.25,
+                    magnitude: 2.0,
+                },
+            ],
+        },
+        Fault::Disconnect {
+            target: Target::Sensor,
+            start_s: 40.0,
+            duration_s: 1.0,
+        },
+        Fault::Abrupt {
+            target: Target::Actuator,
+            start_s: 45.0,
+            end_s: None,
+            magnitude: -0.5,
+        },
+    ]
+}
+
+fn bench_step(c: &mut Criterion) {
+    let d = design();
+    let y = record(BATCH);
+    let mut group = c.benchmark_group("step");
+    group.throughput(Throughput::Elements(BATCH as u64));
+    for (name, faults) in [("no_faults", vec![]), ("five_faults", all_faults())] {
+        let mut det = Detector::new(&d.observer, alarm());
+        det.start(FaultInjector::new(&faults, 0.005));
+        group.bench_function(name, |b| {
+            b.iter(|| {
+                let mut alarms = 0u32;
+                for &yk in &y {
+                    let out = det.step(black_box(yk), black_box(6.0));
+                    alarms += u32::from(out.alarm());
+                }
+                black_box(alarms)
+            })
+        });
+    }
+    group.finish();
+}
+
+fn bench_replay(c: &mut Criterion) {
+    const N: usize = 1_000_000;
+    let d = design();
+    let y = record(N);
+    let u = vec![6.0; N];
+    let mut r = vec![0.0; N];
+    let mut group = c.benchmark_group("replay");
+    group.throughput(Throughput::Elements(N as u64));
+    group.sample_size(20);
+    group.bench_function("1M_samples", |b| {
+        b.iter(|| {
+            let mut det = Detector::new(&d.observer, alarm());
+            let mut i = 0;
+            det.replay(&y, &u, |out| {
+                r[i] = out.r;
+                i += 1;
+            });
+            black_box(r[N - 1])
+        })
+    });
+    group.finish();
+}
+
+criterion_group!(benches, bench_step, bench_replay);
+criterion_main!(benches);

@@ -1,0 +1,160 @@
+//! One tick of fault detection, exactly as PAPER.md "One tick, precisely" orders it:
+//!
+//! 1. read the measurement `y[k]` (the caller converts tach volts to rad/s);
+//! 2. apply the sensor fault: `y_f[k]`;
+//! 3. `r[k] = y_f[k] - C·x̂[k]`, and evaluate the alarm on `r[k]`;
+//! 4. `x̂[k+1] = Ad·x̂[k] + Bd·u[k] + L·r[k]`;
+//! 5. return `u[k]` plus the actuator fault, for the caller to write.
+//!
+//! The observer is fed the *commanded* `u[k]`: it does not know about actuator faults,
+//! which is what makes them visible in the residual. A NaN or infinite `y_f[k]` never
+//! reaches the state: the observer predicts open loop and the "measurement invalid"
+//! alarm is raised instead. The step does not allocate (tests count allocations).
+
+use nalgebra::Vector1;
+
+use crate::{
+    AlarmConfig, FaultInjector, FaultTruth, InvalidAlarm, Observer, ObserverDesign, ResidualAlarm,
+    Side, Transition,
+};
+
+/// Everything one tick produced.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TickOutput {
+    /// Tick index from the experiment's start.
+    pub tick: u64,
+    /// `t = tick·Ts` (s).
+    pub t_s: f64,
+    /// The measurement the observer saw, after the sensor fault (rad/s).
+    pub y: f64,
+    /// The estimate `ŷ[k] = C·x̂[k]` it was compared with (rad/s).
+    pub y_hat: f64,
+    /// The residual `r[k] = y - ŷ`; NaN when the measurement was invalid.
+    pub r: f64,
+    /// The voltage to write to the card, after the actuator fault (V).
+    pub u_applied: f64,
+    /// Whether `y` was a finite number.
+    pub valid: bool,
+    /// The residual alarm after this tick: the side that raised it, if raised.
+    pub residual_alarm: Option<Side>,
+    /// The measurement-invalid alarm after this tick.
+    pub invalid_alarm: bool,
+    /// The residual alarm changed at this tick.
+    pub residual_event: Option<Transition>,
+    /// The measurement-invalid alarm changed at this tick.
+    pub invalid_event: Option<Transition>,
+    /// What the scheduled faults did at this tick.
+    pub truth: FaultTruth,
+}
+
+impl TickOutput {
+    /// Whether any alarm is raised after this tick.
+    #[inline]
+    pub fn alarm(&self) -> bool {
+        self.residual_alarm.is_some() || self.invalid_alarm
+    }
+}
+
+/// Observer, alarms and fault injection for one motor, advanced one tick at a time.
+#[derive(Debug, Clone)]
+pub struct Detector {
+    observer: Observer<2, 1>,
+    residual: ResidualAlarm,
+    invalid: InvalidAlarm,
+    faults: FaultInjector,
+    period_s: f64,
+    tick: u64,
+}
+
+impl Detector {
+    /// A detector at rest with no faults scheduled. `alarm` must be validated.
+    pub fn new(design: &ObserverDesign<2, 1>, alarm: AlarmConfig) -> Self {
+        let period_s = design.model.period_s;
+        Self {
+            observer: Observer::new(design),
+            residual: ResidualAlarm::new(alarm, period_s),
+            invalid: InvalidAlarm::new(alarm.clear_after),
+            faults: FaultInjector::none(),
+            period_s,
+            tick: 0,
+        }
+    }
+
+    /// Restarts from rest at tick 0 with these faults: observer `x̂ = 0`, alarms cleared.
+    pub fn start(&mut self, faults: FaultInjector) {
+        self.faults = faults;
+        self.observer.reset();
+        self.residual.reset();
+        self.invalid.reset();
+        self.tick = 0;
+    }
+
+    /// Replaces the alarm settings live; raised alarms stay raised until they clear.
+    pub fn set_alarm_config(&mut self, alarm: AlarmConfig) {
+        self.residual.set_config(alarm, self.period_s);
+        self.invalid.set_clear_after(alarm.clear_after);
+    }
+
+    /// The alarm settings in force.
+    pub fn alarm_config(&self) -> &AlarmConfig {
+        self.residual.config()
+    }
+
+    /// Puts the estimate back to rest without touching the tick count.
+    pub fn reset_observer(&mut self) {
+        self.observer.reset();
+    }
+
+    /// The next tick's index.
+    pub fn tick(&self) -> u64 {
+        self.tick
+    }
+
+    /// Loop period (s).
+    pub fn period_s(&self) -> f64 {
+        self.period_s
+    }
+
+    /// One tick: `y_measured` in rad/s, `u_command` the voltage `u[k]` in V.
+    #[inline]
+    pub fn step(&mut self, y_measured: f64, u_command: f64) -> TickOutput {
+        let k = self.tick;
+        let truth = self.faults.truth(k);
+        let y = truth.apply_sensor(y_measured);
+        let y_hat = self.observer.estimate()[0];
+        let valid = y.is_finite();
+        let (r, residual_event) = if valid {
+            let r = self.observer.step(&Vector1::new(y), u_command)[0];
+            (r, self.residual.update(k, r))
+        } else {
+            self.observer.predict(u_command);
+            (f64::NAN, None)
+        };
+        let invalid_event = self.invalid.update(valid);
+        self.tick = k + 1;
+        TickOutput {
+            tick: k,
+            t_s: k as f64 * self.period_s,
+            y,
+            y_hat,
+            r,
+            u_applied: truth.apply_actuator(u_command),
+            valid,
+            residual_alarm: self.residual.active(),
+            invalid_alarm: self.invalid.active(),
+            residual_event,
+            invalid_event,
+            truth,
+        }
+    }
+
+    /// Runs the step over a recorded run: `y[k]` as the observer saw it and the voltage
+    /// `u[k]` it was fed. The same code as online, so a recorded run re-scores with
+    /// other thresholds bit for bit. Stops at the shorter of the two slices.
+    pub fn replay(&mut self, y: &[f64], u: &[f64], mut sink: impl FnMut(&TickOutput)) {
+        for (&yk, &uk) in y.iter().zip(u) {
+            let out = self.step(yk, uk);
+            sink(&out);
+        }
+    }
+}

@@ -1,0 +1,484 @@
+//! Fault models and the experiment schedule (PAPER.md, "Faults"; Figure 3 of the paper).
+//!
+//! Every fault acts on the sensor (added to the measured speed, rad/s) or on the
+//! actuator (added to the commanded voltage, V). A disconnect makes the target read 0:
+//! the paper's sensor failure, or an unplugged motor. Faults are active on
+//! `start ≤ t < end`; a fault with an end vanishes after it (the sensor is repaired),
+//! a fault without one lasts to the end of the run. Any number may be combined:
+//! additive faults add up, and a disconnect overrides them while it lasts.
+//!
+//! A schedule is compiled once into tick windows, so the per-tick evaluation is a
+//! scan over a few plain structs: no allocation, no search.
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::first_tick_at_or_after;
+
+/// What a fault acts on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Target {
+    /// The measured speed (rad/s).
+    Sensor,
+    /// The motor voltage (V).
+    Actuator,
+}
+
+impl Target {
+    /// `"sensor"` or `"actuator"`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Target::Sensor => "sensor",
+            Target::Actuator => "actuator",
+        }
+    }
+}
+
+/// One pulse of an intermittent fault.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Pulse {
+    /// Start, seconds from the experiment's start.
+    pub start_s: f64,
+    /// Length in seconds.
+    pub duration_s: f64,
+    /// Size (rad/s on the sensor, V on the actuator).
+    pub magnitude: f64,
+}
+
+/// One fault of a schedule. The JSON form is tagged by `kind`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
+pub enum Fault {
+    /// A step of `magnitude` from `start_s` (until `end_s`, if given).
+    Abrupt {
+        /// Sensor or actuator.
+        target: Target,
+        /// Onset (s).
+        start_s: f64,
+        /// End (s), or none: lasts to the end of the run.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        end_s: Option<f64>,
+        /// Step size.
+        magnitude: f64,
+    },
+    /// A ramp `slope_per_s·(t - start_s)` from `start_s` (until `end_s`, if given).
+    Incipient {
+        /// Sensor or actuator.
+        target: Target,
+        /// Onset (s).
+        start_s: f64,
+        /// End (s), or none.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        end_s: Option<f64>,
+        /// Slope per second.
+        slope_per_s: f64,
+    },
+    /// A list of rectangular pulses.
+    Intermittent {
+        /// Sensor or actuator.
+        target: Target,
+        /// The pulses, in any order; overlapping pulses add up.
+        pulses: Vec<Pulse>,
+    },
+    /// The target reads 0 from `start_s` for `duration_s`.
+    Disconnect {
+        /// Sensor or actuator.
+        target: Target,
+        /// Onset (s).
+        start_s: f64,
+        /// Length (s).
+        duration_s: f64,
+    },
+}
+
+/// A time window `[start_s, end_s)` during which (part of) a fault is active.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Window {
+    /// Start (s).
+    pub start_s: f64,
+    /// End (s); `None` lasts to the end of the run.
+    pub end_s: Option<f64>,
+}
+
+impl Fault {
+    /// `"abrupt"`, `"incipient"`, `"intermittent"` or `"disconnect"`.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Fault::Abrupt { .. } => "abrupt",
+            Fault::Incipient { .. } => "incipient",
+            Fault::Intermittent { .. } => "intermittent",
+            Fault::Disconnect { .. } => "disconnect",
+        }
+    }
+
+    /// What the fault acts on.
+    pub fn target(&self) -> Target {
+        match self {
+            Fault::Abrupt { target, .. }
+            | Fault::Incipient { target, .. }
+            | Fault::Intermittent { target, .. }
+            | Fault::Disconnect { target, .. } => *target,
+        }
+    }
+
+    /// The windows in which the fault is active: one, or one per pulse (sorted by start).
+    pub fn windows(&self) -> Vec<Window> {
+        match self {
+            Fault::Abrupt { start_s, end_s, .. } | Fault::Incipient { start_s, end_s, .. } => {
+                vec![Window {
+                    start_s: *start_s,
+                    end_s: *end_s,
+                }]
+            }
+            Fault::Intermittent { pulses, .. } => {
+                let mut w: Vec<Window> = pulses
+                    .iter()
+                    .map(|p| Window {
+                        start_s: p.start_s,
+                        end_s: Some(p.start_s + p.duration_s),
+                    })
+                    .collect();
+                w.sort_by(|a, b| a.start_s.total_cmp(&b.start_s));
+                w
+            }
+            Fault::Disconnect {
+                start_s,
+                duration_s,
+                ..
+            } => vec![Window {
+                start_s: *start_s,
+                end_s: Some(start_s + duration_s),
+            }],
+        }
+    }
+
+    /// The earliest onset.
+    pub fn start_s(&self) -> f64 {
+        self.windows().first().map_or(0.0, |w| w.start_s)
+    }
+}
+
+/// An experiment: its length, the voltage applied, and the faults to inject.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Schedule {
+    /// Length of the run (s); the run covers ticks with `0 ≤ t < duration_s`.
+    pub duration_s: f64,
+    /// Armature voltage (V); when absent, the configuration's `[loop] voltage_v`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub voltage_v: Option<f64>,
+    /// Faults to inject; none for a fault-free run.
+    #[serde(default)]
+    pub faults: Vec<Fault>,
+}
+
+/// A schedule that cannot run; the message names the key and the value.
+#[derive(Debug, Clone, PartialEq, Error)]
+#[error("schedule: {key} = {value}: {problem}")]
+pub struct ScheduleError {
+    /// Path of the offending key, e.g. `faults[1].start_s`.
+    pub key: String,
+    /// The offending value as written.
+    pub value: String,
+    /// What is wrong with it.
+    pub problem: String,
+}
+
+fn bad(key: impl Into<String>, value: impl ToString, problem: impl Into<String>) -> ScheduleError {
+    ScheduleError {
+        key: key.into(),
+        value: value.to_string(),
+        problem: problem.into(),
+    }
+}
+
+impl Schedule {
+    /// Number of ticks in the run at `period_s`.
+    pub fn ticks(&self, period_s: f64) -> u64 {
+        first_tick_at_or_after(self.duration_s, period_s)
+    }
+
+    /// Checks that the schedule can run at `period_s`.
+    pub fn validate(&self, period_s: f64) -> Result<(), ScheduleError> {
+        let d = self.duration_s;
+        if !(d.is_finite() && d > 0.0) {
+            return Err(bad(
+                "duration_s",
+                d,
+                "must be a finite number of seconds greater than 0",
+            ));
+        }
+        if d < period_s {
+            return Err(bad(
+                "duration_s",
+                d,
+                format!("shorter than one loop period ({period_s} s)"),
+            ));
+        }
+        if let Some(v) = self.voltage_v
+            && !v.is_finite()
+        {
+            return Err(bad("voltage_v", v, "must be a finite number of volts"));
+        }
+        for (i, fault) in self.faults.iter().enumerate() {
+            let key = |k: &str| format!("faults[{i}].{k}");
+            let check_start = |k: String, s: f64| -> Result<(), ScheduleError> {
+                if !(s.is_finite() && s >= 0.0) {
+                    return Err(bad(
+                        k,
+                        s,
+                        "must be a finite number of seconds of at least 0",
+                    ));
+                }
+                if s >= d {
+                    return Err(bad(
+                        k,
+                        s,
+                        format!("the fault starts outside the run (duration_s = {d})"),
+                    ));
+                }
+                Ok(())
+            };
+            let check_finite = |k: String, v: f64| -> Result<(), ScheduleError> {
+                if v.is_finite() {
+                    Ok(())
+                } else {
+                    Err(bad(k, v, "must be a finite number"))
+                }
+            };
+            let check_length = |k: String, v: f64| -> Result<(), ScheduleError> {
+                if v.is_finite() && v > 0.0 {
+                    Ok(())
+                } else {
+                    Err(bad(
+                        k,
+                        v,
+                        "must be a finite number of seconds greater than 0",
+                    ))
+                }
+            };
+            match fault {
+                Fault::Abrupt {
+                    start_s,
+                    end_s,
+                    magnitude,
+                    ..
+                } => {
+                    check_start(key("start_s"), *start_s)?;
+                    check_end(key("end_s"), *start_s, *end_s)?;
+                    check_finite(key("magnitude"), *magnitude)?;
+                }
+                Fault::Incipient {
+                    start_s,
+                    end_s,
+                    slope_per_s,
+                    ..
+                } => {
+                    check_start(key("start_s"), *start_s)?;
+                    check_end(key("end_s"), *start_s, *end_s)?;
+                    check_finite(key("slope_per_s"), *slope_per_s)?;
+                }
+                Fault::Intermittent { pulses, .. } => {
+                    if pulses.is_empty() {
+                        return Err(bad(
+                            key("pulses"),
+                            "[]",
+                            "an intermittent fault needs at least one pulse",
+                        ));
+                    }
+                    for (j, p) in pulses.iter().enumerate() {
+                        let pk = |k: &str| format!("faults[{i}].pulses[{j}].{k}");
+                        check_start(pk("start_s"), p.start_s)?;
+                        check_length(pk("duration_s"), p.duration_s)?;
+                        check_finite(pk("magnitude"), p.magnitude)?;
+                    }
+                }
+                Fault::Disconnect {
+                    start_s,
+                    duration_s,
+                    ..
+                } => {
+                    check_start(key("start_s"), *start_s)?;
+                    check_length(key("duration_s"), *duration_s)?;
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+fn check_end(key: String, start_s: f64, end_s: Option<f64>) -> Result<(), ScheduleError> {
+    match end_s {
+        Some(e) if !(e.is_finite() && e > start_s) => Err(bad(
+            key,
+            e,
+            format!("must be a finite time after start_s = {start_s}"),
+        )),
+        _ => Ok(()),
+    }
+}
+
+/// What the faults do at one tick: the ground truth recorded beside each sample.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct FaultTruth {
+    /// Sum of the additive sensor faults (rad/s).
+    pub sensor_offset: f64,
+    /// The sensor reads 0.
+    pub sensor_disconnected: bool,
+    /// Sum of the additive actuator faults (V).
+    pub actuator_offset: f64,
+    /// The motor gets 0 V.
+    pub actuator_disconnected: bool,
+}
+
+impl FaultTruth {
+    /// Whether any fault acts at this tick.
+    pub fn any(&self) -> bool {
+        self.sensor_offset != 0.0
+            || self.sensor_disconnected
+            || self.actuator_offset != 0.0
+            || self.actuator_disconnected
+    }
+
+    /// The measurement the observer sees (step 2 of the tick).
+    #[inline]
+    pub fn apply_sensor(&self, y: f64) -> f64 {
+        if self.sensor_disconnected {
+            0.0
+        } else {
+            y + self.sensor_offset
+        }
+    }
+
+    /// The voltage written to the card (step 5 of the tick).
+    #[inline]
+    pub fn apply_actuator(&self, u: f64) -> f64 {
+        if self.actuator_disconnected {
+            0.0
+        } else {
+            u + self.actuator_offset
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Effect {
+    Offset(f64),
+    Ramp { slope_per_s: f64, start_s: f64 },
+    Disconnect,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct TickWindow {
+    start_tick: u64,
+    end_tick: u64,
+    effect: Effect,
+}
+
+/// A schedule compiled into tick windows at one period.
+#[derive(Debug, Clone, Default)]
+pub struct FaultInjector {
+    period_s: f64,
+    sensor: Vec<TickWindow>,
+    actuator: Vec<TickWindow>,
+}
+
+impl FaultInjector {
+    /// No faults.
+    pub fn none() -> Self {
+        Self::default()
+    }
+
+    /// Compiles the faults of a (validated) schedule at `period_s`.
+    pub fn new(faults: &[Fault], period_s: f64) -> Self {
+        let mut out = Self {
+            period_s,
+            ..Self::default()
+        };
+        let tick = |t: f64| first_tick_at_or_after(t, period_s);
+        let end_tick = |e: Option<f64>| e.map_or(u64::MAX, tick);
+        for fault in faults {
+            let list = match fault.target() {
+                Target::Sensor => &mut out.sensor,
+                Target::Actuator => &mut out.actuator,
+            };
+            match fault {
+                Fault::Abrupt {
+                    start_s,
+                    end_s,
+                    magnitude,
+                    ..
+                } => list.push(TickWindow {
+                    start_tick: tick(*start_s),
+                    end_tick: end_tick(*end_s),
+                    effect: Effect::Offset(*magnitude),
+                }),
+                Fault::Incipient {
+                    start_s,
+                    end_s,
+                    slope_per_s,
+                    ..
+                } => list.push(TickWindow {
+                    start_tick: tick(*start_s),
+                    end_tick: end_tick(*end_s),
+                    effect: Effect::Ramp {
+                        slope_per_s: *slope_per_s,
+                        start_s: *start_s,
+                    },
+                }),
+                Fault::Intermittent { pulses, .. } => {
+                    list.extend(pulses.iter().map(|p| TickWindow {
+                        start_tick: tick(p.start_s),
+                        end_tick: tick(p.start_s + p.duration_s),
+                        effect: Effect::Offset(p.magnitude),
+                    }))
+                }
+                Fault::Disconnect {
+                    start_s,
+                    duration_s,
+                    ..
+                } => list.push(TickWindow {
+                    start_tick: tick(*start_s),
+                    end_tick: tick(start_s + duration_s),
+                    effect: Effect::Disconnect,
+                }),
+            }
+        }
+        out
+    }
+
+    /// The faults' effect at tick `k`.
+    #[inline]
+    pub fn truth(&self, k: u64) -> FaultTruth {
+        let (sensor_offset, sensor_disconnected) = Self::sum(&self.sensor, k, self.period_s);
+        let (actuator_offset, actuator_disconnected) = Self::sum(&self.actuator, k, self.period_s);
+        FaultTruth {
+            sensor_offset,
+            sensor_disconnected,
+            actuator_offset,
+            actuator_disconnected,
+        }
+    }
+
+    #[inline]
+    fn sum(windows: &[TickWindow], k: u64, period_s: f64) -> (f64, bool) {
+        let mut offset = 0.0;
+        let mut disconnected = false;
+        for w in windows {
+            if k < w.start_tick || k >= w.end_tick {
+                continue;
+            }
+            match w.effect {
+                Effect::Offset(m) => offset += m,
+                Effect::Ramp {
+                    slope_per_s,
+                    start_s,
+                } => offset += slope_per_s * (k as f64 * period_s - start_s),
+                Effect::Disconnect => disconnected = true,
+            }
+        }
+        (offset, disconnected)
+    }
+}

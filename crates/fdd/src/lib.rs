@@ -1,0 +1,57 @@
+//! # motorlab-fdd: the science of motorlab
+//!
+//! Model-based fault detection for a permanent-magnet DC motor after Alkaya & Eker,
+//! "Luenberger observer-based sensor fault detection: online application to DC motor"
+//! (see `shared/docs/PAPER.md` for the model, its errata and the exact tick).
+//!
+//! - [`motor`]: parameters and the continuous state space `A, B, C`;
+//! - [`discretize`]: the exact zero-order-hold model `Ad, Bd` at the loop period;
+//! - [`observer`]: observability, pole placement (s- or z-plane), the gain `L`, the
+//!   sensor-bias gain `g`, and the observer step;
+//! - [`residual`]: the threshold band and the alarm state machines;
+//! - [`fault`]: fault models and schedules; [`scenario`]: the paper's five runs;
+//! - [`detector`]: one tick (fault → observer → residual → alarm), the code the
+//!   real-time loop and every offline run share;
+//! - [`score`]: detection delays and false alarms against a schedule.
+//!
+//! Key design decision: this crate is pure — no I/O, no threads, no clock — and the
+//! per-tick step allocates nothing, so the same code runs on the real-time thread, in
+//! `motorlab simulate` and in replays, bit for bit.
+
+#![forbid(unsafe_code)]
+
+pub mod design;
+pub mod detector;
+pub mod discretize;
+pub mod error;
+pub mod fault;
+pub mod motor;
+pub mod observer;
+pub mod residual;
+pub mod scenario;
+pub mod score;
+
+pub use design::MotorDesign;
+pub use detector::{Detector, TickOutput};
+pub use discretize::{DiscreteModel, zoh};
+pub use error::DesignError;
+pub use fault::{Fault, FaultInjector, FaultTruth, Pulse, Schedule, ScheduleError, Target, Window};
+pub use motor::{ContinuousModel, MotorParams};
+pub use nalgebra::Complex;
+pub use observer::{
+    Observer, ObserverDesign, Pole, PoleSpec, check_observable, design_observer, poles_to_z,
+};
+pub use residual::{
+    AlarmConfig, AlarmConfigError, Band, InvalidAlarm, ResidualAlarm, Side, Transition,
+};
+pub use scenario::{Scenario, UnknownScenario};
+pub use score::{AlarmEpisode, AlarmKind, EpisodeLog, FaultScore, Score, WindowScore, score};
+
+/// The first tick `k` with `k·period_s ≥ t_s` (ticks count from 0).
+///
+/// A tolerance of 1e-9 tick absorbs binary rounding, so `3.0 / 0.005` is tick 600,
+/// not 601.
+pub fn first_tick_at_or_after(t_s: f64, period_s: f64) -> u64 {
+    let k = (t_s / period_s - 1e-9).ceil();
+    if k <= 0.0 { 0 } else { k as u64 }
+}
