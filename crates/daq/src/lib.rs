@@ -1,0 +1,164 @@
+//! # motorlab-daq: the card
+//!
+//! The [`Daq`] trait is what the real-time loop sees of a DAQ card: analog channels
+//! and volts, never registers or raw counts; every method is fallible, and every error
+//! carries an [`ErrorKind`] that generic code can react to (a saturated input is a bad
+//! *measurement*, a vanished device is a dead *card*). Two cards implement it: the
+//! loopback [`SimCard`] here, and the Comedi card for the NI PCI-6229 (feature
+//! `comedi`, later), which is why ranges and conversions live behind the trait.
+
+#![forbid(unsafe_code)]
+
+mod sim;
+
+pub use sim::{SimCard, SimConfig};
+
+use std::fmt;
+
+/// An analog input channel number on the card.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct AnalogInput(pub u32);
+
+/// An analog output channel number on the card.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct AnalogOutput(pub u32);
+
+/// A voltage range `[min_v, max_v]`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VoltRange {
+    /// Lowest volts.
+    pub min_v: f64,
+    /// Highest volts.
+    pub max_v: f64,
+}
+
+impl VoltRange {
+    /// ±10 V, the PCI-6229's output range and widest input range.
+    pub const BIPOLAR_10V: VoltRange = VoltRange {
+        min_v: -10.0,
+        max_v: 10.0,
+    };
+
+    /// Whether `v` is a number inside the range (edges included).
+    pub fn contains(&self, v: f64) -> bool {
+        v >= self.min_v && v <= self.max_v
+    }
+}
+
+impl fmt::Display for VoltRange {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "[{}, {}] V", self.min_v, self.max_v)
+    }
+}
+
+/// What kind of failure a card reported, for code that must decide what to do next.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ErrorKind {
+    /// No such channel on this card.
+    InvalidChannel,
+    /// An output command outside the channel's range, or NaN: nothing was written.
+    OutOfRange,
+    /// An input sat at the end of its range: the reading is not a measurement.
+    Saturated,
+    /// The device is absent or went away.
+    NotFound,
+    /// The device is in use by someone else.
+    Busy,
+    /// A transfer failed.
+    Io,
+    /// Anything else.
+    Other,
+}
+
+/// A card failure: its kind and a message that names what failed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{message}")]
+pub struct DaqError {
+    /// What kind of failure.
+    pub kind: ErrorKind,
+    /// What failed, in words.
+    pub message: String,
+}
+
+impl DaqError {
+    /// An error of `kind` with `message`.
+    pub fn new(kind: ErrorKind, message: impl Into<String>) -> Self {
+        Self {
+            kind,
+            message: message.into(),
+        }
+    }
+}
+
+/// What the card says about itself, for the status page and provenance records.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct CardInfo {
+    /// `"sim"` or `"comedi"`.
+    pub kind: &'static str,
+    /// Board name, e.g. `"pci-6229"`.
+    pub board: String,
+    /// Where the volts↔counts conversion comes from, in words.
+    pub calibration: String,
+}
+
+/// A DAQ card as the loop sees it: analog inputs and outputs in volts.
+pub trait Daq {
+    /// Describes the card.
+    fn info(&self) -> CardInfo;
+
+    /// The range of an input channel as configured.
+    fn input_range(&self, channel: AnalogInput) -> Result<VoltRange, DaqError>;
+
+    /// The range of an output channel.
+    fn output_range(&self, channel: AnalogOutput) -> Result<VoltRange, DaqError>;
+
+    /// The output channels, for driving all of them to a safe state.
+    fn output_channels(&self) -> &[AnalogOutput];
+
+    /// Samples an input. A reading at either end of the range is
+    /// `Err(kind = Saturated)`, never a clipped number.
+    fn read_volts(&mut self, channel: AnalogInput) -> Result<f64, DaqError>;
+
+    /// Sets an output; the card holds it until the next write (zero-order hold).
+    /// NaN or a value outside [`Daq::output_range`] is `Err(kind = OutOfRange)` and
+    /// changes nothing.
+    fn write_volts(&mut self, channel: AnalogOutput, volts: f64) -> Result<(), DaqError>;
+
+    /// Drives every output to 0 V. Tries all channels and reports the first failure.
+    fn safe_state(&mut self) -> Result<(), DaqError> {
+        let mut first = Ok(());
+        for i in 0..self.output_channels().len() {
+            let ch = self.output_channels()[i];
+            if let Err(e) = self.write_volts(ch, 0.0)
+                && first.is_ok()
+            {
+                first = Err(e);
+            }
+        }
+        first
+    }
+}
+
+impl<D: Daq + ?Sized> Daq for Box<D> {
+    fn info(&self) -> CardInfo {
+        (**self).info()
+    }
+    fn input_range(&self, channel: AnalogInput) -> Result<VoltRange, DaqError> {
+        (**self).input_range(channel)
+    }
+    fn output_range(&self, channel: AnalogOutput) -> Result<VoltRange, DaqError> {
+        (**self).output_range(channel)
+    }
+    fn output_channels(&self) -> &[AnalogOutput] {
+        (**self).output_channels()
+    }
+    fn read_volts(&mut self, channel: AnalogInput) -> Result<f64, DaqError> {
+        (**self).read_volts(channel)
+    }
+    fn write_volts(&mut self, channel: AnalogOutput, volts: f64) -> Result<(), DaqError> {
+        (**self).write_volts(channel, volts)
+    }
+    fn safe_state(&mut self) -> Result<(), DaqError> {
+        (**self).safe_state()
+    }
+}
