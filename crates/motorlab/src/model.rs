@@ -1,0 +1,207 @@
+//! `motorlab model` and `motorlab check-config`: show the design a configuration makes.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use anyhow::Result;
+use motorlab_config::{CardSetup, Setup};
+use motorlab_fdd::{Complex, MotorDesign};
+use nalgebra::{Dim, Matrix, RawStorage};
+use serde_json::{Value, json};
+
+/// A matrix as an array of rows.
+pub fn rows<R: Dim, C: Dim, S: RawStorage<f64, R, C>>(m: &Matrix<f64, R, C, S>) -> Vec<Vec<f64>> {
+    (0..m.nrows())
+        .map(|i| (0..m.ncols()).map(|j| m[(i, j)]).collect())
+        .collect()
+}
+
+/// A complex number as `[re, im]`.
+pub fn pair(c: &Complex<f64>) -> [f64; 2] {
+    [c.re, c.im]
+}
+
+/// The design as the JSON object of `motorlab model --json`.
+pub fn design_json(d: &MotorDesign) -> Value {
+    let m = d.discrete();
+    json!({
+        "period_s": d.period_s(),
+        "motor": d.params,
+        "A": rows(&d.continuous.A),
+        "B": rows(&d.continuous.B),
+        "C": rows(&d.continuous.C),
+        "Ad": rows(&m.Ad),
+        "Bd": rows(&m.Bd),
+        "L": rows(&d.observer.gain),
+        "plant_poles_s": d.plant_poles_s().iter().map(pair).collect::<Vec<_>>(),
+        "observer_poles_z": d.observer.poles_z.iter().map(pair).collect::<Vec<_>>(),
+        "observer_poles_s": d.observer.poles_z.iter().map(|z| pair(&(z.ln() / d.period_s()))).collect::<Vec<_>>(),
+        "sensor_bias_gain": d.sensor_bias_gain(),
+    })
+}
+
+fn fmt_matrix(name: &str, m: &[Vec<f64>], out: &mut String) {
+    for (i, row) in m.iter().enumerate() {
+        let label = if i == 0 { name } else { "" };
+        let cells: Vec<String> = row.iter().map(|v| format!("{v:>14.8}")).collect();
+        let _ = writeln!(out, "  {label:<3} [{} ]", cells.join(""));
+    }
+}
+
+fn fmt_poles(poles: &[Complex<f64>]) -> String {
+    poles
+        .iter()
+        .map(|p| {
+            if p.im == 0.0 {
+                format!("{:.6}", p.re)
+            } else {
+                format!("{:.6}{:+.6}i", p.re, p.im)
+            }
+        })
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// The design as text.
+pub fn design_text(d: &MotorDesign) -> String {
+    let m = d.discrete();
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "continuous model (states [Ia A, ω rad/s], input V, output ω):"
+    );
+    fmt_matrix("A", &rows(&d.continuous.A), &mut out);
+    fmt_matrix("B", &rows(&d.continuous.B), &mut out);
+    fmt_matrix("C", &rows(&d.continuous.C), &mut out);
+    let _ = writeln!(out, "zero-order hold at Ts = {} s:", d.period_s());
+    fmt_matrix("Ad", &rows(&m.Ad), &mut out);
+    fmt_matrix("Bd", &rows(&m.Bd), &mut out);
+    let _ = writeln!(out, "observer gain:");
+    fmt_matrix("L", &rows(&d.observer.gain), &mut out);
+    let _ = writeln!(
+        out,
+        "plant poles (s):     {}",
+        fmt_poles(&d.plant_poles_s())
+    );
+    let _ = writeln!(
+        out,
+        "observer poles (z):  {}",
+        fmt_poles(&d.observer.poles_z)
+    );
+    let poles_s: Vec<Complex<f64>> = d
+        .observer
+        .poles_z
+        .iter()
+        .map(|z| z.ln() / d.period_s())
+        .collect();
+    let _ = writeln!(out, "observer poles (s):  {}", fmt_poles(&poles_s));
+    let _ = writeln!(
+        out,
+        "sensor-bias gain g:  {:.6}  (a constant sensor bias f settles in the residual as g·f;\n                     a faster observer hides sensor faults more: g → 0)",
+        d.sensor_bias_gain()
+    );
+    out
+}
+
+/// `motorlab model`.
+pub fn run(config: &Path, json: bool) -> Result<()> {
+    let setup = motorlab_config::load(config)?;
+    if json {
+        println!("{}", design_json(&setup.design));
+    } else {
+        print!("{}", design_text(&setup.design));
+    }
+    Ok(())
+}
+
+/// `motorlab check-config`: validates, then explains what the file sets up.
+pub fn check_config(file: &Path) -> Result<()> {
+    let setup = motorlab_config::load(file)?;
+    print!("{}", explain(&setup));
+    Ok(())
+}
+
+fn explain(s: &Setup) -> String {
+    let c = &s.config;
+    let d = &s.design;
+    let mut out = String::new();
+    let _ = writeln!(out, "{}: valid", s.source.display());
+    let _ = writeln!(
+        out,
+        "loop: every {} s ({} Hz), {} V on the motor",
+        c.loop_.period_s,
+        1.0 / c.loop_.period_s,
+        c.loop_.voltage_v
+    );
+    let model_ss = d.continuous.steady_state(c.loop_.voltage_v);
+    if let Some(x) = model_ss {
+        let _ = writeln!(
+            out,
+            "model: steady state at {} V: Ia = {:.4} A, ω = {:.4} rad/s; plant poles {} s⁻¹",
+            c.loop_.voltage_v,
+            x[0],
+            x[1],
+            fmt_poles(&d.plant_poles_s())
+        );
+    }
+    let _ = writeln!(
+        out,
+        "observer: poles z = {}; sensor-bias gain g = {:.4}",
+        fmt_poles(&d.observer.poles_z),
+        d.sensor_bias_gain()
+    );
+    let a = &s.alarm;
+    let _ = writeln!(
+        out,
+        "residual: band [{}, {}] rad/s; raise after {} tick(s) outside, clear after {} inside; armed from {} s",
+        a.band.lower, a.band.upper, a.raise_after, a.clear_after, a.arm_after_s
+    );
+    let _ = writeln!(
+        out,
+        "scoring: settling allowance {} s after each fault",
+        c.scoring.settle_s
+    );
+    match &s.card {
+        CardSetup::Sim(sim) => {
+            let _ = writeln!(
+                out,
+                "card: loopback simulated motor; tach {} V per rad/s, noise σ = {} rad/s (seed {}), {}",
+                sim.tach_v_per_rad_s,
+                sim.noise_std_rad_s,
+                sim.seed,
+                if sim.quantize {
+                    "16-bit quantized over ±10 V"
+                } else {
+                    "not quantized"
+                }
+            );
+            let keys = c
+                .card
+                .sim
+                .as_ref()
+                .map(|p| p.plant.keys())
+                .unwrap_or_default();
+            if keys.is_empty() {
+                let _ = writeln!(out, "plant: identical to the model (no mismatch)");
+            } else {
+                let _ = writeln!(out, "plant: differs from the model in {}", keys.join(", "));
+            }
+            if let (Some(m), Ok(p)) = (model_ss, sim.plant.state_space())
+                && let Some(px) = p.steady_state(c.loop_.voltage_v)
+            {
+                let offset = d.sensor_bias_gain() * (px[1] - m[1]);
+                let _ = writeln!(
+                    out,
+                    "expected fault-free residual: about {offset:.4} rad/s in steady state (g × plant-model speed difference {:.4}), {} the band",
+                    px[1] - m[1],
+                    if a.band.lower <= offset && offset <= a.band.upper {
+                        "inside"
+                    } else {
+                        "OUTSIDE"
+                    }
+                );
+            }
+        }
+    }
+    out
+}

@@ -1,0 +1,228 @@
+//! `motorlab simulate`: one experiment offline on the simulated card, through the same
+//! tick the real-time loop runs (`motorlab_rt::Engine::run_one_iteration`).
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use motorlab_config::{CardSetup, Setup};
+use motorlab_daq::SimCard;
+use motorlab_fdd::{AlarmEpisode, Detector, EpisodeLog, Scenario, Schedule, Score, score};
+use motorlab_rt::{Channels, Engine, run_unpaced};
+use serde_json::{Value, json};
+
+/// The command's arguments.
+pub struct Args {
+    pub config: PathBuf,
+    pub scenario: Option<String>,
+    pub schedule: Option<PathBuf>,
+    pub json: bool,
+    pub csv: Option<PathBuf>,
+}
+
+/// Reads a schedule file (the JSON body the REST API takes).
+pub fn read_schedule(path: &Path) -> Result<Schedule> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("{}: cannot read the schedule file", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}: invalid schedule", path.display()))
+}
+
+/// What one run produced.
+pub struct Outcome {
+    pub ticks: u64,
+    pub episodes: Vec<AlarmEpisode>,
+    pub score: Score,
+}
+
+/// Runs `schedule` on the simulated card of `setup`; `on_tick` sees every tick.
+pub fn simulate(
+    setup: &Setup,
+    schedule: &Schedule,
+    mut on_tick: impl FnMut(&motorlab_fdd::TickOutput),
+) -> Result<Outcome> {
+    let CardSetup::Sim(sim) = &setup.card;
+    let card = SimCard::new(sim.clone()).context("card.sim")?;
+    let detector = Detector::new(&setup.design.observer, setup.alarm);
+    let mut engine = Engine::new(card, detector, Channels::default(), sim.tach_v_per_rad_s);
+    let mut log = EpisodeLog::new();
+    let ticks = run_unpaced(&mut engine, schedule, setup.config.loop_.voltage_v, |out| {
+        log.record(out);
+        on_tick(out);
+    })?;
+    let period_s = setup.design.period_s();
+    let score = score(
+        schedule,
+        period_s,
+        log.episodes(),
+        setup.config.scoring.settle_s,
+    );
+    Ok(Outcome {
+        ticks,
+        episodes: log.episodes().to_vec(),
+        score,
+    })
+}
+
+/// `motorlab simulate`.
+pub fn run(args: &Args) -> Result<()> {
+    let setup = motorlab_config::load(&args.config)?;
+    let (name, schedule) = match (&args.scenario, &args.schedule) {
+        (Some(name), None) => {
+            let sc: Scenario = name.parse()?;
+            (Some(sc.name()), sc.schedule())
+        }
+        (None, Some(path)) => (None, read_schedule(path)?),
+        _ => bail!("give exactly one of --scenario NAME or --schedule FILE"),
+    };
+    let mut csv = match &args.csv {
+        Some(path) => {
+            let f = File::create(path)
+                .with_context(|| format!("{}: cannot create the CSV file", path.display()))?;
+            let mut w = BufWriter::new(f);
+            writeln!(w, "t_s,u_v,y,y_hat,r,alarm")
+                .with_context(|| format!("{}: cannot write", path.display()))?;
+            Some((path, w))
+        }
+        None => None,
+    };
+    let mut csv_error = None;
+    let outcome = simulate(&setup, &schedule, |o| {
+        if let Some((_, w)) = csv.as_mut()
+            && csv_error.is_none()
+            && let Err(e) = writeln!(
+                w,
+                "{:.6},{},{},{},{},{}",
+                o.t_s,
+                o.u_applied,
+                o.y,
+                o.y_hat,
+                o.r,
+                u8::from(o.alarm())
+            )
+        {
+            csv_error = Some(e);
+        }
+    })?;
+    if let Some((path, mut w)) = csv {
+        let flushed = match csv_error {
+            Some(e) => Err(e),
+            None => w.flush(),
+        };
+        flushed.with_context(|| format!("{}: cannot write", path.display()))?;
+    }
+    let period_s = setup.design.period_s();
+    let voltage_v = schedule.voltage_v.unwrap_or(setup.config.loop_.voltage_v);
+    if args.json {
+        println!(
+            "{}",
+            report_json(name, period_s, voltage_v, &schedule, &outcome)
+        );
+    } else {
+        print!(
+            "{}",
+            report_text(name, period_s, voltage_v, &schedule, &outcome)
+        );
+    }
+    Ok(())
+}
+
+fn episode_json(e: &AlarmEpisode, period_s: f64) -> Value {
+    json!({
+        "start_s": e.start_tick as f64 * period_s,
+        "end_s": e.end_tick.map(|t| t as f64 * period_s),
+        "side": e.side.map(|s| s.as_str()),
+        "kind": e.kind,
+    })
+}
+
+/// The JSON object of `simulate --json`.
+pub fn report_json(
+    scenario: Option<&str>,
+    period_s: f64,
+    voltage_v: f64,
+    schedule: &Schedule,
+    o: &Outcome,
+) -> Value {
+    json!({
+        "scenario": scenario,
+        "period_s": period_s,
+        "ticks": o.ticks,
+        "voltage_v": voltage_v,
+        "schedule": schedule,
+        "alarms": o.episodes.iter().map(|e| episode_json(e, period_s)).collect::<Vec<_>>(),
+        "faults": o.score.faults,
+        "false_alarms": o.score.false_alarms,
+        "false_alarm_starts_s": o.score.false_alarm_starts_s,
+    })
+}
+
+fn secs(t: Option<f64>) -> String {
+    t.map_or("—".to_string(), |t| format!("{t:.3} s"))
+}
+
+fn report_text(
+    scenario: Option<&str>,
+    period_s: f64,
+    voltage_v: f64,
+    schedule: &Schedule,
+    o: &Outcome,
+) -> String {
+    use std::fmt::Write as _;
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "{}: {} ticks at {} s ({} s), {} V, simulated card",
+        scenario.unwrap_or("schedule"),
+        o.ticks,
+        period_s,
+        schedule.duration_s,
+        voltage_v
+    );
+    let _ = writeln!(out, "alarms: {}", o.episodes.len());
+    for e in &o.episodes {
+        let what = match e.side {
+            Some(side) => format!("residual {}", side.as_str()),
+            None => "measurement invalid".to_string(),
+        };
+        let _ = writeln!(
+            out,
+            "  {:>8.3} s → {:<10} {what}",
+            e.start_tick as f64 * period_s,
+            e.end_tick.map_or("open".to_string(), |t| format!(
+                "{:.3} s",
+                t as f64 * period_s
+            )),
+        );
+    }
+    if !o.score.faults.is_empty() {
+        let _ = writeln!(out, "faults:");
+    }
+    for f in &o.score.faults {
+        let detected = match f.detected_at_s {
+            Some(t) => format!("detected at {t:.3} s, delay {}", secs(f.delay_s)),
+            None => "MISSED".to_string(),
+        };
+        let _ = writeln!(
+            out,
+            "  {} on {} from {:.3} s: {detected}",
+            f.kind,
+            f.target.as_str(),
+            f.start_s
+        );
+        for (i, p) in f.pulses.iter().flatten().enumerate() {
+            let detected = match p.detected_at_s {
+                Some(t) => format!("detected at {t:.3} s, delay {}", secs(p.delay_s)),
+                None => "MISSED".to_string(),
+            };
+            let _ = writeln!(
+                out,
+                "    pulse {} from {:.3} s: {detected}",
+                i + 1,
+                p.start_s
+            );
+        }
+    }
+    let _ = writeln!(out, "false alarms: {}", o.score.false_alarms);
+    out
+}
