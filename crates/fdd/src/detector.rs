@@ -9,7 +9,9 @@
 //! The observer is fed the *commanded* `u[k]`: it does not know about actuator faults,
 //! which is what makes them visible in the residual. A NaN or infinite `y_f[k]` never
 //! reaches the state: the observer predicts open loop and the "measurement invalid"
-//! alarm is raised instead. The step does not allocate (tests count allocations).
+//! alarm is raised instead. An invalid tick carries no information about the residual:
+//! it neither counts towards raising nor towards clearing the residual alarm. The step
+//! does not allocate (tests count allocations).
 
 use nalgebra::Vector1;
 
@@ -55,6 +57,18 @@ impl TickOutput {
     }
 }
 
+/// A fault schedule compiled at another period than the detector's.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+#[error(
+    "the fault schedule was compiled at period {faults_s} s but the detector runs at {detector_s} s"
+)]
+pub struct PeriodMismatch {
+    /// The schedule's period.
+    pub faults_s: f64,
+    /// The detector's period.
+    pub detector_s: f64,
+}
+
 /// Observer, alarms and fault injection for one motor, advanced one tick at a time.
 #[derive(Debug, Clone)]
 pub struct Detector {
@@ -81,12 +95,23 @@ impl Detector {
     }
 
     /// Restarts from rest at tick 0 with these faults: observer `x̂ = 0`, alarms cleared.
-    pub fn start(&mut self, faults: FaultInjector) {
+    /// The faults must have been compiled at this detector's period, or their ticks
+    /// would fall at the wrong times.
+    pub fn start(&mut self, faults: FaultInjector) -> Result<(), PeriodMismatch> {
+        if let Some(p) = faults.period_s()
+            && p != self.period_s
+        {
+            return Err(PeriodMismatch {
+                faults_s: p,
+                detector_s: self.period_s,
+            });
+        }
         self.faults = faults;
         self.observer.reset();
         self.residual.reset();
         self.invalid.reset();
         self.tick = 0;
+        Ok(())
     }
 
     /// Replaces the alarm settings live; raised alarms stay raised until they clear.
@@ -121,14 +146,14 @@ impl Detector {
         let k = self.tick;
         let truth = self.faults.truth(k);
         let y = truth.apply_sensor(y_measured);
-        let y_hat = self.observer.estimate()[0];
         let valid = y.is_finite();
-        let (r, residual_event) = if valid {
-            let r = self.observer.step(&Vector1::new(y), u_command)[0];
-            (r, self.residual.update(k, r))
+        let (y_hat, r, residual_event) = if valid {
+            let (y_hat, r) = self.observer.update(&Vector1::new(y), u_command);
+            (y_hat[0], r[0], self.residual.update(k, r[0]))
         } else {
+            let y_hat = self.observer.estimate()[0];
             self.observer.predict(u_command);
-            (f64::NAN, None)
+            (y_hat, f64::NAN, None)
         };
         let invalid_event = self.invalid.update(valid);
         self.tick = k + 1;
@@ -152,9 +177,48 @@ impl Detector {
     /// `u[k]` it was fed. The same code as online, so a recorded run re-scores with
     /// other thresholds bit for bit. Stops at the shorter of the two slices.
     pub fn replay(&mut self, y: &[f64], u: &[f64], mut sink: impl FnMut(&TickOutput)) {
+        // Work on a local whose address never escapes: the compiler can then keep the
+        // estimate in registers instead of storing and reloading it around every call
+        // of `sink` (which might otherwise alias it). That store-to-load round trip sat
+        // on the tick-to-tick dependency chain and cost about a third of the replay.
+        let mut local = std::mem::replace(self, Self::vacant(self.period_s));
         for (&yk, &uk) in y.iter().zip(u) {
-            let out = self.step(yk, uk);
+            let out = local.step(yk, uk);
             sink(&out);
+        }
+        *self = local;
+    }
+
+    /// A detector with zero matrices, only ever a placeholder while `replay` runs.
+    fn vacant(period_s: f64) -> Self {
+        use nalgebra::{Complex, SMatrix, SVector};
+        let design = ObserverDesign {
+            model: crate::DiscreteModel {
+                period_s,
+                Ad: SMatrix::zeros(),
+                Bd: SVector::zeros(),
+                C: SMatrix::zeros(),
+            },
+            gain: SMatrix::zeros(),
+            poles_z: [Complex::new(0.0, 0.0); 2],
+            sensor_bias_gain: SMatrix::zeros(),
+        };
+        let alarm = AlarmConfig {
+            band: crate::Band {
+                lower: 0.0,
+                upper: 0.0,
+            },
+            raise_after: 1,
+            clear_after: 1,
+            arm_after_s: 0.0,
+        };
+        Self {
+            observer: Observer::new(&design),
+            residual: ResidualAlarm::new(alarm, period_s),
+            invalid: InvalidAlarm::new(1),
+            faults: FaultInjector::none(),
+            period_s,
+            tick: 0,
         }
     }
 }

@@ -202,6 +202,13 @@ impl Schedule {
 
     /// Checks that the schedule can run at `period_s`.
     pub fn validate(&self, period_s: f64) -> Result<(), ScheduleError> {
+        if !(period_s.is_finite() && period_s > 0.0) {
+            return Err(bad(
+                "period_s",
+                period_s,
+                "the loop period must be a finite number of seconds greater than 0",
+            ));
+        }
         let d = self.duration_s;
         if !(d.is_finite() && d > 0.0) {
             return Err(bad(
@@ -323,6 +330,9 @@ fn check_end(key: String, start_s: f64, end_s: Option<f64>) -> Result<(), Schedu
 /// What the faults do at one tick: the ground truth recorded beside each sample.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct FaultTruth {
+    /// Some fault window is open at this tick (true on a ramp's first tick too, where
+    /// its value is still 0).
+    pub active: bool,
     /// Sum of the additive sensor faults (rad/s).
     pub sensor_offset: f64,
     /// The sensor reads 0.
@@ -334,12 +344,9 @@ pub struct FaultTruth {
 }
 
 impl FaultTruth {
-    /// Whether any fault acts at this tick.
+    /// Whether any fault window is open at this tick.
     pub fn any(&self) -> bool {
-        self.sensor_offset != 0.0
-            || self.sensor_disconnected
-            || self.actuator_offset != 0.0
-            || self.actuator_disconnected
+        self.active
     }
 
     /// The measurement the observer sees (step 2 of the tick).
@@ -452,9 +459,12 @@ impl FaultInjector {
     /// The faults' effect at tick `k`.
     #[inline]
     pub fn truth(&self, k: u64) -> FaultTruth {
-        let (sensor_offset, sensor_disconnected) = Self::sum(&self.sensor, k, self.period_s);
-        let (actuator_offset, actuator_disconnected) = Self::sum(&self.actuator, k, self.period_s);
+        let (sensor_offset, sensor_disconnected, sensor_active) =
+            Self::sum(&self.sensor, k, self.period_s);
+        let (actuator_offset, actuator_disconnected, actuator_active) =
+            Self::sum(&self.actuator, k, self.period_s);
         FaultTruth {
+            active: sensor_active || actuator_active,
             sensor_offset,
             sensor_disconnected,
             actuator_offset,
@@ -462,14 +472,28 @@ impl FaultInjector {
         }
     }
 
+    /// Whether any fault is scheduled at all (a fault-free run skips the scan).
     #[inline]
-    fn sum(windows: &[TickWindow], k: u64, period_s: f64) -> (f64, bool) {
+    pub fn is_empty(&self) -> bool {
+        self.sensor.is_empty() && self.actuator.is_empty()
+    }
+
+    /// The period the schedule was compiled at; `None` for an empty injector, which
+    /// fits any period.
+    pub fn period_s(&self) -> Option<f64> {
+        (!self.is_empty()).then_some(self.period_s)
+    }
+
+    #[inline]
+    fn sum(windows: &[TickWindow], k: u64, period_s: f64) -> (f64, bool, bool) {
         let mut offset = 0.0;
         let mut disconnected = false;
+        let mut active = false;
         for w in windows {
             if k < w.start_tick || k >= w.end_tick {
                 continue;
             }
+            active = true;
             match w.effect {
                 Effect::Offset(m) => offset += m,
                 Effect::Ramp {
@@ -479,6 +503,6 @@ impl FaultInjector {
                 Effect::Disconnect => disconnected = true,
             }
         }
-        (offset, disconnected)
+        (offset, disconnected, active)
     }
 }

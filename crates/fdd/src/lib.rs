@@ -32,7 +32,7 @@ pub mod scenario;
 pub mod score;
 
 pub use design::MotorDesign;
-pub use detector::{Detector, TickOutput};
+pub use detector::{Detector, PeriodMismatch, TickOutput};
 pub use discretize::{DiscreteModel, zoh};
 pub use error::DesignError;
 pub use fault::{Fault, FaultInjector, FaultTruth, Pulse, Schedule, ScheduleError, Target, Window};

@@ -311,9 +311,16 @@ impl<const N: usize, const M: usize> Observer<N, M> {
     /// `x̂[k+1] = Ad·x̂[k] + Bd·u[k] + L·r[k]`.
     #[inline]
     pub fn step(&mut self, y: &SVector<f64, M>, u: f64) -> SVector<f64, M> {
-        let r = y - self.C * self.x_hat;
+        self.update(y, u).1
+    }
+
+    /// One observer tick: returns the estimate it compared with, `ŷ[k] = C·x̂[k]`, and
+    /// the residual `r[k] = y[k] - ŷ[k]`, and advances to `x̂[k+1]`.
+    #[inline]
+    pub fn update(&mut self, y: &SVector<f64, M>, u: f64) -> (SVector<f64, M>, SVector<f64, M>) {
+        let y_hat = self.C * self.x_hat;
         self.x_hat = self.F * self.x_hat + (self.Bd * u + self.L * y);
-        r
+        (y_hat, y - y_hat)
     }
 
     /// Advances without a measurement (open loop): used when `y[k]` is invalid, so a

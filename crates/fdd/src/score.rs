@@ -153,7 +153,8 @@ pub struct Score {
 }
 
 /// Scores `episodes` of a run of `schedule` at `period_s`; `settle_s` extends each
-/// fault window for the residual's transient after the fault ends.
+/// fault window for the residual's transient after the fault ends. The schedule should
+/// be validated ([`Schedule::validate`]); an invalid one scores without panicking.
 pub fn score(
     schedule: &Schedule,
     period_s: f64,
@@ -191,7 +192,12 @@ pub fn score(
         .iter()
         .map(|f| {
             let windows: Vec<WindowScore> = f.windows().iter().map(detect).collect();
-            let first = windows[0];
+            // Only an unvalidated intermittent fault has no window; it is never detected.
+            let first = windows.first().copied().unwrap_or(WindowScore {
+                start_s: f.start_s(),
+                detected_at_s: None,
+                delay_s: None,
+            });
             FaultScore {
                 kind: f.kind(),
                 target: f.target(),

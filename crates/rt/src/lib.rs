@@ -13,7 +13,7 @@
 #![forbid(unsafe_code)]
 
 use motorlab_daq::{AnalogInput, AnalogOutput, Daq, DaqError, ErrorKind};
-use motorlab_fdd::{Detector, FaultInjector, Schedule, ScheduleError, TickOutput};
+use motorlab_fdd::{Detector, FaultInjector, PeriodMismatch, Schedule, ScheduleError, TickOutput};
 
 /// Which channels the loop uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -48,6 +48,9 @@ pub enum RunError {
     /// The schedule cannot run.
     #[error(transparent)]
     Schedule(#[from] ScheduleError),
+    /// The faults were compiled at another period than the detector's.
+    #[error(transparent)]
+    Period(#[from] PeriodMismatch),
     /// The voltage is outside what the card can output.
     #[error("schedule: voltage_v = {voltage_v}: outside the card's output range {range}")]
     Voltage {
@@ -164,7 +167,7 @@ pub fn run_unpaced<D: Daq>(
     let ticks = schedule.ticks(period_s);
     engine
         .detector
-        .start(FaultInjector::new(&schedule.faults, period_s));
+        .start(FaultInjector::new(&schedule.faults, period_s))?;
     for k in 0..ticks {
         match engine.run_one_iteration(u) {
             Ok(out) => sink(&out),
