@@ -102,7 +102,8 @@ fn bench_step(c: &mut Criterion) {
     group.throughput(Throughput::Elements(BATCH as u64));
     for (name, faults) in [("no_faults", vec![]), ("five_faults", all_faults())] {
         let mut det = Detector::new(&d.observer, alarm());
-        det.start(FaultInjector::new(&faults, 0.005));
+        det.start(FaultInjector::new(&faults, 0.005))
+            .expect("compiled at the detector's period");
         group.bench_function(name, |b| {
             b.iter(|| {
                 let mut alarms = 0u32;

@@ -1,0 +1,151 @@
+//! The per-tick step never allocates: a counting global allocator (this binary only)
+//! counts every allocation made on the measuring thread while the step runs.
+#![allow(unsafe_code)]
+
+mod util;
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::hint::black_box;
+
+use motorlab_fdd::{Detector, Fault, FaultInjector, Pulse, Schedule, Target};
+use util::{TS, alarm, paper_design};
+
+thread_local! {
+    /// Counting is on only on this thread, only while measuring.
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+    static COUNT: Cell<usize> = const { Cell::new(0) };
+}
+
+/// `System`, counting allocations made on a thread with `COUNTING` set.
+struct Counting;
+
+fn note() {
+    // try_with: thread-locals may already be torn down during thread exit.
+    let _ = COUNTING.try_with(|on| {
+        if on.get() {
+            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
+        }
+    });
+}
+
+// SAFETY: defers every call to `System` unchanged; the bookkeeping uses const-initialized
+// thread-locals of `Cell`s, which never allocate.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        note();
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        note();
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc_zeroed(layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        note();
+        // SAFETY: same contract as the caller's.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+/// Allocations made by `f` on this thread.
+fn allocations_in(f: impl FnOnce()) -> usize {
+    COUNT.with(|c| c.set(0));
+    COUNTING.with(|on| on.set(true));
+    f();
+    COUNTING.with(|on| on.set(false));
+    COUNT.with(Cell::get)
+}
+
+fn busy_schedule() -> Schedule {
+    let pulses = (0..8)
+        .map(|i| Pulse {
+            start_s: 1.0 + 2.0 * f64::from(i),
+            duration_s: 0.25,
+            magnitude: 1.0,
+        })
+        .collect();
+    let schedule = Schedule {
+        duration_s: 20.0,
+        voltage_v: Some(6.0),
+        faults: vec![
+            Fault::Abrupt {
+                target: Target::Sensor,
+                start_s: 3.0,
+                end_s: Some(6.0),
+                magnitude: 0.5,
+            },
+            Fault::Incipient {
+                target: Target::Sensor,
+                start_s: 8.0,
+                end_s: None,
+                slope_per_s: 0.2,
+            },
+            Fault::Intermittent {
+                target: Target::Sensor,
+                pulses,
+            },
+            Fault::Disconnect {
+                target: Target::Sensor,
+                start_s: 12.0,
+                duration_s: 1.0,
+            },
+            Fault::Abrupt {
+                target: Target::Actuator,
+                start_s: 4.0,
+                end_s: None,
+                magnitude: -1.0,
+            },
+            Fault::Disconnect {
+                target: Target::Actuator,
+                start_s: 15.0,
+                duration_s: 0.5,
+            },
+        ],
+    };
+    schedule.validate(TS).expect("valid schedule");
+    schedule
+}
+
+// Thousands of ticks with every fault kind and NaN/inf measurements: no allocation.
+#[test]
+fn detector_step_does_not_allocate() {
+    let design = paper_design();
+    let schedule = busy_schedule();
+    let ticks = schedule.ticks(TS);
+    let mut det = Detector::new(&design.observer, alarm(-0.05, 0.05, 2, 3, 0.5));
+    det.start(FaultInjector::new(&schedule.faults, TS)).unwrap();
+    let m = *design.discrete();
+    let mut x = nalgebra::Vector2::<f64>::zeros();
+    let (mut raised, mut invalid) = (0_u32, 0_u32);
+
+    assert!(
+        allocations_in(|| drop(black_box(vec![0_u8; 64]))) >= 1,
+        "counter not installed"
+    );
+
+    let n = allocations_in(|| {
+        for k in 0..ticks {
+            let mut y = (m.C * x)[0];
+            if k % 97 == 0 {
+                y = f64::NAN;
+            } else if k % 389 == 0 {
+                y = f64::INFINITY;
+            }
+            let out = det.step(black_box(y), black_box(6.0));
+            x = m.Ad * x + m.Bd * out.u_applied;
+            raised += u32::from(out.residual_event.is_some());
+            invalid += u32::from(out.invalid_event.is_some());
+        }
+    });
+    assert!(raised >= 4 && invalid >= 4, "{raised} {invalid}");
+    assert_eq!(n, 0, "Detector::step allocated {n} times");
+}
