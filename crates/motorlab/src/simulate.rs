@@ -157,8 +157,11 @@ pub fn report_json(
     })
 }
 
-fn secs(t: Option<f64>) -> String {
-    t.map_or("—".to_string(), |t| format!("{t:.3} s"))
+fn detection(detected_at_s: Option<f64>, delay_s: Option<f64>) -> String {
+    match (detected_at_s, delay_s) {
+        (Some(t), Some(d)) => format!("detected at {t:.3} s, delay {d:.3} s"),
+        _ => "MISSED".to_string(),
+    }
 }
 
 fn report_text(
@@ -199,27 +202,21 @@ fn report_text(
         let _ = writeln!(out, "faults:");
     }
     for f in &o.score.faults {
-        let detected = match f.detected_at_s {
-            Some(t) => format!("detected at {t:.3} s, delay {}", secs(f.delay_s)),
-            None => "MISSED".to_string(),
-        };
         let _ = writeln!(
             out,
-            "  {} on {} from {:.3} s: {detected}",
+            "  {} on {} from {:.3} s: {}",
             f.kind,
             f.target.as_str(),
-            f.start_s
+            f.start_s,
+            detection(f.detected_at_s, f.delay_s)
         );
         for (i, p) in f.pulses.iter().flatten().enumerate() {
-            let detected = match p.detected_at_s {
-                Some(t) => format!("detected at {t:.3} s, delay {}", secs(p.delay_s)),
-                None => "MISSED".to_string(),
-            };
             let _ = writeln!(
                 out,
-                "    pulse {} from {:.3} s: {detected}",
+                "    pulse {} from {:.3} s: {}",
                 i + 1,
-                p.start_s
+                p.start_s,
+                detection(p.detected_at_s, p.delay_s)
             );
         }
     }
