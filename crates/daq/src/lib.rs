@@ -138,27 +138,3 @@ pub trait Daq {
         first
     }
 }
-
-impl<D: Daq + ?Sized> Daq for Box<D> {
-    fn info(&self) -> CardInfo {
-        (**self).info()
-    }
-    fn input_range(&self, channel: AnalogInput) -> Result<VoltRange, DaqError> {
-        (**self).input_range(channel)
-    }
-    fn output_range(&self, channel: AnalogOutput) -> Result<VoltRange, DaqError> {
-        (**self).output_range(channel)
-    }
-    fn output_channels(&self) -> &[AnalogOutput] {
-        (**self).output_channels()
-    }
-    fn read_volts(&mut self, channel: AnalogInput) -> Result<f64, DaqError> {
-        (**self).read_volts(channel)
-    }
-    fn write_volts(&mut self, channel: AnalogOutput, volts: f64) -> Result<(), DaqError> {
-        (**self).write_volts(channel, volts)
-    }
-    fn safe_state(&mut self) -> Result<(), DaqError> {
-        (**self).safe_state()
-    }
-}

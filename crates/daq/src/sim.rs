@@ -109,12 +109,6 @@ impl SimCard {
         self.sensor_connected = connected;
     }
 
-    /// Stops the motor and the clock: back to rest, as after power-up.
-    pub fn reset(&mut self) {
-        self.x = Vector2::zeros();
-        self.sampled = false;
-    }
-
     fn check_input(channel: AnalogInput) -> Result<(), DaqError> {
         if INPUTS.contains(&channel) {
             Ok(())

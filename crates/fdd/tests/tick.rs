@@ -310,3 +310,24 @@ fn ordering_faults_at(period_s: f64) -> FaultInjector {
         period_s,
     )
 }
+
+// Thresholds changed live take effect at the next tick; a raised alarm stays raised
+// until it clears under the new band. Resetting the observer puts the estimate at rest
+// without restarting the tick count.
+#[test]
+fn live_band_change_and_observer_reset() {
+    let mut det = Detector::new(&hand_design(), alarm(-10.0, 10.0, 1, 2, 0.0));
+    det.start(FaultInjector::none()).unwrap();
+    assert!(
+        det.step(1.0, 0.0).residual_alarm.is_none(),
+        "r = 1 is inside ±10"
+    );
+    det.set_alarm_config(alarm(-0.5, 0.5, 1, 2, 0.0));
+    assert_eq!(det.alarm_config().band.upper, 0.5);
+    let out = det.step(5.0, 0.0);
+    assert_eq!(out.residual_alarm, Some(Side::Upper), "r > 0.5 now raises");
+    det.reset_observer();
+    let out = det.step(0.0, 0.0);
+    assert_eq!(out.y_hat, 0.0, "the estimate was put back to rest");
+    assert_eq!(out.tick, 2, "the tick count goes on");
+}
