@@ -181,10 +181,20 @@ pub fn score(
             })
             .min();
         let detected_at_s = first.map(|k| k as f64 * period_s);
+        // A start on the tick grid (the usual case) gives the delay as a whole number
+        // of ticks, free of the rounding noise of `k·Ts - start_s`.
+        let on_grid = (start as f64 * period_s - w.start_s).abs() <= 1e-9 * period_s;
+        let delay_s = first.map(|k| {
+            if on_grid {
+                (k - start) as f64 * period_s
+            } else {
+                k as f64 * period_s - w.start_s
+            }
+        });
         WindowScore {
             start_s: w.start_s,
             detected_at_s,
-            delay_s: detected_at_s.map(|d| d - w.start_s),
+            delay_s,
         }
     };
     let faults = schedule

@@ -255,3 +255,14 @@ fn several_faults_in_schedule_order() {
     assert_relative_eq!(s.faults[1].delay_s.unwrap(), 0.05, epsilon = 1e-9);
     assert_eq!(s.false_alarms, 0);
 }
+
+// A delay from a start on the tick grid is a whole number of ticks, printed as such
+// (0.595, not 0.5950000000000002); an off-grid start is measured from the start itself.
+#[test]
+fn delays_are_whole_ticks_on_the_grid() {
+    let s = score(&abrupt_at(3.0, None), 0.005, &[residual(719, None)], 1.0);
+    assert_eq!(s.faults[0].delay_s, Some(0.595));
+    let s = score(&abrupt_at(3.0025, None), 0.005, &[residual(719, None)], 1.0);
+    let d = s.faults[0].delay_s.unwrap();
+    assert!((d - 0.5925).abs() < 1e-12, "{d}");
+}
