@@ -275,8 +275,8 @@ pub fn parse(text: &str, source: &Path) -> Result<Setup, ConfigError> {
     })
 }
 
-/// toml's message already names the key and quotes the line; fold it to one line
-/// group without the trailing newline.
+/// toml's message already names the key and quotes the offending line; keep it as
+/// is, without the trailing newline.
 fn toml_message(e: &toml::de::Error) -> String {
     format!("invalid configuration: {}", e.to_string().trim_end())
 }

@@ -46,6 +46,11 @@ impl MotorDesign {
         self.continuous.poles_s()
     }
 
+    /// The observer poles mapped back to the s-plane, `s = ln(z) / Ts` (s⁻¹).
+    pub fn observer_poles_s(&self) -> [Complex<f64>; 2] {
+        self.observer.poles_z.map(|z| z.ln() / self.period_s())
+    }
+
     /// The scalar sensor-bias-to-residual gain `g`.
     pub fn sensor_bias_gain(&self) -> f64 {
         self.observer.sensor_bias_gain[(0, 0)]

@@ -35,7 +35,7 @@ pub fn design_json(d: &MotorDesign) -> Value {
         "L": rows(&d.observer.gain),
         "plant_poles_s": d.plant_poles_s().iter().map(pair).collect::<Vec<_>>(),
         "observer_poles_z": d.observer.poles_z.iter().map(pair).collect::<Vec<_>>(),
-        "observer_poles_s": d.observer.poles_z.iter().map(|z| pair(&(z.ln() / d.period_s()))).collect::<Vec<_>>(),
+        "observer_poles_s": d.observer_poles_s().iter().map(pair).collect::<Vec<_>>(),
         "sensor_bias_gain": d.sensor_bias_gain(),
     })
 }
@@ -88,13 +88,12 @@ pub fn design_text(d: &MotorDesign) -> String {
         "observer poles (z):  {}",
         fmt_poles(&d.observer.poles_z)
     );
-    let poles_s: Vec<Complex<f64>> = d
-        .observer
-        .poles_z
-        .iter()
-        .map(|z| z.ln() / d.period_s())
-        .collect();
-    let _ = writeln!(out, "observer poles (s):  {}", fmt_poles(&poles_s));
+
+    let _ = writeln!(
+        out,
+        "observer poles (s):  {}",
+        fmt_poles(&d.observer_poles_s())
+    );
     let _ = writeln!(
         out,
         "sensor-bias gain g:  {:.6}  (a constant sensor bias f settles in the residual as g·f;\n                     a faster observer hides sensor faults more: g → 0)",

@@ -163,6 +163,17 @@ fn model_json_has_the_documented_keys() {
         assert_eq!(p.len(), 2);
         assert!(p.iter().all(|c| c.as_array().unwrap().len() == 2));
     }
+    // The placed poles mapped back to the s-plane are the configured ones.
+    let s: Vec<f64> = v["observer_poles_s"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p[0].as_f64().unwrap())
+        .collect();
+    assert!(
+        (s[0] + 15.0).abs() < 1e-9 && (s[1] + 115.0).abs() < 1e-9,
+        "{s:?}"
+    );
     let g = v["sensor_bias_gain"].as_f64().unwrap();
     assert!((g - 0.4924).abs() < 1e-4, "g = {g}");
     // Erratum 1: damping opposes motion.
@@ -375,4 +386,18 @@ fn broken_schedules_name_the_key() {
         err.contains("unknown scenario `meteor`") && err.contains("sensor-failure"),
         "{err}"
     );
+}
+
+// check-config warns when the fault-free residual the plant mismatch implies would sit
+// outside the band: every run would alarm.
+#[test]
+fn check_config_warns_when_the_residual_would_leave_the_band() {
+    let dir = tempfile::tempdir().unwrap();
+    let text =
+        paper_with("upper = -0.06", "upper = 0.2").replacen("lower = -0.15", "lower = 0.1", 1);
+    let path = write(dir.path(), "shifted.toml", &text);
+    let out = motorlab(&["check-config", &path]);
+    assert!(out.status.success());
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("OUTSIDE the band"), "{text}");
 }
