@@ -124,6 +124,14 @@ pub trait Daq {
     /// changes nothing.
     fn write_volts(&mut self, channel: AnalogOutput, volts: f64) -> Result<(), DaqError>;
 
+    /// The loop missed `periods` sample instants and is about to sample again. A real
+    /// card ignores this (its world runs in real time); the simulated card, whose clock
+    /// is the sample count, advances its plant over them with the held voltage so that
+    /// a late loop sees the motor where it really would be.
+    fn missed_periods(&mut self, periods: u64) {
+        let _ = periods;
+    }
+
     /// Drives every output to 0 V. Tries all channels and reports the first failure.
     fn safe_state(&mut self) -> Result<(), DaqError> {
         let mut first = Ok(());

@@ -8,6 +8,8 @@
 //!   period after the previous one, so the plant advances one exact ZOH period with
 //!   the voltage that was held over it (`x[k+1] = Adp·x[k] + Bdp·u[k]`). Offline runs
 //!   are therefore deterministic and run as fast as the CPU allows.
+//! - When the loop misses sample instants it says so ([`Daq::missed_periods`]), and
+//!   the plant advances over them too.
 //! - The plant's parameters may differ from the observer's model (model mismatch).
 //! - A disconnected sensor reads 0 V plus noise.
 
@@ -193,6 +195,15 @@ impl Daq for SimCard {
             return Err(saturated(v));
         }
         Ok(v)
+    }
+
+    fn missed_periods(&mut self, periods: u64) {
+        // Only after the first sample: before it, time has not started.
+        if self.sampled {
+            for _ in 0..periods {
+                self.x = self.adp * self.x + self.bdp * self.held_v;
+            }
+        }
     }
 
     fn write_volts(&mut self, channel: AnalogOutput, volts: f64) -> Result<(), DaqError> {

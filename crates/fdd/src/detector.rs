@@ -114,6 +114,25 @@ impl Detector {
         Ok(())
     }
 
+    /// Takes the scheduled faults out, leaving none, without touching the estimate, the
+    /// alarms or the tick count: an experiment ends and monitoring goes on. The caller
+    /// gets the injector back so that a real-time thread can hand it elsewhere to be
+    /// freed instead of freeing memory itself.
+    pub fn take_faults(&mut self) -> FaultInjector {
+        std::mem::replace(&mut self.faults, FaultInjector::none())
+    }
+
+    /// Passes over `periods` sample instants that were never taken (the loop missed its
+    /// deadlines): the observer predicts open loop, `x̂ ← Ad·x̂ + Bd·u_held`, with the
+    /// voltage the card held meanwhile, and the tick count moves on so that fault
+    /// windows stay on their times. The alarms see no sample, so their counts stand.
+    pub fn skip(&mut self, periods: u64, u_held: f64) {
+        for _ in 0..periods {
+            self.observer.predict(u_held);
+        }
+        self.tick += periods;
+    }
+
     /// Replaces the alarm settings live; raised alarms stay raised until they clear.
     pub fn set_alarm_config(&mut self, alarm: AlarmConfig) {
         self.residual.set_config(alarm, self.period_s);
