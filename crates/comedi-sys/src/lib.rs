@@ -16,7 +16,7 @@
 //! Only `comedilib.h` is ever included by the check, never the kernel's
 //! `<linux/comedi.h>`: the two share one include guard.
 
-#![allow(non_camel_case_types)]
+#![allow(non_camel_case_types, non_upper_case_globals, non_snake_case)]
 #![no_std]
 
 use core::ffi::{c_char, c_double, c_int, c_uint, c_void};
