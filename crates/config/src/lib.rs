@@ -9,20 +9,24 @@
 //! ```toml
 //! [motor]      # resistance_ohm, inductance_h, back_emf_v_s_per_rad,
 //!              # torque_constant_nm_per_a, inertia_kg_m2, damping_nm_s_per_rad
-//! [loop]       # period_s, voltage_v
+//! [loop]       # period_s, voltage_v; pace, priority, lock_memory, cpu,
+//!              # deadman_misses, max_speed_rad_s (the real-time loop)
 //! [observer]   # poles_s = [..] or poles_z = [..]; a complex pole is [re, im]
 //! [residual]   # upper, lower, raise_after, clear_after, arm_after_s
 //! [scoring]    # settle_s (optional, default 1.0)
-//! [card]       # kind = "sim"
+//! [card]       # kind = "sim" | "comedi"
 //! [card.sim]   # tach_v_per_rad_s, noise_std_rad_s, seed, quantize;
 //!              # [card.sim.plant] overrides any [motor] key
+//! [card.comedi] # device, board, ai_subdevice, ai_channel, ai_range, ai_aref,
+//!              # ao_subdevice, ao_channel, ao_range, calibration, tach_v_per_rad_s
 //! ```
 
 #![forbid(unsafe_code)]
 
 use std::path::{Path, PathBuf};
 
-use motorlab_daq::{SimConfig, VoltRange};
+pub use motorlab_daq::CardSetup;
+use motorlab_daq::{Aref, CalibrationChoice, ComediConfig, SimConfig, VoltRange};
 use motorlab_fdd::{AlarmConfig, Band, DesignError, MotorDesign, MotorParams, Pole, PoleSpec};
 use serde::{Deserialize, Serialize};
 
@@ -54,6 +58,43 @@ pub struct LoopSection {
     pub period_s: f64,
     /// Armature voltage applied (V); the paper's is 6.
     pub voltage_v: f64,
+    /// How the real-time loop is paced (default `"periodic"`).
+    #[serde(default)]
+    pub pace: PaceSetting,
+    /// `SCHED_FIFO` priority of the loop thread, 1..=99 (default: none, the normal
+    /// scheduler). Needs `CAP_SYS_NICE` or an `rtprio` limit; refused: runs anyway,
+    /// says so.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub priority: Option<i32>,
+    /// Lock the process's memory (`mlockall`) so no page fault stalls a tick
+    /// (default false). Needs a `memlock` limit; refused: runs anyway, says so.
+    #[serde(default)]
+    pub lock_memory: bool,
+    /// Pin the loop thread to this CPU (default: not pinned).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cpu: Option<usize>,
+    /// Consecutive missed periods that stop the loop at 0 V (default 20).
+    #[serde(default = "default_deadman_misses")]
+    pub deadman_misses: u64,
+    /// Over-speed trip on the measured speed (rad/s): the loop stops at 0 V above it.
+    /// Independent of the observer. Default: no trip.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_speed_rad_s: Option<f64>,
+}
+
+fn default_deadman_misses() -> u64 {
+    20
+}
+
+/// `[loop] pace`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PaceSetting {
+    /// One tick per period on the monotonic clock.
+    #[default]
+    Periodic,
+    /// As fast as the CPU allows (the simulated card only).
+    Free,
 }
 
 /// `[observer]`: exactly one of the two keys.
@@ -118,6 +159,8 @@ impl Default for ScoringSection {
 pub enum CardKind {
     /// The loopback simulated card.
     Sim,
+    /// A Comedi device (the NI PCI-6229).
+    Comedi,
 }
 
 /// `[card]`.
@@ -129,6 +172,61 @@ pub struct CardSection {
     /// `[card.sim]`, required when `kind = "sim"`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sim: Option<SimSection>,
+    /// `[card.comedi]`, required when `kind = "comedi"`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub comedi: Option<ComediSection>,
+}
+
+/// `[card.comedi]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ComediSection {
+    /// Device node, e.g. `"/dev/comedi0"`.
+    pub device: PathBuf,
+    /// The board the start-up self-check expects (default `"pci-6229"`).
+    #[serde(default = "default_board")]
+    pub board: String,
+    /// Analog-input subdevice (default: the first one; 0 on the PCI-6229).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ai_subdevice: Option<u32>,
+    /// The tachogenerator's channel.
+    pub ai_channel: u32,
+    /// Input range index (PCI-6229: 0 = ±10 V, 1 = ±5 V, 2 = ±1 V, 3 = ±0.2 V).
+    pub ai_range: u32,
+    /// Input reference: `"diff"`, `"ground"` (RSE), `"common"` (NRSE) or `"other"`.
+    pub ai_aref: ArefSetting,
+    /// Analog-output subdevice (default: the first one; 1 on the PCI-6229).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ao_subdevice: Option<u32>,
+    /// The motor amplifier's channel.
+    pub ao_channel: u32,
+    /// Output range index (default 0: ±10 V, the PCI-6229's only one).
+    #[serde(default)]
+    pub ao_range: u32,
+    /// `"default"` (the file `comedi_soft_calibrate` writes, if present; the default),
+    /// `"none"` (the nominal conversion, on purpose), or a calibration file's path.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<String>,
+    /// Tachogenerator gain (V per rad/s).
+    pub tach_v_per_rad_s: f64,
+}
+
+fn default_board() -> String {
+    "pci-6229".to_string()
+}
+
+/// `[card.comedi] ai_aref`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ArefSetting {
+    /// Differential.
+    Diff,
+    /// Referenced to ground (RSE).
+    Ground,
+    /// Referenced to AISENSE (NRSE).
+    Common,
+    /// Board-specific.
+    Other,
 }
 
 /// `[card.sim]`.
@@ -215,22 +313,6 @@ pub struct ConfigError {
     pub message: String,
 }
 
-/// The card, ready to be opened.
-#[derive(Debug, Clone, PartialEq)]
-pub enum CardSetup {
-    /// The loopback simulated card.
-    Sim(SimConfig),
-}
-
-impl CardSetup {
-    /// Tachogenerator gain (V per rad/s): the loop divides the tach volts by it.
-    pub fn tach_v_per_rad_s(&self) -> f64 {
-        match self {
-            CardSetup::Sim(s) => s.tach_v_per_rad_s,
-        }
-    }
-}
-
 /// A validated configuration and everything derived from it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Setup {
@@ -248,6 +330,36 @@ pub struct Setup {
 
 /// The output range every supported card has on the motor channel.
 pub const OUTPUT_RANGE: VoltRange = VoltRange::BIPOLAR_10V;
+
+impl Setup {
+    /// The same configuration at another loop period (for `loop-bench --period-s`):
+    /// revalidated, the observer redesigned. Poles given in the z-plane belong to one
+    /// period and are refused.
+    pub fn at_period(&self, period_s: f64) -> Result<Setup, ConfigError> {
+        let mut config = self.config.clone();
+        if config.observer.poles_z.is_some() && period_s != config.loop_.period_s {
+            return Err(ConfigError {
+                file: self.source.display().to_string(),
+                message: format!(
+                    "observer.poles_z are z-plane poles for loop.period_s = {}; at period {period_s} s give poles_s instead",
+                    config.loop_.period_s
+                ),
+            });
+        }
+        config.loop_.period_s = period_s;
+        let (design, alarm, card) = validate(&config).map_err(|message| ConfigError {
+            file: self.source.display().to_string(),
+            message,
+        })?;
+        Ok(Setup {
+            source: self.source.clone(),
+            config,
+            design,
+            alarm,
+            card,
+        })
+    }
+}
 
 /// Reads, parses and validates a configuration file.
 pub fn load(path: &Path) -> Result<Setup, ConfigError> {
@@ -302,6 +414,7 @@ fn validate(c: &Config) -> Result<(MotorDesign, AlarmConfig, CardSetup), String>
             "loop.voltage_v = {v}: must be a number of volts inside the card's output range {OUTPUT_RANGE}"
         ));
     }
+    validate_loop(&c.loop_, c.card.kind)?;
     let poles = match (&c.observer.poles_s, &c.observer.poles_z) {
         (Some(p), None) => PoleSpec::S(p.clone()),
         (None, Some(p)) => PoleSpec::Z(p.clone()),
@@ -362,6 +475,80 @@ fn validate(c: &Config) -> Result<(MotorDesign, AlarmConfig, CardSetup), String>
                 quantize: s.quantize,
             })
         }
+        CardKind::Comedi => CardSetup::Comedi(comedi_setup(c.card.comedi.as_ref())?),
     };
     Ok((design, alarm, card))
+}
+
+fn validate_loop(l: &LoopSection, kind: CardKind) -> Result<(), String> {
+    if let Some(p) = l.priority
+        && !(1..=99).contains(&p)
+    {
+        return Err(format!(
+            "loop.priority = {p}: a SCHED_FIFO priority is 1..=99"
+        ));
+    }
+    if l.deadman_misses == 0 {
+        return Err("loop.deadman_misses = 0: must be at least 1".to_string());
+    }
+    if let Some(v) = l.max_speed_rad_s
+        && !(v.is_finite() && v > 0.0)
+    {
+        return Err(format!(
+            "loop.max_speed_rad_s = {v}: must be a finite number greater than 0"
+        ));
+    }
+    if l.pace == PaceSetting::Free && kind != CardKind::Sim {
+        return Err(
+            "loop.pace = \"free\": only the simulated card can run unpaced (real hardware runs in real time)"
+                .to_string(),
+        );
+    }
+    Ok(())
+}
+
+fn comedi_setup(s: Option<&ComediSection>) -> Result<ComediConfig, String> {
+    let s = s.ok_or_else(|| {
+        "card.kind = \"comedi\" needs a [card.comedi] table (device, ai_channel, ai_range, ai_aref, ao_channel, tach_v_per_rad_s)".to_string()
+    })?;
+    let tach = s.tach_v_per_rad_s;
+    if !(tach.is_finite() && tach > 0.0) {
+        return Err(format!(
+            "card.comedi.tach_v_per_rad_s = {tach}: must be a finite number greater than 0"
+        ));
+    }
+    if s.device.as_os_str().is_empty() {
+        return Err(
+            "card.comedi.device = \"\": name the device node, e.g. \"/dev/comedi0\"".to_string(),
+        );
+    }
+    let calibration = match s.calibration.as_deref() {
+        None | Some("default") => CalibrationChoice::Default,
+        Some("none") => CalibrationChoice::Nominal,
+        Some("") => {
+            return Err(
+                "card.comedi.calibration = \"\": give \"default\", \"none\" or a file's path"
+                    .to_string(),
+            );
+        }
+        Some(path) => CalibrationChoice::File(PathBuf::from(path)),
+    };
+    Ok(ComediConfig {
+        device: s.device.clone(),
+        board: s.board.clone(),
+        ai_subdevice: s.ai_subdevice,
+        ai_channel: s.ai_channel,
+        ai_range: s.ai_range,
+        ai_aref: match s.ai_aref {
+            ArefSetting::Diff => Aref::Diff,
+            ArefSetting::Ground => Aref::Ground,
+            ArefSetting::Common => Aref::Common,
+            ArefSetting::Other => Aref::Other,
+        },
+        ao_subdevice: s.ao_subdevice,
+        ao_channel: s.ao_channel,
+        ao_range: s.ao_range,
+        calibration,
+        tach_v_per_rad_s: tach,
+    })
 }

@@ -5,12 +5,19 @@
 //! carries an [`ErrorKind`] that generic code can react to (a saturated input is a bad
 //! *measurement*, a vanished device is a dead *card*). Two cards implement it: the
 //! loopback [`SimCard`] here, and the Comedi card for the NI PCI-6229 (feature
-//! `comedi`, later), which is why ranges and conversions live behind the trait.
+//! `comedi`), which is why ranges and conversions live behind the trait. [`Card`]
+//! is whichever of the two a configuration names.
 
 #![forbid(unsafe_code)]
 
+mod card;
+#[cfg(feature = "comedi")]
+pub mod comedi;
 mod sim;
 
+pub use card::{
+    Aref, COMEDI_SUPPORT, CalibrationChoice, Card, CardSetup, ComediConfig, force_safe_state,
+};
 pub use sim::{SimCard, SimConfig};
 
 use std::fmt;
@@ -22,6 +29,25 @@ pub struct AnalogInput(pub u32);
 /// An analog output channel number on the card.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub struct AnalogOutput(pub u32);
+
+/// Which channels the loop uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Channels {
+    /// The tachogenerator input.
+    pub tach: AnalogInput,
+    /// The motor output.
+    pub motor: AnalogOutput,
+}
+
+impl Default for Channels {
+    /// Input 0 and output 0: the simulated card's, and the paper's bench wiring.
+    fn default() -> Self {
+        Self {
+            tach: AnalogInput(0),
+            motor: AnalogOutput(0),
+        }
+    }
+}
 
 /// A voltage range `[min_v, max_v]`.
 #[derive(Debug, Clone, Copy, PartialEq)]

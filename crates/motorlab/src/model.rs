@@ -201,6 +201,59 @@ fn explain(s: &Setup) -> String {
                 );
             }
         }
+        CardSetup::Comedi(cc) => {
+            let _ = writeln!(
+                out,
+                "card: Comedi device {} (expects board {}); tachogenerator on analog input {} (range {}, aref {}), {} V per rad/s; motor on analog output {} (range {})",
+                cc.device.display(),
+                cc.board,
+                cc.ai_channel,
+                cc.ai_range,
+                cc.ai_aref.name(),
+                cc.tach_v_per_rad_s,
+                cc.ao_channel,
+                cc.ao_range
+            );
+            let _ = writeln!(
+                out,
+                "calibration: {}",
+                match &cc.calibration {
+                    motorlab_daq::CalibrationChoice::Default =>
+                        "the device's default file from comedi_soft_calibrate, if present"
+                            .to_string(),
+                    motorlab_daq::CalibrationChoice::File(p) => format!("{}", p.display()),
+                    motorlab_daq::CalibrationChoice::Nominal =>
+                        "none: the nominal conversion, on purpose".to_string(),
+                }
+            );
+            if !motorlab_daq::COMEDI_SUPPORT {
+                let _ = writeln!(
+                    out,
+                    "note: this motorlab was built without Comedi support: rebuild with --features comedi to run it"
+                );
+            }
+        }
     }
+    let l = &c.loop_;
+    let _ = writeln!(
+        out,
+        "real-time loop: {}; SCHED_FIFO {}; memory {}; {}; deadman after {} missed periods; over-speed trip {}",
+        match l.pace {
+            motorlab_config::PaceSetting::Periodic => "periodic",
+            motorlab_config::PaceSetting::Free => "free-running (as fast as possible)",
+        },
+        l.priority
+            .map_or("off".to_string(), |p| format!("priority {p}")),
+        if l.lock_memory {
+            "locked"
+        } else {
+            "not locked"
+        },
+        l.cpu
+            .map_or("not pinned".to_string(), |c| format!("pinned to CPU {c}")),
+        l.deadman_misses,
+        l.max_speed_rad_s
+            .map_or("off".to_string(), |v| format!("above {v} rad/s"))
+    );
     out
 }

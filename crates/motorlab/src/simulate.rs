@@ -41,7 +41,13 @@ pub fn simulate(
     schedule: &Schedule,
     mut on_tick: impl FnMut(&motorlab_fdd::TickOutput),
 ) -> Result<Outcome> {
-    let CardSetup::Sim(sim) = &setup.card;
+    let CardSetup::Sim(sim) = &setup.card else {
+        bail!(
+            "{}: simulate runs offline on the simulated card, but card.kind = \"{}\" (use `motorlab loop-bench` to exercise a real card)",
+            setup.source.display(),
+            setup.card.kind()
+        );
+    };
     let card = SimCard::new(sim.clone()).context("card.sim")?;
     let detector = Detector::new(&setup.design.observer, setup.alarm);
     let mut engine = Engine::new(card, detector, Channels::default(), sim.tach_v_per_rad_s);

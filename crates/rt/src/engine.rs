@@ -1,25 +1,7 @@
 //! One tick on a card, and the offline driver.
 
-use motorlab_daq::{AnalogInput, AnalogOutput, Daq, DaqError, ErrorKind};
+use motorlab_daq::{Channels, Daq, DaqError, ErrorKind};
 use motorlab_fdd::{Detector, FaultInjector, PeriodMismatch, Schedule, ScheduleError, TickOutput};
-
-/// Which channels the loop uses.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Channels {
-    /// The tachogenerator input.
-    pub tach: AnalogInput,
-    /// The motor output.
-    pub motor: AnalogOutput,
-}
-
-impl Default for Channels {
-    fn default() -> Self {
-        Self {
-            tach: AnalogInput(0),
-            motor: AnalogOutput(0),
-        }
-    }
-}
 
 /// A card and a detector, advanced one tick at a time.
 #[derive(Debug)]

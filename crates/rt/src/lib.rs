@@ -24,7 +24,8 @@ pub mod realtime;
 pub mod stats;
 
 pub use clock::{Clock, ManualClock, ManualClockHandle, MonotonicClock};
-pub use engine::{Channels, Engine, RunError, TickError, run_unpaced};
+pub use engine::{Engine, RunError, TickError, run_unpaced};
+pub use motorlab_daq::Channels;
 pub use realtime::{
     Command, CommandSender, Control, Event, EventKind, ExperimentStart, LoopConfig, LoopExit, Pace,
     RealtimeOptions, RealtimeReport, Rejection, RtLoop, Running, Sample, SendError, Setting,

@@ -101,3 +101,16 @@ pub(crate) fn pin_to_cpu(cpu: usize) -> io::Result<()> {
     }
     Ok(())
 }
+
+/// Sets the calling thread's timer slack to 1 ns (`PR_SET_TIMERSLACK`). A normal
+/// thread's sleeps may end up to 50 µs late by default so the kernel can batch
+/// wake-ups; a `SCHED_FIFO` thread has no slack, and a loop that could not get
+/// `SCHED_FIFO` should not add it either.
+pub(crate) fn minimal_timer_slack() -> io::Result<()> {
+    // SAFETY: prctl(PR_SET_TIMERSLACK, n) takes an integer and touches no memory.
+    let rc = unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) };
+    if rc != 0 {
+        return Err(io::Error::last_os_error());
+    }
+    Ok(())
+}

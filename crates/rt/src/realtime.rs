@@ -738,6 +738,10 @@ impl<D: Daq, C: Clock> RtLoop<D, C> {
         let thread = thread::Builder::new()
             .name("motorlab-rt".to_string())
             .spawn(move || {
+                if pace == Pace::Periodic {
+                    // Best effort: without it wake-ups are only later, never wrong.
+                    let _ = crate::os::minimal_timer_slack();
+                }
                 let report = RealtimeReport::apply(&options, pace);
                 let _ = self.status.realtime.set(report.clone());
                 let _ = tx.send(report);

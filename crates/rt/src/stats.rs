@@ -65,6 +65,10 @@ impl Histogram {
             for (i, c) in counts.iter().enumerate() {
                 seen += c;
                 if seen >= rank {
+                    // The last bin is open-ended: its only honest bound is the maximum.
+                    if i == HISTOGRAM_BINS - 1 {
+                        return max_ns;
+                    }
                     return ((i as u64 + 1) * 1000).min(max_ns);
                 }
             }

@@ -18,7 +18,9 @@ fn setup(name: &str) -> Setup {
 }
 
 fn sim(setup: &Setup) -> SimCard {
-    let CardSetup::Sim(cfg) = &setup.card;
+    let CardSetup::Sim(cfg) = &setup.card else {
+        panic!("not a simulated card")
+    };
     SimCard::new(cfg.clone()).unwrap()
 }
 
@@ -145,7 +147,9 @@ fn actuator_faults_reach_the_card_and_the_residual() {
 #[test]
 fn a_saturated_input_raises_the_measurement_invalid_alarm() {
     let mut s = setup("default.toml");
-    let CardSetup::Sim(cfg) = &mut s.card;
+    let CardSetup::Sim(cfg) = &mut s.card else {
+        panic!("not a simulated card")
+    };
     cfg.tach_v_per_rad_s = 3.0; // 4.97 rad/s → 14.9 V, beyond ±10 V
     let card = SimCard::new(cfg.clone()).unwrap();
     let mut e = engine(&s, card);
@@ -194,7 +198,9 @@ fn runs_are_reproducible() {
 fn the_paper_band_holds_for_other_seeds() {
     for seed in 0..10 {
         let mut s = setup("paper.toml");
-        let CardSetup::Sim(cfg) = &mut s.card;
+        let CardSetup::Sim(cfg) = &mut s.card else {
+            panic!("not a simulated card")
+        };
         cfg.seed = seed;
         let (out, _) = run(&s, &Scenario::FaultFree.schedule());
         let alarms = out.iter().filter(|o| o.alarm()).count();

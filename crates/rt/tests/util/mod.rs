@@ -21,14 +21,18 @@ pub fn setup(name: &str) -> Setup {
 
 /// The configuration's simulated card.
 pub fn sim(setup: &Setup) -> SimCard {
-    let CardSetup::Sim(cfg) = &setup.card;
+    let CardSetup::Sim(cfg) = &setup.card else {
+        panic!("not a simulated card")
+    };
     SimCard::new(cfg.clone()).unwrap()
 }
 
 /// The configuration's simulated card without noise or quantization, so that two
 /// runs can be compared value for value.
 pub fn quiet_sim_config(setup: &Setup) -> motorlab_daq::SimConfig {
-    let CardSetup::Sim(cfg) = &setup.card;
+    let CardSetup::Sim(cfg) = &setup.card else {
+        panic!("not a simulated card")
+    };
     let mut cfg = cfg.clone();
     cfg.noise_std_rad_s = 0.0;
     cfg.quantize = false;

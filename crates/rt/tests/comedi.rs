@@ -1,0 +1,404 @@
+//! The real-time loop on the emulated NI PCI-6229, under the unmodified system
+//! libcomedi, with the simulated motor behind the card (AO0 → motor → tachogenerator
+//! → AI0): the paper's abrupt fault in a real-time 10 s run at 200 Hz, the same alarms
+//! as on the simulated card, and 0 V at every way the loop stops.
+
+mod util;
+
+use std::path::PathBuf;
+
+use comedi_emu::{Board, EmulatedDevice, Fault, Plant};
+use motorlab_daq::{
+    AnalogInput, AnalogOutput, Aref, CalibrationChoice, Card, CardInfo, CardSetup, ComediConfig,
+    Daq, DaqError, SimCard, VoltRange,
+};
+use motorlab_fdd::{Scenario, Transition};
+use motorlab_rt::{
+    Command, Control, Engine, EventKind, ExperimentStart, LoopConfig, ManualClock, MonotonicClock,
+    Pace, RtLoop, StopReason, run_unpaced,
+};
+use util::{engine, setup, sim};
+
+/// Raw 0 V on the ±10 V output (nominal conversion).
+const ZERO_RAW: u32 = 32768;
+const SIX_VOLTS_RAW: u32 = 52428;
+
+/// The simulated motor and tachogenerator, wired to AO0 and AI0 of the emulated card.
+struct Motor(SimCard);
+
+impl Plant for Motor {
+    fn write(&mut self, channel: u32, volts: f64) {
+        if channel == 0 {
+            // The emulated card only produces volts inside its range.
+            let _ = self.0.write_volts(AnalogOutput(0), volts);
+        }
+    }
+
+    fn read(&mut self, channel: u32, _aref: u32) -> f64 {
+        if channel != 0 {
+            return 0.0;
+        }
+        // The simulated tachogenerator reports saturation as an error; at the pins
+        // that is a voltage beyond the range.
+        self.0.read_volts(AnalogInput(0)).unwrap_or(10.5)
+    }
+}
+
+/// An emulated PCI-6229 with the paper's simulated bench behind it (unquantized: the
+/// emulated ADC quantizes).
+fn bench() -> EmulatedDevice {
+    let s = setup("paper.toml");
+    let motorlab_daq::CardSetup::Sim(mut cfg) = s.card.clone() else {
+        unreachable!("paper.toml has a simulated card")
+    };
+    cfg.quantize = false;
+    let dev = EmulatedDevice::new(Board::pci6229());
+    dev.set_plant(Motor(SimCard::new(cfg).unwrap()));
+    dev
+}
+
+fn comedi_card(dev: &EmulatedDevice) -> Card {
+    Card::open(&CardSetup::Comedi(ComediConfig {
+        device: PathBuf::from(dev.path()),
+        board: "pci-6229".to_string(),
+        ai_subdevice: None,
+        ai_channel: 0,
+        ai_range: 0,
+        ai_aref: Aref::Diff,
+        ao_subdevice: None,
+        ao_channel: 0,
+        ao_range: 0,
+        calibration: CalibrationChoice::Nominal,
+        tach_v_per_rad_s: 1.0,
+    }))
+    .unwrap()
+}
+
+fn start(id: u64, scenario: Scenario) -> Command {
+    Command::StartExperiment(ExperimentStart::new(id, &scenario.schedule(), 0.005, 6.0).unwrap())
+}
+
+fn alarm_transitions(control: &mut Control) -> Vec<(u64, Transition)> {
+    let mut v = Vec::new();
+    while let Ok(e) = control.events.pop() {
+        if let EventKind::Alarm {
+            tick, transition, ..
+        } = e.kind
+        {
+            v.push((tick, transition));
+        }
+    }
+    v
+}
+
+// The acceptance run: the full loop, paced in real time for the paper's 10 s at
+// 200 Hz on the emulated card, detects the abrupt fault at its first tick, as the
+// simulated card does, and leaves 0 V on the motor.
+#[test]
+fn ten_real_seconds_at_200_hz_on_the_emulated_card_detect_the_abrupt_fault() {
+    let s = setup("paper.toml");
+    let mut offline = motorlab_fdd::EpisodeLog::new();
+    let mut e = engine(&s, sim(&s));
+    run_unpaced(&mut e, &Scenario::Abrupt.schedule(), 6.0, |o| {
+        offline.record(o)
+    })
+    .unwrap();
+    let sim_detected = offline.episodes()[0].start_tick;
+
+    let dev = bench();
+    let config = LoopConfig {
+        pace: Pace::Periodic,
+        exit_after_experiment: true,
+        // A shared test machine may stall: measure, do not abort.
+        deadman_misses: 1_000_000,
+        ..LoopConfig::default()
+    };
+    let (lp, mut control) =
+        RtLoop::new(engine(&s, comedi_card(&dev)), config, MonotonicClock).unwrap();
+    control.commands.send(start(1, Scenario::Abrupt)).unwrap();
+    let started = std::time::Instant::now();
+    let running = lp.spawn().unwrap();
+    let mut samples = Vec::new();
+    while !running.is_finished() {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        while let Ok(x) = control.samples.pop() {
+            samples.push(x);
+        }
+    }
+    let exit = running.join();
+    while let Ok(x) = control.samples.pop() {
+        samples.push(x);
+    }
+    let elapsed = started.elapsed().as_secs_f64();
+    assert_eq!(exit.reason, StopReason::ExperimentDone);
+    assert!(elapsed >= 9.99, "paced in real time: {elapsed} s");
+    assert_eq!(dev.ao_raw(0), Some(ZERO_RAW), "0 V after the run");
+    assert!(samples.iter().any(|x| x.out.u_applied == 6.0));
+    assert!(dev.counters().writes >= 1990);
+
+    let st = control.status.snapshot();
+    let raised = alarm_transitions(&mut control)
+        .into_iter()
+        .find_map(|(tick, t)| matches!(t, Transition::Raised(_)).then_some(tick))
+        .expect("the abrupt fault raised an alarm");
+    assert_eq!(sim_detected, 600);
+    if st.missed_periods == 0 {
+        assert_eq!(raised, sim_detected, "exactly as on the simulated card");
+    } else {
+        // A missed sample instant can only be where the fault started.
+        assert!(raised <= sim_detected + 1, "within one tick: {raised}");
+    }
+}
+
+// Free-running, the emulated card and the simulated card give the same alarms for all
+// of the paper's runs; the residuals differ only by the card's 16-bit conversions.
+#[test]
+fn the_emulated_card_raises_the_alarms_of_the_simulated_card() {
+    let s = setup("paper.toml");
+    for scenario in Scenario::ALL {
+        let schedule = scenario.schedule();
+        let mut offline = Vec::new();
+        let mut e = engine(&s, sim(&s));
+        run_unpaced(&mut e, &schedule, 6.0, |o| offline.push(*o)).unwrap();
+
+        let dev = bench();
+        let config = LoopConfig {
+            pace: Pace::FreeRunning,
+            exit_after_experiment: true,
+            sample_capacity: offline.len() + 16,
+            ..LoopConfig::default()
+        };
+        let (lp, mut control) =
+            RtLoop::new(engine(&s, comedi_card(&dev)), config, MonotonicClock).unwrap();
+        control.commands.send(start(1, scenario)).unwrap();
+        let exit = lp.spawn().unwrap().join();
+        assert_eq!(exit.reason, StopReason::ExperimentDone, "{scenario:?}");
+        let mut online = Vec::new();
+        while let Ok(x) = control.samples.pop() {
+            online.push(x);
+        }
+        assert_eq!(online.len(), offline.len(), "{scenario:?}");
+        let mut worst: f64 = 0.0;
+        for (a, b) in online.iter().zip(&offline) {
+            assert_eq!(a.out.alarm(), b.alarm(), "{scenario:?} tick {}", b.tick);
+            if b.r.is_finite() {
+                worst = worst.max((a.out.r - b.r).abs());
+            }
+        }
+        assert!(worst < 2e-3, "{scenario:?}: residuals differ by {worst}");
+        assert_eq!(dev.ao_raw(0), Some(ZERO_RAW), "{scenario:?}");
+    }
+}
+
+fn manual(
+    dev: &EmulatedDevice,
+    config: LoopConfig,
+) -> (
+    RtLoop<Card, ManualClock>,
+    Control,
+    motorlab_rt::ManualClockHandle,
+) {
+    let s = setup("paper.toml");
+    let clock = ManualClock::new();
+    let handle = clock.handle();
+    let (lp, control) = RtLoop::new(engine(&s, comedi_card(dev)), config, clock).unwrap();
+    (lp, control, handle)
+}
+
+fn running_at_six_volts() -> LoopConfig {
+    LoopConfig {
+        voltage_v: 6.0,
+        ..LoopConfig::default()
+    }
+}
+
+fn run_until_stop<D: Daq, C: motorlab_rt::Clock>(
+    lp: &mut RtLoop<D, C>,
+    limit: usize,
+) -> StopReason {
+    (0..limit)
+        .find_map(|_| lp.run_one_iteration().cloned())
+        .expect("the loop did not stop")
+}
+
+#[test]
+fn shutdown_leaves_zero_volts_on_the_pci6229() {
+    let dev = bench();
+    let (mut lp, mut control, _) = manual(&dev, running_at_six_volts());
+    for _ in 0..20 {
+        lp.run_one_iteration();
+    }
+    assert_eq!(dev.ao_raw(0), Some(SIX_VOLTS_RAW));
+    control.commands.send(Command::Shutdown).unwrap();
+    assert_eq!(run_until_stop(&mut lp, 2), StopReason::Shutdown);
+    assert_eq!(dev.ao_raw(0), Some(ZERO_RAW));
+}
+
+#[test]
+fn the_deadman_leaves_zero_volts_on_the_pci6229() {
+    let dev = bench();
+    let config = LoopConfig {
+        deadman_misses: 3,
+        ..running_at_six_volts()
+    };
+    let (mut lp, _control, clock) = manual(&dev, config);
+    for _ in 0..20 {
+        lp.run_one_iteration();
+    }
+    clock.delay_next_wake(4 * 5_000_000);
+    assert!(matches!(
+        run_until_stop(&mut lp, 2),
+        StopReason::Deadman {
+            missed: 4,
+            limit: 3
+        }
+    ));
+    assert_eq!(dev.ao_raw(0), Some(ZERO_RAW));
+}
+
+#[test]
+fn a_read_error_leaves_zero_volts_on_the_pci6229() {
+    let dev = bench();
+    let (mut lp, _control, _) = manual(&dev, running_at_six_volts());
+    for _ in 0..20 {
+        lp.run_one_iteration();
+    }
+    dev.inject(Fault::ReadError(5));
+    let reason = run_until_stop(&mut lp, 2);
+    let StopReason::Card { error, loop_tick } = &reason else {
+        panic!("{reason:?}")
+    };
+    assert_eq!(*loop_tick, 20);
+    assert!(
+        error.message.contains("comedi_data_read") && error.message.contains("errno 5"),
+        "{error}"
+    );
+    assert_eq!(dev.ao_raw(0), Some(ZERO_RAW));
+}
+
+// A card that vanished cannot be driven to 0 V; the loop says so instead of hiding it.
+#[test]
+fn a_vanished_card_is_reported_with_the_failed_safe_state() {
+    let dev = bench();
+    let (mut lp, mut control, _) = manual(&dev, running_at_six_volts());
+    for _ in 0..20 {
+        lp.run_one_iteration();
+    }
+    dev.inject(Fault::Gone);
+    let reason = run_until_stop(&mut lp, 2);
+    assert!(
+        matches!(&reason, StopReason::Card { error, .. } if error.kind == motorlab_daq::ErrorKind::NotFound),
+        "{reason:?}"
+    );
+    let stopped = std::iter::from_fn(|| control.events.pop().ok())
+        .find_map(|e| match e.kind {
+            EventKind::Stopped { safe_state, .. } => Some(safe_state),
+            _ => None,
+        })
+        .unwrap();
+    let safe_state = stopped.expect("the 0 V write failed and says so");
+    assert!(
+        safe_state.message.contains("comedi_data_write"),
+        "{safe_state}"
+    );
+    let exit = lp.into_exit();
+    assert!(exit.safe_state.is_some());
+}
+
+#[test]
+fn over_speed_leaves_zero_volts_on_the_pci6229() {
+    let dev = bench();
+    let config = LoopConfig {
+        max_speed_rad_s: 2.0,
+        ..running_at_six_volts()
+    };
+    let (mut lp, _control, _) = manual(&dev, config);
+    assert!(matches!(
+        run_until_stop(&mut lp, 1000),
+        StopReason::OverSpeed { .. }
+    ));
+    assert_eq!(dev.ao_raw(0), Some(ZERO_RAW));
+}
+
+/// A card that panics at one read: a bug inside the tick.
+struct PanicAt<D> {
+    inner: D,
+    reads: u64,
+    at: u64,
+}
+
+impl<D: Daq> Daq for PanicAt<D> {
+    fn info(&self) -> CardInfo {
+        self.inner.info()
+    }
+    fn input_range(&self, c: AnalogInput) -> Result<VoltRange, DaqError> {
+        self.inner.input_range(c)
+    }
+    fn output_range(&self, c: AnalogOutput) -> Result<VoltRange, DaqError> {
+        self.inner.output_range(c)
+    }
+    fn output_channels(&self) -> &[AnalogOutput] {
+        self.inner.output_channels()
+    }
+    fn read_volts(&mut self, c: AnalogInput) -> Result<f64, DaqError> {
+        self.reads += 1;
+        if self.reads > self.at {
+            panic!("bug in the tick");
+        }
+        self.inner.read_volts(c)
+    }
+    fn write_volts(&mut self, c: AnalogOutput, v: f64) -> Result<(), DaqError> {
+        self.inner.write_volts(c, v)
+    }
+}
+
+#[test]
+fn a_panic_inside_the_tick_leaves_zero_volts_on_the_pci6229() {
+    let s = setup("paper.toml");
+    let dev = bench();
+    let card = PanicAt {
+        inner: comedi_card(&dev),
+        reads: 0,
+        at: 20,
+    };
+    let (mut lp, _control) = RtLoop::new(
+        Engine::new(
+            card,
+            motorlab_fdd::Detector::new(&s.design.observer, s.alarm),
+            motorlab_daq::Channels::default(),
+            1.0,
+        ),
+        running_at_six_volts(),
+        ManualClock::new(),
+    )
+    .unwrap();
+    assert!(matches!(
+        run_until_stop(&mut lp, 100),
+        StopReason::Panic { loop_tick: 20, .. }
+    ));
+    assert_eq!(dev.ao_raw(0), Some(ZERO_RAW));
+}
+
+#[test]
+fn an_experiments_end_leaves_zero_volts_when_the_loop_stops_there() {
+    let dev = bench();
+    let config = LoopConfig {
+        exit_after_experiment: true,
+        ..LoopConfig::default()
+    };
+    let (mut lp, mut control, _) = manual(&dev, config);
+    control
+        .commands
+        .send(start(3, Scenario::FaultFree))
+        .unwrap();
+    for _ in 0..100 {
+        lp.run_one_iteration();
+    }
+    assert_eq!(
+        dev.ao_raw(0),
+        Some(SIX_VOLTS_RAW),
+        "6 V during the experiment"
+    );
+    assert_eq!(run_until_stop(&mut lp, 2000), StopReason::ExperimentDone);
+    assert_eq!(dev.ao_raw(0), Some(ZERO_RAW));
+}
