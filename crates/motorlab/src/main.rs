@@ -3,6 +3,7 @@
 
 #![forbid(unsafe_code)]
 
+mod bench;
 mod model;
 mod simulate;
 
@@ -58,6 +59,34 @@ enum Command {
         /// Configuration file (TOML).
         file: PathBuf,
     },
+    /// Write 0 V to the configured card's outputs and exit (a service's stop hook:
+    /// Comedi keeps the last output value after a crash).
+    SafeState {
+        /// Configuration file (TOML).
+        #[arg(long, short)]
+        config: PathBuf,
+    },
+    /// Run the real-time loop on the configured card and report its timing: wake-up
+    /// latency (p50, p99, p99.9, max), compute time, overruns. 0 V on the motor unless
+    /// --voltage says otherwise.
+    LoopBench {
+        /// Configuration file (TOML).
+        #[arg(long, short)]
+        config: PathBuf,
+        /// How long to run (s).
+        #[arg(long)]
+        seconds: f64,
+        /// Loop period (s) instead of the configuration's; the observer is redesigned
+        /// for it.
+        #[arg(long)]
+        period_s: Option<f64>,
+        /// Voltage on the motor during the run (V).
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+        voltage: f64,
+        /// Print one JSON object instead of text.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 fn main() -> ExitCode {
@@ -78,6 +107,20 @@ fn main() -> ExitCode {
             csv,
         }),
         Command::CheckConfig { file } => model::check_config(&file),
+        Command::SafeState { config } => bench::safe_state(&config),
+        Command::LoopBench {
+            config,
+            seconds,
+            period_s,
+            voltage,
+            json,
+        } => bench::loop_bench(&bench::Args {
+            config: &config,
+            seconds,
+            period_s,
+            voltage_v: voltage,
+            json,
+        }),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
