@@ -13,11 +13,13 @@ fn main() {
             }
         }
         Err(e) => {
+            // The hint goes last, where a reader of a long build log looks first.
             eprintln!(
-                "\ncomedi-sys: libcomedi was not found through pkg-config (package `comedilib`).\n\
+                "pkg-config said: {e}\n\n\
+                 comedi-sys: libcomedi was not found through pkg-config (package `comedilib`).\n\
                  Install it with:  sudo apt-get install libcomedi-dev   (Debian/Ubuntu)\n\
                  Only `--features comedi` builds and the Comedi tests need it; the simulated\n\
-                 card does not.\n\npkg-config said: {e}\n"
+                 card does not.\n"
             );
             std::process::exit(1);
         }

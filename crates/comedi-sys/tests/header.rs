@@ -193,7 +193,10 @@ fn bindings_match_the_installed_header() {
         .args(["--cflags", "comedilib"])
         .output()
         .expect("pkg-config runs");
-    assert!(cflags.status.success(), "pkg-config --cflags comedilib failed");
+    assert!(
+        cflags.status.success(),
+        "pkg-config --cflags comedilib failed"
+    );
     let cflags = String::from_utf8(cflags.stdout).unwrap();
     let cc = std::env::var("CC").unwrap_or_else(|_| "cc".to_string());
     let out = Command::new(&cc)

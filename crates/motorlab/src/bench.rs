@@ -21,6 +21,7 @@ pub struct Args<'a> {
     pub seconds: f64,
     pub period_s: Option<f64>,
     pub voltage_v: f64,
+    pub deadman_misses: Option<u64>,
     pub json: bool,
 }
 
@@ -88,13 +89,19 @@ pub fn loop_bench(args: &Args) -> Result<()> {
         setup.card.channels(),
         setup.card.tach_v_per_rad_s(),
     );
-    let config = LoopConfig {
+    let mut config = LoopConfig {
         // The bench measures the real pace, whatever the configuration runs at.
         pace: Pace::Periodic,
         voltage_v: args.voltage_v,
         stop_after_ticks: Some(ticks),
         ..loop_config(&setup)
     };
+    if let Some(n) = args.deadman_misses {
+        if n == 0 {
+            bail!("--deadman-misses 0: must be at least 1");
+        }
+        config.deadman_misses = n;
+    }
     let (lp, mut control) = RtLoop::new(engine, config, MonotonicClock)?;
 
     // Ctrl-C ends the run through the loop's own stop path (0 V), not by killing the

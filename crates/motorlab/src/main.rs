@@ -83,6 +83,11 @@ enum Command {
         /// Voltage on the motor during the run (V).
         #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
         voltage: f64,
+        /// Consecutive missed periods that stop the run, instead of the
+        /// configuration's `deadman_misses` (to measure an overrun rate at a period the
+        /// machine cannot hold).
+        #[arg(long)]
+        deadman_misses: Option<u64>,
         /// Print one JSON object instead of text.
         #[arg(long)]
         json: bool,
@@ -113,12 +118,14 @@ fn main() -> ExitCode {
             seconds,
             period_s,
             voltage,
+            deadman_misses,
             json,
         } => bench::loop_bench(&bench::Args {
             config: &config,
             seconds,
             period_s,
             voltage_v: voltage,
+            deadman_misses,
             json,
         }),
     };
