@@ -4,9 +4,7 @@
 //! `src/lib.rs`, and compares them with the Rust declarations. A comedilib upgrade that
 //! moves a field or renumbers a constant fails here, naming it.
 
-use std::collections::BTreeMap;
 use std::mem::{offset_of, size_of};
-use std::process::Command;
 
 use comedi_sys::*;
 
@@ -157,82 +155,18 @@ fn rust_values() -> Vec<(&'static str, u64)> {
     v
 }
 
-/// The C program: one `printf` per name, in the same spelling as [`rust_values`].
-fn c_source(names: &[&str]) -> String {
-    let mut src = String::from(
-        "#include <stdio.h>\n#include <stddef.h>\n#include <comedilib.h>\n#include <comedi_errno.h>\n\
-         int main(void) {\n",
-    );
-    for name in names {
-        let expr = if let Some(t) = name.strip_prefix("sizeof ") {
-            format!("sizeof({t})")
-        } else if let Some(rest) = name.strip_prefix("offsetof ") {
-            let (t, f) = rest.split_once('.').unwrap();
-            format!("offsetof({t}, {f})")
-        } else {
-            name.to_string()
-        };
-        src.push_str(&format!(
-            "  printf(\"%s=%llu\\n\", \"{name}\", (unsigned long long)(unsigned int)({expr}));\n"
-        ));
-    }
-    src.push_str("  return 0;\n}\n");
-    src
-}
-
 #[test]
 fn bindings_match_the_installed_header() {
-    let rust = rust_values();
-    let names: Vec<&str> = rust.iter().map(|(n, _)| *n).collect();
-    let dir = tempfile::tempdir().unwrap();
-    let c = dir.path().join("check.c");
-    let exe = dir.path().join("check");
-    std::fs::write(&c, c_source(&names)).unwrap();
-
-    let cflags = Command::new("pkg-config")
-        .args(["--cflags", "comedilib"])
-        .output()
-        .expect("pkg-config runs");
-    assert!(
-        cflags.status.success(),
-        "pkg-config --cflags comedilib failed"
+    let mismatches = motorlab_testkit::header_mismatches(
+        "comedilib",
+        &["comedilib.h", "comedi_errno.h"],
+        &rust_values(),
     );
-    let cflags = String::from_utf8(cflags.stdout).unwrap();
-    let cc = std::env::var("CC").unwrap_or_else(|_| "cc".to_string());
-    let out = Command::new(&cc)
-        .args(cflags.split_whitespace())
-        .arg(&c)
-        .arg("-o")
-        .arg(&exe)
-        .output()
-        .unwrap_or_else(|e| panic!("running the C compiler `{cc}`: {e}"));
-    assert!(
-        out.status.success(),
-        "the header check did not compile:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let run = Command::new(&exe).output().unwrap();
-    assert!(run.status.success());
-    let from_c: BTreeMap<String, u64> = String::from_utf8(run.stdout)
-        .unwrap()
-        .lines()
-        .map(|l| {
-            let (k, v) = l.rsplit_once('=').unwrap();
-            (k.to_string(), v.parse().unwrap())
-        })
-        .collect();
-
-    let mismatches: Vec<String> = rust
-        .iter()
-        .filter(|(name, value)| from_c.get(*name) != Some(value))
-        .map(|(name, value)| format!("{name}: Rust {value}, C {:?}", from_c.get(*name)))
-        .collect();
     assert!(
         mismatches.is_empty(),
         "bindings differ from the header:\n{}",
         mismatches.join("\n")
     );
-    assert_eq!(from_c.len(), rust.len());
 }
 
 #[test]

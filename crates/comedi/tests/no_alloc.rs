@@ -2,49 +2,14 @@
 //! `OutputConverter::to_raw` run under a counting global allocator (counting only on
 //! the test's own thread) with zero allocations.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::path::Path;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use comedi::{Calibration, Device, InputConverter, OutputConverter};
 use comedi_emu::{Board, EmulatedDevice};
-
-struct Counting;
-
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-
-thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-}
-
-fn note() {
-    if COUNTING.with(Cell::get) {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-    }
-}
-
-// SAFETY: forwards every call unchanged to the system allocator; the bookkeeping
-// touches only an atomic and a const-initialised thread-local (no allocation).
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: the caller's contract is passed through.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: the caller's contract is passed through.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        // SAFETY: the caller's contract is passed through.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
+use motorlab_testkit::{Count, CountingAllocator, heap_calls_in};
 
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: CountingAllocator = CountingAllocator;
 
 #[test]
 fn conversions_do_not_allocate() {
@@ -65,23 +30,23 @@ fn conversions_do_not_allocate() {
         OutputConverter::new(&dev, None, 1, 0, 0).unwrap(),
     ];
 
-    COUNTING.with(|c| c.set(true));
     let mut sink = 0.0;
-    for raw in (0..=65535u32).step_by(3) {
-        for input in &inputs {
-            // Saturated samples (raw 0, 65535) take the error path: no allocation either.
-            sink += input.to_volts(raw).unwrap_or(0.0);
+    let allocations = heap_calls_in(Count::HeapCalls, || {
+        for raw in (0..=65535u32).step_by(3) {
+            for input in &inputs {
+                // Saturated samples (raw 0, 65535) take the error path: no allocation either.
+                sink += input.to_volts(raw).unwrap_or(0.0);
+            }
+            let volts = -12.0 + 24.0 * f64::from(raw) / 65535.0;
+            for output in &outputs {
+                sink += f64::from(output.to_raw(volts));
+            }
         }
-        let volts = -12.0 + 24.0 * f64::from(raw) / 65535.0;
         for output in &outputs {
-            sink += f64::from(output.to_raw(volts));
+            sink += f64::from(output.to_raw(f64::NAN) + output.to_raw(f64::INFINITY));
         }
-    }
-    for output in &outputs {
-        sink += f64::from(output.to_raw(f64::NAN) + output.to_raw(f64::INFINITY));
-    }
-    COUNTING.with(|c| c.set(false));
+    });
 
     assert!(sink.is_finite());
-    assert_eq!(ALLOCATIONS.load(Ordering::Relaxed), 0);
+    assert_eq!(allocations, 0);
 }

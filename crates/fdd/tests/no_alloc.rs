@@ -1,68 +1,20 @@
 //! The per-tick step never allocates: a counting global allocator (this binary only)
 //! counts every allocation made on the measuring thread while the step runs.
-#![allow(unsafe_code)]
 
 mod util;
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::hint::black_box;
 
 use motorlab_fdd::{Detector, Fault, FaultInjector, Pulse, Schedule, Target};
+use motorlab_testkit::{Count, CountingAllocator, heap_calls_in};
 use util::{TS, alarm, paper_design};
 
-thread_local! {
-    /// Counting is on only on this thread, only while measuring.
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-    static COUNT: Cell<usize> = const { Cell::new(0) };
-}
-
-/// `System`, counting allocations made on a thread with `COUNTING` set.
-struct Counting;
-
-fn note() {
-    // try_with: thread-locals may already be torn down during thread exit.
-    let _ = COUNTING.try_with(|on| {
-        if on.get() {
-            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-        }
-    });
-}
-
-// SAFETY: defers every call to `System` unchanged; the bookkeeping uses const-initialized
-// thread-locals of `Cell`s, which never allocate.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: CountingAllocator = CountingAllocator;
 
 /// Allocations made by `f` on this thread.
 fn allocations_in(f: impl FnOnce()) -> usize {
-    COUNT.with(|c| c.set(0));
-    COUNTING.with(|on| on.set(true));
-    f();
-    COUNTING.with(|on| on.set(false));
-    COUNT.with(Cell::get)
+    heap_calls_in(Count::Allocations, f)
 }
 
 fn busy_schedule() -> Schedule {

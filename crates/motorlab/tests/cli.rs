@@ -1,33 +1,12 @@
 //! The command line as a user runs it: the paper's five experiments reproduced, the
 //! JSON and CSV outputs tools rely on, and one clear error for every kind of bad input.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod util;
+
+use std::path::Path;
 
 use serde_json::Value;
-
-fn repo(path: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../..")
-        .join(path)
-}
-
-fn motorlab(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_motorlab"))
-        .args(args)
-        .output()
-        .expect("the binary runs")
-}
-
-fn ok_json(args: &[&str]) -> Value {
-    let out = motorlab(args);
-    assert!(
-        out.status.success(),
-        "{args:?} failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).expect("stdout is exactly one JSON object")
-}
+use util::{fails, motorlab, ok_json, repo};
 
 fn simulate(config: &str, scenario: &str) -> Value {
     let cfg = repo(config);
@@ -39,20 +18,6 @@ fn simulate(config: &str, scenario: &str) -> Value {
         scenario,
         "--json",
     ])
-}
-
-/// Runs and expects failure: exit status 1, one error on stderr, no panic.
-fn fails(args: &[&str]) -> String {
-    let out = motorlab(args);
-    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
-    assert_eq!(out.status.code(), Some(1), "{args:?}: {stderr}");
-    assert!(stderr.starts_with("motorlab: error: "), "{stderr}");
-    assert!(
-        !stderr.contains("panicked") && !stderr.contains("backtrace"),
-        "{stderr}"
-    );
-    assert!(out.stdout.is_empty(), "nothing on stdout when failing");
-    stderr
 }
 
 const ONE_TICK: f64 = 0.005 + 1e-9;

@@ -2,46 +2,10 @@
 //! PCI-6229 configuration, broken `[card.comedi]` and real-time `[loop]` keys,
 //! `safe-state`, and `loop-bench` on the simulated card.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod util;
 
 use serde_json::Value;
-
-fn repo(path: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../..")
-        .join(path)
-}
-
-fn motorlab(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_motorlab"))
-        .args(args)
-        .output()
-        .expect("the binary runs")
-}
-
-fn stdout_of(args: &[&str]) -> String {
-    let out = motorlab(args);
-    assert!(
-        out.status.success(),
-        "{args:?} failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8(out.stdout).unwrap()
-}
-
-/// Runs and expects failure: exit status 1, one error on stderr, no panic.
-fn fails(args: &[&str]) -> String {
-    let out = motorlab(args);
-    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
-    assert_eq!(out.status.code(), Some(1), "{args:?}: {stderr}");
-    assert!(stderr.contains("motorlab: error: "), "{stderr}");
-    assert!(
-        !stderr.contains("panicked") && !stderr.contains("backtrace"),
-        "{stderr}"
-    );
-    stderr
-}
+use util::{fails, repo, stdout_of};
 
 fn pci6229_with(replace: &str, with: &str) -> String {
     let text = std::fs::read_to_string(repo("config/pci6229.toml")).unwrap();

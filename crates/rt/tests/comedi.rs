@@ -9,15 +9,14 @@ use std::path::PathBuf;
 
 use comedi_emu::{Board, EmulatedDevice, Fault, Plant};
 use motorlab_daq::{
-    AnalogInput, AnalogOutput, Aref, CalibrationChoice, Card, CardInfo, CardSetup, ComediConfig,
-    Daq, DaqError, SimCard, VoltRange,
+    AnalogInput, AnalogOutput, Aref, CalibrationChoice, Card, CardSetup, ComediConfig, Daq, SimCard,
 };
 use motorlab_fdd::{Scenario, Transition};
 use motorlab_rt::{
     Command, Control, Engine, EventKind, ExperimentStart, LoopConfig, ManualClock, MonotonicClock,
     Pace, RtLoop, StopReason, run_unpaced,
 };
-use util::{engine, setup, sim};
+use util::{Cue, ScriptedCard, engine, setup, sim};
 
 /// Raw 0 V on the ±10 V output (nominal conversion).
 const ZERO_RAW: u32 = 32768;
@@ -320,47 +319,11 @@ fn over_speed_leaves_zero_volts_on_the_pci6229() {
     assert_eq!(dev.ao_raw(0), Some(ZERO_RAW));
 }
 
-/// A card that panics at one read: a bug inside the tick.
-struct PanicAt<D> {
-    inner: D,
-    reads: u64,
-    at: u64,
-}
-
-impl<D: Daq> Daq for PanicAt<D> {
-    fn info(&self) -> CardInfo {
-        self.inner.info()
-    }
-    fn input_range(&self, c: AnalogInput) -> Result<VoltRange, DaqError> {
-        self.inner.input_range(c)
-    }
-    fn output_range(&self, c: AnalogOutput) -> Result<VoltRange, DaqError> {
-        self.inner.output_range(c)
-    }
-    fn output_channels(&self) -> &[AnalogOutput] {
-        self.inner.output_channels()
-    }
-    fn read_volts(&mut self, c: AnalogInput) -> Result<f64, DaqError> {
-        self.reads += 1;
-        if self.reads > self.at {
-            panic!("bug in the tick");
-        }
-        self.inner.read_volts(c)
-    }
-    fn write_volts(&mut self, c: AnalogOutput, v: f64) -> Result<(), DaqError> {
-        self.inner.write_volts(c, v)
-    }
-}
-
 #[test]
 fn a_panic_inside_the_tick_leaves_zero_volts_on_the_pci6229() {
     let s = setup("paper.toml");
     let dev = bench();
-    let card = PanicAt {
-        inner: comedi_card(&dev),
-        reads: 0,
-        at: 20,
-    };
+    let card = ScriptedCard::new(comedi_card(&dev), Some((20, Cue::Panic)));
     let (mut lp, _control) = RtLoop::new(
         Engine::new(
             card,

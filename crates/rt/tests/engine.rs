@@ -1,79 +1,19 @@
 //! The shared tick on a card: what reaches the motor, what an experiment ends with,
 //! and what a failing card leaves behind.
 
-use std::path::Path;
+mod util;
 
 use motorlab_config::{CardSetup, Setup};
-use motorlab_daq::{
-    AnalogInput, AnalogOutput, CardInfo, Daq, DaqError, ErrorKind, SimCard, VoltRange,
-};
-use motorlab_fdd::{Detector, Fault, Scenario, Schedule, Target, TickOutput};
-use motorlab_rt::{Channels, Engine, RunError, run_unpaced};
-
-fn setup(name: &str) -> Setup {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../config")
-        .join(name);
-    motorlab_config::load(&path).unwrap()
-}
-
-fn sim(setup: &Setup) -> SimCard {
-    let CardSetup::Sim(cfg) = &setup.card else {
-        panic!("not a simulated card")
-    };
-    SimCard::new(cfg.clone()).unwrap()
-}
-
-fn engine<D: Daq>(setup: &Setup, card: D) -> Engine<D> {
-    Engine::new(
-        card,
-        Detector::new(&setup.design.observer, setup.alarm),
-        Channels::default(),
-        setup.card.tach_v_per_rad_s(),
-    )
-}
+use motorlab_daq::{ErrorKind, SimCard};
+use motorlab_fdd::{Fault, Scenario, Schedule, Target, TickOutput};
+use motorlab_rt::{RunError, run_unpaced};
+use util::{Cue, ScriptedCard, engine, setup, sim};
 
 fn run(setup: &Setup, schedule: &Schedule) -> (Vec<TickOutput>, SimCard) {
     let mut e = engine(setup, sim(setup));
     let mut out = Vec::new();
     run_unpaced(&mut e, schedule, 6.0, |o| out.push(*o)).unwrap();
     (out, e.into_card())
-}
-
-/// A card that works until a given read, then fails like a card pulled mid-run.
-struct FailingCard {
-    inner: SimCard,
-    reads_left: u32,
-    writes: Vec<f64>,
-}
-
-impl Daq for FailingCard {
-    fn info(&self) -> CardInfo {
-        self.inner.info()
-    }
-    fn input_range(&self, c: AnalogInput) -> Result<VoltRange, DaqError> {
-        self.inner.input_range(c)
-    }
-    fn output_range(&self, c: AnalogOutput) -> Result<VoltRange, DaqError> {
-        self.inner.output_range(c)
-    }
-    fn output_channels(&self) -> &[AnalogOutput] {
-        self.inner.output_channels()
-    }
-    fn read_volts(&mut self, c: AnalogInput) -> Result<f64, DaqError> {
-        if self.reads_left == 0 {
-            return Err(DaqError::new(
-                ErrorKind::Io,
-                "comedi_data_read: Input/output error",
-            ));
-        }
-        self.reads_left -= 1;
-        self.inner.read_volts(c)
-    }
-    fn write_volts(&mut self, c: AnalogOutput, v: f64) -> Result<(), DaqError> {
-        self.writes.push(v);
-        self.inner.write_volts(c, v)
-    }
 }
 
 // The paper's input reaches the motor during the run, and the run ends at 0 V.
@@ -92,11 +32,7 @@ fn an_experiment_drives_six_volts_and_ends_at_zero() {
 #[test]
 fn a_card_error_mid_run_ends_at_zero_volts() {
     let s = setup("paper.toml");
-    let card = FailingCard {
-        inner: sim(&s),
-        reads_left: 300,
-        writes: Vec::new(),
-    };
+    let card = ScriptedCard::new(sim(&s), Some((300, Cue::Fail)));
     let mut e = engine(&s, card);
     let err = run_unpaced(&mut e, &Scenario::Abrupt.schedule(), 6.0, |_| {}).unwrap_err();
     let RunError::Card {

@@ -2,73 +2,20 @@
 //! statistics — neither allocates nor frees memory. A counting global allocator (this
 //! binary only) counts every allocation and free made on the measuring thread while
 //! the loop iterates with the simulated card (noise and quantization on).
-#![allow(unsafe_code)]
 
 mod util;
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
 use motorlab_fdd::{Fault, Scenario, Target};
 use motorlab_rt::{Command, ExperimentStart, LoopConfig, ManualClock, RtLoop};
+use motorlab_testkit::{Count, CountingAllocator, heap_calls_in, is_installed};
 use util::{engine, setup, sim};
 
-thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-    static CALLS: Cell<usize> = const { Cell::new(0) };
-}
-
-/// `System`, counting allocations and frees made on a thread with `COUNTING` set.
-struct Counting;
-
-fn note() {
-    // try_with: thread-locals may already be torn down during thread exit.
-    let _ = COUNTING.try_with(|on| {
-        if on.get() {
-            let _ = CALLS.try_with(|c| c.set(c.get() + 1));
-        }
-    });
-}
-
-// SAFETY: defers every call to `System` unchanged; the bookkeeping uses
-// const-initialized thread-locals of `Cell`s, which never allocate.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        note();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
-
-/// Allocations plus frees made by `f` on this thread.
-fn heap_calls_in(f: impl FnOnce()) -> usize {
-    CALLS.with(|c| c.set(0));
-    COUNTING.with(|on| on.set(true));
-    f();
-    COUNTING.with(|on| on.set(false));
-    CALLS.with(Cell::get)
-}
+static GLOBAL: CountingAllocator = CountingAllocator;
 
 #[test]
 fn a_full_loop_tick_never_touches_the_heap() {
+    assert!(is_installed(), "the counting allocator counts");
     let s = setup("paper.toml");
     let config = LoopConfig {
         voltage_v: 6.0,
@@ -110,7 +57,7 @@ fn a_full_loop_tick_never_touches_the_heap() {
         if k == 300 {
             late.delay_next_wake(12_000_000); // two periods missed
         }
-        calls += heap_calls_in(|| {
+        calls += heap_calls_in(Count::HeapCalls, || {
             lp.run_one_iteration();
         });
     }

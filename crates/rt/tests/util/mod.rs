@@ -58,17 +58,17 @@ pub enum Cue {
     Panic,
 }
 
-/// The simulated card, with a failure at the `at`-th read (0-based) and a log of
-/// every voltage written.
-pub struct ScriptedCard {
-    pub inner: SimCard,
+/// A card (the simulated one unless said otherwise) with a failure from the `at`-th
+/// read (0-based) and a log of every voltage written.
+pub struct ScriptedCard<D = SimCard> {
+    pub inner: D,
     pub reads: u64,
     pub cue: Option<(u64, Cue)>,
     pub writes: Vec<f64>,
 }
 
-impl ScriptedCard {
-    pub fn new(inner: SimCard, cue: Option<(u64, Cue)>) -> Self {
+impl<D: Daq> ScriptedCard<D> {
+    pub fn new(inner: D, cue: Option<(u64, Cue)>) -> Self {
         Self {
             inner,
             reads: 0,
@@ -78,7 +78,7 @@ impl ScriptedCard {
     }
 }
 
-impl Daq for ScriptedCard {
+impl<D: Daq> Daq for ScriptedCard<D> {
     fn info(&self) -> CardInfo {
         self.inner.info()
     }

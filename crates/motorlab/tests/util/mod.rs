@@ -1,0 +1,52 @@
+//! Running the `motorlab` binary as a user would, for the command-line tests.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use serde_json::Value;
+
+/// A path inside the repository.
+pub fn repo(path: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../..")
+        .join(path)
+}
+
+/// Runs the binary.
+pub fn motorlab(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_motorlab"))
+        .args(args)
+        .output()
+        .expect("the binary runs")
+}
+
+/// Runs and expects success; returns stdout.
+pub fn stdout_of(args: &[&str]) -> String {
+    let out = motorlab(args);
+    assert!(
+        out.status.success(),
+        "{args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).unwrap()
+}
+
+/// Runs, expects success and exactly one JSON object on stdout.
+pub fn ok_json(args: &[&str]) -> Value {
+    serde_json::from_str(&stdout_of(args)).expect("stdout is exactly one JSON object")
+}
+
+/// Runs and expects failure: exit status 1, one error on stderr, no panic.
+pub fn fails(args: &[&str]) -> String {
+    let out = motorlab(args);
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert_eq!(out.status.code(), Some(1), "{args:?}: {stderr}");
+    assert!(stderr.starts_with("motorlab: error: "), "{stderr}");
+    assert!(
+        !stderr.contains("panicked") && !stderr.contains("backtrace"),
+        "{stderr}"
+    );
+    assert!(out.stdout.is_empty(), "nothing on stdout when failing");
+    stderr
+}
