@@ -547,6 +547,7 @@ pub struct RtLoop<D: Daq, C: Clock> {
     status: Arc<LoopStatus>,
     next_deadline_ns: Option<u64>,
     loop_tick: u64,
+    ticks_run: u64,
     consecutive_missed: u64,
     voltage_v: f64,
     experiment: Option<Running_>,
@@ -646,6 +647,7 @@ impl<D: Daq, C: Clock> RtLoop<D, C> {
             status: Arc::clone(&status),
             next_deadline_ns: None,
             loop_tick: 0,
+            ticks_run: 0,
             consecutive_missed: 0,
             voltage_v: config.voltage_v,
             experiment: None,
@@ -822,7 +824,10 @@ impl<D: Daq, C: Clock> RtLoop<D, C> {
                 Err(_) => break,
             }
         }
-        if self.loop_tick % ABANDON_CHECK_TICKS == 0 && self.commands.is_abandoned() {
+        // Counted in ticks run, not loop ticks: skipped periods must not step over
+        // every multiple of the interval.
+        self.ticks_run += 1;
+        if self.ticks_run % ABANDON_CHECK_TICKS == 1 && self.commands.is_abandoned() {
             return Some(StopReason::ControlGone);
         }
 

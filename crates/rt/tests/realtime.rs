@@ -317,7 +317,22 @@ fn shutdown_and_a_vanished_controller_end_at_zero_volts() {
     drop(lp);
     assert!(control.commands.send(Command::ResetObserver).is_err());
 
-    let (mut lp, control, _) = manual_loop(paper_card(None), config);
+    let (mut lp, control, _) = manual_loop(paper_card(None), config.clone());
+    drop(control);
+    let reason = (0..200).find_map(|_| lp.run_one_iteration().cloned());
+    assert_eq!(reason, Some(StopReason::ControlGone));
+    assert_eq!(lp.engine().card().inner.output_v(), 0.0);
+
+    // Also while every tick is late: the loop tick then advances by two each time,
+    // and here runs over odd numbers only.
+    let config = LoopConfig {
+        deadman_misses: u64::MAX,
+        ..config
+    };
+    let (mut lp, control, clock) = manual_loop(paper_card(None), config);
+    lp.run_one_iteration();
+    lp.run_one_iteration();
+    clock.delay_every_wake(TS_NS * 3 / 2);
     drop(control);
     let reason = (0..200).find_map(|_| lp.run_one_iteration().cloned());
     assert_eq!(reason, Some(StopReason::ControlGone));
