@@ -48,6 +48,119 @@ pub struct Config {
     pub scoring: ScoringSection,
     /// `[card]`: which card and its settings.
     pub card: CardSection,
+    /// `[server]`: the daemon's HTTP side.
+    #[serde(default)]
+    pub server: ServerSection,
+    /// `[monitor]`: what the daemon does outside experiments.
+    #[serde(default)]
+    pub monitor: MonitorSection,
+    /// `[storage]`: where the daemon records.
+    #[serde(default)]
+    pub storage: StorageSection,
+    /// `[[webhooks]]`: endpoints that get alarms and experiment results.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub webhooks: Vec<WebhookSection>,
+}
+
+/// `[server]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ServerSection {
+    /// Address to listen on (default `127.0.0.1:8080`).
+    #[serde(default = "default_listen")]
+    pub listen: String,
+    /// Bearer token required for mutating requests (default: none; env
+    /// `MOTORLAB_TOKEN` overrides). A non-loopback `listen` needs one.
+    #[serde(default, skip_serializing)]
+    pub token: Option<String>,
+    /// Origins allowed for CORS and WebSocket upgrades besides the daemon's own
+    /// (default: none).
+    #[serde(default)]
+    pub allowed_origins: Vec<String>,
+}
+
+fn default_listen() -> String {
+    "127.0.0.1:8080".to_string()
+}
+
+impl Default for ServerSection {
+    fn default() -> Self {
+        Self {
+            listen: default_listen(),
+            token: None,
+            allowed_origins: Vec::new(),
+        }
+    }
+}
+
+/// `[monitor]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MonitorSection {
+    /// Apply `[loop] voltage_v` and watch the residual from start-up (default true).
+    /// False on a real bench, so that a motor is never energised at boot unasked.
+    #[serde(default = "yes")]
+    pub autostart: bool,
+}
+
+fn yes() -> bool {
+    true
+}
+
+impl Default for MonitorSection {
+    fn default() -> Self {
+        Self { autostart: true }
+    }
+}
+
+/// `[storage]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StorageSection {
+    /// Directory of the SQLite database (default `data`, relative to the working
+    /// directory).
+    #[serde(default = "default_storage_dir")]
+    pub dir: PathBuf,
+}
+
+fn default_storage_dir() -> PathBuf {
+    PathBuf::from("data")
+}
+
+impl Default for StorageSection {
+    fn default() -> Self {
+        Self {
+            dir: default_storage_dir(),
+        }
+    }
+}
+
+/// The events a webhook can subscribe to.
+pub const WEBHOOK_EVENTS: [&str; 3] = ["alarm.raised", "alarm.cleared", "experiment.finished"];
+
+/// `[[webhooks]]`: one endpoint.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WebhookSection {
+    /// `http://` or `https://` URL that receives the POSTs.
+    pub url: String,
+    /// Signing secret, `whsec_` + base64 (Standard Webhooks).
+    #[serde(skip_serializing)]
+    pub secret: String,
+    /// Event types to send (default: all of [`WEBHOOK_EVENTS`]).
+    #[serde(default = "all_events")]
+    pub events: Vec<String>,
+    /// Seconds one attempt may take (default 5).
+    #[serde(default = "default_webhook_timeout_s")]
+    pub timeout_s: f64,
+}
+
+fn all_events() -> Vec<String> {
+    WEBHOOK_EVENTS.iter().map(|e| e.to_string()).collect()
+}
+
+fn default_webhook_timeout_s() -> f64 {
+    5.0
 }
 
 /// `[loop]`.
@@ -401,7 +514,69 @@ fn design_error(section: &str, e: DesignError) -> String {
     }
 }
 
+fn validate_daemon(c: &Config) -> Result<(), String> {
+    let listen = &c.server.listen;
+    let addr: std::net::SocketAddr = listen.parse().map_err(|_| {
+        format!("server.listen = {listen:?}: not an address and port like \"127.0.0.1:8080\"")
+    })?;
+    if !addr.ip().is_loopback()
+        && c.server.token.is_none()
+        && std::env::var_os("MOTORLAB_TOKEN").is_none()
+    {
+        return Err(format!(
+            "server.listen = {listen:?}: listening beyond this machine needs server.token (or MOTORLAB_TOKEN)"
+        ));
+    }
+    if let Some(t) = &c.server.token
+        && t.len() < 16
+    {
+        return Err("server.token: must be at least 16 characters".to_string());
+    }
+    if c.storage.dir.as_os_str().is_empty() {
+        return Err("storage.dir = \"\": name a directory".to_string());
+    }
+    for (i, w) in c.webhooks.iter().enumerate() {
+        let key = format!("webhooks[{i}]");
+        if !(w.url.starts_with("http://") || w.url.starts_with("https://")) {
+            return Err(format!(
+                "{key}.url = {:?}: must start with http:// or https://",
+                w.url
+            ));
+        }
+        let Some(b64) = w.secret.strip_prefix("whsec_") else {
+            return Err(format!(
+                "{key}.secret: must start with \"whsec_\" (Standard Webhooks)"
+            ));
+        };
+        if b64.len() < 16
+            || !b64
+                .bytes()
+                .all(|b| b.is_ascii_alphanumeric() || b == b'+' || b == b'/' || b == b'=')
+        {
+            return Err(format!(
+                "{key}.secret: after \"whsec_\" must come at least 16 characters of base64"
+            ));
+        }
+        for e in &w.events {
+            if !WEBHOOK_EVENTS.contains(&e.as_str()) {
+                return Err(format!(
+                    "{key}.events: {e:?} is not one of {}",
+                    WEBHOOK_EVENTS.join(", ")
+                ));
+            }
+        }
+        if !(w.timeout_s.is_finite() && w.timeout_s > 0.0 && w.timeout_s <= 60.0) {
+            return Err(format!(
+                "{key}.timeout_s = {}: must be in (0, 60] seconds",
+                w.timeout_s
+            ));
+        }
+    }
+    Ok(())
+}
+
 fn validate(c: &Config) -> Result<(MotorDesign, AlarmConfig, CardSetup), String> {
+    validate_daemon(c)?;
     let period_s = c.loop_.period_s;
     if !(period_s.is_finite() && period_s > 0.0 && period_s <= 1.0) {
         return Err(format!(

@@ -231,6 +231,10 @@ impl Daq for Card {
         each_card!(self, c => c.missed_periods(periods))
     }
 
+    fn restart_at_rest(&mut self) -> bool {
+        each_card!(self, c => c.restart_at_rest())
+    }
+
     fn safe_state(&mut self) -> Result<(), DaqError> {
         each_card!(self, c => c.safe_state())
     }

@@ -158,6 +158,14 @@ pub trait Daq {
         let _ = periods;
     }
 
+    /// Puts the world behind the card back where a fresh card starts it, if the card
+    /// can: the simulated card's motor at rest and its noise from the seed again, so an
+    /// experiment started now is exactly `motorlab simulate`'s. Returns whether it
+    /// did; a real card cannot (its motor comes to rest by itself at 0 V).
+    fn restart_at_rest(&mut self) -> bool {
+        false
+    }
+
     /// Drives every output to 0 V. Tries all channels and reports the first failure.
     fn safe_state(&mut self) -> Result<(), DaqError> {
         let mut first = Ok(());

@@ -197,6 +197,15 @@ impl Daq for SimCard {
         Ok(v)
     }
 
+    fn restart_at_rest(&mut self) -> bool {
+        self.x = Vector2::zeros();
+        self.held_v = 0.0;
+        self.sampled = false;
+        // Reseeding in place: ChaCha8Rng is plain data, nothing is allocated.
+        self.rng = ChaCha8Rng::seed_from_u64(self.config.seed);
+        true
+    }
+
     fn missed_periods(&mut self, periods: u64) {
         // Only after the first sample: before it, time has not started.
         if self.sampled {

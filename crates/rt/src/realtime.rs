@@ -975,6 +975,10 @@ impl<D: Daq, C: Clock> RtLoop<D, C> {
             ticks,
             voltage_v,
         } = start;
+        // An experiment starts from rest: a simulated card restarts its motor and its
+        // noise (so the run is exactly `simulate`'s); a real motor must already be at
+        // rest, which the daemon waits for before it sends the command.
+        self.engine.card_mut().restart_at_rest();
         // The period matches (checked above), so `start` takes the faults; the
         // detector holds none outside experiments, so it frees nothing either.
         if self.engine.detector_mut().start(faults).is_err() {

@@ -489,3 +489,41 @@ fn real_time_settings_are_tried_and_reported() {
     assert_eq!(st.latency.count, st.ticks);
     assert_eq!(st.realtime, Some(report));
 }
+
+// An experiment starts from rest: started while the simulated motor runs and its
+// noise has moved on, it still computes exactly what the offline run computes.
+#[test]
+fn an_experiment_started_mid_run_is_the_offline_run() {
+    let s = setup("paper.toml");
+    let schedule = Scenario::Abrupt.schedule();
+    let mut offline = Vec::new();
+    let mut e = engine(&s, sim(&s));
+    run_unpaced(&mut e, &schedule, 6.0, |o| offline.push(*o)).unwrap();
+
+    let config = LoopConfig {
+        voltage_v: 6.0,
+        sample_capacity: 4096,
+        ..LoopConfig::default()
+    };
+    let (mut lp, mut control, _) = manual_loop(paper_card(None), config);
+    for _ in 0..300 {
+        lp.run_one_iteration();
+    }
+    assert!(
+        lp.engine().card().inner.speed_rad_s() > 4.0,
+        "the motor runs"
+    );
+    drain_samples(&mut control);
+    control.commands.send(start(1, &schedule)).unwrap();
+    for _ in 0..offline.len() {
+        lp.run_one_iteration();
+    }
+    let online: Vec<Sample> = drain_samples(&mut control)
+        .into_iter()
+        .filter(|x| x.experiment == Some(1))
+        .collect();
+    assert_eq!(online.len(), offline.len());
+    for (a, b) in online.iter().zip(&offline) {
+        assert_eq!(a.out.r.to_bits(), b.r.to_bits(), "tick {}", b.tick);
+    }
+}

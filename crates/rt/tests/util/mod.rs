@@ -110,4 +110,7 @@ impl<D: Daq> Daq for ScriptedCard<D> {
     fn missed_periods(&mut self, periods: u64) {
         self.inner.missed_periods(periods);
     }
+    fn restart_at_rest(&mut self) -> bool {
+        self.inner.restart_at_rest()
+    }
 }
