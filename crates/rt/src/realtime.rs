@@ -35,6 +35,11 @@ pub enum Pace {
     /// As fast as the CPU allows (the simulated card only: its time is the sample
     /// count). Never with `SCHED_FIFO`, which would starve the machine.
     FreeRunning,
+    /// Periodic outside experiments, free-running inside them (the simulated card
+    /// only): a daemon whose experiments finish in milliseconds. Inside an experiment
+    /// the loop waits for room in the sample ring instead of dropping — its time is
+    /// the sample count, so waiting changes no result, and every sample is recorded.
+    Accelerated,
 }
 
 /// Real-time settings of the loop thread; each is tried, and the loop runs anyway
@@ -397,7 +402,7 @@ impl RealtimeReport {
     fn apply(options: &RealtimeOptions, pace: Pace) -> Self {
         let fifo = match (options.priority, pace) {
             (None, _) => Setting::NotRequested,
-            (Some(_), Pace::FreeRunning) => {
+            (Some(_), Pace::FreeRunning | Pace::Accelerated) => {
                 Setting::Failed("a free-running loop never runs SCHED_FIFO".to_string())
             }
             (Some(p), Pace::Periodic) if !(1..=99).contains(&p) => {
@@ -740,7 +745,7 @@ impl<D: Daq, C: Clock> RtLoop<D, C> {
         let thread = thread::Builder::new()
             .name("motorlab-rt".to_string())
             .spawn(move || {
-                if pace == Pace::Periodic {
+                if pace != Pace::FreeRunning {
                     // Best effort: without it wake-ups are only later, never wrong.
                     let _ = crate::os::minimal_timer_slack();
                 }
@@ -781,17 +786,31 @@ impl<D: Daq, C: Clock> RtLoop<D, C> {
     }
 
     fn iterate(&mut self) -> Option<StopReason> {
-        let (wake_ns, latency_ns, missed) = match self.config.pace {
-            Pace::Periodic => {
-                let deadline = *self
-                    .next_deadline_ns
-                    .get_or_insert_with(|| self.clock.now_ns());
-                self.clock.sleep_until_ns(deadline);
-                let wake = self.clock.now_ns();
-                let late = wake.saturating_sub(deadline);
-                (wake, late, late / self.period_ns)
+        let free = match self.config.pace {
+            Pace::Periodic => false,
+            Pace::FreeRunning => true,
+            Pace::Accelerated => self.experiment.is_some(),
+        };
+        if free && self.config.pace == Pace::Accelerated && self.samples.slots() == 0 {
+            if self.samples.is_abandoned() {
+                return Some(StopReason::ControlGone);
             }
-            Pace::FreeRunning => (self.clock.now_ns(), 0, 0),
+            // Not real time: wait for the consumer rather than drop a sample.
+            std::thread::sleep(std::time::Duration::from_micros(50));
+            return None;
+        }
+        let (wake_ns, latency_ns, missed) = if free {
+            // Periodic pacing (if any) resumes from the moment it is next needed.
+            self.next_deadline_ns = None;
+            (self.clock.now_ns(), 0, 0)
+        } else {
+            let deadline = *self
+                .next_deadline_ns
+                .get_or_insert_with(|| self.clock.now_ns());
+            self.clock.sleep_until_ns(deadline);
+            let wake = self.clock.now_ns();
+            let late = wake.saturating_sub(deadline);
+            (wake, late, late / self.period_ns)
         };
         self.status.latency.record(latency_ns);
         if missed > 0 {

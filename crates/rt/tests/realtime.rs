@@ -527,3 +527,44 @@ fn an_experiment_started_mid_run_is_the_offline_run() {
         assert_eq!(a.out.r.to_bits(), b.r.to_bits(), "tick {}", b.tick);
     }
 }
+
+// Accelerated: experiments run as fast as their consumer takes the samples, and not
+// one is dropped however small the ring; outside them the loop keeps its period.
+#[test]
+fn an_accelerated_experiment_loses_no_sample_to_a_slow_consumer() {
+    let s = setup("paper.toml");
+    let schedule = Scenario::Abrupt.schedule();
+    let mut offline = Vec::new();
+    let mut e = engine(&s, sim(&s));
+    run_unpaced(&mut e, &schedule, 6.0, |o| offline.push(*o)).unwrap();
+
+    let config = LoopConfig {
+        pace: Pace::Accelerated,
+        exit_after_experiment: true,
+        sample_capacity: 32,
+        ..LoopConfig::default()
+    };
+    let (lp, mut control) = RtLoop::new(engine(&s, sim(&s)), config, MonotonicClock).unwrap();
+    control.commands.send(start(5, &schedule)).unwrap();
+    let started = std::time::Instant::now();
+    let running = lp.spawn().unwrap();
+    let mut got = Vec::new();
+    while !running.is_finished() || control.samples.slots() > 0 {
+        match control.samples.pop() {
+            Ok(x) => got.push(x),
+            // A slow consumer: it naps whenever the ring is empty.
+            Err(_) => std::thread::sleep(std::time::Duration::from_millis(1)),
+        }
+        assert!(started.elapsed().as_secs() < 20, "bounded");
+    }
+    let exit = running.join();
+    assert_eq!(exit.reason, StopReason::ExperimentDone);
+    let exp: Vec<&Sample> = got.iter().filter(|x| x.experiment == Some(5)).collect();
+    assert_eq!(exp.len(), offline.len(), "every experiment sample arrived");
+    for (a, b) in exp.iter().zip(&offline) {
+        assert_eq!(a.out.r.to_bits(), b.r.to_bits(), "tick {}", b.tick);
+    }
+    assert_eq!(control.status.snapshot().sample_drops, 0);
+    // 2,000 ticks of 5 ms took far less than their 10 s.
+    assert!(started.elapsed().as_secs_f64() < 9.0);
+}
