@@ -193,6 +193,10 @@ pub struct LoopSection {
     /// Independent of the observer. Default: no trip.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_speed_rad_s: Option<f64>,
+    /// Largest |voltage| an experiment may ask for (V), below the card's range.
+    /// Default: the card's range.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_voltage_v: Option<f64>,
 }
 
 fn default_deadman_misses() -> u64 {
@@ -672,6 +676,20 @@ fn validate_loop(l: &LoopSection, kind: CardKind) -> Result<(), String> {
         return Err(format!(
             "loop.max_speed_rad_s = {v}: must be a finite number greater than 0"
         ));
+    }
+    if let Some(m) = l.max_voltage_v {
+        if !(m.is_finite() && m > 0.0 && m <= OUTPUT_RANGE.max_v) {
+            return Err(format!(
+                "loop.max_voltage_v = {m}: must be in (0, {}] volts",
+                OUTPUT_RANGE.max_v
+            ));
+        }
+        if l.voltage_v.abs() > m {
+            return Err(format!(
+                "loop.voltage_v = {}: above loop.max_voltage_v = {m}",
+                l.voltage_v
+            ));
+        }
     }
     if l.pace == PaceSetting::Free && kind != CardKind::Sim {
         return Err(

@@ -4,6 +4,7 @@
 #![forbid(unsafe_code)]
 
 mod bench;
+mod daemon;
 mod model;
 mod simulate;
 
@@ -59,6 +60,19 @@ enum Command {
         /// Configuration file (TOML).
         file: PathBuf,
     },
+    /// Run the daemon: the real-time loop on the configured card, the REST API and the
+    /// WebSocket stream on `[server] listen`, experiments recorded under `[storage] dir`.
+    Run {
+        /// Configuration file (TOML).
+        #[arg(long, short)]
+        config: PathBuf,
+        /// Listen here instead of `[server] listen` (e.g. 127.0.0.1:0 for any port).
+        #[arg(long)]
+        listen: Option<std::net::SocketAddr>,
+        /// Record here instead of `[storage] dir`.
+        #[arg(long)]
+        storage: Option<PathBuf>,
+    },
     /// Write 0 V to the configured card's outputs and exit (a service's stop hook:
     /// Comedi keeps the last output value after a crash).
     SafeState {
@@ -112,6 +126,11 @@ fn main() -> ExitCode {
             csv,
         }),
         Command::CheckConfig { file } => model::check_config(&file),
+        Command::Run {
+            config,
+            listen,
+            storage,
+        } => daemon::run(&config, listen, storage),
         Command::SafeState { config } => bench::safe_state(&config),
         Command::LoopBench {
             config,

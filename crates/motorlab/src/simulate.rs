@@ -133,16 +133,7 @@ pub fn run(args: &Args) -> Result<()> {
     Ok(())
 }
 
-fn episode_json(e: &AlarmEpisode, period_s: f64) -> Value {
-    json!({
-        "start_s": e.start_tick as f64 * period_s,
-        "end_s": e.end_tick.map(|t| t as f64 * period_s),
-        "side": e.side.map(|s| s.as_str()),
-        "kind": e.kind,
-    })
-}
-
-/// The JSON object of `simulate --json`.
+/// The JSON object of `simulate --json`: the scenario's name and the run's scoring.
 pub fn report_json(
     scenario: Option<&str>,
     period_s: f64,
@@ -150,17 +141,16 @@ pub fn report_json(
     schedule: &Schedule,
     o: &Outcome,
 ) -> Value {
-    json!({
-        "scenario": scenario,
-        "period_s": period_s,
-        "ticks": o.ticks,
-        "voltage_v": voltage_v,
-        "schedule": schedule,
-        "alarms": o.episodes.iter().map(|e| episode_json(e, period_s)).collect::<Vec<_>>(),
-        "faults": o.score.faults,
-        "false_alarms": o.score.false_alarms,
-        "false_alarm_starts_s": o.score.false_alarm_starts_s,
-    })
+    let mut v = motorlab_server::report::scoring_json(
+        period_s,
+        o.ticks,
+        voltage_v,
+        schedule,
+        &o.episodes,
+        &o.score,
+    );
+    v["scenario"] = json!(scenario);
+    v
 }
 
 fn detection(detected_at_s: Option<f64>, delay_s: Option<f64>) -> String {

@@ -1,0 +1,622 @@
+//! The REST API. [`app`] builds the router, so tests can serve it on any socket.
+//!
+//! Every error is one JSON object `{"error": code, "message": .., "field": ..}` with
+//! the status that fits, and changes nothing. Bodies are parsed here (not by axum's
+//! extractor) so that malformed JSON (400) and a well-formed body with a wrong field
+//! (422) get this same shape, naming the field.
+
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+
+use axum::Router;
+use axum::body::Bytes;
+use axum::extract::{Path, Query, Request, State};
+use axum::http::{HeaderMap, HeaderValue, Method, StatusCode, header};
+use axum::middleware::{self, Next};
+use axum::response::{IntoResponse, Response};
+use axum::routing::get;
+use motorlab_fdd::{AlarmConfig, Band, Scenario, Schedule};
+use serde::Deserialize;
+use serde_json::{Value, json};
+
+use crate::daemon::{Daemon, Queued};
+use crate::model::{ExperimentRow, ExperimentState, SampleRow};
+use crate::store::NewExperiment;
+
+/// Largest request body accepted (bytes).
+pub const MAX_BODY: usize = 64 * 1024;
+
+/// An API error: status, code, message, the field at fault.
+#[derive(Debug)]
+pub struct ApiError {
+    status: StatusCode,
+    code: &'static str,
+    message: String,
+    field: Option<String>,
+}
+
+impl ApiError {
+    fn new(status: StatusCode, code: &'static str, message: impl Into<String>) -> Self {
+        Self {
+            status,
+            code,
+            message: message.into(),
+            field: None,
+        }
+    }
+
+    fn field(mut self, field: impl Into<String>) -> Self {
+        self.field = Some(field.into());
+        self
+    }
+
+    fn not_found(what: impl Into<String>) -> Self {
+        Self::new(StatusCode::NOT_FOUND, "not_found", what)
+    }
+
+    fn internal(e: impl std::fmt::Display) -> Self {
+        // The detail goes to the log; the client learns only that it failed.
+        tracing::error!("request failed: {e}");
+        Self::new(
+            StatusCode::INTERNAL_SERVER_ERROR,
+            "internal",
+            "the daemon could not complete the request; see its log",
+        )
+    }
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        (
+            self.status,
+            axum::Json(json!({"error": self.code, "message": self.message, "field": self.field})),
+        )
+            .into_response()
+    }
+}
+
+type ApiResult<T> = Result<T, ApiError>;
+
+/// The router: every endpoint, the auth and body-size layers.
+pub fn app(d: Arc<Daemon>) -> Router {
+    let api = Router::new()
+        .route("/api/health", get(health))
+        .route("/api/status", get(status))
+        .route("/api/scenarios", get(scenarios))
+        .route("/api/residual", get(get_residual).put(put_residual))
+        .route(
+            "/api/experiments",
+            get(list_experiments).post(post_experiment),
+        )
+        .route(
+            "/api/experiments/{id}",
+            get(get_experiment).delete(delete_experiment),
+        )
+        .route(
+            "/api/experiments/{id}/stop",
+            axum::routing::post(stop_experiment),
+        )
+        .route("/api/experiments/{id}/samples", get(get_samples))
+        .route("/api/webhooks/deliveries", get(list_deliveries))
+        .route(
+            "/api/webhooks/deliveries/{id}/retry",
+            axum::routing::post(retry_delivery),
+        )
+        .route("/ws", get(crate::ws::upgrade))
+        .fallback(|| async { ApiError::not_found("no such endpoint") });
+    api.layer(middleware::from_fn_with_state(Arc::clone(&d), guard))
+        .layer(tower_http::limit::RequestBodyLimitLayer::new(MAX_BODY))
+        .with_state(d)
+}
+
+/// The daemon's bearer token: `MOTORLAB_TOKEN`, else `[server] token`.
+pub fn token(d: &Daemon) -> Option<String> {
+    std::env::var("MOTORLAB_TOKEN")
+        .ok()
+        .filter(|t| !t.is_empty())
+        .or_else(|| d.setup.config.server.token.clone())
+}
+
+/// Mutating requests need the token when one is set; oversized bodies are 413 in
+/// this API's own error shape.
+async fn guard(State(d): State<Arc<Daemon>>, req: Request, next: Next) -> Response {
+    let mutating = !matches!(*req.method(), Method::GET | Method::HEAD | Method::OPTIONS);
+    if mutating && let Some(expected) = token(&d) {
+        let given = req
+            .headers()
+            .get(header::AUTHORIZATION)
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| v.strip_prefix("Bearer "));
+        if !given.is_some_and(|g| constant_time_eq(g.as_bytes(), expected.as_bytes())) {
+            return ApiError::new(
+                StatusCode::UNAUTHORIZED,
+                "unauthorized",
+                "this request changes the bench: send Authorization: Bearer <token>",
+            )
+            .into_response();
+        }
+    }
+    let response = next.run(req).await;
+    if response.status() == StatusCode::PAYLOAD_TOO_LARGE {
+        return ApiError::new(
+            StatusCode::PAYLOAD_TOO_LARGE,
+            "too_large",
+            format!("the request body is larger than {MAX_BODY} bytes"),
+        )
+        .into_response();
+    }
+    response
+}
+
+fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+}
+
+async fn health(State(d): State<Arc<Daemon>>) -> Response {
+    let stop = d.live().loop_stop.clone();
+    match stop {
+        None => axum::Json(json!({"status": "ok"})).into_response(),
+        Some(reason) => (
+            StatusCode::SERVICE_UNAVAILABLE,
+            axum::Json(json!({"status": "stopped", "reason": reason})),
+        )
+            .into_response(),
+    }
+}
+
+async fn status(State(d): State<Arc<Daemon>>) -> axum::Json<Value> {
+    let st = d.status.snapshot();
+    let live = d.live();
+    let current = live
+        .current
+        .as_ref()
+        .map(|c| json!({"id": c.id, "phase": if c.started { "running" } else { "resting" }}));
+    let us = |ns: u64| ns as f64 / 1000.0;
+    axum::Json(json!({
+        "version": d.version,
+        "mode": live.mode,
+        "card": {
+            "kind": d.card.kind,
+            "board": d.card.board,
+            "calibration": d.card.calibration,
+            "self_check": d.self_check,
+        },
+        "loop": {
+            "period_s": d.period_s,
+            "running": st.running,
+            "realtime": st.realtime.as_ref().is_some_and(|r| r.is_realtime()),
+            "realtime_settings": st.realtime,
+            "ticks": st.ticks,
+            "loop_tick": st.loop_tick,
+            "latency_p99_us": us(st.latency.p99_ns),
+            "latency_max_us": us(st.latency.max_ns),
+            "compute_p99_us": us(st.compute.p99_ns),
+            "compute_max_us": us(st.compute.max_ns),
+            "overruns": st.late_ticks,
+            "missed_periods": st.missed_periods,
+            "sample_drops": st.sample_drops,
+            "event_drops": st.event_drops,
+            "output_v": st.output_v,
+            "speed_rad_s": st.speed_rad_s,
+            "stop": live.loop_stop,
+        },
+        "experiment": current,
+        "queue": live.queue.iter().map(|q| q.id).collect::<Vec<_>>(),
+        "alarms_raised": live.alarms_raised,
+        "ws_clients": d.ws_clients.load(Ordering::Relaxed),
+        "webhooks": {
+            "queue_depth": d.outbox.pending().ok(),
+            "stats": d.outbox.stats(),
+        },
+    }))
+}
+
+async fn list_deliveries(
+    State(d): State<Arc<Daemon>>,
+    page: Result<Query<Page>, axum::extract::rejection::QueryRejection>,
+) -> ApiResult<axum::Json<Value>> {
+    let Query(page) =
+        page.map_err(|e| ApiError::new(StatusCode::BAD_REQUEST, "invalid_query", e.body_text()))?;
+    let limit = page.limit.unwrap_or(50).clamp(1, 500);
+    let offset = page.offset.unwrap_or(0);
+    let outbox = Arc::clone(&d.outbox);
+    let items =
+        blocking(move || outbox.deliveries(limit, offset).map_err(|e| e.to_string())).await?;
+    Ok(axum::Json(
+        json!({"items": items, "limit": limit, "offset": offset}),
+    ))
+}
+
+async fn retry_delivery(
+    State(d): State<Arc<Daemon>>,
+    Path(id): Path<String>,
+) -> ApiResult<axum::Json<Value>> {
+    let id = id_of(&id)?;
+    let outbox = Arc::clone(&d.outbox);
+    let result = tokio::task::spawn_blocking(move || outbox.retry(id))
+        .await
+        .map_err(ApiError::internal)?;
+    match result {
+        Ok(true) => Ok(axum::Json(json!({"id": id, "retrying": true}))),
+        Ok(false) => Err(ApiError::not_found(format!("no delivery {id}")).field("id")),
+        Err(
+            e @ (crate::webhook::WebhookError::EndpointDisabled(_)
+            | crate::webhook::WebhookError::EndpointNotConfigured(_)),
+        ) => Err(ApiError::new(
+            StatusCode::CONFLICT,
+            "endpoint_unavailable",
+            e.to_string(),
+        )),
+        Err(e) => Err(ApiError::internal(e)),
+    }
+}
+
+async fn scenarios() -> axum::Json<Value> {
+    axum::Json(json!(
+        Scenario::ALL
+            .iter()
+            .map(|s| json!({"name": s.name(), "schedule": s.schedule()}))
+            .collect::<Vec<_>>()
+    ))
+}
+
+fn residual_json(a: &AlarmConfig) -> Value {
+    json!({
+        "lower": a.band.lower,
+        "upper": a.band.upper,
+        "raise_after": a.raise_after,
+        "clear_after": a.clear_after,
+        "arm_after_s": a.arm_after_s,
+    })
+}
+
+async fn get_residual(State(d): State<Arc<Daemon>>) -> axum::Json<Value> {
+    axum::Json(residual_json(&d.live().alarm))
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ResidualBody {
+    lower: f64,
+    upper: f64,
+    raise_after: Option<u32>,
+    clear_after: Option<u32>,
+    arm_after_s: Option<f64>,
+}
+
+async fn put_residual(State(d): State<Arc<Daemon>>, body: Bytes) -> ApiResult<axum::Json<Value>> {
+    let b: ResidualBody = parse_body(&body)?;
+    let old = d.live().alarm;
+    let alarm = AlarmConfig {
+        band: Band {
+            lower: b.lower,
+            upper: b.upper,
+        },
+        raise_after: b.raise_after.unwrap_or(old.raise_after),
+        clear_after: b.clear_after.unwrap_or(old.clear_after),
+        arm_after_s: b.arm_after_s.unwrap_or(old.arm_after_s),
+    };
+    alarm.validate().map_err(|e| {
+        let field = e.to_string().split(' ').next().unwrap_or("").to_string();
+        ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid", e.to_string()).field(field)
+    })?;
+    d.set_alarm(alarm)
+        .map_err(|e| ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "loop_stopped", e))?;
+    Ok(axum::Json(residual_json(&alarm)))
+}
+
+/// Parses a JSON body: syntax errors are 400, wrong fields and types 422 naming
+/// the field where serde says which.
+fn parse_body<T: serde::de::DeserializeOwned>(body: &[u8]) -> ApiResult<T> {
+    serde_json::from_slice(body).map_err(json_error)
+}
+
+fn json_error(e: serde_json::Error) -> ApiError {
+    use serde_json::error::Category;
+    let message = e.to_string();
+    match e.classify() {
+        Category::Syntax | Category::Eof | Category::Io => {
+            ApiError::new(StatusCode::BAD_REQUEST, "malformed_json", message)
+        }
+        Category::Data => {
+            let field = field_in(&message);
+            let err = ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid", message);
+            match field {
+                Some(f) => err.field(f),
+                None => err,
+            }
+        }
+    }
+}
+
+/// The field serde names in a data error ("unknown field `x`", "missing field `x`",
+/// "invalid type … for key `x`").
+fn field_in(message: &str) -> Option<String> {
+    let start = message.find('`')? + 1;
+    let len = message[start..].find('`')?;
+    Some(message[start..start + len].to_string())
+}
+
+/// The schedule of a request body, validated at the loop's period and against the
+/// card's output range; the body's `name`, if any.
+fn schedule_of(d: &Daemon, body: &[u8]) -> ApiResult<(Option<String>, Schedule, Value)> {
+    let mut v: Value = parse_body(body)?;
+    let Some(obj) = v.as_object_mut() else {
+        return Err(ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "invalid",
+            "the body must be a JSON object: a schedule, with an optional name",
+        ));
+    };
+    let name = match obj.remove("name") {
+        None | Some(Value::Null) => None,
+        Some(Value::String(s)) if s.len() <= 200 => Some(s),
+        Some(_) => {
+            return Err(ApiError::new(
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "invalid",
+                "name must be a string of at most 200 characters",
+            )
+            .field("name"));
+        }
+    };
+    let schedule: Schedule = serde_json::from_value(v.clone()).map_err(json_error)?;
+    schedule.validate(d.period_s).map_err(|e| {
+        ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid", e.to_string()).field(e.key)
+    })?;
+    let voltage = schedule.voltage_v.unwrap_or(d.setup.config.loop_.voltage_v);
+    let range = motorlab_config::OUTPUT_RANGE;
+    if !range.contains(voltage) {
+        return Err(ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "invalid",
+            format!("voltage_v = {voltage}: outside the card's output range {range}"),
+        )
+        .field("voltage_v"));
+    }
+    if let Some(max) = d.setup.config.loop_.max_voltage_v
+        && voltage.abs() > max
+    {
+        return Err(ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "invalid",
+            format!("voltage_v = {voltage}: above loop.max_voltage_v = {max}"),
+        )
+        .field("voltage_v"));
+    }
+    Ok((name, schedule, v))
+}
+
+/// An experiment as the API shows it: the stored row, with the live state and queue
+/// position of one that is queued or running.
+fn experiment_json(d: &Daemon, row: &ExperimentRow) -> Value {
+    let live = d.live();
+    let (state, phase) = match live.current.as_ref() {
+        Some(c) if c.id == row.id => (
+            ExperimentState::Running,
+            Some(if c.started { "running" } else { "resting" }),
+        ),
+        _ if live.queue.iter().any(|q| q.id == row.id) => (ExperimentState::Queued, None),
+        _ => (row.state, None),
+    };
+    drop(live);
+    json!({
+        "id": row.id,
+        "name": row.name,
+        "state": state,
+        "phase": phase,
+        "position": d.position(row.id),
+        "schedule": row.schedule,
+        "created_ms": row.created_ms,
+        "started_ms": row.started_ms,
+        "ended_ms": row.ended_ms,
+        "message": row.message,
+        "score": row.score,
+        "samples": row.samples,
+        "links": {
+            "self": format!("/api/experiments/{}", row.id),
+            "samples": format!("/api/experiments/{}/samples", row.id),
+        },
+    })
+}
+
+async fn blocking<T: Send + 'static>(
+    f: impl FnOnce() -> Result<T, String> + Send + 'static,
+) -> ApiResult<T> {
+    tokio::task::spawn_blocking(f)
+        .await
+        .map_err(ApiError::internal)?
+        .map_err(ApiError::internal)
+}
+
+async fn post_experiment(State(d): State<Arc<Daemon>>, body: Bytes) -> ApiResult<Response> {
+    if d.live().loop_stop.is_some() {
+        return Err(ApiError::new(
+            StatusCode::CONFLICT,
+            "loop_stopped",
+            "the real-time loop has stopped; restart the daemon",
+        ));
+    }
+    let (name, schedule, schedule_json) = schedule_of(&d, &body)?;
+    let provenance = crate::daemon::provenance(&d, &schedule_json);
+    let recorder = d.recorder.clone();
+    let new = NewExperiment {
+        name,
+        schedule: schedule_json,
+        provenance,
+    };
+    let id = blocking(move || recorder.create(new)).await?;
+    d.enqueue(Queued { id, schedule });
+    let row = {
+        let d = Arc::clone(&d);
+        blocking(move || d.store.get(id).map_err(|e| e.to_string())).await?
+    }
+    .ok_or_else(|| ApiError::internal("a new experiment vanished"))?;
+    let body = experiment_json(&d, &row);
+    let mut response = (StatusCode::CREATED, axum::Json(body)).into_response();
+    if let Ok(loc) = HeaderValue::from_str(&format!("/api/experiments/{id}")) {
+        response.headers_mut().insert(header::LOCATION, loc);
+    }
+    Ok(response)
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Page {
+    limit: Option<u32>,
+    offset: Option<u32>,
+}
+
+async fn list_experiments(
+    State(d): State<Arc<Daemon>>,
+    page: Result<Query<Page>, axum::extract::rejection::QueryRejection>,
+) -> ApiResult<axum::Json<Value>> {
+    let Query(page) =
+        page.map_err(|e| ApiError::new(StatusCode::BAD_REQUEST, "invalid_query", e.body_text()))?;
+    let limit = page.limit.unwrap_or(20);
+    if !(1..=200).contains(&limit) {
+        return Err(ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "invalid",
+            format!("limit = {limit}: must be 1..=200"),
+        )
+        .field("limit"));
+    }
+    let offset = page.offset.unwrap_or(0);
+    let rows = {
+        let d = Arc::clone(&d);
+        blocking(move || {
+            let rows = d.store.list(limit, offset).map_err(|e| e.to_string())?;
+            let total = d.store.count().map_err(|e| e.to_string())?;
+            Ok((rows, total))
+        })
+        .await?
+    };
+    let (rows, total) = rows;
+    Ok(axum::Json(json!({
+        "items": rows.iter().map(|r| experiment_json(&d, r)).collect::<Vec<_>>(),
+        "total": total,
+        "limit": limit,
+        "offset": offset,
+    })))
+}
+
+async fn row(d: &Arc<Daemon>, id: i64) -> ApiResult<ExperimentRow> {
+    let d2 = Arc::clone(d);
+    blocking(move || d2.store.get(id).map_err(|e| e.to_string()))
+        .await?
+        .ok_or_else(|| ApiError::not_found(format!("no experiment {id}")).field("id"))
+}
+
+fn id_of(raw: &str) -> ApiResult<i64> {
+    raw.parse::<i64>().map_err(|_| {
+        ApiError::new(
+            StatusCode::BAD_REQUEST,
+            "invalid_id",
+            format!("experiment id {raw:?} is not a number"),
+        )
+        .field("id")
+    })
+}
+
+async fn get_experiment(
+    State(d): State<Arc<Daemon>>,
+    Path(id): Path<String>,
+) -> ApiResult<axum::Json<Value>> {
+    let id = id_of(&id)?;
+    let r = row(&d, id).await?;
+    Ok(axum::Json(experiment_json(&d, &r)))
+}
+
+async fn stop_experiment(
+    State(d): State<Arc<Daemon>>,
+    Path(id): Path<String>,
+) -> ApiResult<axum::Json<Value>> {
+    let id = id_of(&id)?;
+    let r = row(&d, id).await?;
+    if !d.stop_experiment(id) {
+        return Err(ApiError::new(
+            StatusCode::CONFLICT,
+            "not_running",
+            format!(
+                "experiment {id} is {}, neither queued nor running",
+                r.state.as_str()
+            ),
+        ));
+    }
+    Ok(axum::Json(json!({"id": id, "stopping": true})))
+}
+
+async fn delete_experiment(
+    State(d): State<Arc<Daemon>>,
+    Path(id): Path<String>,
+) -> ApiResult<Response> {
+    let id = id_of(&id)?;
+    let r = row(&d, id).await?;
+    if !d.dequeue(id) {
+        return Err(ApiError::new(
+            StatusCode::CONFLICT,
+            "not_queued",
+            format!(
+                "experiment {id} is {}: only a queued experiment can be deleted (stop a running one)",
+                experiment_json(&d, &r)["state"]
+                    .as_str()
+                    .unwrap_or("unknown")
+            ),
+        ));
+    }
+    Ok(StatusCode::NO_CONTENT.into_response())
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SamplesQuery {
+    format: Option<String>,
+}
+
+async fn get_samples(
+    State(d): State<Arc<Daemon>>,
+    Path(id): Path<String>,
+    q: Result<Query<SamplesQuery>, axum::extract::rejection::QueryRejection>,
+) -> ApiResult<Response> {
+    let id = id_of(&id)?;
+    let Query(q) =
+        q.map_err(|e| ApiError::new(StatusCode::BAD_REQUEST, "invalid_query", e.body_text()))?;
+    let format = q.format.as_deref().unwrap_or("json");
+    if format != "json" && format != "csv" {
+        return Err(ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "invalid",
+            format!("format = {format:?}: must be csv or json"),
+        )
+        .field("format"));
+    }
+    row(&d, id).await?;
+    let rows: Vec<SampleRow> = {
+        let d = Arc::clone(&d);
+        blocking(move || d.store.samples(id).map_err(|e| e.to_string())).await?
+    };
+    if format == "csv" {
+        let mut text = String::with_capacity(rows.len() * 96 + 200);
+        text.push_str(SampleRow::CSV_HEADER);
+        text.push('\n');
+        for r in &rows {
+            r.write_csv(&mut text);
+        }
+        let mut headers = HeaderMap::new();
+        headers.insert(
+            header::CONTENT_TYPE,
+            HeaderValue::from_static("text/csv; charset=utf-8"),
+        );
+        if let Ok(v) =
+            HeaderValue::from_str(&format!("attachment; filename=\"experiment-{id}.csv\""))
+        {
+            headers.insert(header::CONTENT_DISPOSITION, v);
+        }
+        return Ok((headers, text).into_response());
+    }
+    Ok(
+        axum::Json(json!({"experiment_id": id, "period_s": d.period_s, "samples": rows}))
+            .into_response(),
+    )
+}

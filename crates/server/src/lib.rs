@@ -1,0 +1,179 @@
+//! # motorlab-server: the daemon
+//!
+//! The real-time loop of `motorlab-rt` on its own thread, and around it, on tokio:
+//! a hub that drains the loop's rings and fans samples and events out to WebSocket
+//! clients and the recorder (SQLite); an experiment queue; and an axum REST API
+//! ([`api::app`]). Nothing here ever makes the loop wait.
+//!
+//! [`start`] brings it all up and returns a [`Server`] whose
+//! [`Server::shutdown`] stops an experiment in progress (marked stopped), drives
+//! the output to 0 V, flushes the recorder and closes every connection.
+
+#![forbid(unsafe_code)]
+
+pub mod api;
+pub mod daemon;
+pub mod model;
+pub mod report;
+pub mod store;
+pub mod webhook;
+pub mod ws;
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use motorlab_config::Setup;
+use motorlab_rt::Command;
+
+use crate::daemon::{Daemon, Started};
+
+/// Overrides of the configuration for one run (tests, the command line).
+#[derive(Debug, Clone, Default)]
+pub struct RunOptions {
+    /// Listen here instead of `[server] listen` (tests use `127.0.0.1:0`).
+    pub listen: Option<SocketAddr>,
+    /// Record here instead of `[storage] dir`.
+    pub storage_dir: Option<PathBuf>,
+}
+
+/// Why the daemon could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    /// The core (store, card, loop).
+    #[error(transparent)]
+    Start(#[from] daemon::StartError),
+    /// The socket.
+    #[error("cannot listen on {addr}: {source}")]
+    Listen {
+        /// The address.
+        addr: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// A setting that cannot work.
+    #[error("{0}")]
+    Config(String),
+}
+
+/// A running daemon.
+#[derive(Debug)]
+pub struct Server {
+    /// Where it listens.
+    pub addr: SocketAddr,
+    /// Its state.
+    pub daemon: Arc<Daemon>,
+    started: Started,
+    http: tokio::task::JoinHandle<std::io::Result<()>>,
+    stop_http: tokio::sync::oneshot::Sender<()>,
+}
+
+/// Starts the daemon: store, card (with its self-check), loop thread, hub, manager,
+/// HTTP server. Must run inside a multi-threaded tokio runtime.
+pub async fn start(setup: Setup, opts: RunOptions) -> Result<Server, ServeError> {
+    let listen: SocketAddr = match opts.listen {
+        Some(a) => a,
+        None => setup.config.server.listen.parse().map_err(|_| {
+            ServeError::Config(format!(
+                "server.listen = {:?}: not an address",
+                setup.config.server.listen
+            ))
+        })?,
+    };
+    let storage = opts
+        .storage_dir
+        .unwrap_or_else(|| setup.config.storage.dir.clone());
+    let listener = tokio::net::TcpListener::bind(listen)
+        .await
+        .map_err(|source| ServeError::Listen {
+            addr: listen.to_string(),
+            source,
+        })?;
+    let addr = listener.local_addr().map_err(|source| ServeError::Listen {
+        addr: listen.to_string(),
+        source,
+    })?;
+    let started = Daemon::start(setup, &storage)?;
+    let daemon = Arc::clone(&started.daemon);
+    let app = api::app(Arc::clone(&daemon));
+    let (stop_http, stopped) = tokio::sync::oneshot::channel::<()>();
+    let http = tokio::spawn(async move {
+        axum::serve(listener, app)
+            .with_graceful_shutdown(async {
+                let _ = stopped.await;
+            })
+            .await
+    });
+    tracing::info!("listening on http://{addr}");
+    Ok(Server {
+        addr,
+        daemon,
+        started,
+        http,
+        stop_http,
+    })
+}
+
+impl Server {
+    /// Stops everything in order: no new experiment; the running one stopped (and
+    /// marked so); the loop to 0 V; the recorder flushed; connections closed.
+    pub async fn shutdown(self) -> Result<(), String> {
+        let d = &self.daemon;
+        d.begin_stopping();
+        let running = d.live().current.as_ref().map(|c| c.id);
+        if let Some(id) = running {
+            d.stop_experiment(id);
+            let since = Instant::now();
+            while d.live().current.is_some() && since.elapsed() < Duration::from_secs(5) {
+                tokio::time::sleep(Duration::from_millis(10)).await;
+            }
+        }
+        let _ = d.command(Command::Shutdown);
+        let Started {
+            loop_thread,
+            hub,
+            shutdown,
+            manager,
+            deliverer,
+            ..
+        } = self.started;
+        let exit = tokio::task::spawn_blocking(move || {
+            let exit = loop_thread.join();
+            let _ = hub.join();
+            exit
+        })
+        .await
+        .map_err(|e| format!("joining the loop thread: {e}"))?;
+        let _ = shutdown.send(true);
+        let _ = manager.await;
+        let _ = deliverer.await;
+        let flushed = {
+            let recorder = d.recorder.clone();
+            tokio::task::spawn_blocking(move || recorder.flush(Duration::from_secs(5)))
+                .await
+                .unwrap_or(false)
+        };
+        let _ = self.stop_http.send(());
+        let _ = tokio::time::timeout(Duration::from_secs(5), self.http).await;
+        if let Some(e) = exit.safe_state {
+            return Err(format!("driving the output to 0 V failed: {e}"));
+        }
+        if !flushed {
+            return Err("the recorder did not confirm its last write".to_string());
+        }
+        tracing::info!("stopped; output at 0 V");
+        Ok(())
+    }
+}
+
+/// Runs the daemon until `shutdown` completes (the binary passes SIGINT/SIGTERM).
+pub async fn run(
+    setup: Setup,
+    opts: RunOptions,
+    shutdown: impl std::future::Future<Output = ()>,
+) -> Result<(), String> {
+    let server = start(setup, opts).await.map_err(|e| e.to_string())?;
+    shutdown.await;
+    server.shutdown().await
+}

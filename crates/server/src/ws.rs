@@ -1,0 +1,174 @@
+//! `/ws`: the live stream.
+//!
+//! On connect a client gets `hello`, then a backfill (the last seconds of samples, or
+//! everything from `?since_tick=N` that is still kept), then live frames. Each client
+//! reads the hub's `broadcast` channel at its own pace: one that falls more than the
+//! channel's length behind loses the oldest frames and is told so in a `gap` frame
+//! with the ticks it missed; one that stays behind (three gaps within 30 s, or a send
+//! that does not complete in 5 s) is disconnected. Neither ever slows the loop, the
+//! recorder or the other clients.
+
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
+
+use axum::extract::ws::{CloseFrame, Message, WebSocket, WebSocketUpgrade};
+use axum::extract::{Query, State};
+use axum::http::{HeaderMap, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use futures_util::{SinkExt, StreamExt};
+use serde::Deserialize;
+use serde_json::json;
+use tokio::sync::broadcast::error::RecvError;
+
+use crate::daemon::{Daemon, Frame};
+
+const SEND_TIMEOUT: Duration = Duration::from_secs(5);
+const LAGS_ALLOWED: usize = 3;
+const LAG_WINDOW: Duration = Duration::from_secs(30);
+
+/// `?since_tick=N`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WsQuery {
+    since_tick: Option<u64>,
+}
+
+/// Whether a browser page from `origin` may open the stream: its own host, a
+/// configured origin, or no `Origin` at all (not a browser).
+fn origin_allowed(d: &Daemon, headers: &HeaderMap) -> bool {
+    let Some(origin) = headers.get(header::ORIGIN).and_then(|v| v.to_str().ok()) else {
+        return true;
+    };
+    if d.setup
+        .config
+        .server
+        .allowed_origins
+        .iter()
+        .any(|o| o == origin)
+    {
+        return true;
+    }
+    let host = headers.get(header::HOST).and_then(|v| v.to_str().ok());
+    let origin_host = origin
+        .strip_prefix("http://")
+        .or_else(|| origin.strip_prefix("https://"));
+    matches!((host, origin_host), (Some(h), Some(o)) if h == o)
+}
+
+/// The upgrade handler.
+pub async fn upgrade(
+    State(d): State<Arc<Daemon>>,
+    headers: HeaderMap,
+    query: Result<Query<WsQuery>, axum::extract::rejection::QueryRejection>,
+    ws: WebSocketUpgrade,
+) -> Response {
+    if !origin_allowed(&d, &headers) {
+        return (
+            StatusCode::FORBIDDEN,
+            axum::Json(json!({"error": "forbidden_origin",
+                "message": "this page's origin may not open the stream (server.allowed_origins)",
+                "field": "Origin"})),
+        )
+            .into_response();
+    }
+    let since = match query {
+        Ok(Query(q)) => q.since_tick,
+        Err(e) => {
+            return (
+                StatusCode::BAD_REQUEST,
+                axum::Json(json!({"error": "invalid_query", "message": e.body_text(),
+                    "field": "since_tick"})),
+            )
+                .into_response();
+        }
+    };
+    ws.on_upgrade(move |socket| client(d, socket, since))
+}
+
+struct Counted(Arc<Daemon>);
+
+impl Drop for Counted {
+    fn drop(&mut self) {
+        self.0.ws_clients.fetch_sub(1, Ordering::Relaxed);
+    }
+}
+
+async fn client(d: Arc<Daemon>, socket: WebSocket, since: Option<u64>) {
+    d.ws_clients.fetch_add(1, Ordering::Relaxed);
+    let _counted = Counted(Arc::clone(&d));
+    // Subscribe before the backfill so nothing falls between the two.
+    let mut frames = d.frames.subscribe();
+    let (mut tx, mut rx) = socket.split();
+    // The reader only watches for the client closing (and answers pings).
+    let reader = tokio::spawn(async move {
+        while let Some(Ok(m)) = rx.next().await {
+            if matches!(m, Message::Close(_)) {
+                break;
+            }
+        }
+    });
+    let send = |text: String| Message::Text(text.into());
+    let mut ok = timed(tx.send(send(d.hello()))).await;
+    let (backfill, mut last_tick) = d.backfill(since);
+    for f in backfill {
+        if !ok {
+            break;
+        }
+        ok = timed(tx.send(send(f))).await;
+    }
+    let mut lagged: Option<u64> = None;
+    let mut lags: Vec<Instant> = Vec::new();
+    while ok && !reader.is_finished() && !d.is_stopping() {
+        let frame: Frame = tokio::select! {
+            r = frames.recv() => match r {
+                Ok(f) => f,
+                Err(RecvError::Lagged(n)) => {
+                    let now = Instant::now();
+                    lags.retain(|t| now.duration_since(*t) < LAG_WINDOW);
+                    lags.push(now);
+                    if lags.len() > LAGS_ALLOWED {
+                        let _ = timed(tx.send(Message::Close(Some(CloseFrame {
+                            code: 1008,
+                            reason: "too slow: the stream stays ahead of this client".into(),
+                        }))))
+                        .await;
+                        break;
+                    }
+                    lagged = Some(lagged.unwrap_or(0) + n);
+                    continue;
+                }
+                Err(RecvError::Closed) => break,
+            },
+            _ = tokio::time::sleep(Duration::from_secs(1)) => continue,
+        };
+        if let Some((first, last)) = frame.ticks {
+            if last_tick.is_some_and(|t| last <= t) {
+                continue; // already in the backfill
+            }
+            if let Some(frames_missed) = lagged.take() {
+                let from = last_tick.map_or(first, |t| t + 1);
+                let gap = json!({"type": "gap", "from_tick": from, "to_tick": first.saturating_sub(1),
+                    "missed": first.saturating_sub(from), "missed_frames": frames_missed,
+                    "reason": "this client fell behind"});
+                ok = timed(tx.send(send(gap.to_string()))).await;
+            }
+            last_tick = Some(last);
+        }
+        if ok {
+            ok = timed(tx.send(Message::Text(frame.text.as_ref().into()))).await;
+        }
+    }
+    if d.is_stopping() {
+        let _ = timed(tx.send(Message::Close(Some(CloseFrame {
+            code: 1001,
+            reason: "the daemon is shutting down".into(),
+        }))))
+        .await;
+    }
+    reader.abort();
+}
+
+async fn timed<E>(f: impl std::future::Future<Output = Result<(), E>>) -> bool {
+    matches!(tokio::time::timeout(SEND_TIMEOUT, f).await, Ok(Ok(())))
+}

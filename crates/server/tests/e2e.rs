@@ -1,0 +1,616 @@
+//! The daemon end to end, on real sockets on 127.0.0.1 and a real SQLite file: each of
+//! the paper's runs started over REST gives the alarms of `motorlab simulate`, its
+//! alarms arrive over a WebSocket within one tick of the fault, its samples download
+//! as CSV; bad requests get one JSON error and change nothing; a slow WebSocket client
+//! hurts nobody; shutdown stops the experiment and leaves 0 V.
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use futures_util::{SinkExt, StreamExt};
+use motorlab_fdd::{Detector, EpisodeLog, Scenario};
+use motorlab_rt::{Engine, run_unpaced};
+use serde_json::{Value, json};
+use tokio_tungstenite::tungstenite::Message;
+
+/// The default configuration with experiments accelerated (the simulated card's
+/// experiments run as fast as the daemon records them).
+fn setup(extra: &str) -> motorlab_config::Setup {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/default.toml");
+    let text =
+        std::fs::read_to_string(&path)
+            .unwrap()
+            .replacen("[loop]", "[loop]\npace = \"free\"", 1);
+    motorlab_config::parse(&format!("{text}\n{extra}"), &path).unwrap()
+}
+
+struct Daemon {
+    server: motorlab_server::Server,
+    base: String,
+    http: reqwest::Client,
+    _dir: tempfile::TempDir,
+}
+
+async fn daemon(extra: &str) -> Daemon {
+    // The daemon's log, shown for a failing test.
+    let _ = tracing_subscriber::fmt().with_test_writer().try_init();
+    let dir = tempfile::tempdir().unwrap();
+    let server = motorlab_server::start(
+        setup(extra),
+        motorlab_server::RunOptions {
+            listen: Some("127.0.0.1:0".parse().unwrap()),
+            storage_dir: Some(dir.path().to_path_buf()),
+        },
+    )
+    .await
+    .unwrap();
+    Daemon {
+        base: format!("http://{}", server.addr),
+        server,
+        http: reqwest::Client::new(),
+        _dir: dir,
+    }
+}
+
+impl Daemon {
+    async fn post(&self, path: &str, body: &str) -> (u16, Value) {
+        let r = self
+            .http
+            .post(format!("{}{path}", self.base))
+            .header("content-type", "application/json")
+            .body(body.to_string())
+            .send()
+            .await
+            .unwrap();
+        let status = r.status().as_u16();
+        (status, r.json().await.unwrap_or(Value::Null))
+    }
+
+    async fn get(&self, path: &str) -> (u16, Value) {
+        let r = self
+            .http
+            .get(format!("{}{path}", self.base))
+            .send()
+            .await
+            .unwrap();
+        let status = r.status().as_u16();
+        (status, r.json().await.unwrap_or(Value::Null))
+    }
+
+    async fn wait_final(&self, id: i64) -> Value {
+        let since = Instant::now();
+        loop {
+            let (_, e) = self.get(&format!("/api/experiments/{id}")).await;
+            let state = e["state"].as_str().unwrap_or("").to_string();
+            if !["queued", "running"].contains(&state.as_str()) {
+                return e;
+            }
+            assert!(
+                since.elapsed() < Duration::from_secs(60),
+                "experiment {id} never ended: {e}"
+            );
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    }
+}
+
+/// The offline run of `simulate` on the same configuration.
+fn offline(s: &motorlab_config::Setup, scenario: Scenario) -> Vec<(f64, Option<&'static str>)> {
+    let motorlab_daq::CardSetup::Sim(cfg) = &s.card else {
+        unreachable!()
+    };
+    let mut e = Engine::new(
+        motorlab_daq::SimCard::new(cfg.clone()).unwrap(),
+        Detector::new(&s.design.observer, s.alarm),
+        motorlab_daq::Channels::default(),
+        cfg.tach_v_per_rad_s,
+    );
+    let mut log = EpisodeLog::new();
+    run_unpaced(&mut e, &scenario.schedule(), 6.0, |o| log.record(o)).unwrap();
+    log.episodes()
+        .iter()
+        .map(|ep| (ep.start_tick as f64 * 0.005, ep.side.map(|x| x.as_str())))
+        .collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_paper_run_over_rest_and_websocket_matches_simulate() {
+    let d = daemon("").await;
+    let (mut ws, _) = tokio_tungstenite::connect_async(format!("ws://{}/ws", d.server.addr))
+        .await
+        .unwrap();
+    let hello: Value = match ws.next().await.unwrap().unwrap() {
+        Message::Text(t) => serde_json::from_str(&t).unwrap(),
+        m => panic!("{m:?}"),
+    };
+    assert_eq!(hello["type"], "hello");
+    assert_eq!(hello["period_s"], 0.005);
+
+    let s = setup("");
+    let mut ids = Vec::new();
+    for scenario in Scenario::ALL {
+        let body = json!({"name": scenario.name(), "duration_s": 10.0, "faults": scenario.schedule().faults});
+        let (status, created) = d.post("/api/experiments", &body.to_string()).await;
+        assert_eq!(status, 201, "{created}");
+        let id = created["id"].as_i64().unwrap();
+        let done = d.wait_final(id).await;
+        assert_eq!(done["state"], "finished", "{done}");
+
+        // The same alarms as simulate, from the daemon's own scoring.
+        let expected = offline(&s, scenario);
+        let got: Vec<(f64, Option<String>)> = done["score"]["alarms"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|a| {
+                (
+                    a["start_s"].as_f64().unwrap(),
+                    a["side"].as_str().map(String::from),
+                )
+            })
+            .collect();
+        assert_eq!(
+            got.len(),
+            expected.len(),
+            "{scenario:?}: {got:?} vs {expected:?}"
+        );
+        for ((t, side), (te, se)) in got.iter().zip(&expected) {
+            assert!((t - te).abs() < 1e-9, "{scenario:?}: {t} vs {te}");
+            assert_eq!(side.as_deref(), *se);
+        }
+        // Step faults are seen within one tick (a ramp takes its time to cross).
+        if scenario != Scenario::Incipient {
+            for f in done["score"]["faults"].as_array().unwrap() {
+                assert!(
+                    f["delay_s"].as_f64().unwrap() <= 0.005 + 1e-9,
+                    "{scenario:?}: {f}"
+                );
+            }
+        }
+        ids.push((scenario, id));
+
+        // Its samples, as CSV: a header and one row per tick.
+        let csv = d
+            .http
+            .get(format!(
+                "{}/api/experiments/{id}/samples?format=csv",
+                d.base
+            ))
+            .send()
+            .await
+            .unwrap()
+            .text()
+            .await
+            .unwrap();
+        assert_eq!(csv.lines().count(), 2001, "{scenario:?}");
+        assert!(csv.starts_with("tick,loop_tick,t_s,u_v,y,y_hat,r,alarm"));
+    }
+
+    // The WebSocket saw each run's alarms, each within one tick of its fault.
+    let mut alarms: Vec<Value> = Vec::new();
+    let mut finished = 0;
+    let since = Instant::now();
+    while finished < Scenario::ALL.len() && since.elapsed() < Duration::from_secs(20) {
+        let Ok(Some(Ok(Message::Text(t)))) =
+            tokio::time::timeout(Duration::from_secs(5), ws.next()).await
+        else {
+            break;
+        };
+        let v: Value = serde_json::from_str(&t).unwrap();
+        match v["type"].as_str() {
+            Some("alarm") if v["state"] == "raised" && !v["experiment_id"].is_null() => {
+                alarms.push(v)
+            }
+            Some("experiment") if v["state"] == "finished" => finished += 1,
+            _ => {}
+        }
+    }
+    assert_eq!(
+        finished,
+        Scenario::ALL.len(),
+        "every experiment's end arrived"
+    );
+    for (scenario, id) in ids {
+        let first = alarms
+            .iter()
+            .filter(|a| a["experiment_id"] == id)
+            .filter_map(|a| a["t_s"].as_f64())
+            .reduce(f64::min);
+        match scenario {
+            Scenario::FaultFree => assert_eq!(first, None, "{alarms:?}"),
+            Scenario::Incipient => assert!(first.is_some_and(|t| t > 3.0), "{first:?}"),
+            // The abrupt step, the first pulse and the disconnection all start at 3 s.
+            _ => assert!(
+                first.is_some_and(|t| (3.0..=3.005 + 1e-9).contains(&t)),
+                "{scenario:?}: first alarm at {first:?}"
+            ),
+        }
+    }
+    d.server.shutdown().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_requests_get_one_json_error_and_change_nothing() {
+    let d = daemon("").await;
+    let cases: [(&str, u16, Option<&str>); 8] = [
+        ("{not json", 400, None),
+        (
+            r#"{"duration_s": 5, "faults": [], "colour": 1}"#,
+            422,
+            Some("colour"),
+        ),
+        (r#"{"duration_s": "five", "faults": []}"#, 422, None),
+        (
+            r#"{"duration_s": -1, "faults": []}"#,
+            422,
+            Some("duration_s"),
+        ),
+        (
+            r#"{"duration_s": 5, "voltage_v": 24, "faults": []}"#,
+            422,
+            Some("voltage_v"),
+        ),
+        (
+            r#"{"duration_s": 5, "faults": [{"kind":"abrupt","target":"sensor","start_s":7,"magnitude":1}]}"#,
+            422,
+            Some("faults[0].start_s"),
+        ),
+        ("[1, 2]", 422, None),
+        (
+            r#"{"duration_s": 5, "faults": [], "name": 7}"#,
+            422,
+            Some("name"),
+        ),
+    ];
+    for (body, status, field) in cases {
+        let (got, err) = d.post("/api/experiments", body).await;
+        assert_eq!(got, status, "{body}: {err}");
+        assert!(
+            err["error"].is_string() && err["message"].is_string(),
+            "{body}: {err}"
+        );
+        if let Some(f) = field {
+            assert_eq!(err["field"], f, "{body}: {err}");
+        }
+    }
+    let huge = format!(
+        r#"{{"duration_s": 5, "faults": [], "name": "{}"}}"#,
+        "x".repeat(100_000)
+    );
+    let (got, err) = d.post("/api/experiments", &huge).await;
+    assert_eq!(got, 413, "{err}");
+    // Nothing was created.
+    let (_, list) = d.get("/api/experiments").await;
+    assert_eq!(list["total"], 0, "{list}");
+    for (path, status) in [
+        ("/api/experiments/99", 404),
+        ("/api/experiments/abc", 400),
+        ("/api/nothing", 404),
+        ("/api/experiments?limit=0", 422),
+    ] {
+        let (got, err) = d.get(path).await;
+        assert_eq!(got, status, "{path}: {err}");
+        assert!(err["error"].is_string(), "{path}: {err}");
+    }
+    let (got, err) = d
+        .http
+        .put(format!("{}/api/residual", d.base))
+        .body(r#"{"lower": 1, "upper": -1}"#)
+        .send()
+        .await
+        .map(|r| r.status().as_u16())
+        .map(|s| (s, ()))
+        .unwrap();
+    assert_eq!(got, 422, "{err:?}");
+    let (_, band) = d.get("/api/residual").await;
+    assert_eq!(band["lower"], -0.05, "the band is unchanged");
+    d.server.shutdown().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_band_is_read_and_set_live() {
+    let d = daemon("").await;
+    let r = d
+        .http
+        .put(format!("{}/api/residual", d.base))
+        .body(r#"{"lower": -0.2, "upper": 0.3}"#)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 200);
+    let (_, band) = d.get("/api/residual").await;
+    assert_eq!(
+        (band["lower"].as_f64(), band["upper"].as_f64()),
+        (Some(-0.2), Some(0.3))
+    );
+    assert_eq!(band["raise_after"], 2, "unspecified keys keep their values");
+    d.server.shutdown().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_token_guards_every_change() {
+    let d = daemon("[server]\ntoken = \"a-very-long-lab-token\"").await;
+    let (status, err) = d
+        .post("/api/experiments", r#"{"duration_s": 1, "faults": []}"#)
+        .await;
+    assert_eq!(status, 401, "{err}");
+    let r = d
+        .http
+        .post(format!("{}/api/experiments", d.base))
+        .bearer_auth("a-very-long-lab-token")
+        .body(r#"{"duration_s": 1, "faults": []}"#)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 201);
+    // Reading needs no token.
+    assert_eq!(d.get("/api/status").await.0, 200);
+    d.server.shutdown().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn queue_stop_and_delete() {
+    // Paced (not accelerated): experiments take their real time.
+    let dir = tempfile::tempdir().unwrap();
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/default.toml");
+    let server = motorlab_server::start(
+        motorlab_config::load(&path).unwrap(),
+        motorlab_server::RunOptions {
+            listen: Some("127.0.0.1:0".parse().unwrap()),
+            storage_dir: Some(dir.path().to_path_buf()),
+        },
+    )
+    .await
+    .unwrap();
+    let d = Daemon {
+        base: format!("http://{}", server.addr),
+        server,
+        http: reqwest::Client::new(),
+        _dir: dir,
+    };
+    let body = r#"{"duration_s": 30, "faults": []}"#;
+    let (_, a) = d.post("/api/experiments", body).await;
+    let (_, b) = d.post("/api/experiments", body).await;
+    let (_, c) = d.post("/api/experiments", body).await;
+    assert_eq!(
+        (
+            a["position"].as_u64(),
+            b["position"].as_u64(),
+            c["position"].as_u64()
+        ),
+        (Some(0), Some(1), Some(2))
+    );
+    assert_eq!(b["state"], "queued");
+    let (bid, cid) = (b["id"].as_i64().unwrap(), c["id"].as_i64().unwrap());
+    let r = d
+        .http
+        .delete(format!("{}/api/experiments/{cid}", d.base))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 204);
+    assert_eq!(d.get(&format!("/api/experiments/{cid}")).await.0, 404);
+    let (_, list) = d.get("/api/experiments").await;
+    let ids: Vec<i64> = list["items"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["id"].as_i64().unwrap())
+        .collect();
+    assert_eq!(ids, vec![bid, a["id"].as_i64().unwrap()], "newest first");
+
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let aid = a["id"].as_i64().unwrap();
+    let (status, _) = d.post(&format!("/api/experiments/{aid}/stop"), "").await;
+    assert_eq!(status, 200);
+    let done = d.wait_final(aid).await;
+    assert_eq!(done["state"], "stopped", "{done}");
+    assert!(done["samples"].as_u64().unwrap() > 0);
+    // The next one starts by itself; deleting it now is refused.
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let r = d
+        .http
+        .delete(format!("{}/api/experiments/{bid}", d.base))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 409);
+    // Shutdown stops it and marks it so.
+    let store_dir = d._dir.path().to_path_buf();
+    d.server.shutdown().await.unwrap();
+    let opened = motorlab_server::store::Store::open(&store_dir).unwrap();
+    let row = opened.store.get(bid).unwrap().unwrap();
+    assert_eq!(
+        row.state,
+        motorlab_server::model::ExperimentState::Stopped,
+        "{row:?}"
+    );
+    assert_eq!(opened.store.integrity_check().unwrap(), "ok");
+}
+
+// A client that never reads: the others keep receiving every sample, and the loop
+// loses nothing.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_client_that_stops_reading_hurts_nobody() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/default.toml");
+    let server = motorlab_server::start(
+        motorlab_config::load(&path).unwrap(),
+        motorlab_server::RunOptions {
+            listen: Some("127.0.0.1:0".parse().unwrap()),
+            storage_dir: Some(dir.path().to_path_buf()),
+        },
+    )
+    .await
+    .unwrap();
+    let url = format!("ws://{}/ws", server.addr);
+    let (slow, _) = tokio_tungstenite::connect_async(&url).await.unwrap();
+    let (mut good, _) = tokio_tungstenite::connect_async(&url).await.unwrap();
+    let mut last: Option<u64> = None;
+    let mut lost = 0;
+    let mut received = 0;
+    let since = Instant::now();
+    while since.elapsed() < Duration::from_secs(3) {
+        let Ok(Some(Ok(Message::Text(t)))) =
+            tokio::time::timeout(Duration::from_secs(2), good.next()).await
+        else {
+            panic!("the reading client stopped receiving");
+        };
+        let v: Value = serde_json::from_str(&t).unwrap();
+        if v["type"] == "samples" {
+            let first = v["first_tick"].as_u64().unwrap();
+            let n = v["t_s"].as_array().unwrap().len() as u64;
+            if let Some(l) = last {
+                lost += first.saturating_sub(l + 1);
+            }
+            last = Some(first + n - 1);
+            received += n;
+        }
+    }
+    assert!(received >= 400, "{received} samples in 3 s");
+    // Every sample the loop took reached the reading client: the only holes in its
+    // ticks are periods the loop itself missed (a loaded test machine), none dropped.
+    let st = server.daemon.status.snapshot();
+    assert!(
+        lost <= st.missed_periods,
+        "lost {lost}, loop missed {}",
+        st.missed_periods
+    );
+    assert_eq!(st.sample_drops, 0);
+    drop(slow);
+    let mut good = good;
+    let _ = good.close(None).await;
+    server.shutdown().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_reconnecting_client_resumes_from_its_tick() {
+    let d = daemon("").await;
+    let url = format!("ws://{}/ws", d.server.addr);
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    // A first connection learns a tick that exists (its backfill's second sample).
+    let (mut ws, _) = tokio_tungstenite::connect_async(&url).await.unwrap();
+    let next_text = async |ws: &mut tokio_tungstenite::WebSocketStream<_>| -> Value {
+        loop {
+            match ws.next().await.unwrap().unwrap() {
+                Message::Text(t) => return serde_json::from_str(&t).unwrap(),
+                _ => continue,
+            }
+        }
+    };
+    assert_eq!(next_text(&mut ws).await["type"], "hello");
+    let first = next_text(&mut ws).await;
+    assert_eq!(first["type"], "samples");
+    let since = first["first_tick"].as_u64().unwrap() + 1;
+    let _ = ws.send(Message::Close(None)).await;
+
+    let (mut ws, _) = tokio_tungstenite::connect_async(format!("{url}?since_tick={since}"))
+        .await
+        .unwrap();
+    assert_eq!(next_text(&mut ws).await["type"], "hello");
+    let v = next_text(&mut ws).await;
+    assert_eq!(v["type"], "samples");
+    assert_eq!(
+        v["first_tick"], since,
+        "the stream resumes at the asked tick"
+    );
+    let _ = ws.send(Message::Close(None)).await;
+    d.server.shutdown().await.unwrap();
+}
+
+/// A webhook receiver on 127.0.0.1: records (headers, body) of every POST.
+async fn receiver() -> (
+    String,
+    std::sync::Arc<std::sync::Mutex<Vec<(axum::http::HeaderMap, String)>>>,
+) {
+    use std::sync::{Arc, Mutex};
+    let got: Arc<Mutex<Vec<(axum::http::HeaderMap, String)>>> = Arc::default();
+    let store = Arc::clone(&got);
+    let app = axum::Router::new().route(
+        "/hook",
+        axum::routing::post(move |headers: axum::http::HeaderMap, body: String| {
+            let store = Arc::clone(&store);
+            async move {
+                store.lock().unwrap().push((headers, body));
+                axum::http::StatusCode::NO_CONTENT
+            }
+        }),
+    );
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let url = format!("http://{}/hook", listener.local_addr().unwrap());
+    tokio::spawn(async move { axum::serve(listener, app).await });
+    (url, got)
+}
+
+// An alarm and the experiment's end reach a webhook receiver, signed per Standard
+// Webhooks; the signature verifies with the configured secret.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn alarms_reach_the_webhook_signed() {
+    const SECRET: &str = "whsec_MfKQ9r8GKYqrTwjUPD8ILPZIo2LaLaSw";
+    let (url, got) = receiver().await;
+    let d = daemon(&format!(
+        "[[webhooks]]\nurl = \"{url}\"\nsecret = \"{SECRET}\"\n"
+    ))
+    .await;
+    let body = json!({"duration_s": 5.0, "faults": [{"kind": "abrupt", "target": "sensor", "start_s": 3.0, "magnitude": 0.5}]});
+    let (_, created) = d.post("/api/experiments", &body.to_string()).await;
+    let id = created["id"].as_i64().unwrap();
+    d.wait_final(id).await;
+    let since = Instant::now();
+    let (raised, finished) = loop {
+        let all = got.lock().unwrap().clone();
+        let find = |t: &str| {
+            all.iter()
+                .find(|(_, b)| {
+                    serde_json::from_str::<Value>(b).is_ok_and(|v| {
+                        v["type"] == t
+                            && (v["data"]["experiment_id"] == id || v["data"]["id"] == id)
+                    })
+                })
+                .cloned()
+        };
+        if let (Some(r), Some(f)) = (find("alarm.raised"), find("experiment.finished")) {
+            break (r, f);
+        }
+        if since.elapsed() > Duration::from_secs(10) {
+            let (_, log) = d.get("/api/webhooks/deliveries").await;
+            let (_, st) = d.get("/api/status").await;
+            panic!("deliveries: {all:?}\nlog: {log}\nstatus: {st}");
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    };
+    for (headers, body) in [&raised, &finished] {
+        let h = |k: &str| headers.get(k).unwrap().to_str().unwrap().to_string();
+        let ts: i64 = h("webhook-timestamp").parse().unwrap();
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap()
+            .as_secs() as i64;
+        assert!(motorlab_server::webhook::verify(
+            SECRET,
+            &h("webhook-id"),
+            ts,
+            body.as_bytes(),
+            &h("webhook-signature"),
+            now,
+            300
+        ));
+    }
+    let alarm: Value = serde_json::from_str(&raised.1).unwrap();
+    assert_eq!(alarm["data"]["side"], "upper");
+    // default.toml raises after two samples outside the band: 3.005 s.
+    assert_eq!(alarm["data"]["t_s"], 3.005);
+    let fin: Value = serde_json::from_str(&finished.1).unwrap();
+    assert_eq!(fin["data"]["state"], "finished");
+    assert_eq!(fin["data"]["score"]["faults"][0]["delay_s"], 0.005);
+    let (_, log) = d.get("/api/webhooks/deliveries").await;
+    assert!(
+        log["items"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|x| x["state"] == "delivered"),
+        "{log}"
+    );
+    d.server.shutdown().await.unwrap();
+}
