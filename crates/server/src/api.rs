@@ -25,6 +25,8 @@ use crate::store::NewExperiment;
 
 /// Largest request body accepted (bytes).
 pub const MAX_BODY: usize = 64 * 1024;
+/// Oversized bodies up to this size are read and dropped before the 413.
+const DRAIN_LIMIT: usize = 4 * 1024 * 1024;
 
 /// An API error: status, code, message, the field at fault.
 #[derive(Debug)]
@@ -135,6 +137,30 @@ async fn guard(State(d): State<Arc<Daemon>>, req: Request, next: Next) -> Respon
             )
             .into_response();
         }
+    }
+    let declared = req
+        .headers()
+        .get(header::CONTENT_LENGTH)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.parse::<usize>().ok());
+    if let Some(n) = declared
+        && n > MAX_BODY
+    {
+        // Read (and drop) a moderately oversized body before answering, so the
+        // client, still sending, gets the 413 instead of a reset connection.
+        if n <= DRAIN_LIMIT {
+            let _ = tokio::time::timeout(
+                std::time::Duration::from_secs(5),
+                axum::body::to_bytes(req.into_body(), DRAIN_LIMIT),
+            )
+            .await;
+        }
+        return ApiError::new(
+            StatusCode::PAYLOAD_TOO_LARGE,
+            "too_large",
+            format!("the request body is larger than {MAX_BODY} bytes"),
+        )
+        .into_response();
     }
     let response = next.run(req).await;
     if response.status() == StatusCode::PAYLOAD_TOO_LARGE {

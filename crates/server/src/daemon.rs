@@ -32,7 +32,9 @@ use crate::store::{Recorder, Store};
 pub const BACKFILL_S: f64 = 10.0;
 /// WebSocket frames kept for a lagging client before it misses some.
 pub const FRAME_BUFFER: usize = 256;
-const FRAME_EVERY: Duration = Duration::from_millis(40);
+// ~30 frames per second: smooth for a chart, and the batching delay (the largest
+// part of a sample's latency to a browser) stays near 33 ms.
+const FRAME_EVERY: Duration = Duration::from_millis(33);
 const FRAME_MAX_SAMPLES: usize = 512;
 const HUB_NAP: Duration = Duration::from_millis(2);
 /// How long a real motor may take to come to rest before an experiment fails.
@@ -152,6 +154,9 @@ pub struct Daemon {
     lifecycle: mpsc::UnboundedSender<Lifecycle>,
     hub_done: AtomicBool,
     stopping: AtomicBool,
+    /// The last loop tick sent in a samples frame: a new client's backfill ends
+    /// there, and the live frames it receives begin after it.
+    last_broadcast_tick: std::sync::atomic::AtomicU64,
 }
 
 /// A loop event that concerns the manager.
@@ -304,6 +309,7 @@ impl Daemon {
             lifecycle: lifecycle_tx,
             hub_done: AtomicBool::new(false),
             stopping: AtomicBool::new(false),
+            last_broadcast_tick: std::sync::atomic::AtomicU64::new(u64::MAX),
             setup,
         });
         let hub = {
@@ -446,6 +452,12 @@ impl Daemon {
     /// is kept. Returns the frames and the last loop tick they cover.
     pub fn backfill(&self, since_tick: Option<u64>) -> (Vec<String>, Option<u64>) {
         let live = self.live();
+        // Samples after the last frame sent are still in the hub's batch: they reach
+        // this client in that frame, so the backfill stops before them.
+        let sent = self.last_broadcast_tick.load(Ordering::Acquire);
+        if sent == u64::MAX {
+            return (Vec::new(), None);
+        }
         let oldest = live.recent.front().map(|s| s.loop_tick);
         let mut frames = Vec::new();
         let from = match (since_tick, oldest) {
@@ -462,7 +474,11 @@ impl Daemon {
         };
         let mut batch: Vec<WireSample> = Vec::new();
         let mut last = None;
-        for s in live.recent.iter().filter(|s| s.loop_tick >= from) {
+        for s in live
+            .recent
+            .iter()
+            .filter(|s| s.loop_tick >= from && s.loop_tick <= sent)
+        {
             if batch.last().is_some_and(|b| {
                 b.experiment != s.experiment
                     || b.loop_tick + 1 != s.loop_tick
@@ -611,6 +627,8 @@ fn drain_samples(d: &Daemon, samples: &mut rtrb::Consumer<Sample>, batch: &mut B
 fn flush_batch(d: &Daemon, batch: &mut Batch) {
     if let (Some(first), Some(last)) = (batch.samples.first(), batch.samples.last()) {
         let ticks = (first.loop_tick, last.loop_tick);
+        d.last_broadcast_tick
+            .store(last.loop_tick, Ordering::Release);
         d.broadcast(
             samples_frame(&batch.samples, batch.first_unix_ms),
             Some(ticks),
@@ -672,6 +690,7 @@ fn handle_event(d: &Daemon, e: motorlab_rt::Event) -> bool {
                 "side": side.map(Side::as_str),
                 "residual": residual,
                 "experiment_id": experiment,
+                "unix_ms": now_unix_ms(),
             });
             d.broadcast(frame.to_string(), None);
             let event = if state == "raised" {
@@ -682,7 +701,6 @@ fn handle_event(d: &Daemon, e: motorlab_rt::Event) -> bool {
             let mut data = frame;
             if let Some(o) = data.as_object_mut() {
                 o.remove("type");
-                o.insert("unix_ms".to_string(), json!(now_unix_ms()));
             }
             // Durable before the hub goes on: the outbox commits it (a few ms).
             if let Err(e) = d.outbox.enqueue(event, data) {
