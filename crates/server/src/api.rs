@@ -38,7 +38,8 @@ pub struct ApiError {
 }
 
 impl ApiError {
-    fn new(status: StatusCode, code: &'static str, message: impl Into<String>) -> Self {
+    /// An error with its status, code and message.
+    pub fn new(status: StatusCode, code: &'static str, message: impl Into<String>) -> Self {
         Self {
             status,
             code,
@@ -47,16 +48,19 @@ impl ApiError {
         }
     }
 
-    fn field(mut self, field: impl Into<String>) -> Self {
+    /// Names the field at fault.
+    pub fn field(mut self, field: impl Into<String>) -> Self {
         self.field = Some(field.into());
         self
     }
 
-    fn not_found(what: impl Into<String>) -> Self {
+    /// 404.
+    pub fn not_found(what: impl Into<String>) -> Self {
         Self::new(StatusCode::NOT_FOUND, "not_found", what)
     }
 
-    fn internal(e: impl std::fmt::Display) -> Self {
+    /// 500, with the detail in the log only.
+    pub fn internal(e: impl std::fmt::Display) -> Self {
         // The detail goes to the log; the client learns only that it failed.
         tracing::error!("request failed: {e}");
         Self::new(
@@ -105,10 +109,204 @@ pub fn app(d: Arc<Daemon>) -> Router {
             axum::routing::post(retry_delivery),
         )
         .route("/ws", get(crate::ws::upgrade))
+        .route("/metrics", get(metrics))
+        .route(
+            "/api/calibrations",
+            axum::routing::post(crate::calibration::create),
+        )
+        .route("/api/calibrations/{id}", get(crate::calibration::get))
+        .route(
+            "/api/calibrations/{id}/apply",
+            axum::routing::post(crate::calibration::apply),
+        )
         .fallback(|| async { ApiError::not_found("no such endpoint") });
-    api.layer(middleware::from_fn_with_state(Arc::clone(&d), guard))
+    let mut router = api
+        .layer(middleware::from_fn_with_state(Arc::clone(&d), guard))
         .layer(tower_http::limit::RequestBodyLimitLayer::new(MAX_BODY))
-        .with_state(d)
+        // A request that takes longer is answered 408 (a WebSocket's upgrade
+        // answers at once, so streams are not cut).
+        .layer(tower_http::timeout::TimeoutLayer::with_status_code(
+            StatusCode::REQUEST_TIMEOUT,
+            REQUEST_TIMEOUT,
+        ));
+    // CORS stays closed (no headers: browsers refuse cross-origin calls) unless
+    // origins are configured.
+    let origins: Vec<HeaderValue> = d
+        .setup
+        .config
+        .server
+        .allowed_origins
+        .iter()
+        .filter_map(|o| HeaderValue::from_str(o).ok())
+        .collect();
+    if !origins.is_empty() {
+        router = router.layer(
+            tower_http::cors::CorsLayer::new()
+                .allow_origin(origins)
+                .allow_methods([Method::GET, Method::POST, Method::PUT, Method::DELETE])
+                .allow_headers([header::CONTENT_TYPE, header::AUTHORIZATION]),
+        );
+    }
+    router.with_state(d)
+}
+
+/// How long a request may take before it is answered 408.
+pub const REQUEST_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(30);
+
+/// `GET /metrics`: Prometheus text format.
+async fn metrics(State(d): State<Arc<Daemon>>) -> Response {
+    use std::fmt::Write as _;
+    let st = d.status.snapshot();
+    let (alarms, queued, mode_running) = {
+        let live = d.live();
+        (
+            live.alarms_raised,
+            live.queue.len(),
+            live.loop_stop.is_none(),
+        )
+    };
+    let stats = d.outbox.stats();
+    let pending = {
+        let outbox = Arc::clone(&d.outbox);
+        tokio::task::spawn_blocking(move || outbox.pending().ok())
+            .await
+            .ok()
+            .flatten()
+    };
+    let mut out = String::new();
+    let mut metric = |name: &str, kind: &str, help: &str, samples: &[(&str, f64)]| {
+        let _ = writeln!(out, "# HELP {name} {help}\n# TYPE {name} {kind}");
+        for (labels, v) in samples {
+            let _ = writeln!(out, "{name}{labels} {v}");
+        }
+    };
+    let s = |ns: u64| ns as f64 / 1e9;
+    metric(
+        "motorlab_loop_running",
+        "gauge",
+        "1 while the real-time loop runs.",
+        &[("", f64::from(u8::from(st.running && mode_running)))],
+    );
+    metric(
+        "motorlab_loop_period_seconds",
+        "gauge",
+        "The loop period.",
+        &[("", d.period_s)],
+    );
+    metric(
+        "motorlab_loop_ticks_total",
+        "counter",
+        "Loop ticks executed.",
+        &[("", st.ticks as f64)],
+    );
+    metric(
+        "motorlab_loop_overruns_total",
+        "counter",
+        "Ticks that woke a period or more late.",
+        &[("", st.late_ticks as f64)],
+    );
+    metric(
+        "motorlab_loop_missed_periods_total",
+        "counter",
+        "Sample instants skipped because the loop was late.",
+        &[("", st.missed_periods as f64)],
+    );
+    metric(
+        "motorlab_loop_sample_drops_total",
+        "counter",
+        "Samples dropped because their consumer was behind.",
+        &[("", st.sample_drops as f64)],
+    );
+    metric(
+        "motorlab_loop_event_drops_total",
+        "counter",
+        "Events dropped because their consumer was behind.",
+        &[("", st.event_drops as f64)],
+    );
+    metric(
+        "motorlab_loop_wakeup_latency_seconds",
+        "summary",
+        "How late after its deadline each tick started.",
+        &[
+            ("{quantile=\"0.5\"}", s(st.latency.p50_ns)),
+            ("{quantile=\"0.99\"}", s(st.latency.p99_ns)),
+            ("{quantile=\"0.999\"}", s(st.latency.p999_ns)),
+            ("{quantile=\"1\"}", s(st.latency.max_ns)),
+            ("_count", st.latency.count as f64),
+        ],
+    );
+    metric(
+        "motorlab_loop_compute_seconds",
+        "summary",
+        "Time from wake-up to the end of a tick, card I/O included.",
+        &[
+            ("{quantile=\"0.5\"}", s(st.compute.p50_ns)),
+            ("{quantile=\"0.99\"}", s(st.compute.p99_ns)),
+            ("{quantile=\"1\"}", s(st.compute.max_ns)),
+            ("_count", st.compute.count as f64),
+        ],
+    );
+    metric(
+        "motorlab_output_volts",
+        "gauge",
+        "The voltage on the motor output.",
+        &[("", st.output_v)],
+    );
+    metric(
+        "motorlab_speed_rad_per_second",
+        "gauge",
+        "The measured speed.",
+        &[("", st.speed_rad_s)],
+    );
+    metric(
+        "motorlab_alarms_raised_total",
+        "counter",
+        "Alarms raised since start-up.",
+        &[("", alarms as f64)],
+    );
+    metric(
+        "motorlab_experiments_queued",
+        "gauge",
+        "Experiments waiting.",
+        &[("", queued as f64)],
+    );
+    metric(
+        "motorlab_ws_clients",
+        "gauge",
+        "WebSocket clients connected.",
+        &[("", d.ws_clients.load(Ordering::Relaxed) as f64)],
+    );
+    metric(
+        "motorlab_webhook_deliveries_total",
+        "counter",
+        "Webhook deliveries by outcome since start-up.",
+        &[
+            ("{outcome=\"delivered\"}", stats.delivered as f64),
+            ("{outcome=\"failed\"}", stats.failed as f64),
+        ],
+    );
+    metric(
+        "motorlab_webhook_retries_total",
+        "counter",
+        "Webhook attempts that will be retried.",
+        &[("", stats.retried as f64)],
+    );
+    if let Some(p) = pending {
+        metric(
+            "motorlab_webhook_pending",
+            "gauge",
+            "Webhook deliveries waiting.",
+            &[("", p as f64)],
+        );
+    }
+    (
+        [(
+            header::CONTENT_TYPE,
+            "text/plain; version=0.0.4; charset=utf-8",
+        )],
+        out,
+    )
+        .into_response()
 }
 
 /// The daemon's bearer token: `MOTORLAB_TOKEN`, else `[server] token`.
@@ -333,7 +531,7 @@ async fn put_residual(State(d): State<Arc<Daemon>>, body: Bytes) -> ApiResult<ax
 
 /// Parses a JSON body: syntax errors are 400, wrong fields and types 422 naming
 /// the field where serde says which.
-fn parse_body<T: serde::de::DeserializeOwned>(body: &[u8]) -> ApiResult<T> {
+pub(crate) fn parse_body<T: serde::de::DeserializeOwned>(body: &[u8]) -> ApiResult<T> {
     serde_json::from_slice(body).map_err(json_error)
 }
 
@@ -446,7 +644,7 @@ fn experiment_json(d: &Daemon, row: &ExperimentRow) -> Value {
     })
 }
 
-async fn blocking<T: Send + 'static>(
+pub(crate) async fn blocking<T: Send + 'static>(
     f: impl FnOnce() -> Result<T, String> + Send + 'static,
 ) -> ApiResult<T> {
     tokio::task::spawn_blocking(f)
@@ -534,7 +732,7 @@ async fn row(d: &Arc<Daemon>, id: i64) -> ApiResult<ExperimentRow> {
         .ok_or_else(|| ApiError::not_found(format!("no experiment {id}")).field("id"))
 }
 
-fn id_of(raw: &str) -> ApiResult<i64> {
+pub(crate) fn id_of(raw: &str) -> ApiResult<i64> {
     raw.parse::<i64>().map_err(|_| {
         ApiError::new(
             StatusCode::BAD_REQUEST,

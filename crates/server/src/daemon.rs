@@ -157,6 +157,8 @@ pub struct Daemon {
     /// The last loop tick sent in a samples frame: a new client's backfill ends
     /// there, and the live frames it receives begin after it.
     last_broadcast_tick: std::sync::atomic::AtomicU64,
+    calibrations: Mutex<Vec<crate::calibration::Calibration>>,
+    next_calibration: std::sync::atomic::AtomicU64,
 }
 
 /// A loop event that concerns the manager.
@@ -310,6 +312,8 @@ impl Daemon {
             hub_done: AtomicBool::new(false),
             stopping: AtomicBool::new(false),
             last_broadcast_tick: std::sync::atomic::AtomicU64::new(u64::MAX),
+            calibrations: Mutex::new(Vec::new()),
+            next_calibration: std::sync::atomic::AtomicU64::new(1),
             setup,
         });
         let hub = {
@@ -419,6 +423,16 @@ impl Daemon {
     /// Whether the hub has finished (the loop stopped and everything was handed on).
     pub fn hub_done(&self) -> bool {
         self.hub_done.load(Ordering::Acquire)
+    }
+
+    /// The calibrations of this run.
+    pub fn calibrations(&self) -> MutexGuard<'_, Vec<crate::calibration::Calibration>> {
+        lock(&self.calibrations)
+    }
+
+    /// A fresh calibration id.
+    pub fn next_calibration_id(&self) -> u64 {
+        self.next_calibration.fetch_add(1, Ordering::Relaxed)
     }
 
     /// Whether the daemon is shutting down.

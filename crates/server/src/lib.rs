@@ -12,6 +12,7 @@
 #![forbid(unsafe_code)]
 
 pub mod api;
+pub mod calibration;
 pub mod daemon;
 pub mod model;
 pub mod report;

@@ -614,3 +614,141 @@ async fn alarms_reach_the_webhook_signed() {
     );
     d.server.shutdown().await.unwrap();
 }
+
+// The paper's threshold calibration: fault-free runs, a proposed band around the
+// residual's extremes; applying it is a separate request, and with it a fault-free
+// run raises nothing while the abrupt fault is still caught.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn calibration_proposes_a_band_and_applies_it_on_request() {
+    let d = daemon("").await;
+    let (status, cal) = d
+        .post(
+            "/api/calibrations",
+            r#"{"runs": 3, "duration_s": 5, "margin": 0.5}"#,
+        )
+        .await;
+    assert_eq!(status, 201, "{cal}");
+    let id = cal["id"].as_u64().unwrap();
+    let since = Instant::now();
+    let cal = loop {
+        let (_, c) = d.get(&format!("/api/calibrations/{id}")).await;
+        if c["state"] != "running" {
+            break c;
+        }
+        assert!(since.elapsed() < Duration::from_secs(30), "{c}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    };
+    assert_eq!(cal["state"], "finished", "{cal}");
+    let p = &cal["proposal"];
+    let (lo, hi) = (p["lower"].as_f64().unwrap(), p["upper"].as_f64().unwrap());
+    let (rmin, rmax) = (
+        p["residual_min"].as_f64().unwrap(),
+        p["residual_max"].as_f64().unwrap(),
+    );
+    assert!(lo < rmin && rmin < rmax && rmax < hi, "{p}");
+    // The residual's extremes come from the runs' recorded samples after settling.
+    let mut seen = (f64::INFINITY, f64::NEG_INFINITY);
+    for e in cal["experiments"].as_array().unwrap() {
+        let (_, s) = d.get(&format!("/api/experiments/{e}/samples")).await;
+        for x in s["samples"].as_array().unwrap() {
+            if x["t_s"].as_f64().unwrap() >= cal["settle_s"].as_f64().unwrap()
+                && let Some(r) = x["r"].as_f64()
+            {
+                seen = (seen.0.min(r), seen.1.max(r));
+            }
+        }
+    }
+    assert_eq!(seen, (rmin, rmax));
+    // Not applied until asked.
+    let (_, band) = d.get("/api/residual").await;
+    assert_eq!(band["lower"], -0.05);
+    let (status, _) = d.post(&format!("/api/calibrations/{id}/apply"), "").await;
+    assert_eq!(status, 200);
+    let (_, band) = d.get("/api/residual").await;
+    assert_eq!(
+        (band["lower"].as_f64(), band["upper"].as_f64()),
+        (Some(lo), Some(hi))
+    );
+
+    for (faults, alarms) in [
+        (json!([]), 0),
+        (
+            json!([{"kind": "abrupt", "target": "sensor", "start_s": 3.0, "magnitude": 0.5}]),
+            1,
+        ),
+    ] {
+        let (_, e) = d
+            .post(
+                "/api/experiments",
+                &json!({"duration_s": 5.0, "faults": faults}).to_string(),
+            )
+            .await;
+        let done = d.wait_final(e["id"].as_i64().unwrap()).await;
+        assert_eq!(
+            done["score"]["alarms"].as_array().unwrap().len(),
+            alarms,
+            "{done}"
+        );
+    }
+    let (status, err) = d.post("/api/calibrations", r#"{"runs": 0}"#).await;
+    assert_eq!((status, err["field"].as_str()), (422, Some("runs")));
+    d.server.shutdown().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn metrics_are_prometheus_text_and_cors_is_closed() {
+    let d = daemon("").await;
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let r = d
+        .http
+        .get(format!("{}/metrics", d.base))
+        .send()
+        .await
+        .unwrap();
+    assert!(
+        r.headers()["content-type"]
+            .to_str()
+            .unwrap()
+            .starts_with("text/plain")
+    );
+    let text = r.text().await.unwrap();
+    for name in [
+        "motorlab_loop_ticks_total",
+        "motorlab_loop_overruns_total",
+        "motorlab_loop_sample_drops_total",
+        "motorlab_loop_wakeup_latency_seconds{quantile=\"0.99\"}",
+        "motorlab_alarms_raised_total",
+        "motorlab_ws_clients",
+        "motorlab_webhook_deliveries_total{outcome=\"delivered\"}",
+    ] {
+        assert!(
+            text.lines().any(|l| l.starts_with(name)),
+            "{name} missing in\n{text}"
+        );
+    }
+    let ticks: f64 = text
+        .lines()
+        .find_map(|l| l.strip_prefix("motorlab_loop_ticks_total "))
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(ticks > 0.0);
+    // No CORS headers unless origins are configured: a browser on another origin is refused.
+    let r = d
+        .http
+        .get(format!("{}/api/status", d.base))
+        .header("origin", "http://elsewhere.example")
+        .send()
+        .await
+        .unwrap();
+    assert!(r.headers().get("access-control-allow-origin").is_none());
+    // A page from another origin may not open the stream.
+    let mut req = tokio_tungstenite::tungstenite::client::IntoClientRequest::into_client_request(
+        format!("ws://{}/ws", d.server.addr),
+    )
+    .unwrap();
+    req.headers_mut()
+        .insert("origin", "http://elsewhere.example".parse().unwrap());
+    assert!(tokio_tungstenite::connect_async(req).await.is_err());
+    d.server.shutdown().await.unwrap();
+}

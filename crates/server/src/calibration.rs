@@ -1,0 +1,296 @@
+//! Threshold calibration, the paper's method: run N fault-free experiments, take the
+//! residual's extremes once each run has settled, and propose a band that holds them
+//! with a margin. Applying the proposal is a separate, explicit request.
+//!
+//! Calibrations live in memory (a restart forgets them; their experiments and
+//! samples are recorded like any other).
+
+use std::sync::Arc;
+
+use axum::body::Bytes;
+use axum::extract::{Path, State};
+use axum::http::{HeaderValue, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use motorlab_fdd::{AlarmConfig, Band, Schedule};
+use serde::{Deserialize, Serialize};
+use serde_json::{Value, json};
+
+use crate::api::{ApiError, blocking, id_of, parse_body};
+use crate::daemon::{Daemon, Queued};
+use crate::model::ExperimentState;
+use crate::store::NewExperiment;
+
+/// A calibration's proposal.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Proposal {
+    /// Proposed lower threshold (rad/s).
+    pub lower: f64,
+    /// Proposed upper threshold (rad/s).
+    pub upper: f64,
+    /// The smallest residual seen after settling (rad/s).
+    pub residual_min: f64,
+    /// The largest.
+    pub residual_max: f64,
+    /// The margin added on each side (rad/s).
+    pub margin_rad_s: f64,
+    /// Residual samples the extremes come from.
+    pub samples: u64,
+}
+
+/// One calibration.
+#[derive(Debug, Clone)]
+pub struct Calibration {
+    id: u64,
+    experiments: Vec<i64>,
+    settle_s: f64,
+    margin: f64,
+    result: Option<Result<Proposal, String>>,
+    applied: bool,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Request {
+    /// Fault-free runs (1..=20, default 5).
+    runs: Option<u32>,
+    /// Length of each run (s, default 10).
+    duration_s: Option<f64>,
+    /// Seconds at the start of each run left out (default: the band's arm_after_s,
+    /// at least 1 s): the residual's start from rest is not its fault-free range.
+    settle_s: Option<f64>,
+    /// The margin on each side, as a fraction of the residual's range (default 0.25).
+    margin: Option<f64>,
+}
+
+fn invalid(field: &str, message: String) -> ApiError {
+    ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid", message).field(field)
+}
+
+/// `POST /api/calibrations`.
+pub async fn create(State(d): State<Arc<Daemon>>, body: Bytes) -> Result<Response, ApiError> {
+    let r: Request = if body.is_empty() {
+        Request {
+            runs: None,
+            duration_s: None,
+            settle_s: None,
+            margin: None,
+        }
+    } else {
+        parse_body(&body)?
+    };
+    let runs = r.runs.unwrap_or(5);
+    if !(1..=20).contains(&runs) {
+        return Err(invalid("runs", format!("runs = {runs}: must be 1..=20")));
+    }
+    let duration_s = r.duration_s.unwrap_or(10.0);
+    if !(duration_s.is_finite() && (1.0..=600.0).contains(&duration_s)) {
+        return Err(invalid(
+            "duration_s",
+            format!("duration_s = {duration_s}: must be 1..=600 s"),
+        ));
+    }
+    let settle_s = r
+        .settle_s
+        .unwrap_or_else(|| d.live().alarm.arm_after_s.max(1.0));
+    if !(settle_s.is_finite() && settle_s >= 0.0 && settle_s < duration_s) {
+        return Err(invalid(
+            "settle_s",
+            format!(
+                "settle_s = {settle_s}: must be at least 0 and below duration_s = {duration_s}"
+            ),
+        ));
+    }
+    let margin = r.margin.unwrap_or(0.25);
+    if !(margin.is_finite() && (0.0..=10.0).contains(&margin)) {
+        return Err(invalid(
+            "margin",
+            format!("margin = {margin}: must be 0..=10"),
+        ));
+    }
+    if d.live().loop_stop.is_some() {
+        return Err(ApiError::new(
+            StatusCode::CONFLICT,
+            "loop_stopped",
+            "the real-time loop has stopped",
+        ));
+    }
+    let cal_id = d.next_calibration_id();
+    let schedule = Schedule {
+        duration_s,
+        voltage_v: None,
+        faults: Vec::new(),
+    };
+    let schedule_json = serde_json::to_value(&schedule).map_err(ApiError::internal)?;
+    let mut experiments = Vec::new();
+    for i in 0..runs {
+        let new = NewExperiment {
+            name: Some(format!("calibration {cal_id}, run {} of {runs}", i + 1)),
+            schedule: schedule_json.clone(),
+            provenance: crate::daemon::provenance(&d, &schedule_json),
+        };
+        let recorder = d.recorder.clone();
+        let id = blocking(move || recorder.create(new)).await?;
+        d.enqueue(Queued {
+            id,
+            schedule: schedule.clone(),
+        });
+        experiments.push(id);
+    }
+    d.calibrations().push(Calibration {
+        id: cal_id,
+        experiments,
+        settle_s,
+        margin,
+        result: None,
+        applied: false,
+    });
+    let v = view(&d, cal_id).await?;
+    let mut response = (StatusCode::CREATED, axum::Json(v)).into_response();
+    if let Ok(loc) = HeaderValue::from_str(&format!("/api/calibrations/{cal_id}")) {
+        response.headers_mut().insert(header::LOCATION, loc);
+    }
+    Ok(response)
+}
+
+/// The calibration's JSON, computing its proposal once every run has ended.
+async fn view(d: &Arc<Daemon>, id: u64) -> Result<Value, ApiError> {
+    let cal = d
+        .calibrations()
+        .iter()
+        .find(|c| c.id == id)
+        .cloned()
+        .ok_or_else(|| ApiError::not_found(format!("no calibration {id}")).field("id"))?;
+    let mut cal = cal;
+    if cal.result.is_none() {
+        let d2 = Arc::clone(d);
+        let (ids, settle_s, margin) = (cal.experiments.clone(), cal.settle_s, cal.margin);
+        let outcome = blocking(move || Ok(evaluate(&d2, &ids, settle_s, margin))).await?;
+        if let Some(result) = outcome {
+            cal.result = Some(result.clone());
+            if let Some(c) = d.calibrations().iter_mut().find(|c| c.id == id) {
+                c.result = Some(result);
+            }
+        }
+    }
+    let (state, proposal, error) = match &cal.result {
+        None => ("running", None, None),
+        Some(Ok(p)) => ("finished", Some(*p), None),
+        Some(Err(e)) => ("failed", None, Some(e.clone())),
+    };
+    Ok(json!({
+        "id": cal.id,
+        "state": state,
+        "experiments": cal.experiments,
+        "settle_s": cal.settle_s,
+        "margin": cal.margin,
+        "proposal": proposal,
+        "error": error,
+        "applied": cal.applied,
+        "links": {"apply": format!("/api/calibrations/{}/apply", cal.id)},
+    }))
+}
+
+/// None while runs are pending; the proposal (or why there is none) once all ended.
+fn evaluate(
+    d: &Daemon,
+    ids: &[i64],
+    settle_s: f64,
+    margin: f64,
+) -> Option<Result<Proposal, String>> {
+    let mut rows = Vec::new();
+    for &id in ids {
+        let row = match d.store.get(id) {
+            Ok(Some(r)) => r,
+            Ok(None) => return Some(Err(format!("experiment {id} is gone"))),
+            Err(e) => return Some(Err(e.to_string())),
+        };
+        let live_state = d.position(id).map(|_| ExperimentState::Queued);
+        if live_state.is_some() || !row.state.is_final() {
+            return None;
+        }
+        if row.state != ExperimentState::Finished {
+            return Some(Err(format!(
+                "run {id} ended {}: {}",
+                row.state.as_str(),
+                row.message.unwrap_or_default()
+            )));
+        }
+        rows.push(id);
+    }
+    let (mut lo, mut hi, mut n) = (f64::INFINITY, f64::NEG_INFINITY, 0u64);
+    for id in rows {
+        let samples = match d.store.samples(id) {
+            Ok(s) => s,
+            Err(e) => return Some(Err(e.to_string())),
+        };
+        for s in samples
+            .iter()
+            .filter(|s| s.t_s >= settle_s && s.r.is_finite())
+        {
+            lo = lo.min(s.r);
+            hi = hi.max(s.r);
+            n += 1;
+        }
+    }
+    if n == 0 {
+        return Some(Err("no residual sample after settling".to_string()));
+    }
+    // A margin of a fraction of the range, but never less than a hundredth of a
+    // rad/s, so a noiseless simulation still gets a usable band.
+    let m = (margin * (hi - lo)).max(0.01);
+    Some(Ok(Proposal {
+        lower: lo - m,
+        upper: hi + m,
+        residual_min: lo,
+        residual_max: hi,
+        margin_rad_s: m,
+        samples: n,
+    }))
+}
+
+/// `GET /api/calibrations/{id}`.
+pub async fn get(
+    State(d): State<Arc<Daemon>>,
+    Path(id): Path<String>,
+) -> Result<axum::Json<Value>, ApiError> {
+    let id = id_of(&id)? as u64;
+    Ok(axum::Json(view(&d, id).await?))
+}
+
+/// `POST /api/calibrations/{id}/apply`: the proposal becomes the band, live.
+pub async fn apply(
+    State(d): State<Arc<Daemon>>,
+    Path(id): Path<String>,
+) -> Result<axum::Json<Value>, ApiError> {
+    let id = id_of(&id)? as u64;
+    let v = view(&d, id).await?;
+    let Some(p) = v["proposal"].as_object() else {
+        return Err(ApiError::new(
+            StatusCode::CONFLICT,
+            "not_finished",
+            format!(
+                "calibration {id} is {}: there is no proposal to apply",
+                v["state"].as_str().unwrap_or("?")
+            ),
+        ));
+    };
+    let (Some(lower), Some(upper)) = (p["lower"].as_f64(), p["upper"].as_f64()) else {
+        return Err(ApiError::internal("a proposal without thresholds"));
+    };
+    let old = d.live().alarm;
+    let alarm = AlarmConfig {
+        band: Band { lower, upper },
+        ..old
+    };
+    alarm
+        .validate()
+        .map_err(|e| ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid", e.to_string()))?;
+    d.set_alarm(alarm)
+        .map_err(|e| ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "loop_stopped", e))?;
+    if let Some(c) = d.calibrations().iter_mut().find(|c| c.id == id) {
+        c.applied = true;
+    }
+    Ok(axum::Json(
+        json!({"applied": true, "lower": lower, "upper": upper}),
+    ))
+}
