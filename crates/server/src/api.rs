@@ -111,6 +111,12 @@ pub fn app(d: Arc<Daemon>) -> Router {
         .route("/ws", get(crate::ws::upgrade))
         .route("/metrics", get(metrics))
         .route(
+            "/api/openapi.json",
+            get(|State(d): State<Arc<Daemon>>| async move {
+                axum::Json(crate::openapi::document(d.version))
+            }),
+        )
+        .route(
             "/api/calibrations",
             axum::routing::post(crate::calibration::create),
         )

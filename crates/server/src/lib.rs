@@ -15,6 +15,7 @@ pub mod api;
 pub mod calibration;
 pub mod daemon;
 pub mod model;
+pub mod openapi;
 pub mod report;
 pub mod store;
 pub mod webhook;

@@ -752,3 +752,49 @@ async fn metrics_are_prometheus_text_and_cors_is_closed() {
     assert!(tokio_tungstenite::connect_async(req).await.is_err());
     d.server.shutdown().await.unwrap();
 }
+
+// Every path and method the OpenAPI document lists is served (not the fallback 404),
+// and answers one of the statuses it documents.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_openapi_document_matches_what_is_served() {
+    let d = daemon("").await;
+    let (status, doc) = d.get("/api/openapi.json").await;
+    assert_eq!(status, 200);
+    assert_eq!(doc["openapi"], "3.1.0");
+    let paths = doc["paths"].as_object().unwrap();
+    assert!(paths.len() >= 15, "{}", paths.len());
+    for (path, ops) in paths {
+        let concrete = path.replace("{id}", "1");
+        for (method, op) in ops.as_object().unwrap() {
+            let m = reqwest::Method::from_bytes(method.to_uppercase().as_bytes()).unwrap();
+            let r = d
+                .http
+                .request(m, format!("{}{concrete}", d.base))
+                .header("content-type", "application/json")
+                .body(if method == "get" || method == "delete" {
+                    ""
+                } else {
+                    "{}"
+                })
+                .send()
+                .await
+                .unwrap();
+            let code = r.status().as_u16().to_string();
+            let body = r.text().await.unwrap_or_default();
+            assert!(
+                !body.contains("no such endpoint"),
+                "{method} {path}: not served"
+            );
+            assert!(
+                op["responses"].get(&code).is_some(),
+                "{method} {path}: answered {code}, documented {:?}: {body}",
+                op["responses"]
+                    .as_object()
+                    .unwrap()
+                    .keys()
+                    .collect::<Vec<_>>()
+            );
+        }
+    }
+    d.server.shutdown().await.unwrap();
+}

@@ -1,0 +1,223 @@
+//! `GET /api/openapi.json`: the API described in OpenAPI 3.1. Written out by hand
+//! next to the handlers it describes; a test requests every path and method listed
+//! here and checks that each one is served.
+
+use serde_json::{Value, json};
+
+fn error_response(description: &str) -> Value {
+    json!({"description": description, "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Error"}}}})
+}
+
+fn ok_json(description: &str, schema: Value) -> Value {
+    json!({"description": description, "content": {"application/json": {"schema": schema}}})
+}
+
+fn id_param() -> Value {
+    json!({"name": "id", "in": "path", "required": true, "schema": {"type": "integer", "minimum": 1}})
+}
+
+fn page_params() -> Value {
+    json!([
+        {"name": "limit", "in": "query", "schema": {"type": "integer", "minimum": 1, "maximum": 200, "default": 20}},
+        {"name": "offset", "in": "query", "schema": {"type": "integer", "minimum": 0, "default": 0}}
+    ])
+}
+
+/// The document.
+pub fn document(version: &str) -> Value {
+    let any = json!({"type": "object"});
+    let mutating_errors = |extra: &[(&str, &str)]| {
+        let mut r = serde_json::Map::new();
+        r.insert(
+            "401".into(),
+            error_response("a token is configured and the request lacks it"),
+        );
+        for (code, what) in extra {
+            r.insert((*code).into(), error_response(what));
+        }
+        Value::Object(r)
+    };
+    let merge = |mut a: Value, b: Value| {
+        if let (Some(a), Some(b)) = (a.as_object_mut(), b.as_object()) {
+            for (k, v) in b {
+                a.insert(k.clone(), v.clone());
+            }
+        }
+        a
+    };
+    json!({
+        "openapi": "3.1.0",
+        "info": {
+            "title": "motorlab",
+            "version": version,
+            "description": "Model-based fault detection on a DC motor bench: experiments, the residual band, status, recordings, webhook deliveries. Live data: the WebSocket /ws (JSON frames: hello, samples, alarm, experiment, gap, stopped)."
+        },
+        "components": {
+            "securitySchemes": {"bearer": {"type": "http", "scheme": "bearer"}},
+            "schemas": {
+                "Error": {
+                    "type": "object",
+                    "required": ["error", "message"],
+                    "properties": {
+                        "error": {"type": "string"},
+                        "message": {"type": "string"},
+                        "field": {"type": ["string", "null"]}
+                    }
+                },
+                "Fault": {
+                    "type": "object",
+                    "required": ["kind", "target"],
+                    "properties": {
+                        "kind": {"enum": ["abrupt", "incipient", "intermittent", "disconnect"]},
+                        "target": {"enum": ["sensor", "actuator"]},
+                        "start_s": {"type": "number", "minimum": 0},
+                        "end_s": {"type": ["number", "null"]},
+                        "magnitude": {"type": "number"},
+                        "slope_per_s": {"type": "number"},
+                        "duration_s": {"type": "number", "exclusiveMinimum": 0},
+                        "pulses": {"type": "array", "items": {
+                            "type": "object",
+                            "required": ["start_s", "duration_s", "magnitude"],
+                            "properties": {
+                                "start_s": {"type": "number"},
+                                "duration_s": {"type": "number"},
+                                "magnitude": {"type": "number"}
+                            },
+                            "additionalProperties": false
+                        }}
+                    }
+                },
+                "ExperimentRequest": {
+                    "type": "object",
+                    "required": ["duration_s", "faults"],
+                    "properties": {
+                        "name": {"type": ["string", "null"], "maxLength": 200},
+                        "duration_s": {"type": "number", "exclusiveMinimum": 0},
+                        "voltage_v": {"type": ["number", "null"], "minimum": -10, "maximum": 10},
+                        "faults": {"type": "array", "items": {"$ref": "#/components/schemas/Fault"}}
+                    },
+                    "additionalProperties": false
+                },
+                "Experiment": {
+                    "type": "object",
+                    "required": ["id", "state", "schedule", "created_ms", "samples"],
+                    "properties": {
+                        "id": {"type": "integer"},
+                        "name": {"type": ["string", "null"]},
+                        "state": {"enum": ["queued", "running", "finished", "stopped", "failed", "interrupted"]},
+                        "phase": {"enum": ["resting", "running", null]},
+                        "position": {"type": ["integer", "null"]},
+                        "schedule": {"type": "object"},
+                        "created_ms": {"type": "integer"},
+                        "started_ms": {"type": ["integer", "null"]},
+                        "ended_ms": {"type": ["integer", "null"]},
+                        "message": {"type": ["string", "null"]},
+                        "score": {"type": ["object", "null"]},
+                        "samples": {"type": "integer"},
+                        "links": {"type": "object"}
+                    }
+                },
+                "Residual": {
+                    "type": "object",
+                    "required": ["lower", "upper"],
+                    "properties": {
+                        "lower": {"type": "number"},
+                        "upper": {"type": "number"},
+                        "raise_after": {"type": "integer", "minimum": 1},
+                        "clear_after": {"type": "integer", "minimum": 1},
+                        "arm_after_s": {"type": "number", "minimum": 0}
+                    },
+                    "additionalProperties": false
+                },
+                "CalibrationRequest": {
+                    "type": "object",
+                    "properties": {
+                        "runs": {"type": "integer", "minimum": 1, "maximum": 20},
+                        "duration_s": {"type": "number", "minimum": 1, "maximum": 600},
+                        "settle_s": {"type": "number", "minimum": 0},
+                        "margin": {"type": "number", "minimum": 0, "maximum": 10}
+                    },
+                    "additionalProperties": false
+                }
+            }
+        },
+        "paths": {
+            "/api/health": {"get": {"summary": "Whether the real-time loop runs", "responses": {
+                "200": ok_json("running", any.clone()),
+                "503": ok_json("the loop has stopped", any.clone())
+            }}},
+            "/api/status": {"get": {"summary": "Card, loop timing, mode, experiment, queue, webhooks", "responses": {
+                "200": ok_json("status", any.clone())
+            }}},
+            "/api/scenarios": {"get": {"summary": "The paper's runs as schedules", "responses": {
+                "200": ok_json("scenarios", json!({"type": "array", "items": {"type": "object"}}))
+            }}},
+            "/api/residual": {
+                "get": {"summary": "The residual band in force", "responses": {
+                    "200": ok_json("band", json!({"$ref": "#/components/schemas/Residual"}))
+                }},
+                "put": {"summary": "Set the band, live", "security": [{"bearer": []}],
+                    "requestBody": {"required": true, "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Residual"}}}},
+                    "responses": merge(json!({"200": ok_json("the new band", json!({"$ref": "#/components/schemas/Residual"}))}),
+                        mutating_errors(&[("400", "malformed JSON"), ("422", "an invalid band"), ("503", "the loop has stopped")]))}
+            },
+            "/api/experiments": {
+                "get": {"summary": "Experiments, newest first", "parameters": page_params(), "responses": {
+                    "200": ok_json("a page", json!({"type": "object", "properties": {
+                        "items": {"type": "array", "items": {"$ref": "#/components/schemas/Experiment"}},
+                        "total": {"type": "integer"}, "limit": {"type": "integer"}, "offset": {"type": "integer"}}})),
+                    "400": error_response("a malformed query"),
+                    "422": error_response("a limit out of range")
+                }},
+                "post": {"summary": "Queue an experiment", "security": [{"bearer": []}],
+                    "requestBody": {"required": true, "content": {"application/json": {"schema": {"$ref": "#/components/schemas/ExperimentRequest"}}}},
+                    "responses": merge(json!({"201": ok_json("queued", json!({"$ref": "#/components/schemas/Experiment"}))}),
+                        mutating_errors(&[("400", "malformed JSON"), ("409", "the loop has stopped"), ("413", "body too large"), ("422", "an invalid schedule")]))}
+            },
+            "/api/experiments/{id}": {
+                "get": {"summary": "One experiment with its scoring", "parameters": [id_param()], "responses": {
+                    "200": ok_json("the experiment", json!({"$ref": "#/components/schemas/Experiment"})),
+                    "400": error_response("not an id"), "404": error_response("no such experiment")
+                }},
+                "delete": {"summary": "Remove a queued experiment", "security": [{"bearer": []}], "parameters": [id_param()],
+                    "responses": merge(json!({"204": {"description": "removed"}}),
+                        mutating_errors(&[("400", "not an id"), ("404", "no such experiment"), ("409", "not queued")]))}
+            },
+            "/api/experiments/{id}/stop": {"post": {"summary": "Stop a queued or running experiment", "security": [{"bearer": []}],
+                "parameters": [id_param()],
+                "responses": merge(json!({"200": ok_json("stopping", any.clone())}),
+                    mutating_errors(&[("400", "not an id"), ("404", "no such experiment"), ("409", "already ended")]))}},
+            "/api/experiments/{id}/samples": {"get": {"summary": "An experiment's samples", "parameters": [id_param(),
+                {"name": "format", "in": "query", "schema": {"enum": ["json", "csv"], "default": "json"}}],
+                "responses": {
+                    "200": {"description": "samples", "content": {
+                        "application/json": {"schema": any.clone()},
+                        "text/csv": {"schema": {"type": "string"}}}},
+                    "400": error_response("not an id"), "404": error_response("no such experiment"),
+                    "422": error_response("an unknown format")
+                }}},
+            "/api/calibrations": {"post": {"summary": "Calibrate the band from fault-free runs", "security": [{"bearer": []}],
+                "requestBody": {"content": {"application/json": {"schema": {"$ref": "#/components/schemas/CalibrationRequest"}}}},
+                "responses": merge(json!({"201": ok_json("running", any.clone())}),
+                    mutating_errors(&[("400", "malformed JSON"), ("409", "the loop has stopped"), ("422", "invalid settings")]))}},
+            "/api/calibrations/{id}": {"get": {"summary": "A calibration and its proposal", "parameters": [id_param()], "responses": {
+                "200": ok_json("the calibration", any.clone()), "400": error_response("not an id"), "404": error_response("no such calibration")
+            }}},
+            "/api/calibrations/{id}/apply": {"post": {"summary": "Make the proposal the band", "security": [{"bearer": []}],
+                "parameters": [id_param()],
+                "responses": merge(json!({"200": ok_json("applied", any.clone())}),
+                    mutating_errors(&[("400", "not an id"), ("404", "no such calibration"), ("409", "no proposal yet")]))}},
+            "/api/webhooks/deliveries": {"get": {"summary": "The webhook delivery log, newest first", "parameters": page_params(), "responses": {
+                "200": ok_json("a page", any.clone()), "400": error_response("a malformed query")
+            }}},
+            "/api/webhooks/deliveries/{id}/retry": {"post": {"summary": "Send a delivery again (same webhook-id)", "security": [{"bearer": []}],
+                "parameters": [id_param()],
+                "responses": merge(json!({"200": ok_json("retrying", any.clone())}),
+                    mutating_errors(&[("400", "not an id"), ("404", "no such delivery"), ("409", "its endpoint is disabled or gone")]))}},
+            "/api/openapi.json": {"get": {"summary": "This document", "responses": {"200": ok_json("OpenAPI 3.1", any.clone())}}},
+            "/metrics": {"get": {"summary": "Prometheus metrics", "responses": {
+                "200": {"description": "text format 0.0.4", "content": {"text/plain": {"schema": {"type": "string"}}}}
+            }}}
+        }
+    })
+}
