@@ -64,6 +64,32 @@ fn broken_hardware_keys_name_the_key() {
             "loop.max_speed_rad_s = -1",
         ),
         (
+            "open-listen",
+            pci6229_with("[card]", "[server]\nlisten = \"0.0.0.0:8080\"\n\n[card]"),
+            "listening beyond this machine needs server.token",
+        ),
+        (
+            "short-token",
+            pci6229_with("[card]", "[server]\ntoken = \"abc\"\n\n[card]"),
+            "server.token: must be at least 16 characters",
+        ),
+        (
+            "webhook-secret",
+            pci6229_with(
+                "[card]",
+                "[[webhooks]]\nurl = \"http://127.0.0.1:9/x\"\nsecret = \"plain\"\n\n[card]",
+            ),
+            "webhooks[0].secret",
+        ),
+        (
+            "max-voltage",
+            pci6229_with(
+                "max_speed_rad_s = 12.0",
+                "max_speed_rad_s = 12.0\nmax_voltage_v = 5.0",
+            ),
+            "loop.voltage_v = 6: above loop.max_voltage_v = 5",
+        ),
+        (
             "free-hardware",
             pci6229_with("priority = 80", "priority = 80\npace = \"free\""),
             "only the simulated card can run unpaced",

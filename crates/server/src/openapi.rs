@@ -142,6 +142,9 @@ pub fn document(version: &str) -> Value {
             }
         },
         "paths": {
+            "/": {"get": {"summary": "A page pointing to the API and the stream", "responses": {
+                "200": {"description": "HTML", "content": {"text/html": {"schema": {"type": "string"}}}}
+            }}},
             "/api/health": {"get": {"summary": "Whether the real-time loop runs", "responses": {
                 "200": ok_json("running", any.clone()),
                 "503": ok_json("the loop has stopped", any.clone())

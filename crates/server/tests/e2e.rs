@@ -798,3 +798,56 @@ async fn the_openapi_document_matches_what_is_served() {
     }
     d.server.shutdown().await.unwrap();
 }
+
+// `[loop] max_voltage_v` caps what an experiment may ask for, below the card's range.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn experiments_above_max_voltage_are_refused() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/default.toml");
+    let text = std::fs::read_to_string(&path).unwrap().replacen(
+        "voltage_v = 6.0",
+        "voltage_v = 6.0\nmax_voltage_v = 7.0\npace = \"free\"",
+        1,
+    );
+    let setup = motorlab_config::parse(&text, &path).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let server = motorlab_server::start(
+        setup,
+        motorlab_server::RunOptions {
+            listen: Some("127.0.0.1:0".parse().unwrap()),
+            storage_dir: Some(dir.path().to_path_buf()),
+        },
+    )
+    .await
+    .unwrap();
+    let d = Daemon {
+        base: format!("http://{}", server.addr),
+        server,
+        http: reqwest::Client::new(),
+        _dir: dir,
+    };
+    let (status, err) = d
+        .post(
+            "/api/experiments",
+            r#"{"duration_s": 1, "voltage_v": 8, "faults": []}"#,
+        )
+        .await;
+    assert_eq!(
+        (status, err["field"].as_str()),
+        (422, Some("voltage_v")),
+        "{err}"
+    );
+    assert!(
+        err["message"]
+            .as_str()
+            .unwrap()
+            .contains("max_voltage_v = 7")
+    );
+    let (status, _) = d
+        .post(
+            "/api/experiments",
+            r#"{"duration_s": 1, "voltage_v": 7, "faults": []}"#,
+        )
+        .await;
+    assert_eq!(status, 201);
+    d.server.shutdown().await.unwrap();
+}
