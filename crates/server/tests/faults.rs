@@ -367,7 +367,7 @@ async fn alarms_survive_a_dead_receiver_and_a_restart_and_arrive_once() {
     );
 
     // Every message of both runs is in the outbox, pending, each refused at least
-    // once. (experiment.finished is queued after the run's alarms.)
+    // once (experiment.finished is queued after the run's alarms), one of them twice.
     let pending = wait_until(
         "both runs' deliveries pending after a failed attempt",
         Duration::from_secs(10),
@@ -380,7 +380,9 @@ async fn alarms_survive_a_dead_receiver_and_a_restart_and_arrive_once() {
             let all_tried = log
                 .iter()
                 .all(|d| d["state"] == "pending" && d["attempts"].as_u64() >= Some(1));
-            if finished == runs.len() && all_tried {
+            // And one retry refused too, so the backoff survives the restart.
+            let retried = log.iter().any(|d| d["attempts"].as_u64() >= Some(2));
+            if finished == runs.len() && all_tried && retried {
                 Ok(log)
             } else {
                 Err(Value::from(log).to_string())
@@ -457,14 +459,25 @@ async fn alarms_survive_a_dead_receiver_and_a_restart_and_arrive_once() {
     }
     let duplicated: Vec<_> = per_id.iter().filter(|(_, n)| **n > 1).collect();
     assert!(duplicated.is_empty(), "duplicates: {duplicated:?}");
-    let logged: HashSet<String> = log
+    // The log again, after the receiver's: it lists whatever was sent.
+    let logged: HashSet<String> = second
+        .deliveries()
+        .await
         .iter()
         .map(|d| d["webhook_id"].as_str().expect("webhook_id").to_string())
         .collect();
     let received: HashSet<String> = per_id.keys().map(|k| k.to_string()).collect();
-    assert_eq!(
-        received, logged,
-        "the receiver got exactly the log's messages"
+    assert!(
+        received.is_subset(&logged),
+        "the receiver got only the log's messages"
+    );
+    let delivered: HashSet<String> = log
+        .iter()
+        .map(|d| d["webhook_id"].as_str().expect("webhook_id").to_string())
+        .collect();
+    assert!(
+        delivered.is_subset(&received),
+        "every message the log calls delivered arrived"
     );
 
     // Every alarm of both runs arrived, as the WebSocket saw it.
@@ -481,7 +494,26 @@ async fn alarms_survive_a_dead_receiver_and_a_restart_and_arrive_once() {
             key
         })
         .collect();
-    assert_eq!(hooked_alarms, ws_alarms, "every alarm arrived");
+    assert_eq!(hooked_alarms, ws_alarms, "every alarm of the runs arrived");
+    // And every other alarm the first daemon broadcast (the abrupt run's alarm
+    // clears after the run, in monitoring).
+    let every_hooked: BTreeSet<(i64, u64, String)> = hits
+        .iter()
+        .map(Hit::json)
+        .filter(|v| v["type"].as_str().is_some_and(|t| t.starts_with("alarm.")))
+        .map(|v| alarm_key(&v["data"]))
+        .collect();
+    let every_seen: BTreeSet<(i64, u64, String)> = seen
+        .lock()
+        .expect("alarm log")
+        .iter()
+        .map(alarm_key)
+        .collect();
+    assert!(
+        every_seen.is_subset(&every_hooked),
+        "missing: {:?}",
+        every_seen.difference(&every_hooked).collect::<Vec<_>>()
+    );
     let finished: HashSet<i64> = hits
         .iter()
         .map(Hit::json)
@@ -517,11 +549,50 @@ async fn alarms_survive_a_dead_receiver_and_a_restart_and_arrive_once() {
 
 // ---------------------------------------------------------------- 2. stalled clients
 
-// Five WebSocket clients that never read (on sockets with a tiny receive buffer, so
-// the server's sends stall at once) next to one that reads, for 8 s of the real-time
-// 200 Hz stream while an experiment runs: the reader gets every tick the loop made,
-// the loop drops nothing, the REST API answers promptly, the process's memory stays
-// flat and the stalled clients are dropped by the server.
+/// Follows the ticks of one client's `samples` frames.
+#[derive(Debug, Default)]
+struct Ticks {
+    first_frame: Option<String>,
+    last: Option<u64>,
+    /// Ticks skipped between consecutive frames.
+    holes: u64,
+    received: u64,
+    gaps: u64,
+    /// Ticks the `gap` frames said were missed.
+    gap_missed: u64,
+}
+
+impl Ticks {
+    fn frame(&mut self, v: &Value) {
+        let kind = v["type"].as_str().unwrap_or("?");
+        self.first_frame.get_or_insert_with(|| kind.to_string());
+        match kind {
+            "samples" => {
+                let first = v["first_tick"].as_u64().expect("first_tick");
+                let n = v["t_s"].as_array().expect("t_s").len() as u64;
+                assert!(n > 0, "an empty samples frame: {v}");
+                if let Some(l) = self.last {
+                    assert!(first > l, "ticks go forward: {first} after {l}");
+                    self.holes += first - (l + 1);
+                }
+                self.last = Some(first + n - 1);
+                self.received += n;
+            }
+            "gap" => {
+                self.gaps += 1;
+                self.gap_missed += v["missed"].as_u64().unwrap_or(0);
+            }
+            _ => {}
+        }
+    }
+}
+
+// Five WebSocket clients that never read (on sockets with a tiny receive buffer)
+// next to one that reads, for 8 s of the real-time 200 Hz stream while an
+// experiment runs: the reader gets every tick the loop made, the loop drops
+// nothing, the REST API answers promptly, the process's memory stays flat, and a
+// stalled client that reads again afterwards gets a coherent stream (or was
+// disconnected): nothing was queued for it without bound.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn clients_that_stop_reading_hurt_nobody_and_memory_stays_bounded() {
     const STALLED: usize = 5;
@@ -572,7 +643,8 @@ async fn clients_that_stop_reading_hurt_nobody_and_memory_stays_bounded() {
 
     let since = Instant::now();
     let mut rss_early = None;
-    let (mut last, mut holes, mut received, mut gaps, mut in_experiment) = (None, 0, 0, 0, 0);
+    let mut reader = Ticks::default();
+    let mut in_experiment = 0;
     while since.elapsed() < RUN {
         if rss_early.is_none() && since.elapsed() >= Duration::from_secs(2) {
             rss_early = Some(rss_kib());
@@ -583,22 +655,9 @@ async fn clients_that_stop_reading_hurt_nobody_and_memory_stays_bounded() {
         };
         let Message::Text(t) = m else { continue };
         let v: Value = serde_json::from_str(&t).expect("JSON frame");
-        match v["type"].as_str() {
-            Some("samples") => {
-                let first = v["first_tick"].as_u64().expect("first_tick");
-                let n = v["t_s"].as_array().expect("t_s").len() as u64;
-                if let Some(l) = last {
-                    assert!(first > l, "ticks go forward: {first} after {l}");
-                    holes += first - (l + 1);
-                }
-                last = Some(first + n - 1);
-                received += n;
-                if v["experiment_id"] == id {
-                    in_experiment += n;
-                }
-            }
-            Some("gap") => gaps += 1,
-            _ => {}
+        reader.frame(&v);
+        if v["type"] == "samples" && v["experiment_id"] == id {
+            in_experiment += v["t_s"].as_array().map_or(0, Vec::len);
         }
     }
     let rss_end = rss_kib();
@@ -606,52 +665,94 @@ async fn clients_that_stop_reading_hurt_nobody_and_memory_stays_bounded() {
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
     let (slowest, clients) = poller.await.expect("the status poller");
 
-    // The server drops the stalled clients once a send has waited 5 s.
-    let still = wait_until(
-        "the stalled clients disconnected by the server",
-        Duration::from_secs(10),
-        async || {
-            let n = d.get("/api/status").await["ws_clients"]
-                .as_u64()
-                .unwrap_or(0);
-            if n == 1 {
-                Ok(n)
-            } else {
-                Err(format!("{n} clients"))
+    // A stalled client reads again: it either was disconnected, or gets the stream
+    // from where it stopped (hello, backfill, live) and catches up.
+    let live = reader.last.expect("the reader got samples");
+    let mut lagger = Ticks::default();
+    let mut ended: Option<String> = None;
+    let catch_up = Instant::now();
+    while lagger.last.is_none_or(|l| l < live) {
+        assert!(
+            catch_up.elapsed() < Duration::from_secs(10),
+            "the stalled client never caught up: {lagger:?} vs tick {live}"
+        );
+        match tokio::time::timeout(Duration::from_secs(2), stalled[0].next()).await {
+            Ok(Some(Ok(Message::Text(t)))) => {
+                lagger.frame(&serde_json::from_str(&t).expect("JSON frame"));
             }
-        },
-    )
-    .await;
+            Ok(Some(Ok(Message::Close(c)))) => {
+                ended = Some(format!("closed by the server: {c:?}"));
+                break;
+            }
+            Ok(Some(Ok(_))) => {}
+            Ok(Some(Err(e))) => {
+                ended = Some(format!("connection ended: {e}"));
+                break;
+            }
+            Ok(None) => {
+                ended = Some("connection ended".to_string());
+                break;
+            }
+            Err(_) => panic!("the stalled client got nothing for 2 s: {lagger:?}"),
+        }
+    }
+    let after = d.get("/api/status").await["ws_clients"]
+        .as_u64()
+        .unwrap_or(0);
 
     let rss_early = rss_early.expect("an RSS reading at 2 s");
     eprintln!(
-        "{received} samples ({in_experiment} in the experiment), {holes} missing ticks, \
-         loop: missed {} periods, {} late ticks, {} sample drops; status ≤ {slowest:?}, \
-         ws_clients seen {clients:?}; RSS {rss_early} → {rss_end} KiB",
-        st.missed_periods, st.late_ticks, st.sample_drops
+        "reader: {} samples ({in_experiment} in the experiment), {} missing ticks, {} gaps; \
+         loop: {} missed periods, {} late ticks, {} sample drops; GET /api/status ≤ {slowest:?}; \
+         ws_clients {clients:?}, then {after}; stalled client: {} samples, {} gaps, {}; \
+         RSS {rss_early} → {rss_end} KiB",
+        reader.received,
+        reader.holes,
+        reader.gaps,
+        st.missed_periods,
+        st.late_ticks,
+        st.sample_drops,
+        lagger.received,
+        lagger.gaps,
+        ended.as_deref().unwrap_or("caught up")
     );
-    assert_eq!(gaps, 0, "the reading client never fell behind");
+    assert_eq!(reader.first_frame.as_deref(), Some("hello"));
+    assert_eq!(reader.gaps, 0, "the reading client never fell behind");
     assert!(
-        holes <= st.missed_periods,
-        "{holes} ticks missing at the reading client, the loop missed {}",
+        reader.holes <= st.missed_periods,
+        "{} ticks missing at the reading client, the loop missed {}",
+        reader.holes,
         st.missed_periods
     );
     assert_eq!(st.sample_drops, 0, "the loop dropped samples");
-    assert!(received >= 1200, "{received} samples in {RUN:?}");
+    assert!(
+        reader.received + st.missed_periods >= 1200,
+        "{} samples in {RUN:?} (the loop missed {} periods)",
+        reader.received,
+        st.missed_periods
+    );
     assert!(in_experiment > 0, "the experiment ran meanwhile");
     assert!(
         slowest < Duration::from_secs(1),
         "GET /api/status took {slowest:?}"
     );
     assert!(
+        clients.contains(&(1 + STALLED as u64)),
+        "every client connected: {clients:?}"
+    );
+    assert!(
         clients.iter().all(|&n| n <= 1 + STALLED as u64),
         "{clients:?}"
     );
-    assert!(
-        clients.iter().any(|&n| n == 1 + STALLED as u64),
-        "all clients were connected at first: {clients:?}"
-    );
-    assert_eq!(still, 1);
+    if ended.is_none() {
+        // Merely lagging: what it missed is accounted for.
+        assert_eq!(lagger.first_frame.as_deref(), Some("hello"));
+        assert!(
+            lagger.holes <= st.missed_periods + lagger.gap_missed,
+            "{lagger:?}; the loop missed {}",
+            st.missed_periods
+        );
+    }
     assert!(
         rss_end.saturating_sub(rss_early) < 50 * 1024,
         "RSS grew from {rss_early} to {rss_end} KiB"
@@ -678,6 +779,7 @@ async fn a_receiver_answering_500_gets_every_message_after_it_recovers() {
     let id = d.experiment(body).await;
     let done = d.wait_final(id).await;
     assert_eq!(done["state"], "finished", "{done}");
+    let ran = Instant::now();
 
     let log = wait_until(
         "every delivery delivered after the 500s",
@@ -693,12 +795,28 @@ async fn a_receiver_answering_500_gets_every_message_after_it_recovers() {
         },
     )
     .await;
+    let delivered_after = ran.elapsed();
     tokio::time::sleep(Duration::from_millis(300)).await;
     let hits = receiver.hits();
     assert!(
         log.iter().any(|x| x["event_type"] == "alarm.raised"),
         "the fault raised an alarm: {}",
         Value::from(log.clone())
+    );
+    let logged: HashSet<String> = log
+        .iter()
+        .map(|x| x["webhook_id"].as_str().expect("webhook_id").to_string())
+        .collect();
+    // Any request the receiver got is in the log (read again, after the receiver's).
+    let later: HashSet<String> = d
+        .deliveries()
+        .await
+        .iter()
+        .map(|x| x["webhook_id"].as_str().expect("webhook_id").to_string())
+        .collect();
+    assert!(
+        hits.iter().all(|h| later.contains(&h.id)),
+        "unknown messages arrived"
     );
     for x in &log {
         let wid = x["webhook_id"].as_str().expect("webhook_id");
@@ -712,8 +830,17 @@ async fn a_receiver_answering_500_gets_every_message_after_it_recovers() {
         assert_eq!(x["last_status"], 204, "{x}");
         assert!(x["last_error"].is_null(), "{x}");
     }
-    assert_eq!(hits.len(), log.len() * (FAILURES + 1), "no extra requests");
+    assert_eq!(
+        hits.iter().filter(|h| logged.contains(&h.id)).count(),
+        logged.len() * (FAILURES + 1),
+        "no extra requests"
+    );
     let status = d.get("/api/status").await;
     assert_eq!(status["webhooks"]["queue_depth"], 0, "{status}");
     d.server.shutdown().await.expect("clean shutdown");
+    eprintln!(
+        "{} messages, each answered 500 twice then 204, all delivered {:.1} s after the run",
+        log.len(),
+        delivered_after.as_secs_f64()
+    );
 }
