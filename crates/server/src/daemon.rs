@@ -118,6 +118,9 @@ pub struct Live {
     /// Why the loop stopped, once it has.
     pub loop_stop: Option<String>,
     monitor_origin: u64,
+    /// Where each alarm (residual, invalid) was last raised: loop tick and
+    /// experiment, so that its clearing names the raise it ends.
+    raised_at: [Option<(u64, Option<i64>)>; 2],
     recent: VecDeque<WireSample>,
     recent_cap: usize,
 }
@@ -299,6 +302,7 @@ impl Daemon {
                 alarms_raised: 0,
                 loop_stop: None,
                 monitor_origin: 0,
+                raised_at: [None, None],
                 recent: VecDeque::new(),
                 recent_cap: (BACKFILL_S / period_s).ceil() as usize,
             }),
@@ -676,15 +680,23 @@ fn handle_event(d: &Daemon, e: motorlab_rt::Event) -> bool {
             residual,
         } => {
             let experiment = experiment.map(|id| id as i64);
-            let t_s = {
+            let slot = usize::from(alarm == AlarmKind::MeasurementInvalid);
+            let (t_s, raised) = {
                 let mut live = d.live();
-                if matches!(transition, Transition::Raised(_)) {
-                    live.alarms_raised += 1;
-                }
-                match experiment {
+                let raised = match transition {
+                    Transition::Raised(_) => {
+                        live.alarms_raised += 1;
+                        live.raised_at[slot] = Some((e.loop_tick, experiment));
+                        None
+                    }
+                    // An alarm raised in an experiment may clear after it ended.
+                    Transition::Cleared => live.raised_at[slot].take(),
+                };
+                let t_s = match experiment {
                     Some(_) => t_s,
                     None => e.loop_tick.saturating_sub(live.monitor_origin) as f64 * d.period_s,
-                }
+                };
+                (t_s, raised)
             };
             let (state, side) = match transition {
                 Transition::Raised(side) => ("raised", side),
@@ -705,6 +717,8 @@ fn handle_event(d: &Daemon, e: motorlab_rt::Event) -> bool {
                 "residual": residual,
                 "experiment_id": experiment,
                 "unix_ms": now_unix_ms(),
+                "raised_tick": raised.map(|r| r.0),
+                "raised_experiment_id": raised.and_then(|r| r.1),
             });
             d.broadcast(frame.to_string(), None);
             let event = if state == "raised" {

@@ -4,8 +4,8 @@
 //! everything from `?since_tick=N` that is still kept), then live frames. Each client
 //! reads the hub's `broadcast` channel at its own pace: one that falls more than the
 //! channel's length behind loses the oldest frames and is told so in a `gap` frame
-//! with the ticks it missed; one that stays behind (three gaps within 30 s, or a send
-//! that does not complete in 5 s) is disconnected. Neither ever slows the loop, the
+//! with the ticks it missed; one that stays behind (three gaps within 30 s, a send
+//! that does not complete in 5 s, or no answer to pings for 15 s) is disconnected. Neither ever slows the loop, the
 //! recorder or the other clients.
 
 use std::sync::Arc;
@@ -26,6 +26,11 @@ use crate::daemon::{Daemon, Frame};
 const SEND_TIMEOUT: Duration = Duration::from_secs(5);
 const LAGS_ALLOWED: usize = 3;
 const LAG_WINDOW: Duration = Duration::from_secs(30);
+/// A ping this often; a client that has not answered any for [`PONG_TIMEOUT`] is
+/// not reading (the kernel's socket buffers can hide that for minutes) and is
+/// disconnected.
+const PING_EVERY: Duration = Duration::from_secs(5);
+const PONG_TIMEOUT: Duration = Duration::from_secs(15);
 
 /// `?since_tick=N`.
 #[derive(Debug, Deserialize)]
@@ -100,14 +105,24 @@ async fn client(d: Arc<Daemon>, socket: WebSocket, since: Option<u64>) {
     // Subscribe before the backfill so nothing falls between the two.
     let mut frames = d.frames.subscribe();
     let (mut tx, mut rx) = socket.split();
-    // The reader only watches for the client closing (and answers pings).
+    // The reader watches for the client closing and notes its pongs (axum answers
+    // the client's own pings).
+    let last_pong = Arc::new(std::sync::Mutex::new(Instant::now()));
+    let pong_seen = Arc::clone(&last_pong);
     let reader = tokio::spawn(async move {
         while let Some(Ok(m)) = rx.next().await {
-            if matches!(m, Message::Close(_)) {
-                break;
+            match m {
+                Message::Close(_) => break,
+                Message::Pong(_) => {
+                    *pong_seen
+                        .lock()
+                        .unwrap_or_else(std::sync::PoisonError::into_inner) = Instant::now();
+                }
+                _ => {}
             }
         }
     });
+    let mut next_ping = Instant::now() + PING_EVERY;
     let send = |text: String| Message::Text(text.into());
     let mut ok = timed(tx.send(send(d.hello()))).await;
     let (backfill, mut last_tick) = d.backfill(since);
@@ -120,6 +135,23 @@ async fn client(d: Arc<Daemon>, socket: WebSocket, since: Option<u64>) {
     let mut lagged: Option<u64> = None;
     let mut lags: Vec<Instant> = Vec::new();
     while ok && !reader.is_finished() && !d.is_stopping() {
+        if Instant::now() >= next_ping {
+            let silent = last_pong
+                .lock()
+                .unwrap_or_else(std::sync::PoisonError::into_inner)
+                .elapsed();
+            if silent > PONG_TIMEOUT {
+                let _ = timed(tx.send(Message::Close(Some(CloseFrame {
+                    code: 1008,
+                    reason: "not reading: no answer to pings".into(),
+                }))))
+                .await;
+                break;
+            }
+            ok = timed(tx.send(Message::Ping(Vec::new().into()))).await;
+            next_ping = Instant::now() + PING_EVERY;
+            continue;
+        }
         let frame: Frame = tokio::select! {
             r = frames.recv() => match r {
                 Ok(f) => f,

@@ -600,6 +600,28 @@ async fn alarms_reach_the_webhook_signed() {
     assert_eq!(alarm["data"]["side"], "upper");
     // default.toml raises after two samples outside the band: 3.005 s.
     assert_eq!(alarm["data"]["t_s"], 3.005);
+    // The alarm clears after the run ended; its clearing names the raise it ends.
+    let since = Instant::now();
+    let cleared = loop {
+        let all = got.lock().unwrap().clone();
+        if let Some(c) = all.iter().find_map(|(_, b)| {
+            serde_json::from_str::<Value>(b)
+                .ok()
+                .filter(|v| v["type"] == "alarm.cleared")
+        }) {
+            break c;
+        }
+        assert!(
+            since.elapsed() < Duration::from_secs(10),
+            "no clearing: {all:?}"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    };
+    assert_eq!(cleared["data"]["raised_experiment_id"], id, "{cleared}");
+    assert_eq!(
+        cleared["data"]["raised_tick"], alarm["data"]["tick"],
+        "{cleared}"
+    );
     let fin: Value = serde_json::from_str(&finished.1).unwrap();
     assert_eq!(fin["data"]["state"], "finished");
     assert_eq!(fin["data"]["score"]["faults"][0]["delay_s"], 0.005);

@@ -844,3 +844,48 @@ async fn a_receiver_answering_500_gets_every_message_after_it_recovers() {
         delivered_after.as_secs_f64()
     );
 }
+
+// A client that never reads never answers the daemon's pings: it is disconnected
+// (within about 20 s), while a reading client stays.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_client_that_never_reads_is_disconnected() {
+    let _serial = SERIAL.lock().await;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let lab = lab(setup(false, ""), dir.path()).await;
+    let addr = lab.server.addr;
+    let _stalled = stalled_client(addr).await;
+    let (mut reader, _) = tokio_tungstenite::connect_async(format!("ws://{addr}/ws"))
+        .await
+        .expect("connect");
+    let read = tokio::spawn(async move {
+        let since = Instant::now();
+        while since.elapsed() < Duration::from_secs(30) {
+            if reader.next().await.is_none() {
+                return false;
+            }
+        }
+        true
+    });
+    let since = Instant::now();
+    loop {
+        let clients = lab
+            .server
+            .daemon
+            .ws_clients
+            .load(std::sync::atomic::Ordering::Relaxed);
+        if clients == 1 {
+            break;
+        }
+        assert!(
+            since.elapsed() < Duration::from_secs(28),
+            "the stalled client was not disconnected ({clients} clients)"
+        );
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+    assert!(
+        since.elapsed() >= Duration::from_secs(10),
+        "not before the pong timeout"
+    );
+    read.abort();
+    lab.server.shutdown().await.expect("clean shutdown");
+}
