@@ -552,13 +552,25 @@ fn validate_daemon(c: &Config) -> Result<(), String> {
                 "{key}.secret: must start with \"whsec_\" (Standard Webhooks)"
             ));
         };
-        if b64.len() < 16
-            || !b64
-                .bytes()
-                .all(|b| b.is_ascii_alphanumeric() || b == b'+' || b == b'/' || b == b'=')
-        {
+        use base64::Engine as _;
+        match base64::engine::general_purpose::STANDARD.decode(b64) {
+            Ok(key) if key.len() >= 16 => {}
+            Ok(bytes) => {
+                return Err(format!(
+                    "{key}.secret: the key after \"whsec_\" is {} bytes; use at least 16 (24 to 64 is usual)",
+                    bytes.len()
+                ));
+            }
+            Err(e) => {
+                return Err(format!(
+                    "{key}.secret: the part after \"whsec_\" is not base64 ({e})"
+                ));
+            }
+        }
+        if c.webhooks[..i].iter().any(|o| o.url == w.url) {
             return Err(format!(
-                "{key}.secret: after \"whsec_\" must come at least 16 characters of base64"
+                "{key}.url = {:?}: this endpoint is configured twice",
+                w.url
             ));
         }
         for e in &w.events {

@@ -240,7 +240,8 @@ fn explain(s: &Setup) -> String {
         "real-time loop: {}; SCHED_FIFO {}; memory {}; {}; deadman after {} missed periods; over-speed trip {}",
         match l.pace {
             motorlab_config::PaceSetting::Periodic => "periodic",
-            motorlab_config::PaceSetting::Free => "free-running (as fast as possible)",
+            motorlab_config::PaceSetting::Free =>
+                "periodic, experiments as fast as they are recorded",
         },
         l.priority
             .map_or("off".to_string(), |p| format!("priority {p}")),
@@ -255,5 +256,31 @@ fn explain(s: &Setup) -> String {
         l.max_speed_rad_s
             .map_or("off".to_string(), |v| format!("above {v} rad/s"))
     );
+    let srv = &c.server;
+    let _ = writeln!(
+        out,
+        "daemon: listens on {} ({}); records in {}; {}",
+        srv.listen,
+        if srv.token.is_some() {
+            "changes need the bearer token"
+        } else {
+            "no token: anyone who can reach it may change things"
+        },
+        c.storage.dir.display(),
+        if c.monitor.autostart {
+            format!("applies {} V and monitors from start-up", l.voltage_v)
+        } else {
+            "stays at 0 V until an experiment runs".to_string()
+        }
+    );
+    for w in &c.webhooks {
+        let _ = writeln!(
+            out,
+            "webhook: {} gets {} (timeout {} s)",
+            w.url,
+            w.events.join(", "),
+            w.timeout_s
+        );
+    }
     out
 }

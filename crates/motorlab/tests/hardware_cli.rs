@@ -24,6 +24,8 @@ fn the_pci6229_configuration_is_valid_and_explained() {
         "SCHED_FIFO priority 80",
         "memory locked",
         "over-speed trip above 12 rad/s",
+        "records in /var/lib/motorlab",
+        "stays at 0 V until an experiment runs",
     ] {
         assert!(text.contains(needle), "expected `{needle}` in\n{text}");
     }
@@ -80,6 +82,22 @@ fn broken_hardware_keys_name_the_key() {
                 "[[webhooks]]\nurl = \"http://127.0.0.1:9/x\"\nsecret = \"plain\"\n\n[card]",
             ),
             "webhooks[0].secret",
+        ),
+        (
+            "webhook-short-key",
+            pci6229_with(
+                "[card]",
+                "[[webhooks]]\nurl = \"http://127.0.0.1:9/x\"\nsecret = \"whsec_c2hvcnRzaG9ydHNob3J0\"\n\n[card]",
+            ),
+            "is 15 bytes; use at least 16",
+        ),
+        (
+            "webhook-twice",
+            pci6229_with(
+                "[card]",
+                "[[webhooks]]\nurl = \"http://127.0.0.1:9/x\"\nsecret = \"whsec_MfKQ9r8GKYqrTwjUPD8ILPZIo2LaLaSw\"\n[[webhooks]]\nurl = \"http://127.0.0.1:9/x\"\nsecret = \"whsec_MfKQ9r8GKYqrTwjUPD8ILPZIo2LaLaSw\"\n\n[card]",
+            ),
+            "webhooks[1].url = \"http://127.0.0.1:9/x\": this endpoint is configured twice",
         ),
         (
             "max-voltage",
