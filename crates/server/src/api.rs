@@ -427,6 +427,14 @@ async fn health(State(d): State<Arc<Daemon>>) -> Response {
 
 async fn status(State(d): State<Arc<Daemon>>) -> axum::Json<Value> {
     let st = d.status.snapshot();
+    // The outbox query first, outside the state lock (the hub waits on that lock).
+    let queue_depth = {
+        let outbox = Arc::clone(&d.outbox);
+        tokio::task::spawn_blocking(move || outbox.pending().ok())
+            .await
+            .ok()
+            .flatten()
+    };
     let live = d.live();
     let current = live
         .current
@@ -466,7 +474,7 @@ async fn status(State(d): State<Arc<Daemon>>) -> axum::Json<Value> {
         "alarms_raised": live.alarms_raised,
         "ws_clients": d.ws_clients.load(Ordering::Relaxed),
         "webhooks": {
-            "queue_depth": d.outbox.pending().ok(),
+            "queue_depth": queue_depth,
             "stats": d.outbox.stats(),
         },
     }))

@@ -490,13 +490,17 @@ impl Daemon {
             (Some(since), _) => since,
             (None, _) => 0,
         };
-        let mut batch: Vec<WireSample> = Vec::new();
-        let mut last = None;
-        for s in live
+        // Copy under the lock, serialize after it: the hub waits on this lock.
+        let kept: Vec<WireSample> = live
             .recent
             .iter()
             .filter(|s| s.loop_tick >= from && s.loop_tick <= sent)
-        {
+            .copied()
+            .collect();
+        drop(live);
+        let mut batch: Vec<WireSample> = Vec::new();
+        let mut last = None;
+        for s in kept {
             if batch.last().is_some_and(|b| {
                 b.experiment != s.experiment
                     || b.loop_tick + 1 != s.loop_tick
@@ -505,7 +509,7 @@ impl Daemon {
                 frames.push(samples_frame(&batch, now_unix_ms()));
                 batch.clear();
             }
-            batch.push(*s);
+            batch.push(s);
             last = Some(s.loop_tick);
         }
         if !batch.is_empty() {
