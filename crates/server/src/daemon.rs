@@ -589,6 +589,30 @@ fn hub(
             flush_batch(&d, &mut batch);
         }
         flush_rows(&d);
+        // The loop records why it stopped before it publishes the event; should the
+        // event have been dropped (a full ring), the status still says so, and the
+        // hub must not wait for it forever.
+        if !loop_stopped
+            && events.is_empty()
+            && samples.is_empty()
+            && let Some(reason) = d.status.stop_reason().cloned()
+            && !d.status.snapshot().running
+        {
+            std::thread::sleep(HUB_NAP);
+            if events.is_empty() {
+                handle_event(
+                    &d,
+                    motorlab_rt::Event {
+                        loop_tick: d.status.snapshot().loop_tick,
+                        kind: EventKind::Stopped {
+                            reason,
+                            safe_state: None,
+                        },
+                    },
+                );
+                loop_stopped = true;
+            }
+        }
         if loop_stopped && samples.is_empty() && events.is_empty() {
             d.hub_done.store(true, Ordering::Release);
             d.work.notify_one();

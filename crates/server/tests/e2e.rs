@@ -873,3 +873,59 @@ async fn experiments_above_max_voltage_are_refused() {
     assert_eq!(status, 201);
     d.server.shutdown().await.unwrap();
 }
+
+// The loop trips (over-speed) while the daemon runs: health says so, the output is at
+// 0 V, experiments are refused with a reason, and the daemon still shuts down cleanly.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_tripped_loop_is_reported_and_refuses_experiments() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/default.toml");
+    let text = std::fs::read_to_string(&path).unwrap().replacen(
+        "voltage_v = 6.0",
+        "voltage_v = 6.0\nmax_speed_rad_s = 2.0",
+        1,
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let server = motorlab_server::start(
+        motorlab_config::parse(&text, &path).unwrap(),
+        motorlab_server::RunOptions {
+            listen: Some("127.0.0.1:0".parse().unwrap()),
+            storage_dir: Some(dir.path().to_path_buf()),
+        },
+    )
+    .await
+    .unwrap();
+    let d = Daemon {
+        base: format!("http://{}", server.addr),
+        server,
+        http: reqwest::Client::new(),
+        _dir: dir,
+    };
+    let since = Instant::now();
+    let health = loop {
+        let (status, h) = d.get("/api/health").await;
+        if status == 503 {
+            break h;
+        }
+        assert!(
+            since.elapsed() < Duration::from_secs(10),
+            "never tripped: {h}"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    };
+    assert!(
+        health["reason"].as_str().unwrap().contains("over-speed"),
+        "{health}"
+    );
+    let (_, st) = d.get("/api/status").await;
+    assert_eq!(st["mode"], "stopped");
+    assert_eq!(st["loop"]["output_v"], 0.0);
+    let (status, err) = d
+        .post("/api/experiments", r#"{"duration_s": 1, "faults": []}"#)
+        .await;
+    assert_eq!(
+        (status, err["error"].as_str()),
+        (409, Some("loop_stopped")),
+        "{err}"
+    );
+    d.server.shutdown().await.unwrap();
+}
