@@ -7,7 +7,12 @@ use anyhow::{Context, Result, anyhow};
 
 /// Starts the daemon and serves until a signal; then stops the experiment in
 /// progress, drives the output to 0 V and flushes the recording.
-pub fn run(config: &Path, listen: Option<SocketAddr>, storage: Option<PathBuf>) -> Result<()> {
+pub fn run(
+    config: &Path,
+    listen: Option<SocketAddr>,
+    storage: Option<PathBuf>,
+    web_dir: Option<PathBuf>,
+) -> Result<()> {
     let setup = motorlab_config::load(config)?;
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -25,6 +30,7 @@ pub fn run(config: &Path, listen: Option<SocketAddr>, storage: Option<PathBuf>) 
         let opts = motorlab_server::RunOptions {
             listen,
             storage_dir: storage,
+            web_dir,
         };
         let server = motorlab_server::start(setup, opts)
             .await

@@ -72,6 +72,10 @@ enum Command {
         /// Record here instead of `[storage] dir`.
         #[arg(long)]
         storage: Option<PathBuf>,
+        /// Serve the dashboard from this directory (development: `web/dist` after
+        /// `npm run build` in `web/`).
+        #[arg(long)]
+        web_dir: Option<PathBuf>,
     },
     /// Write 0 V to the configured card's outputs and exit (a service's stop hook:
     /// Comedi keeps the last output value after a crash).
@@ -130,7 +134,8 @@ fn main() -> ExitCode {
             config,
             listen,
             storage,
-        } => daemon::run(&config, listen, storage),
+            web_dir,
+        } => daemon::run(&config, listen, storage, web_dir),
         Command::SafeState { config } => bench::safe_state(&config),
         Command::LoopBench {
             config,

@@ -73,6 +73,7 @@ async fn main() {
         motorlab_server::RunOptions {
             listen: Some("127.0.0.1:0".parse().unwrap()),
             storage_dir: Some(dir.path().to_path_buf()),
+            web_dir: None,
         },
     )
     .await

@@ -83,10 +83,11 @@ impl IntoResponse for ApiError {
 
 type ApiResult<T> = Result<T, ApiError>;
 
-/// The router: every endpoint, the auth and body-size layers.
-pub fn app(d: Arc<Daemon>) -> Router {
+/// The router: every endpoint, the auth and body-size layers. With `web_dir`, the
+/// dashboard's built files are served from there (`/` is its `index.html`); without,
+/// `/` is a page pointing to the API.
+pub fn app(d: Arc<Daemon>, web_dir: Option<std::path::PathBuf>) -> Router {
     let api = Router::new()
-        .route("/", get(index))
         .route("/api/health", get(health))
         .route("/api/status", get(status))
         .route("/api/scenarios", get(scenarios))
@@ -105,6 +106,12 @@ pub fn app(d: Arc<Daemon>) -> Router {
         )
         .route("/api/experiments/{id}/samples", get(get_samples))
         .route("/api/webhooks/deliveries", get(list_deliveries))
+        // Unknown API paths are JSON errors, also when the dashboard's files are
+        // served for everything else.
+        .route(
+            "/api/{*rest}",
+            axum::routing::any(|| async { ApiError::not_found("no such endpoint") }),
+        )
         .route(
             "/api/webhooks/deliveries/{id}/retry",
             axum::routing::post(retry_delivery),
@@ -125,8 +132,19 @@ pub fn app(d: Arc<Daemon>) -> Router {
         .route(
             "/api/calibrations/{id}/apply",
             axum::routing::post(crate::calibration::apply),
-        )
-        .fallback(|| async { ApiError::not_found("no such endpoint") });
+        );
+    let api = match web_dir {
+        Some(dir) => api.fallback_service(
+            tower_http::services::ServeDir::new(&dir)
+                .append_index_html_on_directories(true)
+                .not_found_service(axum::handler::HandlerWithoutStateExt::into_service(
+                    || async { ApiError::not_found("no such page") },
+                )),
+        ),
+        None => api
+            .route("/", get(index))
+            .fallback(|| async { ApiError::not_found("no such endpoint") }),
+    };
     let mut router = api
         .layer(middleware::from_fn_with_state(Arc::clone(&d), guard))
         .layer(tower_http::limit::RequestBodyLimitLayer::new(MAX_BODY))

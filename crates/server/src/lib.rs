@@ -38,6 +38,9 @@ pub struct RunOptions {
     pub listen: Option<SocketAddr>,
     /// Record here instead of `[storage] dir`.
     pub storage_dir: Option<PathBuf>,
+    /// Serve the dashboard's built files from this directory (development: the
+    /// output of `npm run build` in `web/`).
+    pub web_dir: Option<PathBuf>,
 }
 
 /// Why the daemon could not start.
@@ -86,6 +89,14 @@ pub async fn start(setup: Setup, opts: RunOptions) -> Result<Server, ServeError>
     let storage = opts
         .storage_dir
         .unwrap_or_else(|| setup.config.storage.dir.clone());
+    if let Some(dir) = &opts.web_dir
+        && !dir.join("index.html").is_file()
+    {
+        return Err(ServeError::Config(format!(
+            "--web-dir {}: no index.html there; build the dashboard first: cd web && npm ci && npm run build (needs Node.js)",
+            dir.display()
+        )));
+    }
     let listener = tokio::net::TcpListener::bind(listen)
         .await
         .map_err(|source| ServeError::Listen {
@@ -98,7 +109,7 @@ pub async fn start(setup: Setup, opts: RunOptions) -> Result<Server, ServeError>
     })?;
     let started = Daemon::start(setup, &storage)?;
     let daemon = Arc::clone(&started.daemon);
-    let app = api::app(Arc::clone(&daemon));
+    let app = api::app(Arc::clone(&daemon), opts.web_dir);
     let (stop_http, stopped) = tokio::sync::oneshot::channel::<()>();
     let http = tokio::spawn(async move {
         axum::serve(listener, app)

@@ -40,6 +40,7 @@ async fn daemon(extra: &str) -> Daemon {
         motorlab_server::RunOptions {
             listen: Some("127.0.0.1:0".parse().unwrap()),
             storage_dir: Some(dir.path().to_path_buf()),
+            web_dir: None,
         },
     )
     .await
@@ -358,6 +359,7 @@ async fn queue_stop_and_delete() {
         motorlab_server::RunOptions {
             listen: Some("127.0.0.1:0".parse().unwrap()),
             storage_dir: Some(dir.path().to_path_buf()),
+            web_dir: None,
         },
     )
     .await
@@ -439,6 +441,7 @@ async fn a_client_that_stops_reading_hurts_nobody() {
         motorlab_server::RunOptions {
             listen: Some("127.0.0.1:0".parse().unwrap()),
             storage_dir: Some(dir.path().to_path_buf()),
+            web_dir: None,
         },
     )
     .await
@@ -837,6 +840,7 @@ async fn experiments_above_max_voltage_are_refused() {
         motorlab_server::RunOptions {
             listen: Some("127.0.0.1:0".parse().unwrap()),
             storage_dir: Some(dir.path().to_path_buf()),
+            web_dir: None,
         },
     )
     .await
@@ -890,6 +894,7 @@ async fn a_tripped_loop_is_reported_and_refuses_experiments() {
         motorlab_server::RunOptions {
             listen: Some("127.0.0.1:0".parse().unwrap()),
             storage_dir: Some(dir.path().to_path_buf()),
+            web_dir: None,
         },
     )
     .await
@@ -928,4 +933,54 @@ async fn a_tripped_loop_is_reported_and_refuses_experiments() {
         "{err}"
     );
     d.server.shutdown().await.unwrap();
+}
+
+// With --web-dir the dashboard's files are served (/ is its index.html), unknown API
+// paths stay JSON errors; a directory without index.html is refused at start.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_web_dir_is_served_and_a_missing_build_is_refused() {
+    let web = tempfile::tempdir().unwrap();
+    std::fs::write(
+        web.path().join("index.html"),
+        "<!doctype html><title>dash</title>",
+    )
+    .unwrap();
+    std::fs::create_dir(web.path().join("assets")).unwrap();
+    std::fs::write(web.path().join("assets/app.js"), "console.log(1)").unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let start = |web_dir: std::path::PathBuf, storage: std::path::PathBuf| {
+        motorlab_server::start(
+            setup(""),
+            motorlab_server::RunOptions {
+                listen: Some("127.0.0.1:0".parse().unwrap()),
+                storage_dir: Some(storage),
+                web_dir: Some(web_dir),
+            },
+        )
+    };
+    let empty = tempfile::tempdir().unwrap();
+    let err = start(empty.path().to_path_buf(), dir.path().to_path_buf())
+        .await
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("no index.html") && err.contains("npm run build"),
+        "{err}"
+    );
+
+    let server = start(web.path().to_path_buf(), dir.path().to_path_buf())
+        .await
+        .unwrap();
+    let base = format!("http://{}", server.addr);
+    let get = |p: &str| reqwest::get(format!("{base}{p}"));
+    let r = get("/").await.unwrap();
+    assert_eq!(r.status().as_u16(), 200);
+    assert!(r.text().await.unwrap().contains("<title>dash</title>"));
+    let r = get("/assets/app.js").await.unwrap();
+    assert_eq!(r.status().as_u16(), 200);
+    let r = get("/api/nothing").await.unwrap();
+    assert_eq!(r.status().as_u16(), 404);
+    assert_eq!(r.json::<Value>().await.unwrap()["error"], "not_found");
+    assert_eq!(get("/api/status").await.unwrap().status().as_u16(), 200);
+    server.shutdown().await.unwrap();
 }

@@ -64,6 +64,7 @@ async fn lab(setup: motorlab_config::Setup, storage: &Path) -> Lab {
         motorlab_server::RunOptions {
             listen: Some("127.0.0.1:0".parse().expect("address")),
             storage_dir: Some(storage.to_path_buf()),
+            web_dir: None,
         },
     )
     .await
