@@ -10,8 +10,8 @@ use anyhow::{Context, Result, bail};
 use motorlab_daq::{Card, Daq};
 use motorlab_fdd::Detector;
 use motorlab_rt::{
-    Command, Engine, EventKind, HistogramSummary, LoopConfig, MonotonicClock, Pace,
-    RealtimeOptions, RtLoop, StatusSnapshot, StopReason,
+    Command, Engine, EventKind, HistogramSummary, LoopConfig, MonotonicClock, Pace, RtLoop,
+    StatusSnapshot, StopReason,
 };
 use serde_json::json;
 
@@ -23,26 +23,6 @@ pub struct Args<'a> {
     pub voltage_v: f64,
     pub deadman_misses: Option<u64>,
     pub json: bool,
-}
-
-/// The loop settings of a configuration.
-pub fn loop_config(setup: &motorlab_config::Setup) -> LoopConfig {
-    let l = &setup.config.loop_;
-    LoopConfig {
-        pace: match l.pace {
-            motorlab_config::PaceSetting::Periodic => Pace::Periodic,
-            motorlab_config::PaceSetting::Free => Pace::FreeRunning,
-        },
-        realtime: RealtimeOptions {
-            priority: l.priority,
-            lock_memory: l.lock_memory,
-            cpu: l.cpu,
-        },
-        deadman_misses: l.deadman_misses,
-        max_speed_rad_s: l.max_speed_rad_s.unwrap_or(f64::INFINITY),
-        voltage_v: 0.0,
-        ..LoopConfig::default()
-    }
 }
 
 /// Opens the configured card (the self-check), printing its report and warnings to
@@ -94,7 +74,7 @@ pub fn loop_bench(args: &Args) -> Result<()> {
         pace: Pace::Periodic,
         voltage_v: args.voltage_v,
         stop_after_ticks: Some(ticks),
-        ..loop_config(&setup)
+        ..motorlab_server::daemon::loop_config(&setup)
     };
     if let Some(n) = args.deadman_misses {
         if n == 0 {

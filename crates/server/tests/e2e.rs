@@ -32,11 +32,16 @@ struct Daemon {
 }
 
 async fn daemon(extra: &str) -> Daemon {
+    daemon_with(setup(extra)).await
+}
+
+/// A daemon on `setup`, on an ephemeral port, recording in a fresh directory.
+async fn daemon_with(setup: motorlab_config::Setup) -> Daemon {
     // The daemon's log, shown for a failing test.
     let _ = tracing_subscriber::fmt().with_test_writer().try_init();
     let dir = tempfile::tempdir().unwrap();
     let server = motorlab_server::start(
-        setup(extra),
+        setup,
         motorlab_server::RunOptions {
             listen: Some("127.0.0.1:0".parse().unwrap()),
             storage_dir: Some(dir.path().to_path_buf()),
@@ -51,6 +56,17 @@ async fn daemon(extra: &str) -> Daemon {
         http: reqwest::Client::new(),
         _dir: dir,
     }
+}
+
+/// `config/default.toml` with `[loop] voltage_v = 6.0` followed by `loop_keys`.
+fn default_with_loop_keys(loop_keys: &str) -> motorlab_config::Setup {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/default.toml");
+    let text = std::fs::read_to_string(&path).unwrap().replacen(
+        "voltage_v = 6.0",
+        &format!("voltage_v = 6.0\n{loop_keys}"),
+        1,
+    );
+    motorlab_config::parse(&text, &path).unwrap()
 }
 
 impl Daemon {
@@ -352,24 +368,7 @@ async fn a_token_guards_every_change() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn queue_stop_and_delete() {
     // Paced (not accelerated): experiments take their real time.
-    let dir = tempfile::tempdir().unwrap();
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/default.toml");
-    let server = motorlab_server::start(
-        motorlab_config::load(&path).unwrap(),
-        motorlab_server::RunOptions {
-            listen: Some("127.0.0.1:0".parse().unwrap()),
-            storage_dir: Some(dir.path().to_path_buf()),
-            web_dir: None,
-        },
-    )
-    .await
-    .unwrap();
-    let d = Daemon {
-        base: format!("http://{}", server.addr),
-        server,
-        http: reqwest::Client::new(),
-        _dir: dir,
-    };
+    let d = daemon_with(default_with_loop_keys("")).await;
     let body = r#"{"duration_s": 30, "faults": []}"#;
     let (_, a) = d.post("/api/experiments", body).await;
     let (_, b) = d.post("/api/experiments", body).await;
@@ -434,19 +433,9 @@ async fn queue_stop_and_delete() {
 // loses nothing.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_client_that_stops_reading_hurts_nobody() {
-    let dir = tempfile::tempdir().unwrap();
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/default.toml");
-    let server = motorlab_server::start(
-        motorlab_config::load(&path).unwrap(),
-        motorlab_server::RunOptions {
-            listen: Some("127.0.0.1:0".parse().unwrap()),
-            storage_dir: Some(dir.path().to_path_buf()),
-            web_dir: None,
-        },
-    )
-    .await
-    .unwrap();
-    let url = format!("ws://{}/ws", server.addr);
+    let d = daemon_with(default_with_loop_keys("")).await;
+
+    let url = format!("ws://{}/ws", d.server.addr);
     let (slow, _) = tokio_tungstenite::connect_async(&url).await.unwrap();
     let (mut good, _) = tokio_tungstenite::connect_async(&url).await.unwrap();
     let mut last: Option<u64> = None;
@@ -473,7 +462,7 @@ async fn a_client_that_stops_reading_hurts_nobody() {
     assert!(received >= 400, "{received} samples in 3 s");
     // Every sample the loop took reached the reading client: the only holes in its
     // ticks are periods the loop itself missed (a loaded test machine), none dropped.
-    let st = server.daemon.status.snapshot();
+    let st = d.server.daemon.status.snapshot();
     assert!(
         lost <= st.missed_periods,
         "lost {lost}, loop missed {}",
@@ -483,7 +472,7 @@ async fn a_client_that_stops_reading_hurts_nobody() {
     drop(slow);
     let mut good = good;
     let _ = good.close(None).await;
-    server.shutdown().await.unwrap();
+    d.server.shutdown().await.unwrap();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -827,30 +816,10 @@ async fn the_openapi_document_matches_what_is_served() {
 // `[loop] max_voltage_v` caps what an experiment may ask for, below the card's range.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn experiments_above_max_voltage_are_refused() {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/default.toml");
-    let text = std::fs::read_to_string(&path).unwrap().replacen(
-        "voltage_v = 6.0",
-        "voltage_v = 6.0\nmax_voltage_v = 7.0\npace = \"free\"",
-        1,
-    );
-    let setup = motorlab_config::parse(&text, &path).unwrap();
-    let dir = tempfile::tempdir().unwrap();
-    let server = motorlab_server::start(
-        setup,
-        motorlab_server::RunOptions {
-            listen: Some("127.0.0.1:0".parse().unwrap()),
-            storage_dir: Some(dir.path().to_path_buf()),
-            web_dir: None,
-        },
-    )
-    .await
-    .unwrap();
-    let d = Daemon {
-        base: format!("http://{}", server.addr),
-        server,
-        http: reqwest::Client::new(),
-        _dir: dir,
-    };
+    let d = daemon_with(default_with_loop_keys(
+        "max_voltage_v = 7.0\npace = \"free\"",
+    ))
+    .await;
     let (status, err) = d
         .post(
             "/api/experiments",
@@ -882,29 +851,7 @@ async fn experiments_above_max_voltage_are_refused() {
 // 0 V, experiments are refused with a reason, and the daemon still shuts down cleanly.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_tripped_loop_is_reported_and_refuses_experiments() {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/default.toml");
-    let text = std::fs::read_to_string(&path).unwrap().replacen(
-        "voltage_v = 6.0",
-        "voltage_v = 6.0\nmax_speed_rad_s = 2.0",
-        1,
-    );
-    let dir = tempfile::tempdir().unwrap();
-    let server = motorlab_server::start(
-        motorlab_config::parse(&text, &path).unwrap(),
-        motorlab_server::RunOptions {
-            listen: Some("127.0.0.1:0".parse().unwrap()),
-            storage_dir: Some(dir.path().to_path_buf()),
-            web_dir: None,
-        },
-    )
-    .await
-    .unwrap();
-    let d = Daemon {
-        base: format!("http://{}", server.addr),
-        server,
-        http: reqwest::Client::new(),
-        _dir: dir,
-    };
+    let d = daemon_with(default_with_loop_keys("max_speed_rad_s = 2.0")).await;
     let since = Instant::now();
     let health = loop {
         let (status, h) = d.get("/api/health").await;
