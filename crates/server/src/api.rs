@@ -83,9 +83,8 @@ impl IntoResponse for ApiError {
 
 type ApiResult<T> = Result<T, ApiError>;
 
-/// The router: every endpoint, the auth and body-size layers. With `web_dir`, the
-/// dashboard's built files are served from there (`/` is its `index.html`); without,
-/// `/` is a page pointing to the API.
+/// The router: every endpoint, the auth and body-size layers, and the dashboard at
+/// `/`: embedded in the binary, or served from `web_dir` (development).
 pub fn app(d: Arc<Daemon>, web_dir: Option<std::path::PathBuf>) -> Router {
     let api = Router::new()
         .route("/api/health", get(health))
@@ -141,9 +140,7 @@ pub fn app(d: Arc<Daemon>, web_dir: Option<std::path::PathBuf>) -> Router {
                     || async { ApiError::not_found("no such page") },
                 )),
         ),
-        None => api
-            .route("/", get(index))
-            .fallback(|| async { ApiError::not_found("no such endpoint") }),
+        None => api.fallback(crate::dashboard::serve),
     };
     let mut router = api
         .layer(middleware::from_fn_with_state(Arc::clone(&d), guard))
@@ -399,36 +396,6 @@ async fn guard(State(d): State<Arc<Daemon>>, req: Request, next: Next) -> Respon
 
 fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
     a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
-}
-
-/// `/`: until the dashboard is built in (a later issue), a page that says where the
-/// live data and the API are, rather than an error.
-async fn index(State(d): State<Arc<Daemon>>) -> Response {
-    let mode = format!("{:?}", d.live().mode).to_lowercase();
-    let page = format!(
-        "<!doctype html><html lang=\"en\"><head><meta charset=\"utf-8\"><title>motorlab</title></head>\
-         <body style=\"font-family: sans-serif; max-width: 40em; margin: 2em auto\">\
-         <h1>motorlab {version}</h1>\
-         <p>The daemon runs: card <b>{card}</b> ({board}), loop every {period} s, mode <b>{mode}</b>.</p>\
-         <p>The browser dashboard is not built in yet. Meanwhile:</p><ul>\
-         <li><a href=\"/api/status\">/api/status</a>: card, loop timing, experiment, queue</li>\
-         <li><a href=\"/api/experiments\">/api/experiments</a>: experiments and their scoring</li>\
-         <li><a href=\"/api/scenarios\">/api/scenarios</a>: the paper's runs</li>\
-         <li><a href=\"/api/openapi.json\">/api/openapi.json</a>: the whole API</li>\
-         <li><a href=\"/metrics\">/metrics</a>: Prometheus metrics</li>\
-         <li><code>/ws</code>: the live stream (WebSocket, JSON frames)</li></ul></body></html>",
-        version = d.version,
-        card = d.card.kind,
-        board = html_escape(&d.card.board),
-        period = d.period_s,
-    );
-    axum::response::Html(page).into_response()
-}
-
-fn html_escape(s: &str) -> String {
-    s.replace('&', "&amp;")
-        .replace('<', "&lt;")
-        .replace('>', "&gt;")
 }
 
 async fn health(State(d): State<Arc<Daemon>>) -> Response {

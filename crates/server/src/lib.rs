@@ -14,6 +14,7 @@
 pub mod api;
 pub mod calibration;
 pub mod daemon;
+pub mod dashboard;
 pub mod model;
 pub mod openapi;
 pub mod report;

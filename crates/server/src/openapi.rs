@@ -142,7 +142,7 @@ pub fn document(version: &str) -> Value {
             }
         },
         "paths": {
-            "/": {"get": {"summary": "A page pointing to the API and the stream", "responses": {
+            "/": {"get": {"summary": "The dashboard", "responses": {
                 "200": {"description": "HTML", "content": {"text/html": {"schema": {"type": "string"}}}}
             }}},
             "/api/health": {"get": {"summary": "Whether the real-time loop runs", "responses": {

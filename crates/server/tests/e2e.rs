@@ -931,3 +931,47 @@ async fn a_web_dir_is_served_and_a_missing_build_is_refused() {
     assert_eq!(get("/api/status").await.unwrap().status().as_u16(), 200);
     server.shutdown().await.unwrap();
 }
+
+// The dashboard is in the binary: / is its page, and every asset the page names is
+// served with its type. No file is fetched from anywhere but the daemon.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_embedded_dashboard_is_served() {
+    let d = daemon("").await;
+    let r = d.http.get(format!("{}/", d.base)).send().await.unwrap();
+    assert_eq!(r.status().as_u16(), 200);
+    assert!(
+        r.headers()["content-type"]
+            .to_str()
+            .unwrap()
+            .starts_with("text/html")
+    );
+    let page = r.text().await.unwrap();
+    assert!(page.contains("data-testid=\"ws-state\""), "{page}");
+    assert!(
+        !page.contains("http://") && !page.contains("https://"),
+        "an external reference: {page}"
+    );
+    let assets: Vec<&str> = page
+        .split('"')
+        .filter(|p| p.starts_with("/assets/"))
+        .collect();
+    assert!(assets.iter().any(|a| a.ends_with(".js")), "{page}");
+    for a in assets {
+        let r = d.http.get(format!("{}{a}", d.base)).send().await.unwrap();
+        assert_eq!(r.status().as_u16(), 200, "{a}");
+        let ty = r.headers()["content-type"].to_str().unwrap().to_string();
+        assert!(
+            (a.ends_with(".js") && ty.starts_with("text/javascript"))
+                || (a.ends_with(".css") && ty.starts_with("text/css")),
+            "{a}: {ty}"
+        );
+    }
+    let r = d
+        .http
+        .get(format!("{}/nothing.html", d.base))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 404);
+    d.server.shutdown().await.unwrap();
+}

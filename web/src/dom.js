@@ -1,0 +1,42 @@
+// Tiny DOM helpers: enough to build rows and lists without a framework.
+
+/** The element with this data-testid (the tests and the code share one naming). */
+export function $(testid, root = document) {
+  return root.querySelector(`[data-testid="${testid}"]`);
+}
+
+/** h('td', {class: 'x', 'data-testid': 'y'}, 'text', child) */
+export function h(tag, attrs = {}, ...children) {
+  const el = document.createElement(tag);
+  for (const [k, v] of Object.entries(attrs)) {
+    if (v === undefined || v === null || v === false) continue;
+    if (k.startsWith('on') && typeof v === 'function') el.addEventListener(k.slice(2), v);
+    else if (k === 'class') el.className = v;
+    else if (v === true) el.setAttribute(k, '');
+    else el.setAttribute(k, String(v));
+  }
+  for (const c of children.flat()) {
+    if (c === undefined || c === null || c === false) continue;
+    el.append(c instanceof Node ? c : String(c));
+  }
+  return el;
+}
+
+/** Sets textContent only when it changed (status refreshes touch many cells). */
+export function setText(el, text) {
+  const s = String(text);
+  if (el && el.textContent !== s) el.textContent = s;
+}
+
+/** A number for display: '–' for null/NaN, else fixed decimals. */
+export function fmt(v, digits = 3) {
+  return typeof v === 'number' && Number.isFinite(v) ? v.toFixed(digits) : '–';
+}
+
+/** Wall-clock time of a unix_ms, HH:MM:SS.mmm in local time. */
+export function clock(ms) {
+  if (typeof ms !== 'number' || !Number.isFinite(ms)) return '–';
+  const d = new Date(ms);
+  const p = (n, w = 2) => String(n).padStart(w, '0');
+  return `${p(d.getHours())}:${p(d.getMinutes())}:${p(d.getSeconds())}.${p(d.getMilliseconds(), 3)}`;
+}

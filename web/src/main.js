@@ -1,0 +1,395 @@
+// The dashboard: wires the stream, the charts, the alarm log, the status panel,
+// experiments and thresholds together. Drawing is driven by requestAnimationFrame
+// and throttled (never once per frame received): the stream only fills the ring.
+import './style.css';
+import { api, attempt, notify } from './api.js';
+import { Charts } from './charts.js';
+import { $, h, setText, fmt, clock } from './dom.js';
+import { initExperiments, faultWindows } from './experiments.js';
+import { Stream, ringFromRecording } from './stream.js';
+import { initThresholds } from './thresholds.js';
+
+const STATUS_EVERY_MS = 2000;
+const ALARM_LOG_MAX = 200;
+const WINDOWS = [10, 60, 600];
+// Redraw period per window, about the time the plot takes to move one pixel column
+// (~1000 columns): faster redraws would repaint the same picture. Each canvas
+// repaint is the dominant main-thread cost (the compositor commit), not the JS.
+const REDRAW_MS = { 10: 33, 60: 66, 600: 250 };
+
+// --- state ---------------------------------------------------------------------
+const schedules = new Map(); // experiment id → {schedule, windows}
+const raisedSides = new Map(); // loop tick of a raise → 'upper' | 'lower' | 'invalid'
+const activeAlarms = new Map(); // kind → the raised frame
+// Alarm count since start-up: the daemon's count at its last status, plus the raises
+// seen live since the tick that status was taken at.
+let countBase = 0;
+let countBaseTick = -1;
+let liveRaises = []; // loop ticks of recent raises
+let band = null;
+let windowS = 10;
+let replay = null; // {ring, periodS, xmin, xmax, ...} while replaying
+let status = null;
+let dirty = true; // something besides the ring changed (window, band, schedules)
+let drawnVersion = -1;
+let lastDraw = 0;
+let lastDrawError = null;
+let framePending = false;
+
+const params = new URLSearchParams(location.search);
+if (WINDOWS.includes(Number(params.get('window')))) windowS = Number(params.get('window'));
+
+// --- modules -------------------------------------------------------------------
+const charts = new Charts({ speed: $('chart-speed'), residual: $('chart-residual'), voltage: $('chart-voltage') });
+
+const thresholds = initThresholds({
+  onBand: (b) => {
+    band = b;
+    invalidate();
+  },
+});
+
+const experiments = initExperiments({
+  onReplay: (e) => attempt(() => startReplay(e)),
+  onSchedule: (id, schedule) => noteSchedule(id, schedule),
+});
+
+const stream = new Stream({
+  onData: () => scheduleFrame(),
+  onState: (s) => {
+    const el = $('ws-state');
+    setText(el, s);
+    el.dataset.state = s;
+    if (s === 'connected') attempt(refreshAll);
+  },
+  onHello: (f) => {
+    if (f.band) thresholds.show(f.band);
+    setText($('status-mode'), f.mode ?? '–');
+    // Alarm frames missed while disconnected: the samples' flags take over.
+    activeAlarms.clear();
+    updateBanner();
+    if (Number.isFinite(f.experiment_id)) fetchSchedule(f.experiment_id);
+  },
+  onAlarm: onAlarm,
+  onExperiment: (f) => {
+    if (!Number.isFinite(f.id)) return;
+    fetchSchedule(f.id);
+    refreshStatus();
+    if (!['queued', 'running'].includes(f.state)) attempt(experiments.refreshHistory);
+  },
+  onNewExperiment: (id) => fetchSchedule(id),
+  onStopped: (f) => {
+    const reason = typeof f.reason === 'string' ? f.reason : 'no reason given';
+    // A clean shutdown is news, not an error; anything else (deadman, card, trip) is.
+    notify(`the real-time loop stopped: ${reason}`, /^shut ?down/i.test(reason) ? 'info' : 'error');
+    refreshStatus();
+  },
+  onReset: () => {
+    // Another daemon: its ticks, alarms and counters start again.
+    raisedSides.clear();
+    activeAlarms.clear();
+    liveRaises = [];
+    countBase = 0;
+    countBaseTick = -1;
+    showCount();
+    updateBanner();
+  },
+});
+
+// For the browser tests and for debugging from the console.
+window.__motorlab = { stream, charts };
+
+// --- schedules of the experiments on screen ------------------------------------
+function noteSchedule(id, schedule) {
+  if (schedule && typeof schedule === 'object') {
+    schedules.set(id, { schedule, windows: faultWindows(schedule) });
+    invalidate();
+  }
+}
+
+const fetching = new Set();
+function fetchSchedule(id) {
+  if (schedules.has(id) || fetching.has(id)) return;
+  fetching.add(id);
+  api('GET', `/api/experiments/${id}`)
+    .then((e) => noteSchedule(id, e && e.schedule))
+    .catch(() => {}) // a calibration run that is gone, a restart: no windows to draw
+    .finally(() => fetching.delete(id));
+}
+
+// --- alarms --------------------------------------------------------------------
+function onAlarm(f) {
+  // A frame without its state, kind or tick is not an alarm: no banner for it.
+  if (f.state !== 'raised' && f.state !== 'cleared') return;
+  if (f.kind !== 'residual' && f.kind !== 'measurement_invalid') return;
+  if (!Number.isFinite(f.tick)) return;
+  const kind = f.kind;
+  if (f.state === 'raised') {
+    activeAlarms.set(kind, f);
+    liveRaises.push(Number.isFinite(f.tick) ? f.tick : Infinity);
+    if (liveRaises.length > 200) liveRaises.shift();
+    showCount();
+    if (Number.isFinite(f.tick)) {
+      raisedSides.set(f.tick, kind === 'measurement_invalid' ? 'invalid' : f.side ?? null);
+      if (raisedSides.size > 1000) raisedSides.delete(raisedSides.keys().next().value);
+    }
+  } else {
+    activeAlarms.delete(kind);
+  }
+  logAlarm(f, kind);
+  updateBanner();
+  invalidate();
+}
+
+function showCount() {
+  setText($('alarm-count'), countBase + liveRaises.filter((t) => t > countBaseTick).length);
+}
+
+function sideText(side) {
+  return side === 'upper' ? '▲ above upper' : side === 'lower' ? '▼ below lower' : '';
+}
+
+function logAlarm(f, kind) {
+  const raised = f.state === 'raised';
+  const where = Number.isFinite(f.experiment_id) ? `exp #${f.experiment_id} t = ${fmt(f.t_s, 3)} s` : `t = ${fmt(f.t_s, 3)} s`;
+  const li = h(
+    'li',
+    { 'data-testid': 'alarm-entry', 'data-state': f.state, 'data-kind': kind, class: raised ? 'raised' : 'cleared' },
+    h('span', { class: 'when' }, clock(f.unix_ms)),
+    h('b', {}, raised ? '⚠ RAISED' : '✓ cleared'),
+    h('span', {}, kind === 'measurement_invalid' ? 'measurement invalid' : 'residual'),
+    raised && f.side ? h('span', { 'data-testid': 'alarm-side' }, sideText(f.side)) : null,
+    h('span', {}, `r = ${fmt(f.residual, 4)}`),
+    h('span', { class: 'muted' }, where),
+  );
+  const log = $('alarm-log');
+  log.prepend(li);
+  while (log.childElementCount > ALARM_LOG_MAX) log.lastElementChild.remove();
+  $('alarm-log-empty').hidden = true;
+}
+
+function updateBanner() {
+  const banner = $('alarm-banner');
+  const flag = stream.last && stream.last.alarm;
+  const active = activeAlarms.size > 0 || !!flag;
+  if (banner.hidden === active) banner.hidden = !active;
+  document.body.classList.toggle('in-alarm', active);
+  if (!active) return;
+  const parts = [];
+  for (const [kind, f] of activeAlarms) {
+    const where = Number.isFinite(f.experiment_id) ? `, experiment #${f.experiment_id} at t = ${fmt(f.t_s, 3)} s` : '';
+    parts.push(
+      kind === 'measurement_invalid'
+        ? `measurement invalid since ${clock(f.unix_ms)}${where}`
+        : `residual ${sideText(f.side)} threshold (r = ${fmt(f.residual, 4)}) since ${clock(f.unix_ms)}${where}`,
+    );
+  }
+  setText($('alarm-banner-text'), `ALARM — ${parts.length ? parts.join('; ') : 'active'}`);
+}
+
+// --- status ------------------------------------------------------------------
+async function refreshAll() {
+  await Promise.all([refreshStatus(), thresholds.refresh(), experiments.loadScenarios(), experiments.refreshHistory()]);
+}
+
+let statusBusy = false;
+async function refreshStatus() {
+  if (statusBusy) return;
+  statusBusy = true;
+  try {
+    status = await api('GET', '/api/status');
+    showStatus(status);
+  } catch (e) {
+    setText($('status-loop'), e.message);
+  } finally {
+    statusBusy = false;
+  }
+}
+
+function showStatus(s) {
+  const card = s.card || {};
+  const loop = s.loop || {};
+  setText($('status-mode'), s.mode ?? '–');
+  setText($('status-card'), [card.kind, card.board].filter(Boolean).join(' · ') || '–');
+  setText($('status-calibration'), card.calibration ?? '–');
+  const rt = $('status-realtime');
+  setText(rt, loop.realtime ? 'yes' : 'NO (not real-time)');
+  rt.classList.toggle('warn', !loop.realtime);
+  setText($('status-latency'), `${fmt(loop.latency_p99_us, 0)} µs / ${fmt(loop.latency_max_us, 0)} µs`);
+  setText($('status-overruns'), `${loop.overruns ?? '–'} (missed periods ${loop.missed_periods ?? '–'})`);
+  setText($('status-drops'), `samples ${loop.sample_drops ?? '–'}, events ${loop.event_drops ?? '–'}`);
+  const loopEl = $('status-loop');
+  setText(loopEl, loop.running === false ? `STOPPED: ${loop.stop ?? 'unknown'}` : `running · tick ${loop.loop_tick ?? '–'}`);
+  loopEl.classList.toggle('warn', loop.running === false);
+  if (Number.isFinite(s.alarms_raised)) {
+    countBase = s.alarms_raised;
+    countBaseTick = Number.isFinite(loop.loop_tick) ? loop.loop_tick : Infinity;
+    showCount();
+  }
+  experiments.updateStatus(s, stream.last && stream.last.experiment_id !== null ? stream.last.t_s : NaN);
+}
+
+setInterval(() => {
+  // Polling a daemon that is down only fills the console with failed requests;
+  // the WebSocket's reconnection tells when it is back.
+  if (stream.state === 'connected') {
+    refreshStatus();
+    thresholds.refresh().catch(() => {});
+  }
+  setText($('status-stream'), `${stream.reconnects} reconnects, ${stream.missed} ticks missed, ${stream.malformed} malformed frames`);
+}, STATUS_EVERY_MS);
+
+// --- replay --------------------------------------------------------------------
+async function startReplay(e) {
+  const data = await api('GET', `/api/experiments/${e.id}/samples?format=json`);
+  const samples = data && Array.isArray(data.samples) ? data.samples : [];
+  if (samples.length === 0) {
+    notify(`experiment #${e.id} has no recorded samples`);
+    return;
+  }
+  const periodS = Number.isFinite(data.period_s) ? data.period_s : stream.periodS;
+  const ring = ringFromRecording(samples, e.id);
+  const end = (ring.lastTick() + 1) * periodS;
+  const schedule = e.schedule || {};
+  const sides = new Map();
+  for (const a of (e.score && e.score.alarms) || []) {
+    if (Number.isFinite(a.start_s)) sides.set(Math.round(a.start_s / periodS), a.kind === 'measurement_invalid' ? 'invalid' : a.side);
+  }
+  replay = {
+    id: e.id,
+    ring,
+    periodS,
+    xmin: 0,
+    xmax: Math.max(end, Number.isFinite(schedule.duration_s) ? schedule.duration_s : 0),
+    faults: faultWindows(schedule)
+      .map((w) => ({ x0: w.t0, x1: Math.min(w.t1, end), label: w.label }))
+      .filter((w) => w.x1 > w.x0),
+    marks: [
+      { x: 0, label: `▶ #${e.id}` },
+      { x: end, label: `■ #${e.id}` },
+    ],
+    sideAt: (tick) => sides.get(tick) ?? sides.get(tick - 1) ?? sides.get(tick + 1) ?? null,
+    label: `Replay of #${e.id}${e.name ? ` (${e.name})` : ''}: ${samples.length} samples, ${end.toFixed(2)} s, ${e.state}. Live paused; band shown is the current one.`,
+  };
+  setText($('replay-label'), replay.label);
+  $('replay-banner').hidden = false;
+  document.body.classList.add('replaying');
+  invalidate();
+}
+
+$('replay-exit').addEventListener('click', () => {
+  replay = null;
+  $('replay-banner').hidden = true;
+  document.body.classList.remove('replaying');
+  invalidate();
+});
+
+// --- window selector -----------------------------------------------------------
+function selectWindow(w) {
+  windowS = w;
+  for (const b of document.querySelectorAll('[data-window]')) b.setAttribute('aria-pressed', String(Number(b.dataset.window) === w));
+  invalidate();
+}
+for (const b of document.querySelectorAll('[data-window]')) b.addEventListener('click', () => selectWindow(Number(b.dataset.window)));
+selectWindow(windowS);
+
+// --- drawing -------------------------------------------------------------------
+
+/** The live window: the last `windowS` seconds of loop time, plotted as tick × Ts. */
+function liveView() {
+  const p = stream.periodS;
+  const last = stream.ring.lastTick();
+  let xmax = last === null ? windowS : (last + 1) * p;
+  let xmin = xmax - windowS;
+  // Shortly after start-up the window fills from the left instead of showing
+  // negative times.
+  if (xmin < 0) {
+    xmin = 0;
+    xmax = windowS;
+  }
+  const faults = [];
+  const marks = [];
+  const current = stream.last ? stream.last.experiment_id : null;
+  for (const e of stream.experiments.values()) {
+    const o = e.origin * p;
+    const ended = current !== e.id;
+    const endX = (e.last + 1) * p;
+    if (e.first <= e.origin + 1) marks.push({ x: o, label: `▶ #${e.id}` });
+    if (ended) marks.push({ x: endX, label: `■ #${e.id}` });
+    const s = schedules.get(e.id);
+    if (!s) continue;
+    for (const w of s.windows) {
+      const x0 = o + w.t0;
+      const x1 = ended ? Math.min(o + w.t1, endX) : o + w.t1;
+      if (x1 > x0 && x1 >= xmin && x0 <= xmax) faults.push({ x0, x1, label: w.label });
+    }
+  }
+  return {
+    ring: stream.ring,
+    periodS: p,
+    xmin,
+    xmax,
+    band,
+    faults,
+    marks,
+    sideAt: (tick) => raisedSides.get(tick) ?? raisedSides.get(tick - 1) ?? raisedSides.get(tick + 1) ?? null,
+  };
+}
+
+function streamLine() {
+  const l = stream.last;
+  if (!l) return stream.state === 'connected' ? 'connected, no samples yet' : 'waiting for the daemon';
+  const loopT = `loop t = ${(l.tick * stream.periodS).toFixed(1)} s`;
+  const exp = l.experiment_id !== null ? `experiment #${l.experiment_id}, t = ${fmt(l.t_s, 2)} s` : `monitoring, t = ${fmt(l.t_s, 1)} s`;
+  return `live · ${loopT} · ${exp}`;
+}
+
+// A frame is requested only when there is something new to draw, and no earlier
+// than the window's redraw period after the last one: an idle page (loop stopped,
+// replay on screen) costs nothing.
+function invalidate() {
+  dirty = true;
+  scheduleFrame();
+}
+
+function scheduleFrame() {
+  if (framePending) return;
+  framePending = true;
+  const wait = replay ? 0 : Math.max(0, lastDraw + (REDRAW_MS[windowS] ?? 33) - performance.now());
+  setTimeout(() => requestAnimationFrame(frame), wait);
+}
+
+function frame(now) {
+  framePending = false;
+  updateBanner(); // follows the samples' alarm flag even while a replay is shown
+  const version = replay ? replay.ring.version : stream.ring.version;
+  if (!dirty && version === drawnVersion) return;
+  lastDraw = now;
+  dirty = false;
+  drawnVersion = version;
+  try {
+    charts.render(replay ? { ...replay, band } : liveView());
+  } catch (e) {
+    // A drawing bug must not stop the page; say it once per message.
+    if (lastDrawError !== e.message) notify(`chart: ${e.message}`);
+    lastDrawError = e.message;
+  }
+  setText($('stream-status'), replay ? 'replay' : streamLine());
+  if (status) experiments.updateStatus(status, stream.last && stream.last.experiment_id !== null ? stream.last.t_s : NaN);
+}
+
+// Chart width follows its panel; resizing waits for the next frame so the
+// ResizeObserver never triggers itself in a loop.
+let resizePending = false;
+new ResizeObserver(() => {
+  if (resizePending) return;
+  resizePending = true;
+  requestAnimationFrame(() => {
+    resizePending = false;
+    charts.resize($('chart-speed').clientWidth);
+    invalidate();
+  });
+}).observe($('chart-speed'));
+
+stream.start();
+scheduleFrame();
