@@ -143,8 +143,11 @@ pub fn app(d: Arc<Daemon>, web_dir: Option<std::path::PathBuf>) -> Router {
         None => api.fallback(crate::dashboard::serve),
     };
     let mut router = api
-        .layer(middleware::from_fn_with_state(Arc::clone(&d), guard))
+        // The limit sits inside the guard: a declared oversized body reaches the
+        // guard first, which reads it before answering 413 (the limit layer would
+        // answer at once, and a client still sending would see a reset instead).
         .layer(tower_http::limit::RequestBodyLimitLayer::new(MAX_BODY))
+        .layer(middleware::from_fn_with_state(Arc::clone(&d), guard))
         // A request that takes longer is answered 408 (a WebSocket's upgrade
         // answers at once, so streams are not cut).
         .layer(tower_http::timeout::TimeoutLayer::with_status_code(
