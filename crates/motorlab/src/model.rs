@@ -6,39 +6,7 @@ use std::path::Path;
 use anyhow::Result;
 use motorlab_config::{CardSetup, Setup};
 use motorlab_fdd::{Complex, MotorDesign};
-use nalgebra::{Dim, Matrix, RawStorage};
-use serde_json::{Value, json};
-
-/// A matrix as an array of rows.
-pub fn rows<R: Dim, C: Dim, S: RawStorage<f64, R, C>>(m: &Matrix<f64, R, C, S>) -> Vec<Vec<f64>> {
-    (0..m.nrows())
-        .map(|i| (0..m.ncols()).map(|j| m[(i, j)]).collect())
-        .collect()
-}
-
-/// A complex number as `[re, im]`.
-pub fn pair(c: &Complex<f64>) -> [f64; 2] {
-    [c.re, c.im]
-}
-
-/// The design as the JSON object of `motorlab model --json`.
-pub fn design_json(d: &MotorDesign) -> Value {
-    let m = d.discrete();
-    json!({
-        "period_s": d.period_s(),
-        "motor": d.params,
-        "A": rows(&d.continuous.A),
-        "B": rows(&d.continuous.B),
-        "C": rows(&d.continuous.C),
-        "Ad": rows(&m.Ad),
-        "Bd": rows(&m.Bd),
-        "L": rows(&d.observer.gain),
-        "plant_poles_s": d.plant_poles_s().iter().map(pair).collect::<Vec<_>>(),
-        "observer_poles_z": d.observer.poles_z.iter().map(pair).collect::<Vec<_>>(),
-        "observer_poles_s": d.observer_poles_s().iter().map(pair).collect::<Vec<_>>(),
-        "sensor_bias_gain": d.sensor_bias_gain(),
-    })
-}
+use motorlab_server::report::{design_json, rows};
 
 fn fmt_matrix(name: &str, m: &[Vec<f64>], out: &mut String) {
     for (i, row) in m.iter().enumerate() {

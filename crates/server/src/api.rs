@@ -517,18 +517,8 @@ async fn scenarios() -> axum::Json<Value> {
     ))
 }
 
-fn residual_json(a: &AlarmConfig) -> Value {
-    json!({
-        "lower": a.band.lower,
-        "upper": a.band.upper,
-        "raise_after": a.raise_after,
-        "clear_after": a.clear_after,
-        "arm_after_s": a.arm_after_s,
-    })
-}
-
 async fn get_residual(State(d): State<Arc<Daemon>>) -> axum::Json<Value> {
-    axum::Json(residual_json(&d.live().alarm))
+    axum::Json(crate::report::alarm_json(&d.live().alarm))
 }
 
 #[derive(Debug, Deserialize)]
@@ -559,7 +549,7 @@ async fn put_residual(State(d): State<Arc<Daemon>>, body: Bytes) -> ApiResult<ax
     })?;
     d.set_alarm(alarm)
         .map_err(|e| ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "loop_stopped", e))?;
-    Ok(axum::Json(residual_json(&alarm)))
+    Ok(axum::Json(crate::report::alarm_json(&alarm)))
 }
 
 /// Parses a JSON body: syntax errors are 400, wrong fields and types 422 naming

@@ -77,8 +77,6 @@ pub struct Queued {
 pub struct Current {
     /// Its identifier.
     pub id: i64,
-    /// Its schedule.
-    pub schedule: Schedule,
     /// `true` once its schedule started (before: the motor is coming to rest).
     pub started: bool,
     /// A stop was asked for.
@@ -865,7 +863,6 @@ async fn run_experiment(d: &Daemon, q: Queued, lifecycle: &mut mpsc::UnboundedRe
         live.mode = Mode::Experiment;
         live.current = Some(Current {
             id,
-            schedule: q.schedule.clone(),
             started: false,
             stop_requested: false,
             episodes: EpisodeLog::new(),
@@ -910,23 +907,17 @@ async fn run_experiment(d: &Daemon, q: Queued, lifecycle: &mut mpsc::UnboundedRe
         Outcome::Failed(msg) => (ExperimentState::Failed, Some(msg)),
     };
     d.recorder.ended(id, state, message.clone());
-    if state == ExperimentState::Finished
-        || state == ExperimentState::Failed
-        || state == ExperimentState::Stopped
-    {
-        let score = d.store.get(id).ok().flatten().and_then(|r| r.score);
-        let data = json!({"id": id, "state": state.as_str(), "message": message, "score": pending_score.or(score)});
-        let outbox = Arc::clone(&d.outbox);
-        let queued =
-            tokio::task::spawn_blocking(move || outbox.enqueue("experiment.finished", data)).await;
-        match queued {
-            Ok(Ok(_)) => {}
-            Ok(Err(e)) => {
-                tracing::error!("experiment {id}'s end could not be queued for its webhooks: {e}")
-            }
-            Err(e) => {
-                tracing::error!("experiment {id}'s end could not be queued for its webhooks: {e}")
-            }
+    // Every outcome is an end for the webhooks; only a finished run has a score.
+    let data =
+        json!({"id": id, "state": state.as_str(), "message": message, "score": pending_score});
+    let outbox = Arc::clone(&d.outbox);
+    match tokio::task::spawn_blocking(move || outbox.enqueue("experiment.finished", data)).await {
+        Ok(Ok(_)) => {}
+        Ok(Err(e)) => {
+            tracing::error!("experiment {id}'s end could not be queued for its webhooks: {e}")
+        }
+        Err(e) => {
+            tracing::error!("experiment {id}'s end could not be queued for its webhooks: {e}")
         }
     }
     // Back to the previous mode: the monitoring voltage, monitoring time from now.
@@ -1060,31 +1051,14 @@ fn rest_speed_rad_s(d: &Daemon) -> f64 {
 
 /// The provenance record of an experiment: everything needed to reproduce it.
 pub fn provenance(d: &Daemon, schedule: &Value) -> Value {
-    let design = &d.setup.design;
-    let m = design.discrete();
-    let rows = |rows: Vec<Vec<f64>>| json!(rows);
-    let mat = |m: &dyn Fn(usize, usize) -> f64, r: usize, c: usize| {
-        rows((0..r).map(|i| (0..c).map(|j| m(i, j)).collect()).collect())
-    };
-    let live = d.live();
     json!({
         "software": {"name": "motorlab", "version": d.version},
         "config": d.setup.config,
         "config_file": d.setup.source,
         "card": {"kind": d.card.kind, "board": d.card.board, "calibration": d.card.calibration},
-        "period_s": d.period_s,
-        "Ad": mat(&|i, j| m.Ad[(i, j)], 2, 2),
-        "Bd": mat(&|i, j| m.Bd[(i, j)], 2, 1),
-        "L": mat(&|i, j| design.observer.gain[(i, j)], 2, 1),
-        "observer_poles_z": design.observer.poles_z.iter().map(|c| [c.re, c.im]).collect::<Vec<_>>(),
-        "sensor_bias_gain": design.sensor_bias_gain(),
-        "thresholds": {
-            "lower": live.alarm.band.lower,
-            "upper": live.alarm.band.upper,
-            "raise_after": live.alarm.raise_after,
-            "clear_after": live.alarm.clear_after,
-            "arm_after_s": live.alarm.arm_after_s,
-        },
+        // A, B, C, Ad, Bd, L, poles and g, as `motorlab model --json` prints them.
+        "design": crate::report::design_json(&d.setup.design),
+        "thresholds": crate::report::alarm_json(&d.live().alarm),
         "schedule": schedule,
     })
 }

@@ -975,3 +975,34 @@ async fn the_embedded_dashboard_is_served() {
     assert_eq!(r.status().as_u16(), 404);
     d.server.shutdown().await.unwrap();
 }
+
+// Every experiment keeps what is needed to reproduce it: the whole configuration,
+// the design as `motorlab model --json` prints it, the thresholds in force, the
+// schedule and the software version.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn each_experiment_records_its_provenance() {
+    let d = daemon("").await;
+    let r = d
+        .http
+        .put(format!("{}/api/residual", d.base))
+        .body(r#"{"lower": -0.07, "upper": 0.08}"#)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 200);
+    let (_, e) = d
+        .post("/api/experiments", r#"{"duration_s": 2, "faults": []}"#)
+        .await;
+    let id = e["id"].as_i64().unwrap();
+    d.wait_final(id).await;
+    let p = d.server.daemon.store.provenance(id).unwrap().unwrap();
+    let s = setup("");
+    assert_eq!(p["design"], motorlab_server::report::design_json(&s.design));
+    assert_eq!(p["thresholds"]["lower"], -0.07);
+    assert_eq!(p["thresholds"]["upper"], 0.08);
+    assert_eq!(p["schedule"]["duration_s"], 2);
+    assert_eq!(p["config"]["loop"]["period_s"], 0.005);
+    assert_eq!(p["software"]["version"], env!("CARGO_PKG_VERSION"));
+    assert_eq!(p["card"]["kind"], "sim");
+    d.server.shutdown().await.unwrap();
+}
