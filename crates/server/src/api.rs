@@ -104,6 +104,7 @@ pub fn app(d: Arc<Daemon>, web_dir: Option<std::path::PathBuf>) -> Router {
             axum::routing::post(stop_experiment),
         )
         .route("/api/experiments/{id}/samples", get(get_samples))
+        .route("/api/experiments/{id}/provenance", get(get_provenance))
         .route("/api/webhooks/deliveries", get(list_deliveries))
         // Unknown API paths are JSON errors, also when the dashboard's files are
         // served for everything else.
@@ -460,6 +461,7 @@ async fn status(State(d): State<Arc<Daemon>>) -> axum::Json<Value> {
         "experiment": current,
         "queue": live.queue.iter().map(|q| q.id).collect::<Vec<_>>(),
         "alarms_raised": live.alarms_raised,
+        "last_alarm_raised_tick": live.last_raise_tick,
         "ws_clients": d.ws_clients.load(Ordering::Relaxed),
         "webhooks": {
             "queue_depth": queue_depth,
@@ -773,6 +775,20 @@ async fn get_experiment(
     let id = id_of(&id)?;
     let r = row(&d, id).await?;
     Ok(axum::Json(experiment_json(&d, &r)))
+}
+
+/// The record kept with an experiment when it was queued: configuration, design,
+/// thresholds, schedule, version (the dashboard's replay draws its band).
+async fn get_provenance(
+    State(d): State<Arc<Daemon>>,
+    Path(id): Path<String>,
+) -> ApiResult<axum::Json<Value>> {
+    let id = id_of(&id)?;
+    let d2 = Arc::clone(&d);
+    blocking(move || d2.store.provenance(id).map_err(|e| e.to_string()))
+        .await?
+        .map(axum::Json)
+        .ok_or_else(|| ApiError::not_found(format!("no experiment {id}")).field("id"))
 }
 
 async fn stop_experiment(

@@ -113,6 +113,9 @@ pub struct Live {
     pub queue: VecDeque<Queued>,
     /// Alarms raised since start-up.
     pub alarms_raised: u64,
+    /// The loop tick of the last raise counted in `alarms_raised`: a client adding
+    /// the raises it saw live knows which ones the count already holds.
+    pub last_raise_tick: Option<u64>,
     /// Why the loop stopped, once it has.
     pub loop_stop: Option<String>,
     monitor_origin: u64,
@@ -298,6 +301,7 @@ impl Daemon {
                 current: None,
                 queue: VecDeque::new(),
                 alarms_raised: 0,
+                last_raise_tick: None,
                 loop_stop: None,
                 monitor_origin: 0,
                 raised_at: [None, None],
@@ -712,6 +716,7 @@ fn handle_event(d: &Daemon, e: motorlab_rt::Event) -> bool {
                 let raised = match transition {
                     Transition::Raised(_) => {
                         live.alarms_raised += 1;
+                        live.last_raise_tick = Some(e.loop_tick);
                         live.raised_at[slot] = Some((e.loop_tick, experiment));
                         None
                     }

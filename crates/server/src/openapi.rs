@@ -199,6 +199,11 @@ pub fn document(version: &str) -> Value {
                     "400": error_response("not an id"), "404": error_response("no such experiment"),
                     "422": error_response("an unknown format")
                 }}},
+            "/api/experiments/{id}/provenance": {"get": {"summary": "The record kept when it was queued: configuration, design, thresholds, schedule, version",
+                "parameters": [id_param()], "responses": {
+                    "200": ok_json("the provenance record", any.clone()),
+                    "400": error_response("not an id"), "404": error_response("no such experiment")
+                }}},
             "/api/calibrations": {"post": {"summary": "Calibrate the band from fault-free runs", "security": [{"bearer": []}],
                 "requestBody": {"content": {"application/json": {"schema": {"$ref": "#/components/schemas/CalibrationRequest"}}}},
                 "responses": merge(json!({"201": ok_json("running", any.clone())}),

@@ -205,6 +205,7 @@ async fn every_paper_run_over_rest_and_websocket_matches_simulate() {
 
     // The WebSocket saw each run's alarms, each within one tick of its fault.
     let mut alarms: Vec<Value> = Vec::new();
+    let mut raised_ticks: Vec<u64> = Vec::new();
     let mut finished = 0;
     let since = Instant::now();
     while finished < Scenario::ALL.len() && since.elapsed() < Duration::from_secs(20) {
@@ -214,6 +215,9 @@ async fn every_paper_run_over_rest_and_websocket_matches_simulate() {
             break;
         };
         let v: Value = serde_json::from_str(&t).unwrap();
+        if v["type"] == "alarm" && v["state"] == "raised" {
+            raised_ticks.push(v["tick"].as_u64().unwrap());
+        }
         match v["type"].as_str() {
             Some("alarm") if v["state"] == "raised" && !v["experiment_id"].is_null() => {
                 alarms.push(v)
@@ -243,6 +247,13 @@ async fn every_paper_run_over_rest_and_websocket_matches_simulate() {
             ),
         }
     }
+    // The status counts every raise the stream announced and names the loop tick of
+    // the last one it counted (a dashboard adds the raises it sees after that tick).
+    let (_, st) = d.get("/api/status").await;
+    let counted = st["alarms_raised"].as_u64().unwrap();
+    let last = st["last_alarm_raised_tick"].as_u64().unwrap();
+    assert!(counted >= raised_ticks.len() as u64, "{st}");
+    assert!(last >= *raised_ticks.iter().max().unwrap(), "{st}");
     d.server.shutdown().await.unwrap();
 }
 
@@ -321,6 +332,51 @@ async fn bad_requests_get_one_json_error_and_change_nothing() {
     assert_eq!(got, 422, "{err:?}");
     let (_, band) = d.get("/api/residual").await;
     assert_eq!(band["lower"], -0.05, "the band is unchanged");
+    d.server.shutdown().await.unwrap();
+}
+
+// The provenance record keeps the band in force when the experiment was queued: a
+// later change of the band does not rewrite history (the dashboard's replay draws it).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn provenance_keeps_the_band_an_experiment_ran_with() {
+    let d = daemon("").await;
+    let put = |body: &'static str| {
+        d.http
+            .put(format!("{}/api/residual", d.base))
+            .body(body)
+            .send()
+    };
+    assert_eq!(
+        put(r#"{"lower": -0.2, "upper": 0.3}"#)
+            .await
+            .unwrap()
+            .status(),
+        200
+    );
+    let (status, e) = d
+        .post(
+            "/api/experiments",
+            r#"{"duration_s": 0.5, "faults": [], "name": "with a wide band"}"#,
+        )
+        .await;
+    assert_eq!(status, 201, "{e}");
+    let id = e["id"].as_i64().unwrap();
+    d.wait_final(id).await;
+    assert_eq!(
+        put(r#"{"lower": -0.05, "upper": 0.05}"#)
+            .await
+            .unwrap()
+            .status(),
+        200
+    );
+    let (status, p) = d.get(&format!("/api/experiments/{id}/provenance")).await;
+    assert_eq!(status, 200, "{p}");
+    assert_eq!(p["thresholds"]["lower"], -0.2, "{p}");
+    assert_eq!(p["thresholds"]["upper"], 0.3, "{p}");
+    assert_eq!(p["schedule"]["duration_s"], 0.5, "{p}");
+    assert_eq!(p["card"]["kind"], "sim", "{p}");
+    let (status, err) = d.get("/api/experiments/77/provenance").await;
+    assert_eq!((status, err["field"].as_str()), (404, Some("id")), "{err}");
     d.server.shutdown().await.unwrap();
 }
 
