@@ -154,6 +154,7 @@ export class Charts {
   constructor(els) {
     this.view = null;
     this.episodes = [];
+    this.draws = 0; // renders so far (the benchmark reports redraws per second)
     const width = Math.max(300, els.speed.clientWidth || 800);
     // The x range is the view's window, not the data's extent: the live window
     // stays 10 s wide while it fills, and slides as samples arrive.
@@ -182,9 +183,13 @@ export class Charts {
         [[], ...series.map(() => [])],
         el,
       );
+    // Lines are 1 CSS px wide on purpose: without a GPU, Chromium rasterizes a
+    // thicker antialiased stroke of a few thousand points several times slower than
+    // a hairline, and that raster was most of the page's main-thread time at 200 Hz
+    // (web/e2e/perf.mjs: 24 % with 1.5 px lines, 9 % with 1 px, 60 s window).
     this.speed = make(els.speed, 'speed', 220, 'speed (rad/s)', [
-      { label: 'y measured', stroke: COLORS.blue, width: 1.5, value: fmtVal(3) },
-      { label: 'ŷ estimate', stroke: COLORS.orange, width: 1.5, dash: [6, 3], value: fmtVal(3) },
+      { label: 'y measured', stroke: COLORS.blue, width: 1, value: fmtVal(3) },
+      { label: 'ŷ estimate', stroke: COLORS.orange, width: 1, dash: [6, 3], value: fmtVal(3) },
     ]);
     this.residual = make(
       els.residual,
@@ -192,14 +197,14 @@ export class Charts {
       220,
       'residual r (rad/s)',
       [
-        { label: 'r', stroke: COLORS.ink, width: 1.25, value: fmtVal(4) },
-        { label: 'upper', stroke: COLORS.green, width: 1.5, dash: [4, 4], value: fmtVal(3) },
-        { label: 'lower', stroke: COLORS.green, width: 1.5, dash: [4, 4], value: fmtVal(3) },
+        { label: 'r', stroke: COLORS.ink, width: 1, value: fmtVal(4) },
+        { label: 'upper', stroke: COLORS.green, width: 1, dash: [4, 4], spanGaps: true, value: fmtVal(3) },
+        { label: 'lower', stroke: COLORS.green, width: 1, dash: [4, 4], spanGaps: true, value: fmtVal(3) },
       ],
       { bands: [{ series: [2, 3], fill: BAND_FILL }] },
     );
     this.voltage = make(els.voltage, 'voltage', 150, 'voltage u (V)', [
-      { label: 'u applied', stroke: COLORS.purple, width: 1.5, value: fmtVal(2) },
+      { label: 'u applied', stroke: COLORS.purple, width: 1, value: fmtVal(2) },
     ]);
     this.all = [this.speed, this.residual, this.voltage];
   }
@@ -215,6 +220,7 @@ export class Charts {
    */
   render(view) {
     this.view = view;
+    this.draws++;
     const px = Math.max(100, Math.round(this.residual.bbox.width / (window.devicePixelRatio || 1)));
     const p = view.periodS;
     const d = decimate(view.ring, view.xmin / p, view.xmax / p, px, p);
@@ -225,8 +231,15 @@ export class Charts {
       open: !!e.open,
       side: view.sideAt?.(e.t0) ?? inferSide(e.r0, band),
     }));
-    const up = new Array(d.x.length).fill(band ? band.upper : null);
-    const lo = new Array(d.x.length).fill(band ? band.lower : null);
+    // The band is two horizontal lines: only their end points are given (spanGaps
+    // joins them), so a redraw strokes and dashes 2 points instead of thousands.
+    const n = d.x.length;
+    const up = new Array(n).fill(null);
+    const lo = new Array(n).fill(null);
+    if (band && n > 0) {
+      up[0] = up[n - 1] = band.upper;
+      lo[0] = lo[n - 1] = band.lower;
+    }
     this.speed.setData([d.x, d.y, d.yh]);
     this.residual.setData([d.x, d.r, up, lo]);
     this.voltage.setData([d.x, d.u]);

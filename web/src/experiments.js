@@ -252,7 +252,7 @@ export function initExperiments({ onReplay, onSchedule }) {
           'a',
           {
             href: `/api/experiments/${id}/samples?format=csv`,
-            download: `motorlab-experiment-${id}.csv`,
+            download: `experiment-${id}.csv`, // the daemon's Content-Disposition name
             'data-testid': `csv-${id}`,
             onclick: (ev) => ev.stopPropagation(), // a download, not a replay
           },

@@ -10,11 +10,14 @@ import { Stream, ringFromRecording } from './stream.js';
 import { initThresholds } from './thresholds.js';
 
 const STATUS_EVERY_MS = 2000;
+// A running loop streams about 30 frames a second: this long without one while the
+// daemon last said its loop runs means the connection is dead without having closed.
+const SILENT_MS = 10_000;
 const ALARM_LOG_MAX = 200;
 const WINDOWS = [10, 60, 600];
 // Redraw period per window, about the time the plot takes to move one pixel column
-// (~1000 columns): faster redraws would repaint the same picture. Each canvas
-// repaint is the dominant main-thread cost (the compositor commit), not the JS.
+// (~1000 columns): faster redraws would repaint the same picture. Rasterizing the
+// canvases costs more main-thread time than the JavaScript that fills them.
 const REDRAW_MS = { 10: 33, 60: 66, 600: 250 };
 
 // --- state ---------------------------------------------------------------------
@@ -223,7 +226,9 @@ function showStatus(s) {
   loopEl.classList.toggle('warn', loop.running === false);
   if (Number.isFinite(s.alarms_raised)) {
     countBase = s.alarms_raised;
-    countBaseTick = Number.isFinite(loop.loop_tick) ? loop.loop_tick : Infinity;
+    // The daemon's count holds the raises up to its last counted one; the loop may
+    // be ticks ahead of its counting, so its current tick would drop a fresh raise.
+    countBaseTick = Number.isFinite(s.last_alarm_raised_tick) ? s.last_alarm_raised_tick : -1;
     showCount();
   }
   experiments.updateStatus(s, stream.last && stream.last.experiment_id !== null ? stream.last.t_s : NaN);
@@ -233,15 +238,27 @@ setInterval(() => {
   // Polling a daemon that is down only fills the console with failed requests;
   // the WebSocket's reconnection tells when it is back.
   if (stream.state === 'connected') {
-    refreshStatus();
-    thresholds.refresh().catch(() => {});
+    if (stream.silentMs() > SILENT_MS && status?.loop?.running !== false) {
+      notify(`no data from the daemon for ${SILENT_MS / 1000} s: reconnecting`);
+      stream.drop();
+    } else {
+      refreshStatus();
+      thresholds.refresh().catch(() => {});
+    }
   }
   setText($('status-stream'), `${stream.reconnects} reconnects, ${stream.missed} ticks missed, ${stream.malformed} malformed frames`);
 }, STATUS_EVERY_MS);
 
 // --- replay --------------------------------------------------------------------
 async function startReplay(e) {
-  const data = await api('GET', `/api/experiments/${e.id}/samples?format=json`);
+  const [data, prov] = await Promise.all([
+    api('GET', `/api/experiments/${e.id}/samples?format=json`),
+    // The band recorded with the experiment; a daemon without the record (older, or
+    // a removed row) leaves the current band on screen, and the label says which.
+    api('GET', `/api/experiments/${e.id}/provenance`).catch(() => null),
+  ]);
+  const t = prov && prov.thresholds;
+  const recordedBand = t && Number.isFinite(t.lower) && Number.isFinite(t.upper) ? { lower: t.lower, upper: t.upper } : null;
   const samples = data && Array.isArray(data.samples) ? data.samples : [];
   if (samples.length === 0) {
     notify(`experiment #${e.id} has no recorded samples`);
@@ -269,7 +286,10 @@ async function startReplay(e) {
       { x: end, label: `■ #${e.id}` },
     ],
     sideAt: (tick) => sides.get(tick) ?? sides.get(tick - 1) ?? sides.get(tick + 1) ?? null,
-    label: `Replay of #${e.id}${e.name ? ` (${e.name})` : ''}: ${samples.length} samples, ${end.toFixed(2)} s, ${e.state}. Live paused; band shown is the current one.`,
+    band: recordedBand,
+    label: `Replay of #${e.id}${e.name ? ` (${e.name})` : ''}: ${samples.length} samples, ${end.toFixed(2)} s, ${e.state}. Live paused; ${
+      recordedBand ? `band ${fmt(recordedBand.lower, 4)} … ${fmt(recordedBand.upper, 4)} rad/s as recorded when it was queued` : 'band shown is the current one'
+    }.`,
   };
   setText($('replay-label'), replay.label);
   $('replay-banner').hidden = false;
@@ -368,7 +388,7 @@ function frame(now) {
   dirty = false;
   drawnVersion = version;
   try {
-    charts.render(replay ? { ...replay, band } : liveView());
+    charts.render(replay ? { ...replay, band: replay.band ?? band } : liveView());
   } catch (e) {
     // A drawing bug must not stop the page; say it once per message.
     if (lastDrawError !== e.message) notify(`chart: ${e.message}`);

@@ -107,6 +107,7 @@ export class Stream {
     this.ws = null;
     this.timer = null;
     this.backoff = BACKOFF_MIN_MS;
+    this.lastFrameAt = 0; // performance.now() of the last frame (or of the connect)
   }
 
   start() {
@@ -128,7 +129,10 @@ export class Stream {
   connect() {
     clearTimeout(this.timer);
     this.timer = null;
-    this.setState('connecting');
+    // After a lost connection the page keeps saying "disconnected" while it retries:
+    // flipping to "connecting" every few seconds would read as if the daemon were
+    // half there.
+    if (this.state !== 'disconnected') this.setState('connecting');
     let ws;
     try {
       ws = new WebSocket(this.url());
@@ -137,7 +141,11 @@ export class Stream {
       return;
     }
     this.ws = ws;
-    ws.onmessage = (ev) => this.onMessage(ev.data);
+    this.lastFrameAt = performance.now();
+    ws.onmessage = (ev) => {
+      this.lastFrameAt = performance.now();
+      this.onMessage(ev.data);
+    };
     // An error is always followed by close; reconnecting happens there only.
     ws.onerror = () => {};
     ws.onclose = () => {
@@ -146,6 +154,29 @@ export class Stream {
       this.setState('disconnected');
       this.retry();
     };
+  }
+
+  /** Milliseconds since the last frame arrived. */
+  silentMs() {
+    return performance.now() - this.lastFrameAt;
+  }
+
+  /**
+   * Gives up on the current connection and reconnects. For a connection that died
+   * without closing (a pulled network cable): the browser would wait for its close
+   * for minutes, so the page does not.
+   */
+  drop() {
+    const ws = this.ws;
+    if (!ws) return;
+    this.ws = null; // its close event, whenever it comes, is ignored
+    try {
+      ws.close();
+    } catch {
+      // already closing
+    }
+    this.setState('disconnected');
+    this.retry();
   }
 
   /** Exponential backoff, 0.5 s doubling to 5 s; reset by a hello. */

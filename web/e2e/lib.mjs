@@ -1,0 +1,119 @@
+// What the browser tests and the dashboard benchmark share: a motorlab daemon as a
+// child process on a loopback port, and Debian's Chromium driven by playwright-core.
+import { spawn } from 'node:child_process';
+import { existsSync, mkdirSync, mkdtempSync, rmSync } from 'node:fs';
+import { tmpdir } from 'node:os';
+import { dirname, isAbsolute, join, resolve } from 'node:path';
+import { createInterface } from 'node:readline';
+import { fileURLToPath } from 'node:url';
+import { chromium } from 'playwright-core';
+
+/** The repository root (web/e2e/../..). */
+export const REPO = resolve(dirname(fileURLToPath(import.meta.url)), '..', '..');
+
+/** The daemon binary: $MOTORLAB_BIN (the Rust test passes its own), else a release build. */
+export function daemonBinary() {
+  const bin = process.env.MOTORLAB_BIN || join(REPO, 'target', 'release', 'motorlab');
+  if (!existsSync(bin)) {
+    throw new Error(`no motorlab binary at ${bin}: run \`cargo build --release -p motorlab\` or set MOTORLAB_BIN`);
+  }
+  return bin;
+}
+
+/** Chromium: $CHROMIUM, else the Debian package's /usr/bin/chromium. */
+export function chromiumPath() {
+  const candidates = [process.env.CHROMIUM, '/usr/bin/chromium', '/usr/bin/chromium-browser'].filter(Boolean);
+  const found = candidates.find((p) => existsSync(p));
+  if (!found) throw new Error(`no Chromium at ${candidates.join(' or ')}: install it (\`apt-get install chromium\`) or set CHROMIUM`);
+  return found;
+}
+
+/**
+ * A headless Chromium with a fresh profile of its own. The flags keep it off the
+ * network (no component updates, no sync, no field trials): only loopback is used.
+ */
+export async function launchBrowser() {
+  const profile = mkdtempSync(join(tmpdir(), 'motorlab-chromium-'));
+  const context = await chromium.launchPersistentContext(profile, {
+    executablePath: chromiumPath(),
+    headless: true,
+    args: [
+      '--headless',
+      '--no-sandbox',
+      '--disable-gpu',
+      '--disable-quic',
+      '--no-first-run',
+      '--no-default-browser-check',
+      '--disable-background-networking',
+      '--disable-component-update',
+      '--disable-sync',
+      '--disable-features=Translate,MediaRouter,OptimizationHints',
+    ],
+    viewport: { width: 1400, height: 1000 },
+    acceptDownloads: true,
+  });
+  return {
+    context,
+    async close() {
+      await context.close().catch(() => {});
+      rmSync(profile, { recursive: true, force: true });
+    },
+  };
+}
+
+/**
+ * `motorlab run` on the simulated card. `listen` defaults to any loopback port; the
+ * address comes from the daemon's first stdout line. stderr is kept for the failure
+ * message.
+ */
+export async function startDaemon({ config = 'config/default.toml', listen = '127.0.0.1:0', storage, extra = [] } = {}) {
+  const args = ['run', '--config', isAbsolute(config) ? config : join(REPO, config), '--listen', listen, '--storage', storage, ...extra];
+  // While working on web/: serve a fresh `npm run build` without rebuilding the daemon.
+  if (process.env.MOTORLAB_E2E_WEB_DIR) args.push('--web-dir', process.env.MOTORLAB_E2E_WEB_DIR);
+  const child = spawn(daemonBinary(), args, { stdio: ['ignore', 'pipe', 'pipe'] });
+  let stderr = '';
+  child.stderr.on('data', (d) => {
+    stderr = (stderr + d).slice(-8000);
+  });
+  const exited = new Promise((res) => child.once('exit', (code, signal) => res({ code, signal })));
+  const lines = createInterface({ input: child.stdout });
+  const first = await Promise.race([
+    new Promise((res) => lines.once('line', res)),
+    exited.then(({ code, signal }) => {
+      throw new Error(`the daemon exited (${code ?? signal}) before listening: ${stderr.trim()}`);
+    }),
+    new Promise((_, rej) => setTimeout(() => rej(new Error(`the daemon did not listen within 30 s: ${stderr.trim()}`)), 30_000)),
+  ]);
+  const m = /^motorlab: listening on (http:\/\/(127\.0\.0\.1:(\d+)))$/.exec(first.trim());
+  if (!m) throw new Error(`unexpected first line from the daemon: ${first}`);
+  lines.on('line', () => {}); // keep draining stdout
+  return {
+    base: m[1],
+    addr: m[2],
+    port: Number(m[3]),
+    pid: child.pid,
+    stderr: () => stderr,
+    /** SIGTERM and wait for the exit (the daemon's clean stop, 0 V on the card). */
+    async stop() {
+      if (child.exitCode === null && child.signalCode === null) child.kill('SIGTERM');
+      const r = await Promise.race([exited, new Promise((res) => setTimeout(() => res(null), 15_000))]);
+      if (r === null) {
+        child.kill('SIGKILL');
+        throw new Error('the daemon did not stop within 15 s of SIGTERM');
+      }
+      return r;
+    },
+  };
+}
+
+/** A fresh temporary directory (the daemon's storage). */
+export function tempDir(prefix = 'motorlab-e2e-') {
+  return mkdtempSync(join(tmpdir(), prefix));
+}
+
+/** Where screenshots go: $MOTORLAB_SCREENSHOTS, else target/dashboard-screenshots. */
+export function screenshotDir() {
+  const dir = process.env.MOTORLAB_SCREENSHOTS || join(REPO, 'target', 'dashboard-screenshots');
+  mkdirSync(dir, { recursive: true });
+  return dir;
+}
