@@ -42,6 +42,8 @@ export async function launchBrowser() {
       '--no-sandbox',
       '--disable-gpu',
       '--disable-quic',
+      // Containers often give /dev/shm 64 MB, too little for the renderer: use /tmp.
+      '--disable-dev-shm-usage',
       '--no-first-run',
       '--no-default-browser-check',
       '--disable-background-networking',

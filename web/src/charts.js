@@ -155,6 +155,7 @@ export class Charts {
     this.view = null;
     this.episodes = [];
     this.draws = 0; // renders so far (the benchmark reports redraws per second)
+    this.lastX = null;
     const width = Math.max(300, els.speed.clientWidth || 800);
     // The x range is the view's window, not the data's extent: the live window
     // stays 10 s wide while it fills, and slides as samples arrive.
@@ -240,6 +241,7 @@ export class Charts {
       up[0] = up[n - 1] = band.upper;
       lo[0] = lo[n - 1] = band.lower;
     }
+    this.lastX = d.x.length ? d.x[d.x.length - 1] : null; // the newest time drawn
     this.speed.setData([d.x, d.y, d.yh]);
     this.residual.setData([d.x, d.r, up, lo]);
     this.voltage.setData([d.x, d.u]);

@@ -1,0 +1,461 @@
+// The dashboard in a real browser (Debian's Chromium through playwright-core) against
+// a real daemon on a loopback port, as a lab member uses it. Each test starts its own
+// daemon on the simulated card with its own storage. Screenshots of each step go to
+// $MOTORLAB_SCREENSHOTS (default target/dashboard-screenshots).
+//
+//   node --test web/e2e/dashboard.test.mjs      (MOTORLAB_BIN=path/to/motorlab)
+import assert from 'node:assert/strict';
+import { readFileSync, rmSync, writeFileSync } from 'node:fs';
+import { join } from 'node:path';
+import { after, before, test } from 'node:test';
+import { REPO, launchBrowser, screenshotDir, startDaemon, tempDir } from './lib.mjs';
+
+const SHOTS = screenshotDir();
+let browser;
+
+before(async () => {
+  browser = await launchBrowser();
+});
+after(async () => {
+  await browser?.close();
+});
+
+/** A daemon with its own storage, removed afterwards. */
+async function daemon(t, opts = {}) {
+  const storage = tempDir();
+  const d = await startDaemon({ storage, ...opts });
+  t.after(async () => {
+    await d.stop().catch(() => {});
+    rmSync(storage, { recursive: true, force: true });
+  });
+  return { ...d, storage };
+}
+
+/**
+ * The dashboard in a new page. Console errors and page errors are collected; those
+ * logged while `expectOffline()` is in force (the daemon down on purpose) are the
+ * browser reporting refused connections, and are kept apart.
+ */
+async function open(t, base, query = '') {
+  const page = await browser.context.newPage();
+  const errors = [];
+  const offline = [];
+  let isOffline = false;
+  page.on('console', (m) => {
+    if (m.type() === 'error') (isOffline ? offline : errors).push(m.text());
+  });
+  page.on('pageerror', (e) => errors.push(`uncaught: ${e.message}`));
+  t.after(() => page.close().catch(() => {}));
+  await page.goto(`${base}/${query}`);
+  await page.waitForSelector('[data-testid=ws-state][data-state=connected]', { timeout: 15_000 });
+  return {
+    page,
+    errors,
+    offline,
+    expectOffline(on) {
+      isOffline = on;
+    },
+  };
+}
+
+async function shot(page, name) {
+  const path = join(SHOTS, name);
+  await page.screenshot({ path, fullPage: true });
+  return path;
+}
+
+/** Waits until `fn` (evaluated in the page) is truthy; returns its value. */
+async function until(page, fn, arg, timeout = 20_000) {
+  const h = await page.waitForFunction(fn, arg, { timeout, polling: 100 });
+  return h.jsonValue();
+}
+
+// --- canvas pixels ---------------------------------------------------------------
+
+/**
+ * In the page: how many pixels of one chart's plot area (uPlot's bbox, device px)
+ * belong to each named colour class, over columns [x0, x1) and rows [y0, y1)
+ * relative to the plot area (the whole area by default). Classes, not exact colours:
+ * a 1 px antialiased line lands on two rows half-blended with the background.
+ */
+function countPixels(page, chart, classes, region = {}) {
+  return page.evaluate(
+    ({ chart, classes, region }) => {
+      const is = {
+        // y (#0072B2) or ŷ (#E69F00, dashed over y), alone or blended: saturated
+        // or dark, unlike the white background and the grey grid.
+        speed: (r, g, b) => Math.max(r, g, b) - Math.min(r, g, b) > 60 || Math.max(r, g, b) < 170,
+        // r, #1f2328: dark and grey.
+        ink: (r, g, b) => Math.max(r, g, b) < 170 && Math.max(r, g, b) - Math.min(r, g, b) < 40,
+        // u applied, #CC79A7: red and blue over green.
+        purple: (r, g, b) => r - g > 40 && b - g > 20 && r > b,
+        // the alarm side bar, solid #D55E00.
+        vermillion: (r, g, b) => r > 190 && g > 70 && g < 120 && b < 30,
+      };
+      const u = window.__motorlab.charts[chart];
+      const { left, top, width, height } = u.bbox;
+      const x0 = Math.max(0, Math.floor(left + (region.x0 ?? 0)));
+      const x1 = Math.min(left + width, Math.ceil(left + (region.x1 ?? width)));
+      const y0 = Math.max(0, Math.floor(top + (region.y0 ?? 0)));
+      const y1 = Math.min(top + height, Math.ceil(top + (region.y1 ?? height)));
+      if (x1 <= x0 || y1 <= y0) return { total: 0, width: 0, counts: classes.map(() => 0), columns: classes.map(() => 0) };
+      const w = x1 - x0;
+      const img = u.ctx.getImageData(x0, y0, w, y1 - y0).data;
+      if (region.alongData) {
+        // The columns the drawn samples cover where consecutive ticks join (a
+        // missed period is a deliberate break in the line), how many of them hold
+        // a pixel of the class, and the first few that do not.
+        const { charts } = window.__motorlab;
+        const v = charts.view;
+        const ring = v.ring;
+        const want = new Set();
+        // Inside runs of consecutive ticks only: the stub of line that ends at a
+        // break is too short to be seen.
+        const joined = (i) => i >= 1 && i < ring.len && ring.tick[ring.idx(i)] - ring.tick[ring.idx(i - 1)] === 1;
+        for (let i = 1; i < ring.len; i++) {
+          const a = ring.idx(i - 1);
+          const b = ring.idx(i);
+          if (!joined(i - 1) || !joined(i) || !joined(i + 1)) continue;
+          const xa = ring.tick[a] * v.periodS;
+          const xb = ring.tick[b] * v.periodS;
+          if (xa < v.xmin || xb > charts.lastX) continue;
+          const ca = Math.floor(u.valToPos(xa, 'x', true)) - x0;
+          const cb = Math.floor(u.valToPos(xb, 'x', true)) - x0;
+          for (let c = Math.max(0, ca); c <= Math.min(w - 1, cb); c++) want.add(c);
+        }
+        let covered = 0;
+        const missing = [];
+        for (const c of want) {
+          let hit = false;
+          for (let y = 0; y < y1 - y0; y++) {
+            const i = (y * w + c) * 4;
+            const al = img[i + 3] / 255;
+            const [r, g, b] = [0, 1, 2].map((k) => img[i + k] * al + 255 * (1 - al));
+            if (is[classes[0]](r, g, b)) {
+              covered++;
+              hit = true;
+              break;
+            }
+          }
+          if (!hit) missing.push(c);
+        }
+        return { expected: want.size, covered, missing: missing.slice(0, 20) };
+      }
+      const counts = classes.map(() => 0);
+      const hitColumns = classes.map(() => new Set());
+      for (let i = 0; i < img.length; i += 4) {
+        // The canvas is transparent over the white page: composite before judging.
+        const a = img[i + 3] / 255;
+        const [r, g, b] = [0, 1, 2].map((k) => img[i + k] * a + 255 * (1 - a));
+        for (let c = 0; c < classes.length; c++) {
+          if (is[classes[c]](r, g, b)) {
+            counts[c]++;
+            hitColumns[c].add((i / 4) % w);
+          }
+        }
+      }
+      return { total: w * (y1 - y0), width: w, counts, columns: hitColumns.map((h) => h.size) };
+    },
+    { chart, classes, region },
+  );
+}
+
+const SPEED = 'speed';
+const INK = 'ink';
+const PURPLE = 'purple';
+const VERMILLION = 'vermillion';
+
+/** The canvas column (device px) of a loop time t (s) on one chart. */
+function columnOf(page, chart, t) {
+  return page.evaluate(({ chart, t }) => {
+    const u = window.__motorlab.charts[chart];
+    return u.valToPos(t, 'x', true) - u.bbox.left;
+  }, { chart, t });
+}
+
+// --- tests ----------------------------------------------------------------------
+
+test('the page loads without console errors, and the charts draw the live stream', async (t) => {
+  const d = await daemon(t);
+  const { page, errors } = await open(t, d.base);
+  // Five seconds of samples: half the 10 s window.
+  await until(page, () => window.__motorlab.stream.ring.len >= 1000 && window.__motorlab.charts.draws > 2);
+  const drawn = await page.evaluate(() => window.__motorlab.charts.draws);
+  await until(page, (n) => window.__motorlab.charts.draws > n, drawn);
+
+  // Each chart draws its series across the time the samples cover: every pixel
+  // column between two consecutive samples holds a pixel of the series' colour.
+  for (const [chart, cls] of [
+    ['speed', SPEED],
+    ['residual', INK],
+    ['voltage', PURPLE],
+  ]) {
+    const { expected, covered, missing } = await countPixels(page, chart, [cls], { alongData: true });
+    assert.ok(expected > 300, `${chart}: the samples span ${expected} px`);
+    assert.ok(covered >= 0.98 * expected, `${chart}: ${covered} of the ${expected} columns with samples show the line; not: ${missing.join(' ')}`);
+  }
+
+  // The line is where the data say: at a recent sample's time, the speed trace sits
+  // at the row of its measured speed (6 V on the simulated motor: about 4.6 rad/s).
+  const where = await page.evaluate(() => {
+    const { stream, charts } = window.__motorlab;
+    const r = stream.ring;
+    const j = r.idx(r.len - 50);
+    const u = charts.speed;
+    return {
+      x: u.valToPos(r.tick[j] * stream.periodS, 'x', true) - u.bbox.left,
+      y: u.valToPos(r.y[j], 'y', true) - u.bbox.top,
+      speed: r.y[j],
+    };
+  });
+  assert.ok(where.speed > 3 && where.speed < 6, `measured speed ${where.speed} rad/s at 6 V`);
+  const near = await countPixels(page, 'speed', [SPEED], { x0: where.x - 2, x1: where.x + 2, y0: where.y - 4, y1: where.y + 4 });
+  assert.ok(near.counts[0] > 0, `no speed trace near the sample at (${where.x}, ${where.y})`);
+  const far = await countPixels(page, 'speed', [SPEED], { x0: where.x - 2, x1: where.x + 2, y0: where.y + 30, y1: where.y + 60 });
+  assert.equal(far.counts[0], 0, 'speed trace 30 px below the sample');
+
+  // Live: the picture moves on as samples arrive.
+  const before = await page.evaluate(() => window.__motorlab.stream.ring.lastTick());
+  await until(page, (b) => window.__motorlab.stream.ring.lastTick() > b + 100, before);
+
+  await shot(page, '01-live.png');
+  assert.equal(await page.textContent('[data-testid=ws-state]'), 'connected');
+
+  // A laptop and a wall screen: nothing scrolls sideways, the charts follow the
+  // width of their panel and keep drawing.
+  for (const [width, height] of [
+    [900, 800],
+    [2560, 1440],
+  ]) {
+    await page.setViewportSize({ width, height });
+    await until(page, () => {
+      const el = document.querySelector('[data-testid=chart-speed]');
+      return Math.abs(window.__motorlab.charts.speed.width - el.clientWidth) <= 1;
+    });
+    const overflow = await page.evaluate(() => document.documentElement.scrollWidth - window.innerWidth);
+    assert.ok(overflow <= 0, `${width} px wide: the page scrolls sideways by ${overflow} px`);
+    const { expected, covered } = await countPixels(page, 'residual', [INK], { alongData: true });
+    assert.ok(covered >= 0.98 * expected, `${width} px wide: ${covered} of ${expected} columns drawn`);
+    await shot(page, `01-live-${width}px.png`);
+  }
+  assert.deepEqual(errors, [], 'console errors');
+});
+
+test('the abrupt scenario started from the page raises an alarm at its scheduled time, shaded on the residual chart', async (t) => {
+  const d = await daemon(t);
+  const { page, errors } = await open(t, d.base);
+  await page.waitForSelector('[data-testid=scenario-abrupt]');
+  const scenarios = await (await page.request.get(`${d.base}/api/scenarios`)).json();
+  const abrupt = scenarios.find((s) => s.name === 'abrupt').schedule;
+  const faultStart = abrupt.faults[0].start_s;
+
+  // Fault-free monitoring: no alarm anywhere on the page.
+  assert.equal(await page.locator('[data-testid=alarm-entry]').count(), 0);
+  assert.ok(await page.isHidden('[data-testid=alarm-banner]'));
+  assert.equal((await countPixels(page, 'residual', [VERMILLION])).counts[0], 0, 'an alarm shade before any fault');
+
+  await page.click('[data-testid=scenario-abrupt]');
+  const entry = page.locator('[data-testid=alarm-entry][data-state=raised]').first();
+  await entry.waitFor({ timeout: 40_000 });
+  const text = await entry.textContent();
+  const m = /exp #(\d+) t = ([\d.]+) s/.exec(text);
+  assert.ok(m, `the log entry names its experiment and time: ${text}`);
+  const id = Number(m[1]);
+  const tAlarm = Number(m[2]);
+  // Two samples outside the band raise: detected within 0.1 s of the fault.
+  assert.ok(tAlarm >= faultStart && tAlarm < faultStart + 0.1, `alarm at t = ${tAlarm} s, fault at ${faultStart} s`);
+  assert.match(text, /above upper/, 'the +0.5 rad/s sensor fault is above the band');
+
+  assert.ok(await page.isVisible('[data-testid=alarm-banner]'), 'the banner is up');
+  assert.match(await page.textContent('[data-testid=alarm-banner-text]'), new RegExp(`ALARM.*experiment #${id}`));
+  assert.equal(await page.textContent('[data-testid=alarm-count]'), '1');
+
+  // The charts draw the episode: it starts at the alarm, in the experiment's time.
+  const ep = await until(page, (id) => {
+    const { stream, charts } = window.__motorlab;
+    const e = stream.experiments.get(id);
+    const first = charts.episodes[0];
+    if (!e || !first || first.x1 - first.x0 < 0.3) return null;
+    return { x0: first.x0, x1: first.x1, side: first.side, origin: e.origin * stream.periodS };
+  }, id);
+  assert.equal(ep.side, 'upper');
+  assert.ok(Math.abs(ep.x0 - ep.origin - tAlarm) < 0.011, `episode from ${ep.x0 - ep.origin} s, alarm at ${tAlarm} s`);
+
+  // In pixels: the side bar along the top edge over the episode, a warm shade down
+  // the plot inside it, neither before the fault.
+  const a = await columnOf(page, 'residual', ep.x0);
+  const b = await columnOf(page, 'residual', ep.x1);
+  const pre = await columnOf(page, 'residual', ep.origin + 1.0);
+  assert.ok(b - a > 20, `episode ${b - a} px wide`);
+  const bar = await countPixels(page, 'residual', [VERMILLION], { x0: a + 2, x1: b - 2, y0: 0, y1: 4 });
+  assert.ok(bar.counts[0] > 0.8 * bar.total, `side bar: ${bar.counts[0]} of ${bar.total} pixels`);
+  const warm = (x) =>
+    page.evaluate(
+      ({ x }) => {
+        const u = window.__motorlab.charts.residual;
+        const { left, top, height } = u.bbox;
+        const img = u.ctx.getImageData(Math.round(left + x), Math.round(top + 8), 1, Math.round(height - 16)).data;
+        let n = 0;
+        for (let i = 0; i < img.length; i += 4) {
+          const a = img[i + 3] / 255; // over the white page
+          const r = img[i] * a + 255 * (1 - a);
+          const b = img[i + 2] * a + 255 * (1 - a);
+          const g = img[i + 1] * a + 255 * (1 - a);
+          // The alarm shade (over the fault window's lighter one): warm and darker
+          // in green than the fault window alone (about 250, 238, 209).
+          if (r > 200 && r - b > 50 && g < 225) n++;
+        }
+        return n / (img.length / 4);
+      },
+      { x },
+    );
+  const inside = await warm((a + b) / 2);
+  const outside = await warm(pre);
+  assert.ok(inside > 0.7, `shaded fraction inside the episode ${inside}`);
+  assert.ok(outside < 0.05, `shaded fraction before the fault ${outside}`);
+  assert.equal((await countPixels(page, 'residual', [VERMILLION], { x0: 0, x1: pre + 1 })).counts[0], 0, 'alarm colour before the fault');
+
+  await shot(page, '02-abrupt-alarm.png');
+  assert.deepEqual(errors, [], 'console errors');
+});
+
+test('stopping the daemon shows "disconnected"; restarting it recovers the stream', async (t) => {
+  const d = await daemon(t);
+  const s = await open(t, d.base);
+  const { page } = s;
+  await until(page, () => window.__motorlab.stream.ring.len > 200);
+
+  s.expectOffline(true);
+  await d.stop();
+  await page.waitForSelector('[data-testid=ws-state][data-state=disconnected]', { timeout: 10_000 });
+  assert.equal(await page.textContent('[data-testid=ws-state]'), 'disconnected');
+  // It stays "disconnected" through its retries (no flicker to "connecting").
+  await page.waitForTimeout(2500);
+  assert.equal(await page.textContent('[data-testid=ws-state]'), 'disconnected');
+  await shot(page, '03-disconnected.png');
+
+  // Same port, same storage: what a restart of the service does.
+  const again = await startDaemon({ storage: d.storage, listen: d.addr });
+  t.after(() => again.stop().catch(() => {}));
+  await page.waitForSelector('[data-testid=ws-state][data-state=connected]', { timeout: 15_000 });
+  s.expectOffline(false);
+  // The new daemon's loop counts from tick 0 again: the page starts a new trace and
+  // it grows.
+  const tick = await until(page, () => {
+    const l = window.__motorlab.stream.last;
+    return l && l.tick < 5000 ? l.tick : null;
+  });
+  await until(page, (t0) => window.__motorlab.stream.last.tick > t0 + 200, tick);
+  assert.match(await page.textContent('[data-testid=stream-status]'), /^live/);
+  const reconnects = await page.evaluate(() => window.__motorlab.stream.reconnects);
+  assert.ok(reconnects >= 1);
+  await shot(page, '04-recovered.png');
+  assert.deepEqual(s.errors, [], 'console errors outside the outage');
+  // What the browser logged during the outage is about the refused connections only.
+  for (const e of s.offline) assert.match(e, /WebSocket|ERR_CONNECTION_REFUSED|Failed to load resource/, e);
+});
+
+test('a daemon that goes silent without closing is noticed and reconnected', async (t) => {
+  // Stopped for ~15 s, the loop misses 3000 periods: a deadman that waits longer, so
+  // the stream goes on afterwards.
+  const dir = tempDir();
+  t.after(() => rmSync(dir, { recursive: true, force: true }));
+  const config = join(dir, 'patient.toml');
+  const text = readFileSync(join(REPO, 'config/default.toml'), 'utf8').replace(/^deadman_misses = \d+$/m, 'deadman_misses = 100000');
+  assert.match(text, /deadman_misses = 100000/);
+  writeFileSync(config, text);
+  const d = await daemon(t, { config });
+  const s = await open(t, d.base);
+  const { page } = s;
+  await until(page, () => window.__motorlab.stream.ring.len > 200);
+  // SIGSTOP: the socket stays open, nothing arrives (a pulled cable, a hung host).
+  s.expectOffline(true);
+  process.kill(d.pid, 'SIGSTOP');
+  try {
+    await page.waitForSelector('[data-testid=ws-state][data-state=disconnected]', { timeout: 20_000 });
+    assert.match(await page.textContent('[data-testid=notice]'), /no data from the daemon/);
+  } finally {
+    process.kill(d.pid, 'SIGCONT');
+  }
+  await page.waitForSelector('[data-testid=ws-state][data-state=connected]', { timeout: 20_000 });
+  s.expectOffline(false);
+  const tick = await page.evaluate(() => window.__motorlab.stream.last.tick);
+  await until(page, (t0) => window.__motorlab.stream.last.tick > t0 + 100, tick);
+  assert.deepEqual(s.errors, [], 'console errors');
+});
+
+test('a history row downloads its samples as CSV, one row per recorded sample, and replays them', async (t) => {
+  const d = await daemon(t);
+  const { page, errors } = await open(t, d.base);
+  // Run it with a wider band than the default, and put the default back afterwards:
+  // the replay must draw the band the experiment ran with.
+  const band = (lower, upper) => page.request.put(`${d.base}/api/residual`, { data: { lower, upper } });
+  assert.equal((await band(-0.2, 0.3)).status(), 200);
+  const schedule = { name: 'e2e-csv', duration_s: 2.0, faults: [{ kind: 'abrupt', target: 'sensor', start_s: 1.0, magnitude: 0.5 }] };
+  const created = await page.request.post(`${d.base}/api/experiments`, { data: schedule });
+  assert.equal(created.status(), 201);
+  const { id } = await created.json();
+  let e;
+  for (let i = 0; i < 100; i++) {
+    e = await (await page.request.get(`${d.base}/api/experiments/${id}`)).json();
+    if (e.state !== 'queued' && e.state !== 'running') break;
+    await page.waitForTimeout(200);
+  }
+  assert.equal(e.state, 'finished');
+  assert.equal((await band(-0.05, 0.05)).status(), 200);
+  assert.ok(e.samples > 300, `${e.samples} samples recorded`);
+
+  // The page learns of the end from the stream and lists it.
+  const row = page.locator(`[data-testid=history-row-${id}]`);
+  await row.waitFor({ timeout: 15_000 });
+  await page.waitForFunction((id) => document.querySelector(`[data-testid=history-state-${id}]`)?.textContent.startsWith('finished'), id);
+  assert.match(await row.textContent(), new RegExp(`#${id}.*e2e-csv.*finished`));
+
+  const [download] = await Promise.all([page.waitForEvent('download'), page.click(`[data-testid=csv-${id}]`)]);
+  assert.equal(download.suggestedFilename(), `experiment-${id}.csv`);
+  const file = join(SHOTS, download.suggestedFilename());
+  await download.saveAs(file);
+  const lines = readFileSync(file, 'utf8').trimEnd().split('\n');
+  const header = lines[0].split(',');
+  for (const col of ['tick', 't_s', 'u_v', 'y', 'y_hat', 'r', 'alarm']) assert.ok(header.includes(col), `CSV header ${lines[0]}`);
+  assert.equal(lines.length - 1, e.samples, 'CSV rows (without the header) = recorded samples');
+  const tCol = header.indexOf('t_s');
+  assert.equal(Number(lines[1].split(',')[tCol]), 0, 'the first row is t = 0');
+
+  // Replay: the recorded samples, on the charts, live paused.
+  await page.click(`[data-testid=replay-${id}]`);
+  await page.waitForSelector('[data-testid=replay-banner]:not([hidden])');
+  assert.match(await page.textContent('[data-testid=replay-label]'), new RegExp(`Replay of #${id}.*: ${e.samples} samples`));
+  await until(page, () => window.__motorlab.charts.view?.ring !== window.__motorlab.stream.ring);
+  const replayed = await page.evaluate(() => ({ len: window.__motorlab.charts.view.ring.len, band: window.__motorlab.charts.view.band }));
+  assert.equal(replayed.len, e.samples);
+  assert.deepEqual(replayed.band, { lower: -0.2, upper: 0.3 }, 'the band recorded with the experiment');
+  assert.match(await page.textContent('[data-testid=replay-label]'), /band -0\.2000 … 0\.3000 rad\/s as recorded/);
+  assert.ok((await countPixels(page, 'residual', [VERMILLION])).counts[0] > 0, 'the replay shows the alarm episode');
+  await shot(page, '05-history-replay.png');
+  assert.deepEqual(errors, [], 'console errors');
+});
+
+test('a daemon with a token asks for it before starting an experiment, then starts it', async (t) => {
+  const dir = tempDir();
+  t.after(() => rmSync(dir, { recursive: true, force: true }));
+  const config = join(dir, 'token.toml');
+  const base = readFileSync(join(REPO, 'config/default.toml'), 'utf8');
+  writeFileSync(config, `${base}\n[server]\ntoken = "bench-secret-0123456789"\n`);
+  const d = await daemon(t, { config });
+  const s = await open(t, d.base);
+  const { page } = s;
+  await page.waitForSelector('[data-testid=scenario-abrupt]');
+  s.expectOffline(true); // the 401 is logged by the browser as a failed resource
+  await page.click('[data-testid=scenario-abrupt]');
+  await page.waitForSelector('[data-testid=token-form]:not([hidden])', { timeout: 10_000 });
+  s.expectOffline(false);
+  await page.fill('[data-testid=token-input]', 'bench-secret-0123456789');
+  await page.click('[data-testid=token-submit]');
+  // The experiment runs: the stream's samples belong to it.
+  await until(page, () => Number.isInteger(window.__motorlab.stream.last?.experiment_id));
+  assert.ok(await page.isHidden('[data-testid=token-form]'));
+  await shot(page, '06-token.png');
+  assert.deepEqual(s.errors, [], 'console errors');
+  for (const e of s.offline) assert.match(e, /401|Unauthorized|Failed to load resource/, e);
+});
