@@ -37,6 +37,9 @@ pub const FRAME_BUFFER: usize = 256;
 const FRAME_EVERY: Duration = Duration::from_millis(33);
 const FRAME_MAX_SAMPLES: usize = 512;
 const HUB_NAP: Duration = Duration::from_millis(2);
+/// With `pace = "free"`, the hub waits while the recorder has more rows than this
+/// to commit (about 5 MB, 100 s of samples at 200 Hz).
+const ACCELERATED_BACKLOG_ROWS: u64 = 20_000;
 /// How long a real motor may take to come to rest before an experiment fails.
 pub const REST_TIMEOUT: Duration = Duration::from_secs(30);
 
@@ -695,6 +698,18 @@ fn flush_rows(d: &Daemon) {
     };
     if let Some((id, rows)) = rows {
         d.recorder.samples(id, rows);
+    }
+    // An accelerated loop produces samples as fast as it can; without this the
+    // recorder's queue would hold gigabytes. Waiting here fills the loop's ring, and
+    // an accelerated loop then waits too (it never drops). At the real pace the hub
+    // never waits on the disk: the backlog shows in the status instead.
+    if d.setup.config.loop_.pace == motorlab_config::PaceSetting::Free {
+        let since = Instant::now();
+        while d.recorder.backlog_rows() > ACCELERATED_BACKLOG_ROWS
+            && since.elapsed() < Duration::from_secs(10)
+        {
+            std::thread::sleep(Duration::from_millis(1));
+        }
     }
 }
 

@@ -8,8 +8,9 @@
 //! `interrupted`, keeping every sample that was committed.
 
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc;
+use std::sync::{Arc, Mutex};
 use std::thread;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
@@ -326,6 +327,10 @@ enum Write {
 #[derive(Debug, Clone)]
 pub struct Recorder {
     tx: mpsc::Sender<Write>,
+    /// Sample rows handed over and not yet committed (or given up on): what the
+    /// channel and the writer's batch hold. At 200 Hz it stays near one batch; a
+    /// slow disk, or an accelerated loop, makes it grow.
+    backlog: Arc<AtomicU64>,
 }
 
 impl std::fmt::Debug for Write {
@@ -337,14 +342,16 @@ impl std::fmt::Debug for Write {
 impl Recorder {
     fn start(conn: Connection, path: PathBuf) -> Recorder {
         let (tx, rx) = mpsc::channel();
+        let backlog = Arc::new(AtomicU64::new(0));
+        let done = Arc::clone(&backlog);
         // A thread of its own: SQLite is blocking, and the hub must never wait on it.
         let spawned = thread::Builder::new()
             .name("motorlab-recorder".to_string())
-            .spawn(move || writer(conn, path, rx));
+            .spawn(move || writer(conn, path, rx, &done));
         if let Err(e) = spawned {
             tracing::error!("cannot start the recorder thread: {e}");
         }
-        Recorder { tx }
+        Recorder { tx, backlog }
     }
 
     /// Records a new experiment (queued); its id.
@@ -381,7 +388,17 @@ impl Recorder {
 
     /// Samples of a running experiment (batched by the writer).
     pub fn samples(&self, id: i64, rows: Vec<SampleRow>) {
-        let _ = self.tx.send(Write::Samples(id, rows));
+        let n = rows.len() as u64;
+        // Counted before the send: the writer may commit them before send returns.
+        self.backlog.fetch_add(n, Ordering::Relaxed);
+        if self.tx.send(Write::Samples(id, rows)).is_err() {
+            self.backlog.fetch_sub(n, Ordering::Relaxed);
+        }
+    }
+
+    /// Sample rows handed over and not yet committed.
+    pub fn backlog_rows(&self) -> u64 {
+        self.backlog.load(Ordering::Relaxed)
     }
 
     /// Waits until everything sent so far is committed (bounded by `timeout`).
@@ -391,7 +408,7 @@ impl Recorder {
     }
 }
 
-fn writer(mut conn: Connection, path: PathBuf, rx: mpsc::Receiver<Write>) {
+fn writer(mut conn: Connection, path: PathBuf, rx: mpsc::Receiver<Write>, backlog: &AtomicU64) {
     let mut pending: Vec<(i64, SampleRow)> = Vec::new();
     let mut oldest: Option<Instant> = None;
     loop {
@@ -403,22 +420,22 @@ fn writer(mut conn: Connection, path: PathBuf, rx: mpsc::Receiver<Write>) {
                 oldest.get_or_insert_with(Instant::now);
                 pending.extend(rows.into_iter().map(|r| (id, r)));
                 if pending.len() >= BATCH_ROWS {
-                    commit_samples(&mut conn, &path, &mut pending);
+                    commit_samples(&mut conn, &path, &mut pending, backlog);
                     oldest = None;
                 }
             }
             Ok(other) => {
                 // Keep the order: samples before whatever follows them.
-                commit_samples(&mut conn, &path, &mut pending);
+                commit_samples(&mut conn, &path, &mut pending, backlog);
                 oldest = None;
                 apply(&conn, &path, other);
             }
             Err(mpsc::RecvTimeoutError::Timeout) => {
-                commit_samples(&mut conn, &path, &mut pending);
+                commit_samples(&mut conn, &path, &mut pending, backlog);
                 oldest = None;
             }
             Err(mpsc::RecvTimeoutError::Disconnected) => {
-                commit_samples(&mut conn, &path, &mut pending);
+                commit_samples(&mut conn, &path, &mut pending, backlog);
                 return;
             }
         }
@@ -471,7 +488,12 @@ fn apply(conn: &Connection, path: &Path, w: Write) {
     }
 }
 
-fn commit_samples(conn: &mut Connection, path: &Path, pending: &mut Vec<(i64, SampleRow)>) {
+fn commit_samples(
+    conn: &mut Connection,
+    path: &Path,
+    pending: &mut Vec<(i64, SampleRow)>,
+    backlog: &AtomicU64,
+) {
     if pending.is_empty() {
         return;
     }
@@ -515,5 +537,7 @@ fn commit_samples(conn: &mut Connection, path: &Path, pending: &mut Vec<(i64, Sa
             pending.len()
         );
     }
+    // Committed or given up on (and said so): either way no longer waiting.
+    backlog.fetch_sub(pending.len() as u64, Ordering::Relaxed);
     pending.clear();
 }

@@ -335,6 +335,40 @@ async fn bad_requests_get_one_json_error_and_change_nothing() {
     d.server.shutdown().await.unwrap();
 }
 
+// With `pace = "free"` the loop outruns SQLite: the hub holds the recorder's backlog
+// near its bound (the loop waits) instead of queueing the whole run in memory, and
+// every sample is still recorded.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_accelerated_run_keeps_the_recorder_backlog_bounded() {
+    let d = daemon("").await;
+    let (status, e) = d
+        .post("/api/experiments", r#"{"duration_s": 600, "faults": []}"#)
+        .await;
+    assert_eq!(status, 201, "{e}");
+    let id = e["id"].as_i64().unwrap();
+    let mut max_backlog = 0;
+    let since = Instant::now();
+    loop {
+        let (_, st) = d.get("/api/status").await;
+        max_backlog = max_backlog.max(st["recorder"]["backlog_rows"].as_u64().unwrap());
+        let (_, e) = d.get(&format!("/api/experiments/{id}")).await;
+        if e["state"] != "queued" && e["state"] != "running" {
+            assert_eq!(e["state"], "finished", "{e}");
+            break;
+        }
+        assert!(since.elapsed() < Duration::from_secs(120), "{e}");
+    }
+    // The bound (20 000 rows) plus what one hub pass and one commit batch add.
+    assert!(max_backlog <= 30_000, "backlog reached {max_backlog} rows");
+    assert!(d.server.daemon.recorder.flush(Duration::from_secs(30)));
+    let (_, st) = d.get("/api/status").await;
+    assert_eq!(st["recorder"]["backlog_rows"], 0, "{st}");
+    let (_, e) = d.get(&format!("/api/experiments/{id}")).await;
+    assert_eq!(e["samples"], 120_000, "{e}");
+    assert_eq!(st["loop"]["sample_drops"], 0, "{st}");
+    d.server.shutdown().await.unwrap();
+}
+
 // The provenance record keeps the band in force when the experiment was queued: a
 // later change of the band does not rewrite history (the dashboard's replay draws it).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
