@@ -4,7 +4,7 @@
 //! at most 10 ns per tick. `step/*` runs batches of ticks on a recorded-like speed
 //! signal and reports time per tick (throughput in elements = ticks); `replay` runs
 //! one 1,000,000-sample record, the same size the scipy comparison uses
-//! (`bench/replay_vs_lfilter.py`).
+//! (`crates/motorlab/bench/replay_vs_lfilter.py`).
 
 use std::hint::black_box;
 

@@ -1,5 +1,5 @@
 //! Times [`Detector::replay`] over a recorded run, for the side-by-side comparison with
-//! `scipy.signal.lfilter` in `bench/replay_vs_lfilter.py`.
+//! `scipy.signal.lfilter` in `crates/motorlab/bench/replay_vs_lfilter.py`.
 //!
 //! ```text
 //! cargo run --release -p motorlab-fdd --example replay_timing -- \

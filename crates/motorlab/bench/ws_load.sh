@@ -4,9 +4,9 @@
 #   2. N clients (default 200) on the 200 Hz stream for S seconds (default 30):
 #      sample-to-client latency, lost samples, daemon CPU and RSS (motorlab-wsload),
 #      then the loop's overruns and drops from /api/status.
-# Usage: bench/ws_load.sh [CLIENTS] [SECONDS]
+# Usage: crates/motorlab/bench/ws_load.sh [CLIENTS] [SECONDS]
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../../.."
 clients="${1:-200}"
 secs="${2:-30}"
 cargo build --release -q -p motorlab -p motorlab-wsload

@@ -5,9 +5,9 @@
 #   3. 100 µs (10 kHz) for 60 s, normal scheduler: the overrun rate (the deadman is
 #      lifted: at 10 kHz its default 20 periods is a 2 ms stall, which this shared
 #      machine has).
-# Usage: bench/loop_bench.sh [SECONDS]   (default 60). Prints each run's report.
+# Usage: crates/motorlab/bench/loop_bench.sh [SECONDS]   (default 60). Prints each run's report.
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../../.."
 secs="${1:-60}"
 cargo build --release -q -p motorlab
 bin=target/release/motorlab

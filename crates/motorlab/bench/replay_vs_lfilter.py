@@ -3,7 +3,7 @@
 
 Usage, from the repository root:
 
-    python3 bench/replay_vs_lfilter.py [--config config/paper.toml]
+    python3 crates/motorlab/bench/replay_vs_lfilter.py [--config config/paper.toml]
                                        [--samples 1000000] [--repeat 20]
 
 What it does, in one run:
@@ -55,7 +55,7 @@ import numpy as np
 import scipy
 import scipy.signal
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[3]
 TOLERANCE = 1e-6
 TARGET_RATIO = 2.0
 
