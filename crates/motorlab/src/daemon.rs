@@ -27,6 +27,10 @@ pub fn run(
         .build()
         .context("starting the async runtime")?;
     runtime.block_on(async move {
+        // The handlers exist before anything starts: a SIGTERM that arrives while the
+        // daemon starts (or right after it says it listens) takes the clean path to
+        // 0 V instead of the default action, which kills the process where it stands.
+        let mut signals = Signals::install()?;
         let opts = motorlab_server::RunOptions {
             listen,
             storage_dir: storage,
@@ -36,7 +40,7 @@ pub fn run(
             .await
             .map_err(|e| anyhow!("{e}"))?;
         println!("motorlab: listening on http://{}", server.addr);
-        shutdown_signal().await?;
+        signals.wait().await;
         eprintln!(
             "motorlab: stopping: the experiment in progress is stopped, the output goes to 0 V"
         );
@@ -44,12 +48,25 @@ pub fn run(
     })
 }
 
-async fn shutdown_signal() -> Result<()> {
-    use tokio::signal::unix::{SignalKind, signal};
-    let mut term = signal(SignalKind::terminate()).context("installing the SIGTERM handler")?;
-    tokio::select! {
-        r = tokio::signal::ctrl_c() => r.context("waiting for Ctrl-C")?,
-        _ = term.recv() => {}
+/// SIGINT (Ctrl-C) and SIGTERM, caught from the moment they are installed.
+struct Signals {
+    int: tokio::signal::unix::Signal,
+    term: tokio::signal::unix::Signal,
+}
+
+impl Signals {
+    fn install() -> Result<Self> {
+        use tokio::signal::unix::{SignalKind, signal};
+        Ok(Self {
+            int: signal(SignalKind::interrupt()).context("installing the SIGINT handler")?,
+            term: signal(SignalKind::terminate()).context("installing the SIGTERM handler")?,
+        })
     }
-    Ok(())
+
+    async fn wait(&mut self) {
+        tokio::select! {
+            _ = self.int.recv() => {}
+            _ = self.term.recv() => {}
+        }
+    }
 }

@@ -231,6 +231,8 @@ fn explain(s: &Setup) -> String {
         srv.listen,
         if srv.token.is_some() {
             "changes need the bearer token"
+        } else if std::env::var_os("MOTORLAB_TOKEN").is_some() {
+            "changes need the bearer token (from MOTORLAB_TOKEN)"
         } else {
             "no token: anyone who can reach it may change things"
         },

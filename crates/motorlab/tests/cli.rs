@@ -366,3 +366,28 @@ fn check_config_warns_when_the_residual_would_leave_the_band() {
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(text.contains("OUTSIDE the band"), "{text}");
 }
+
+// check-config says who guards changes: the file's token, MOTORLAB_TOKEN (which the
+// daemon honours in its place, e.g. from a systemd EnvironmentFile), or nobody.
+#[test]
+fn check_config_counts_motorlab_token_as_a_token() {
+    let path = repo("config/default.toml");
+    let run = |token: Option<&str>| {
+        let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_motorlab"));
+        cmd.arg("check-config")
+            .arg(&path)
+            .env_remove("MOTORLAB_TOKEN");
+        if let Some(t) = token {
+            cmd.env("MOTORLAB_TOKEN", t);
+        }
+        let out = cmd.output().unwrap();
+        assert!(out.status.success());
+        String::from_utf8(out.stdout).unwrap()
+    };
+    assert!(run(None).contains("no token: anyone who can reach it may change things"));
+    let with = run(Some("a-token-of-24-characters"));
+    assert!(
+        with.contains("changes need the bearer token (from MOTORLAB_TOKEN)"),
+        "{with}"
+    );
+}

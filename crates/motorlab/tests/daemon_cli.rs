@@ -109,6 +109,26 @@ fn sigterm_stops_the_experiment_and_exits_cleanly() {
     stop(p);
 }
 
+// Found by the packaging tests: the daemon said it listened before it caught
+// SIGTERM, so a service manager's stop in that moment killed it without its 0 V path
+// (9 of 20 tries). A SIGTERM straight after the line must take the clean exit.
+#[test]
+fn sigterm_right_after_listening_takes_the_clean_exit() {
+    for _ in 0..5 {
+        let dir = tempfile::tempdir().unwrap();
+        let mut p = start(dir.path());
+        assert!(
+            Command::new("kill")
+                .args(["-TERM", &p.child.id().to_string()])
+                .status()
+                .unwrap()
+                .success()
+        );
+        let exit = p.child.wait().unwrap();
+        assert!(exit.success(), "exit status {exit:?}: killed by the signal");
+    }
+}
+
 #[test]
 fn kill_9_mid_experiment_leaves_a_sound_database_and_an_interrupted_experiment() {
     let dir = tempfile::tempdir().unwrap();
