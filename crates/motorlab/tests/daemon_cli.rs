@@ -39,7 +39,9 @@ fn start(storage: &Path) -> Proc {
     Proc { child, base }
 }
 
-/// A minimal HTTP/1.1 client on loopback (the tests need no HTTP library).
+/// A minimal HTTP client on loopback (the tests need no HTTP library). It speaks
+/// HTTP/1.0, so that every answer, a streamed download too, comes whole and
+/// unchunked, delimited by the close.
 fn http(base: &str, method: &str, path: &str, body: &str) -> (u16, String) {
     use std::io::{Read, Write};
     let addr = base.strip_prefix("http://").unwrap();
@@ -47,7 +49,7 @@ fn http(base: &str, method: &str, path: &str, body: &str) -> (u16, String) {
     s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
     write!(
         s,
-        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
+        "{method} {path} HTTP/1.0\r\nHost: {addr}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
         body.len()
     )
     .unwrap();
