@@ -514,6 +514,11 @@ fn design_error(section: &str, e: DesignError) -> String {
     match e {
         DesignError::Parameter { .. } => format!("{section}.{e}"),
         DesignError::Period(_) => format!("loop.{e}"),
+        // A model this far out of scale comes from a [motor] value, not from the
+        // observer's poles (the message said "observer:" for resistance_ohm = 1e308).
+        DesignError::Discretization(_) => format!(
+            "{section}: {e}: the model's time constants are out of any physical scale; check the [{section}] values"
+        ),
         other => format!("observer: {other}"),
     }
 }

@@ -24,6 +24,10 @@ pub struct DiscreteModel<const N: usize, const M: usize> {
     pub C: SMatrix<f64, M, N>,
 }
 
+/// The largest 1-norm of `[A·Ts, B·Ts]` discretized: a hundred million times the
+/// paper's (0.6), far below where the matrix exponential breaks down.
+const MAX_SCALED_NORM: f64 = 1e10;
+
 /// Discretizes `ẋ = A·x + B·u`, `y = C·x` with a zero-order hold at `period_s`.
 #[allow(non_snake_case)]
 pub fn zoh<const N: usize, const M: usize>(
@@ -40,6 +44,14 @@ pub fn zoh<const N: usize, const M: usize>(
     let mut aug = DMatrix::<f64>::zeros(N + 1, N + 1);
     aug.view_mut((0, 0), (N, N)).copy_from(&(A * period_s));
     aug.view_mut((0, N), (N, 1)).copy_from(&(B * period_s));
+    // nalgebra's `exp` never returns for a matrix of 1-norm beyond about 1e11: its
+    // count of squarings overflows to u64::MAX (the config fuzzing found
+    // `resistance_ohm = 1e50` hanging `check-config`). Nothing that large is a motor
+    // at any period, so refuse it here.
+    let norm_bound = aug.amax() * (N + 1) as f64;
+    if !(norm_bound.is_finite() && norm_bound <= MAX_SCALED_NORM) {
+        return Err(DesignError::Discretization(period_s));
+    }
     let e = aug.exp();
     if e.iter().any(|v| !v.is_finite()) {
         return Err(DesignError::Discretization(period_s));

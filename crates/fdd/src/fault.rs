@@ -255,16 +255,26 @@ impl Schedule {
                     Err(bad(k, v, "must be a finite number"))
                 }
             };
-            let check_length = |k: String, v: f64| -> Result<(), ScheduleError> {
-                if v.is_finite() && v > 0.0 {
-                    Ok(())
-                } else {
-                    Err(bad(
+            let check_length = |k: String, start: f64, v: f64| -> Result<(), ScheduleError> {
+                if !(v.is_finite() && v > 0.0) {
+                    return Err(bad(
                         k,
                         v,
                         "must be a finite number of seconds greater than 0",
-                    ))
+                    ));
                 }
+                // A length so small that start + length rounds to start (1e-261 at
+                // 3 s, found by the schedule fuzzing) gives a window that ends where
+                // it starts: a fault that never acts, scored as missed.
+                let end = start + v;
+                if !(end.is_finite() && end > start) {
+                    return Err(bad(
+                        k,
+                        v,
+                        format!("too short to end after start_s = {start}"),
+                    ));
+                }
+                Ok(())
             };
             match fault {
                 Fault::Abrupt {
@@ -298,7 +308,7 @@ impl Schedule {
                     for (j, p) in pulses.iter().enumerate() {
                         let pk = |k: &str| format!("faults[{i}].pulses[{j}].{k}");
                         check_start(pk("start_s"), p.start_s)?;
-                        check_length(pk("duration_s"), p.duration_s)?;
+                        check_length(pk("duration_s"), p.start_s, p.duration_s)?;
                         check_finite(pk("magnitude"), p.magnitude)?;
                     }
                 }
@@ -308,7 +318,7 @@ impl Schedule {
                     ..
                 } => {
                     check_start(key("start_s"), *start_s)?;
-                    check_length(key("duration_s"), *duration_s)?;
+                    check_length(key("duration_s"), *start_s, *duration_s)?;
                 }
             }
         }

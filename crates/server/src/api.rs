@@ -25,6 +25,12 @@ use crate::store::NewExperiment;
 
 /// Largest request body accepted (bytes).
 pub const MAX_BODY: usize = 64 * 1024;
+/// Longest experiment accepted (s): one day. Without a bound a huge `duration_s`
+/// (schemathesis sent 4e306) overflowed the manager's deadline arithmetic, killed it,
+/// and left that experiment running and recording forever with the queue stalled.
+pub const MAX_DURATION_S: f64 = 86_400.0;
+/// Largest `limit` of the webhook delivery log.
+pub const MAX_DELIVERIES_LIMIT: u32 = 500;
 /// Oversized bodies up to this size are read and dropped before the 413.
 const DRAIN_LIMIT: usize = 4 * 1024 * 1024;
 
@@ -121,7 +127,16 @@ pub fn app(d: Arc<Daemon>, web_dir: Option<std::path::PathBuf>) -> Router {
         .route(
             "/api/openapi.json",
             get(|State(d): State<Arc<Daemon>>| async move {
-                axum::Json(crate::openapi::document(d.version))
+                let limits = crate::openapi::Limits {
+                    period_s: d.period_s,
+                    max_voltage_v: d
+                        .setup
+                        .config
+                        .loop_
+                        .max_voltage_v
+                        .unwrap_or(motorlab_config::OUTPUT_RANGE.max_v),
+                };
+                axum::Json(crate::openapi::document(d.version, limits))
             }),
         )
         .route(
@@ -133,6 +148,15 @@ pub fn app(d: Arc<Daemon>, web_dir: Option<std::path::PathBuf>) -> Router {
             "/api/calibrations/{id}/apply",
             axum::routing::post(crate::calibration::apply),
         );
+    // A known path asked with a method it does not have: 405 in the API's shape
+    // (axum still adds the `Allow` header).
+    let api = api.method_not_allowed_fallback(|| async {
+        ApiError::new(
+            StatusCode::METHOD_NOT_ALLOWED,
+            "method_not_allowed",
+            "this path does not take that method; see the Allow header",
+        )
+    });
     let api = match web_dir {
         Some(dir) => api.fallback_service(
             tower_http::services::ServeDir::new(&dir)
@@ -141,7 +165,7 @@ pub fn app(d: Arc<Daemon>, web_dir: Option<std::path::PathBuf>) -> Router {
                     || async { ApiError::not_found("no such page") },
                 )),
         ),
-        None => api.fallback(crate::dashboard::serve),
+        None => api.fallback(dashboard),
     };
     let mut router = api
         // The limit sits inside the guard: a declared oversized body reaches the
@@ -154,7 +178,9 @@ pub fn app(d: Arc<Daemon>, web_dir: Option<std::path::PathBuf>) -> Router {
         .layer(tower_http::timeout::TimeoutLayer::with_status_code(
             StatusCode::REQUEST_TIMEOUT,
             REQUEST_TIMEOUT,
-        ));
+        ))
+        // Outermost, so that it also sees the timeout's 408.
+        .layer(middleware::from_fn(json_errors));
     // CORS stays closed (no headers: browsers refuse cross-origin calls) unless
     // origins are configured.
     let origins: Vec<HeaderValue> = d
@@ -174,6 +200,73 @@ pub fn app(d: Arc<Daemon>, web_dir: Option<std::path::PathBuf>) -> Router {
         );
     }
     router.with_state(d)
+}
+
+/// The dashboard's files answer GET and HEAD only: any other method was served the
+/// page with 200 (schemathesis: TRACE /).
+async fn dashboard(method: Method, uri: axum::http::Uri) -> Response {
+    if method == Method::GET || method == Method::HEAD {
+        return crate::dashboard::serve(uri).await;
+    }
+    let mut r = ApiError::new(
+        StatusCode::METHOD_NOT_ALLOWED,
+        "method_not_allowed",
+        format!(
+            "{method} {}: the dashboard's pages take GET and HEAD only",
+            uri.path()
+        ),
+    )
+    .into_response();
+    r.headers_mut()
+        .insert(header::ALLOW, HeaderValue::from_static("GET,HEAD"));
+    r
+}
+
+/// Every 4xx leaves in the API's error shape, also those answered below the handlers
+/// (axum's rejections, the timeout's 408, a served directory's 405): their plain or
+/// empty bodies are replaced, their other headers (`Allow`) kept.
+async fn json_errors(req: Request, next: Next) -> Response {
+    let path = req.uri().path().to_string();
+    let response = next.run(req).await;
+    let status = response.status();
+    let is_json = response
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|v| v.starts_with("application/json"));
+    if !status.is_client_error() || is_json {
+        return response;
+    }
+    let (mut parts, body) = response.into_parts();
+    // The rejection's own text says what was wrong; it is short (axum's, tower's).
+    let text = axum::body::to_bytes(body, 4096)
+        .await
+        .ok()
+        .map(|b| String::from_utf8_lossy(&b).trim().to_string())
+        .filter(|t| !t.is_empty());
+    let code = match status {
+        StatusCode::BAD_REQUEST => "bad_request",
+        StatusCode::NOT_FOUND => "not_found",
+        StatusCode::METHOD_NOT_ALLOWED => "method_not_allowed",
+        StatusCode::REQUEST_TIMEOUT => "timeout",
+        StatusCode::PAYLOAD_TOO_LARGE => "too_large",
+        StatusCode::UNSUPPORTED_MEDIA_TYPE => "unsupported_media_type",
+        _ => "client_error",
+    };
+    let message = text.unwrap_or_else(|| {
+        format!(
+            "{path}: {}",
+            status.canonical_reason().unwrap_or("client error")
+        )
+    });
+    let fresh = ApiError::new(status, code, message).into_response();
+    parts.headers.remove(header::CONTENT_LENGTH);
+    parts.headers.insert(
+        header::CONTENT_TYPE,
+        HeaderValue::from_static("application/json"),
+    );
+    let (_, body) = fresh.into_parts();
+    Response::from_parts(parts, body)
 }
 
 /// How long a request may take before it is answered 408.
@@ -477,7 +570,17 @@ async fn list_deliveries(
 ) -> ApiResult<axum::Json<Value>> {
     let Query(page) =
         page.map_err(|e| ApiError::new(StatusCode::BAD_REQUEST, "invalid_query", e.body_text()))?;
-    let limit = page.limit.unwrap_or(50).clamp(1, 500);
+    // Refused like the experiments' limit, not clamped: the document promised
+    // 1..=500 and limit=0 was answered as if it were 1.
+    let limit = page.limit.unwrap_or(50);
+    if !(1..=MAX_DELIVERIES_LIMIT).contains(&limit) {
+        return Err(ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "invalid",
+            format!("limit = {limit}: must be 1..={MAX_DELIVERIES_LIMIT}"),
+        )
+        .field("limit"));
+    }
     let offset = page.offset.unwrap_or(0);
     let outbox = Arc::clone(&d.outbox);
     let items =
@@ -556,20 +659,39 @@ async fn put_residual(State(d): State<Arc<Daemon>>, body: Bytes) -> ApiResult<ax
 }
 
 /// Parses a JSON body: syntax errors are 400, wrong fields and types 422 naming
-/// the field where serde says which.
+/// the field.
 pub(crate) fn parse_body<T: serde::de::DeserializeOwned>(body: &[u8]) -> ApiResult<T> {
-    serde_json::from_slice(body).map_err(json_error)
+    let mut de = serde_json::Deserializer::from_slice(body);
+    let value = serde_path_to_error::deserialize(&mut de).map_err(json_error)?;
+    // Trailing characters after the value are malformed JSON too.
+    de.end().map_err(|e| {
+        json_error(serde_path_to_error::Error::new(
+            serde_path_to_error::Track::new().path(),
+            e,
+        ))
+    })?;
+    Ok(value)
 }
 
-fn json_error(e: serde_json::Error) -> ApiError {
+/// A JSON value (already parsed) as `T`, with the same errors as [`parse_body`].
+fn from_value<T: serde::de::DeserializeOwned>(v: Value) -> ApiResult<T> {
+    serde_path_to_error::deserialize(v).map_err(json_error)
+}
+
+/// serde's error with the path to where it happened: a wrong type deep in a body
+/// ("invalid type: string, expected f64") names no key by itself, so without the
+/// path a 422 had `field: null`.
+fn json_error(e: serde_path_to_error::Error<serde_json::Error>) -> ApiError {
     use serde_json::error::Category;
+    let path = e.path().to_string();
+    let e = e.into_inner();
     let message = e.to_string();
     match e.classify() {
         Category::Syntax | Category::Eof | Category::Io => {
             ApiError::new(StatusCode::BAD_REQUEST, "malformed_json", message)
         }
         Category::Data => {
-            let field = field_in(&message);
+            let field = field_of(&path, &message);
             let err = ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid", message);
             match field {
                 Some(f) => err.field(f),
@@ -579,8 +701,29 @@ fn json_error(e: serde_json::Error) -> ApiError {
     }
 }
 
-/// The field serde names in a data error ("unknown field `x`", "missing field `x`",
-/// "invalid type … for key `x`").
+/// The field at fault: for a missing key, the key serde names inside the object at
+/// `path`; otherwise the value at `path` itself (an unknown key ends the path). `path` is
+/// serde_path_to_error's (`.` at the top, else `faults[0].start_s`).
+fn field_of(path: &str, message: &str) -> Option<String> {
+    let path = (path != ".").then_some(path);
+    // An unknown key is already the last part of the path; a missing one is not
+    // (the path ends at the object that lacks it).
+    let named = if message.starts_with("missing field") || path.is_none() {
+        field_in(message)
+    } else {
+        None
+    };
+    let field = match (path, named) {
+        (Some(p), Some(n)) => Some(format!("{p}.{n}")),
+        (Some(p), None) => Some(p.to_string()),
+        (None, n) => n,
+    };
+    // The key `""` (REST fuzzing: `{"": null}`) is named as JSON spells it, not as
+    // an empty field.
+    field.map(|f| if f.is_empty() { "\"\"".to_string() } else { f })
+}
+
+/// The field serde names in a data error ("unknown field `x`", "missing field `x`").
 fn field_in(message: &str) -> Option<String> {
     let start = message.find('`')? + 1;
     let len = message[start..].find('`')?;
@@ -610,10 +753,21 @@ fn schedule_of(d: &Daemon, body: &[u8]) -> ApiResult<(Option<String>, Schedule, 
             .field("name"));
         }
     };
-    let schedule: Schedule = serde_json::from_value(v.clone()).map_err(json_error)?;
+    let schedule: Schedule = from_value(v.clone())?;
     schedule.validate(d.period_s).map_err(|e| {
         ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid", e.to_string()).field(e.key)
     })?;
+    if schedule.duration_s > MAX_DURATION_S {
+        return Err(ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "invalid",
+            format!(
+                "schedule: duration_s = {}: longer than the daemon's limit of {MAX_DURATION_S} s (one day)",
+                schedule.duration_s
+            ),
+        )
+        .field("duration_s"));
+    }
     let voltage = schedule.voltage_v.unwrap_or(d.setup.config.loop_.voltage_v);
     let range = motorlab_config::OUTPUT_RANGE;
     if !range.contains(voltage) {
@@ -829,6 +983,15 @@ async fn delete_experiment(
             ),
         ));
     }
+    // The 204 only once the row is gone: the recorder deletes it on its own thread,
+    // and a GET right after the 204 still found it (schemathesis: use after free).
+    let recorder = d.recorder.clone();
+    let gone = blocking(move || Ok(recorder.flush(std::time::Duration::from_secs(10)))).await?;
+    if !gone {
+        return Err(ApiError::internal(format!(
+            "experiment {id}: the recorder did not confirm its deletion"
+        )));
+    }
     Ok(StatusCode::NO_CONTENT.into_response())
 }
 
@@ -856,18 +1019,9 @@ async fn get_samples(
         .field("format"));
     }
     row(&d, id).await?;
-    let rows: Vec<SampleRow> = {
-        let d = Arc::clone(&d);
-        blocking(move || d.store.samples(id).map_err(|e| e.to_string())).await?
-    };
-    if format == "csv" {
-        let mut text = String::with_capacity(rows.len() * 96 + 200);
-        text.push_str(SampleRow::CSV_HEADER);
-        text.push('\n');
-        for r in &rows {
-            r.write_csv(&mut text);
-        }
-        let mut headers = HeaderMap::new();
+    let csv = format == "csv";
+    let mut headers = HeaderMap::new();
+    if csv {
         headers.insert(
             header::CONTENT_TYPE,
             HeaderValue::from_static("text/csv; charset=utf-8"),
@@ -877,10 +1031,119 @@ async fn get_samples(
         {
             headers.insert(header::CONTENT_DISPOSITION, v);
         }
-        return Ok((headers, text).into_response());
+    } else {
+        headers.insert(
+            header::CONTENT_TYPE,
+            HeaderValue::from_static("application/json"),
+        );
     }
-    Ok(
-        axum::Json(json!({"experiment_id": id, "period_s": d.period_s, "samples": rows}))
-            .into_response(),
-    )
+    let body = stream_samples(d.store.path().to_path_buf(), id, d.period_s, csv);
+    Ok((headers, body).into_response())
+}
+
+/// Bytes per chunk of a samples download.
+const SAMPLES_CHUNK: usize = 64 * 1024;
+
+/// An experiment's samples as a streamed body, read on a connection of its own.
+///
+/// A long experiment has millions of samples. Read into memory through the store's
+/// shared connection, one download of 680,000 samples held that connection for
+/// over 25 s, so every other request that reads waited (a POST took 8.5 s), and
+/// the daemon grew to 2 GB. Streamed in chunks, memory stays at a few chunks, the
+/// client's pace bounds the work, and other requests read beside it (WAL).
+fn stream_samples(db: std::path::PathBuf, id: i64, period_s: f64, csv: bool) -> axum::body::Body {
+    let (tx, rx) = tokio::sync::mpsc::channel::<Result<Bytes, std::io::Error>>(4);
+    tokio::task::spawn_blocking(move || {
+        let send = |chunk: String| tx.blocking_send(Ok(Bytes::from(chunk))).is_ok();
+        let mut out = String::with_capacity(SAMPLES_CHUNK + 512);
+        if csv {
+            out.push_str(SampleRow::CSV_HEADER);
+            out.push('\n');
+        } else {
+            out.push_str(&format!(
+                "{{\"experiment_id\":{id},\"period_s\":{},\"samples\":[",
+                json!(period_s)
+            ));
+        }
+        let mut first = true;
+        let result = each_sample(&db, id, |r| {
+            if csv {
+                r.write_csv(&mut out);
+            } else {
+                if !first {
+                    out.push(',');
+                }
+                first = false;
+                // A SampleRow always serializes (NaN becomes null).
+                out.push_str(&serde_json::to_string(r).unwrap_or_else(|_| "null".into()));
+            }
+            if out.len() >= SAMPLES_CHUNK {
+                // A client that went away ends the read.
+                return send(std::mem::take(&mut out));
+            }
+            true
+        });
+        match result {
+            Ok(()) => {
+                if !csv {
+                    out.push_str("]}");
+                }
+                let _ = send(out);
+            }
+            Err(e) => {
+                // The status is already sent: abort the body, so that the client
+                // sees a failed transfer and not a short but well-formed file.
+                tracing::error!("{}: reading experiment {id}'s samples: {e}", db.display());
+                let _ = tx.blocking_send(Err(std::io::Error::other(e)));
+            }
+        }
+    });
+    let stream = futures_util::stream::unfold(rx, |mut rx| async move {
+        rx.recv().await.map(|chunk| (chunk, rx))
+    });
+    axum::body::Body::from_stream(stream)
+}
+
+/// Calls `f` with each sample of experiment `id` in tick order, on a read-only
+/// connection of its own, until `f` returns false.
+fn each_sample(
+    db: &std::path::Path,
+    id: i64,
+    mut f: impl FnMut(&SampleRow) -> bool,
+) -> rusqlite::Result<()> {
+    let conn = rusqlite::Connection::open_with_flags(
+        db,
+        rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY | rusqlite::OpenFlags::SQLITE_OPEN_NO_MUTEX,
+    )?;
+    conn.busy_timeout(std::time::Duration::from_secs(5))?;
+    let mut stmt = conn.prepare(
+        "SELECT tick, loop_tick, t_s, u_v, y, y_hat, r, alarm, late, fault_active,
+                sensor_offset, sensor_disconnected, actuator_offset, actuator_disconnected
+         FROM samples WHERE experiment_id = ?1 ORDER BY tick",
+    )?;
+    let mut rows = stmt.query([id])?;
+    // NULL is how the store keeps NaN (SQLite has none).
+    let nan = |v: Option<f64>| v.unwrap_or(f64::NAN);
+    while let Some(r) = rows.next()? {
+        let s = SampleRow {
+            tick: r.get::<_, i64>(0)? as u64,
+            loop_tick: r.get::<_, i64>(1)? as u64,
+            t_s: r.get(2)?,
+            u_v: nan(r.get(3)?),
+            y: nan(r.get(4)?),
+            y_hat: nan(r.get(5)?),
+            r: nan(r.get(6)?),
+            alarm: r.get(7)?,
+            late: r.get(8)?,
+            fault_active: r.get(9)?,
+            sensor_offset: r.get(10)?,
+            sensor_disconnected: r.get(11)?,
+            actuator_offset: r.get(12)?,
+            actuator_disconnected: r.get(13)?,
+        };
+        if !f(&s) {
+            break;
+        }
+    }
+    Ok(())
 }

@@ -13,19 +13,56 @@ fn ok_json(description: &str, schema: Value) -> Value {
 }
 
 fn id_param() -> Value {
-    json!({"name": "id", "in": "path", "required": true, "schema": {"type": "integer", "minimum": 1}})
+    // Ids are 64-bit: a larger number is "not an id" (400), not a missing one.
+    json!({"name": "id", "in": "path", "required": true, "schema": {"type": "integer", "minimum": 1, "maximum": i64::MAX}})
 }
 
-fn page_params() -> Value {
+/// `limit` and `offset`; the offset is 32-bit (a larger one was refused with 400
+/// while the document allowed any integer).
+fn page_params(max_limit: u32, default_limit: u32) -> Value {
     json!([
-        {"name": "limit", "in": "query", "schema": {"type": "integer", "minimum": 1, "maximum": 200, "default": 20}},
-        {"name": "offset", "in": "query", "schema": {"type": "integer", "minimum": 0, "default": 0}}
+        {"name": "limit", "in": "query", "schema": {"type": "integer", "minimum": 1, "maximum": max_limit, "default": default_limit}},
+        {"name": "offset", "in": "query", "schema": {"type": "integer", "minimum": 0, "maximum": u32::MAX, "default": 0}}
     ])
 }
 
+/// The bounds of this daemon that the document states: they depend on its
+/// configuration, so the document is built per daemon.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Limits {
+    /// `[loop] period_s`: the shortest experiment is one period.
+    pub period_s: f64,
+    /// The largest |voltage| an experiment may ask for: `[loop] max_voltage_v`, else
+    /// the card's range.
+    pub max_voltage_v: f64,
+}
+
+/// One kind of fault: its required keys and their schemas, nothing else.
+fn fault(kind: &str, required: &[&str], properties: Value) -> Value {
+    let mut props = json!({
+        "kind": {"const": kind},
+        "target": {"enum": ["sensor", "actuator"]}
+    });
+    if let (Some(p), Some(extra)) = (props.as_object_mut(), properties.as_object()) {
+        p.extend(extra.clone());
+    }
+    let mut req = vec!["kind", "target"];
+    req.extend_from_slice(required);
+    json!({"type": "object", "required": req, "properties": props, "additionalProperties": false})
+}
+
 /// The document.
-pub fn document(version: &str) -> Value {
+pub fn document(version: &str, limits: Limits) -> Value {
     let any = json!({"type": "object"});
+    let max_duration = crate::api::MAX_DURATION_S;
+    // A fault starts inside the run: before `duration_s`, which the schema cannot
+    // relate to; the daemon answers 422 naming the field.
+    let start = json!({"type": "number", "minimum": 0, "exclusiveMaximum": max_duration});
+    let length = json!({"type": "number", "exclusiveMinimum": 0});
+    let end = json!({"type": ["number", "null"], "exclusiveMinimum": 0});
+    // Optional settings take null as "the default" (schemathesis: `"runs": null` was
+    // accepted while the document said integer).
+    let count = json!({"type": ["integer", "null"], "minimum": 1, "maximum": u32::MAX});
     let mutating_errors = |extra: &[(&str, &str)]| {
         let mut r = serde_json::Map::new();
         r.insert(
@@ -64,36 +101,36 @@ pub fn document(version: &str) -> Value {
                         "field": {"type": ["string", "null"]}
                     }
                 },
-                "Fault": {
-                    "type": "object",
-                    "required": ["kind", "target"],
-                    "properties": {
-                        "kind": {"enum": ["abrupt", "incipient", "intermittent", "disconnect"]},
-                        "target": {"enum": ["sensor", "actuator"]},
-                        "start_s": {"type": "number", "minimum": 0},
-                        "end_s": {"type": ["number", "null"]},
-                        "magnitude": {"type": "number"},
-                        "slope_per_s": {"type": "number"},
-                        "duration_s": {"type": "number", "exclusiveMinimum": 0},
-                        "pulses": {"type": "array", "items": {
+                // One schema per kind (the keys each kind takes and needs): with one
+                // loose schema for all four, `{"kind": "abrupt", "target": "sensor"}`
+                // was valid here and refused by the daemon.
+                "Fault": {"oneOf": [
+                    fault("abrupt", &["start_s", "magnitude"], json!({
+                        "start_s": start, "end_s": end, "magnitude": {"type": "number"}})),
+                    fault("incipient", &["start_s", "slope_per_s"], json!({
+                        "start_s": start, "end_s": end, "slope_per_s": {"type": "number"}})),
+                    fault("intermittent", &["pulses"], json!({
+                        "pulses": {"type": "array", "minItems": 1, "items": {
                             "type": "object",
                             "required": ["start_s", "duration_s", "magnitude"],
                             "properties": {
-                                "start_s": {"type": "number"},
-                                "duration_s": {"type": "number"},
+                                "start_s": start,
+                                "duration_s": length,
                                 "magnitude": {"type": "number"}
                             },
                             "additionalProperties": false
-                        }}
-                    }
-                },
+                        }}})),
+                    fault("disconnect", &["start_s", "duration_s"], json!({
+                        "start_s": start, "duration_s": length})),
+                ]},
                 "ExperimentRequest": {
                     "type": "object",
-                    "required": ["duration_s", "faults"],
+                    "description": "A schedule. Every fault must start before duration_s and end after it starts; the daemon refuses others with 422 naming the field.",
+                    "required": ["duration_s"],
                     "properties": {
                         "name": {"type": ["string", "null"], "maxLength": 200},
-                        "duration_s": {"type": "number", "exclusiveMinimum": 0},
-                        "voltage_v": {"type": ["number", "null"], "minimum": -10, "maximum": 10},
+                        "duration_s": {"type": "number", "minimum": limits.period_s, "maximum": max_duration},
+                        "voltage_v": {"type": ["number", "null"], "minimum": -limits.max_voltage_v, "maximum": limits.max_voltage_v},
                         "faults": {"type": "array", "items": {"$ref": "#/components/schemas/Fault"}}
                     },
                     "additionalProperties": false
@@ -119,23 +156,25 @@ pub fn document(version: &str) -> Value {
                 },
                 "Residual": {
                     "type": "object",
+                    "description": "lower must be below upper; the daemon refuses an empty band with 422.",
                     "required": ["lower", "upper"],
                     "properties": {
                         "lower": {"type": "number"},
                         "upper": {"type": "number"},
-                        "raise_after": {"type": "integer", "minimum": 1},
-                        "clear_after": {"type": "integer", "minimum": 1},
-                        "arm_after_s": {"type": "number", "minimum": 0}
+                        "raise_after": count,
+                        "clear_after": count,
+                        "arm_after_s": {"type": ["number", "null"], "minimum": 0}
                     },
                     "additionalProperties": false
                 },
                 "CalibrationRequest": {
                     "type": "object",
+                    "description": "settle_s must be below duration_s; the daemon refuses others with 422.",
                     "properties": {
-                        "runs": {"type": "integer", "minimum": 1, "maximum": 20},
-                        "duration_s": {"type": "number", "minimum": 1, "maximum": 600},
-                        "settle_s": {"type": "number", "minimum": 0},
-                        "margin": {"type": "number", "minimum": 0, "maximum": 10}
+                        "runs": {"type": ["integer", "null"], "minimum": 1, "maximum": 20, "default": 5},
+                        "duration_s": {"type": ["number", "null"], "minimum": 1, "maximum": 600, "default": 10},
+                        "settle_s": {"type": ["number", "null"], "minimum": 0, "description": "default: the band's arm_after_s, at least 1 s"},
+                        "margin": {"type": ["number", "null"], "minimum": 0, "maximum": 10, "default": 0.25}
                     },
                     "additionalProperties": false
                 }
@@ -162,10 +201,10 @@ pub fn document(version: &str) -> Value {
                 "put": {"summary": "Set the band, live", "security": [{"bearer": []}],
                     "requestBody": {"required": true, "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Residual"}}}},
                     "responses": merge(json!({"200": ok_json("the new band", json!({"$ref": "#/components/schemas/Residual"}))}),
-                        mutating_errors(&[("400", "malformed JSON"), ("422", "an invalid band"), ("503", "the loop has stopped")]))}
+                        mutating_errors(&[("400", "malformed JSON"), ("413", "body too large"), ("422", "an invalid band"), ("503", "the loop has stopped")]))}
             },
             "/api/experiments": {
-                "get": {"summary": "Experiments, newest first", "parameters": page_params(), "responses": {
+                "get": {"summary": "Experiments, newest first", "parameters": page_params(200, 20), "responses": {
                     "200": ok_json("a page", json!({"type": "object", "properties": {
                         "items": {"type": "array", "items": {"$ref": "#/components/schemas/Experiment"}},
                         "total": {"type": "integer"}, "limit": {"type": "integer"}, "offset": {"type": "integer"}}})),
@@ -207,16 +246,17 @@ pub fn document(version: &str) -> Value {
             "/api/calibrations": {"post": {"summary": "Calibrate the band from fault-free runs", "security": [{"bearer": []}],
                 "requestBody": {"content": {"application/json": {"schema": {"$ref": "#/components/schemas/CalibrationRequest"}}}},
                 "responses": merge(json!({"201": ok_json("running", any.clone())}),
-                    mutating_errors(&[("400", "malformed JSON"), ("409", "the loop has stopped"), ("422", "invalid settings")]))}},
+                    mutating_errors(&[("400", "malformed JSON"), ("409", "the loop has stopped"), ("413", "body too large"), ("422", "invalid settings")]))}},
             "/api/calibrations/{id}": {"get": {"summary": "A calibration and its proposal", "parameters": [id_param()], "responses": {
                 "200": ok_json("the calibration", any.clone()), "400": error_response("not an id"), "404": error_response("no such calibration")
             }}},
             "/api/calibrations/{id}/apply": {"post": {"summary": "Make the proposal the band", "security": [{"bearer": []}],
                 "parameters": [id_param()],
                 "responses": merge(json!({"200": ok_json("applied", any.clone())}),
-                    mutating_errors(&[("400", "not an id"), ("404", "no such calibration"), ("409", "no proposal yet")]))}},
-            "/api/webhooks/deliveries": {"get": {"summary": "The webhook delivery log, newest first", "parameters": page_params(), "responses": {
-                "200": ok_json("a page", any.clone()), "400": error_response("a malformed query")
+                    mutating_errors(&[("400", "not an id"), ("404", "no such calibration"), ("409", "no proposal yet"), ("422", "the proposal is not a usable band"), ("503", "the loop has stopped")]))}},
+            "/api/webhooks/deliveries": {"get": {"summary": "The webhook delivery log, newest first", "parameters": page_params(crate::api::MAX_DELIVERIES_LIMIT, 50), "responses": {
+                "200": ok_json("a page", any.clone()), "400": error_response("a malformed query"),
+                "422": error_response("a limit out of range")
             }}},
             "/api/webhooks/deliveries/{id}/retry": {"post": {"summary": "Send a delivery again (same webhook-id)", "security": [{"bearer": []}],
                 "parameters": [id_param()],

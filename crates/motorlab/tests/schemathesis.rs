@@ -1,0 +1,223 @@
+//! schemathesis against a live daemon: the binary on the simulated card with
+//! experiments unpaced and a token set, tested from its own `/api/openapi.json`
+//! with every check schemathesis has (server errors, undocumented status codes,
+//! response schemas and content types, schema-valid data refused, schema-invalid
+//! data accepted, deleted resources still there, auth ignored, unsupported methods,
+//! slow responses), on a fixed seed and a bounded budget. Afterwards the daemon
+//! must still be healthy, must not have panicked, and must stop cleanly.
+//!
+//! Needs `python3 -m pip install schemathesis==4.32.5` (the test says so when it
+//! is missing). Per-operation exceptions are in `tests/schemathesis.toml`.
+
+mod util;
+
+use std::io::{BufRead, BufReader, Read};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use util::repo;
+
+/// The schemathesis release this test is written for (its options and checks).
+const SCHEMATHESIS: &str = "4.32.5";
+const INSTALL: &str = "python3 -m pip install schemathesis==4.32.5";
+/// What schemathesis may spend generating and sending requests (s).
+const BUDGET_S: u64 = 100;
+/// The whole run, start-up and shrinking included, is killed after this.
+const HARD_LIMIT: Duration = Duration::from_secs(170);
+const TOKEN: &str = "schemathesis-token-0123456789";
+
+/// Runs schemathesis' CLI through python3, so no console script needs to be on PATH.
+fn schemathesis() -> Command {
+    let mut c = Command::new("python3");
+    c.args([
+        "-c",
+        "import sys; from schemathesis.cli import schemathesis; sys.argv[0] = 'schemathesis'; sys.exit(schemathesis())",
+    ]);
+    c
+}
+
+/// Fails with the install command unless the pinned release is importable.
+fn require_schemathesis() {
+    let out = Command::new("python3")
+        .args([
+            "-c",
+            "import importlib.metadata as m, schemathesis.cli; print(m.version('schemathesis'))",
+        ])
+        .output();
+    let version = match out {
+        Ok(o) if o.status.success() => String::from_utf8_lossy(&o.stdout).trim().to_string(),
+        Ok(o) => panic!(
+            "schemathesis is not installed for python3 ({}); install it: {INSTALL}",
+            String::from_utf8_lossy(&o.stderr).trim()
+        ),
+        Err(e) => panic!("python3 does not run ({e}); install Python 3, then: {INSTALL}"),
+    };
+    assert_eq!(
+        version, SCHEMATHESIS,
+        "schemathesis {version} is installed; this test is written for {SCHEMATHESIS}: {INSTALL}"
+    );
+}
+
+struct Daemon {
+    child: Child,
+    base: String,
+}
+
+/// `config/default.toml` with experiments unpaced and a token, started on an
+/// ephemeral port, recording in `dir`, its log in `dir/daemon.log`.
+fn start(dir: &Path) -> Daemon {
+    let text = std::fs::read_to_string(repo("config/default.toml")).unwrap();
+    let text = text.replacen("[loop]", "[loop]\npace = \"free\"", 1);
+    let config = dir.join("config.toml");
+    std::fs::write(&config, format!("{text}\n[server]\ntoken = \"{TOKEN}\"\n")).unwrap();
+    let log = std::fs::File::create(dir.join("daemon.log")).unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_motorlab"))
+        .args(["run", "--config"])
+        .arg(&config)
+        .args(["--listen", "127.0.0.1:0", "--storage"])
+        .arg(dir.join("data"))
+        .env_remove("MOTORLAB_TOKEN")
+        .stdout(Stdio::piped())
+        .stderr(log)
+        .spawn()
+        .expect("the daemon starts");
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let base = line
+        .trim()
+        .strip_prefix("motorlab: listening on ")
+        .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
+        .to_string();
+    Daemon { child, base }
+}
+
+/// One GET on loopback: the status line's code.
+fn get_status(base: &str, path: &str) -> u16 {
+    use std::io::Write;
+    let addr = base.strip_prefix("http://").unwrap();
+    let mut s = std::net::TcpStream::connect(addr).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+    write!(
+        s,
+        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+    )
+    .unwrap();
+    let mut out = String::new();
+    let _ = s.read_to_string(&mut out);
+    out.get(9..12).and_then(|c| c.parse().ok()).unwrap_or(0)
+}
+
+fn tail(text: &str, lines: usize) -> String {
+    let all: Vec<&str> = text.lines().collect();
+    all[all.len().saturating_sub(lines)..].join("\n")
+}
+
+#[test]
+fn schemathesis_finds_nothing_against_the_live_daemon() {
+    require_schemathesis();
+    let dir = tempfile::tempdir().unwrap();
+    let mut daemon = start(dir.path());
+    let report = dir.path().join("report");
+    let mut run = schemathesis()
+        .arg("--config-file")
+        .arg(repo("crates/motorlab/tests/schemathesis.toml"))
+        .arg("run")
+        .arg(format!("{}/api/openapi.json", daemon.base))
+        .args(["--header", &format!("Authorization: Bearer {TOKEN}")])
+        .args(["--checks", "all"])
+        .args(["--max-examples", "30"])
+        .args(["--max-time", &BUDGET_S.to_string()])
+        .args(["--seed", "20260501"])
+        // No example database: every run starts from the seed alone.
+        .args(["--generation-database", "none"])
+        .args(["--workers", "1"])
+        .args(["--request-timeout", "10"])
+        // A slow answer is a finding too (the daemon answers in milliseconds).
+        .args(["--max-response-time", "5"])
+        .args(["--no-color", "--report", "junit", "--report-dir"])
+        .arg(&report)
+        .current_dir(dir.path())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("python3 runs schemathesis");
+    // Read both streams on their own threads, so a full pipe never blocks it.
+    let mut stdout = run.stdout.take().unwrap();
+    let mut stderr = run.stderr.take().unwrap();
+    let out = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = stdout.read_to_string(&mut s);
+        s
+    });
+    let err = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = stderr.read_to_string(&mut s);
+        s
+    });
+    let since = Instant::now();
+    let status = loop {
+        if let Some(status) = run.try_wait().unwrap() {
+            break Some(status);
+        }
+        if since.elapsed() > HARD_LIMIT {
+            let _ = run.kill();
+            let _ = run.wait();
+            break None;
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    let (out, err) = (out.join().unwrap(), err.join().unwrap());
+
+    // The daemon survived all of it: still healthy, no panic in its log, and it
+    // stops cleanly.
+    let health = get_status(&daemon.base, "/api/health");
+    let pid = daemon.child.id().to_string();
+    let _ = Command::new("kill").args(["-TERM", &pid]).status();
+    let stopped_at = Instant::now();
+    let exit = loop {
+        if let Some(s) = daemon.child.try_wait().unwrap() {
+            break Some(s);
+        }
+        if stopped_at.elapsed() > Duration::from_secs(30) {
+            let _ = daemon.child.kill();
+            let _ = daemon.child.wait();
+            break None;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let log = std::fs::read_to_string(dir.path().join("daemon.log")).unwrap_or_default();
+
+    let report_text = format!("{out}\n{err}");
+    let Some(status) = status else {
+        panic!(
+            "schemathesis did not finish within {} s:\n{}",
+            HARD_LIMIT.as_secs(),
+            tail(&report_text, 80)
+        );
+    };
+    assert!(
+        status.success(),
+        "schemathesis found failures ({status}):\n{report_text}"
+    );
+    assert_eq!(
+        health,
+        200,
+        "the daemon is not healthy after schemathesis; its log:\n{}",
+        tail(&log, 40)
+    );
+    assert!(
+        !log.contains("panicked"),
+        "the daemon panicked under schemathesis:\n{}",
+        tail(&log, 60)
+    );
+    assert!(
+        exit.is_some_and(|s| s.success()),
+        "the daemon did not stop cleanly on SIGTERM ({exit:?}):\n{}",
+        tail(&log, 40)
+    );
+    // What it ran, for the log of a passing run.
+    println!("{}", tail(&out, 30));
+}

@@ -1,0 +1,419 @@
+//! Regressions for what schemathesis (crates/motorlab/tests/schemathesis.rs) and the
+//! REST fuzzing found, one test per finding, named after it. Each fails without its
+//! fix.
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+/// The default configuration with experiments unpaced (they run as fast as they
+/// are recorded).
+fn setup() -> motorlab_config::Setup {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/default.toml");
+    let text =
+        std::fs::read_to_string(&path)
+            .unwrap()
+            .replacen("[loop]", "[loop]\npace = \"free\"", 1);
+    motorlab_config::parse(&text, &path).unwrap()
+}
+
+struct Daemon {
+    server: motorlab_server::Server,
+    base: String,
+    http: reqwest::Client,
+    _dir: tempfile::TempDir,
+}
+
+async fn daemon() -> Daemon {
+    let _ = tracing_subscriber::fmt().with_test_writer().try_init();
+    let dir = tempfile::tempdir().unwrap();
+    let server = motorlab_server::start(
+        setup(),
+        motorlab_server::RunOptions {
+            listen: Some("127.0.0.1:0".parse().unwrap()),
+            storage_dir: Some(dir.path().to_path_buf()),
+            web_dir: None,
+        },
+    )
+    .await
+    .unwrap();
+    Daemon {
+        base: format!("http://{}", server.addr),
+        server,
+        http: reqwest::Client::new(),
+        _dir: dir,
+    }
+}
+
+impl Daemon {
+    async fn call(
+        &self,
+        method: &str,
+        path: &str,
+        body: Option<&str>,
+    ) -> (u16, reqwest::header::HeaderMap, String) {
+        let m = reqwest::Method::from_bytes(method.as_bytes()).unwrap();
+        let mut req = self.http.request(m, format!("{}{path}", self.base));
+        if let Some(b) = body {
+            req = req
+                .header("content-type", "application/json")
+                .body(b.to_string());
+        }
+        let r = req.send().await.unwrap();
+        let status = r.status().as_u16();
+        let headers = r.headers().clone();
+        (status, headers, r.text().await.unwrap_or_default())
+    }
+
+    async fn json(&self, method: &str, path: &str, body: Option<&str>) -> (u16, Value) {
+        let (status, _, text) = self.call(method, path, body).await;
+        (status, serde_json::from_str(&text).unwrap_or(Value::Null))
+    }
+
+    async fn doc(&self) -> Value {
+        self.json("GET", "/api/openapi.json", None).await.1
+    }
+
+    async fn wait_state(&self, id: i64, states: &[&str]) -> Value {
+        let since = Instant::now();
+        loop {
+            let (_, e) = self
+                .json("GET", &format!("/api/experiments/{id}"), None)
+                .await;
+            if states.contains(&e["state"].as_str().unwrap_or("")) {
+                return e;
+            }
+            assert!(
+                since.elapsed() < Duration::from_secs(30),
+                "experiment {id} never reached {states:?}: {e}"
+            );
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    }
+}
+
+fn is_error_shape(v: &Value) -> bool {
+    v["error"].is_string()
+        && v["message"].is_string()
+        && (v["field"].is_null() || v["field"].is_string())
+}
+
+/// The query parameter `name` of `GET path` in the document.
+fn param<'a>(doc: &'a Value, path: &str, name: &str) -> &'a Value {
+    doc["paths"][path]["get"]["parameters"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["name"] == name)
+        .unwrap()
+}
+
+// schemathesis ST202 on GET /api/experiments and /api/webhooks/deliveries:
+// `offset=93922183468890` is an integer ≥ 0 as documented, and was refused with 400.
+// The daemon's offsets are 32-bit: the document now says so.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn offset_above_32_bits_is_documented_as_out_of_range() {
+    let d = daemon().await;
+    let doc = d.doc().await;
+    for path in ["/api/experiments", "/api/webhooks/deliveries"] {
+        let max = &param(&doc, path, "offset")["schema"]["maximum"];
+        assert_eq!(max.as_u64(), Some(u64::from(u32::MAX)), "{path}: {max}");
+        let (status, _) = d
+            .json("GET", &format!("{path}?offset={}", u32::MAX), None)
+            .await;
+        assert_eq!(status, 200, "{path}: the largest documented offset");
+        let (status, err) = d
+            .json(
+                "GET",
+                &format!("{path}?offset={}", u64::from(u32::MAX) + 1),
+                None,
+            )
+            .await;
+        assert_eq!(status, 400, "{path}: {err}");
+        assert!(is_error_shape(&err), "{err}");
+    }
+    d.server.shutdown().await.unwrap();
+}
+
+// schemathesis ST201 on GET /api/webhooks/deliveries: `limit=0` is below the
+// documented minimum of 1 and was answered 200 as if it were 1 (clamped).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn deliveries_limit_out_of_range_is_refused_not_clamped() {
+    let d = daemon().await;
+    for limit in [0, 501] {
+        let (status, err) = d
+            .json(
+                "GET",
+                &format!("/api/webhooks/deliveries?limit={limit}"),
+                None,
+            )
+            .await;
+        assert_eq!(
+            (status, err["field"].as_str()),
+            (422, Some("limit")),
+            "{err}"
+        );
+    }
+    let (status, page) = d
+        .json("GET", "/api/webhooks/deliveries?limit=500", None)
+        .await;
+    assert_eq!((status, page["limit"].as_u64()), (200, Some(500)), "{page}");
+    let doc = d.doc().await;
+    let limit = &param(&doc, "/api/webhooks/deliveries", "limit")["schema"];
+    assert_eq!(
+        (limit["maximum"].as_u64(), limit["default"].as_u64()),
+        (Some(500), Some(50))
+    );
+    assert!(doc["paths"]["/api/webhooks/deliveries"]["get"]["responses"]["422"].is_object());
+    d.server.shutdown().await.unwrap();
+}
+
+// schemathesis ST201 on POST /api/calibrations: `"runs": null` was accepted (null
+// means the default) while the document said integer. The document now allows it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn calibration_settings_may_be_null_as_documented() {
+    let d = daemon().await;
+    let doc = d.doc().await;
+    let props = &doc["components"]["schemas"]["CalibrationRequest"]["properties"];
+    for key in ["runs", "duration_s", "settle_s", "margin"] {
+        let types = props[key]["type"]
+            .as_array()
+            .unwrap_or_else(|| panic!("{key}: {}", props[key]));
+        assert!(
+            types.contains(&Value::from("null")),
+            "{key}: {}",
+            props[key]
+        );
+    }
+    let (status, c) = d
+        .json(
+            "POST",
+            "/api/calibrations",
+            Some(r#"{"runs": null, "duration_s": 1, "settle_s": 0, "margin": null}"#),
+        )
+        .await;
+    assert_eq!(status, 201, "{c}");
+    assert_eq!(
+        c["experiments"].as_array().map(Vec::len),
+        Some(5),
+        "null runs is the default"
+    );
+    for id in c["experiments"].as_array().unwrap() {
+        d.wait_state(id.as_i64().unwrap(), &["finished"]).await;
+    }
+    d.server.shutdown().await.unwrap();
+}
+
+// schemathesis ST301 (use after free): `DELETE /api/experiments/28` answered 204 and
+// the next `GET /api/experiments/28/samples` still answered 200. The recorder
+// deletes on its own thread, behind the samples of the running experiment; the 204
+// now waits for it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_deleted_experiment_is_gone_at_once() {
+    let d = daemon().await;
+    // A long run keeps the recorder busy while the others are deleted.
+    let (status, running) = d
+        .json("POST", "/api/experiments", Some(r#"{"duration_s": 3600}"#))
+        .await;
+    assert_eq!(status, 201, "{running}");
+    let running = running["id"].as_i64().unwrap();
+    d.wait_state(running, &["running"]).await;
+    for _ in 0..20 {
+        let (status, e) = d
+            .json("POST", "/api/experiments", Some(r#"{"duration_s": 1}"#))
+            .await;
+        assert_eq!(status, 201, "{e}");
+        let id = e["id"].as_i64().unwrap();
+        let (status, _, body) = d
+            .call("DELETE", &format!("/api/experiments/{id}"), None)
+            .await;
+        assert_eq!(status, 204, "{body}");
+        for path in [
+            format!("/api/experiments/{id}"),
+            format!("/api/experiments/{id}/samples?format=csv"),
+        ] {
+            let (status, err) = d.json("GET", &path, None).await;
+            assert_eq!(status, 404, "{path} after its DELETE: {err}");
+        }
+    }
+    d.json("POST", &format!("/api/experiments/{running}/stop"), None)
+        .await;
+    d.server.shutdown().await.unwrap();
+}
+
+// schemathesis ST204: `TRACE /` answered 200 with the dashboard's page; every
+// method was served the page. Now 405 in the API's error shape, with `Allow`.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_dashboard_answers_only_get_and_head() {
+    let d = daemon().await;
+    for (method, path) in [
+        ("TRACE", "/"),
+        ("POST", "/"),
+        ("PUT", "/index.html"),
+        ("DELETE", "/"),
+    ] {
+        let (status, headers, body) = d.call(method, path, None).await;
+        assert_eq!(status, 405, "{method} {path}: {body}");
+        assert_eq!(headers["allow"], "GET,HEAD", "{method} {path}");
+        let v: Value = serde_json::from_str(&body).unwrap_or(Value::Null);
+        assert!(is_error_shape(&v), "{method} {path}: {body}");
+    }
+    let (status, _, body) = d.call("GET", "/", None).await;
+    assert_eq!(status, 200);
+    assert!(body.contains("<html"), "the page itself is still served");
+    // A known API path with a method it does not have: 405, JSON, with Allow.
+    let (status, headers, body) = d.call("PATCH", "/api/experiments", None).await;
+    assert_eq!(status, 405, "{body}");
+    assert!(
+        headers["allow"].to_str().unwrap().contains("POST"),
+        "{headers:?}"
+    );
+    assert!(
+        is_error_shape(&serde_json::from_str(&body).unwrap_or(Value::Null)),
+        "{body}"
+    );
+    d.server.shutdown().await.unwrap();
+}
+
+// schemathesis: `{"duration_s": 3.95e306}` was queued; its deadline
+// (`Duration::from_secs_f64(duration · 2 + 30)`) panicked in the experiment manager,
+// which died: that experiment recorded forever (7 million samples in a minute), and
+// every experiment queued after it stayed queued. Now refused above one day.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_huge_duration_is_refused_and_the_queue_keeps_running() {
+    let d = daemon().await;
+    for duration in ["3.95e306", "86400.5", "1e20"] {
+        let (status, err) = d
+            .json(
+                "POST",
+                "/api/experiments",
+                Some(&format!(r#"{{"duration_s": {duration}}}"#)),
+            )
+            .await;
+        assert_eq!(
+            (status, err["field"].as_str()),
+            (422, Some("duration_s")),
+            "{duration}: {err}"
+        );
+    }
+    let doc = d.doc().await;
+    let schema = &doc["components"]["schemas"]["ExperimentRequest"]["properties"]["duration_s"];
+    assert_eq!(schema["maximum"].as_f64(), Some(86_400.0), "{schema}");
+    assert_eq!(
+        schema["minimum"].as_f64(),
+        Some(0.005),
+        "at least one period: {schema}"
+    );
+    // The manager is alive: the next experiment runs to its end.
+    let (status, e) = d
+        .json("POST", "/api/experiments", Some(r#"{"duration_s": 0.5}"#))
+        .await;
+    assert_eq!(status, 201, "{e}");
+    d.wait_state(e["id"].as_i64().unwrap(), &["finished"]).await;
+    d.server.shutdown().await.unwrap();
+}
+
+// REST fuzzing: a value of the wrong type (`"duration_s": "five"`) got 422 with
+// `field: null`, since serde's message names no key; the field is now the path to
+// the value.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_value_of_the_wrong_type_names_its_field() {
+    let d = daemon().await;
+    for (body, field) in [
+        (r#"{"duration_s": "five"}"#, "duration_s"),
+        (r#"{"duration_s": 5, "voltage_v": [6]}"#, "voltage_v"),
+        (
+            r#"{"duration_s": 5, "faults": [{"kind": "abrupt", "target": "sensor", "start_s": 1, "magnitude": 1}, {"kind": "abrupt", "target": "sensor", "start_s": "x", "magnitude": 1}]}"#,
+            "faults[1]",
+        ),
+        (r#"{"duration_s": 5, "faults": {}}"#, "faults"),
+        (r#"{"duration_s": 5, "colour": 1}"#, "colour"),
+        (r#"{"duration_s": 5, "": 1}"#, "\"\""),
+        (r#"{"faults": []}"#, "duration_s"),
+        (
+            r#"{"duration_s": 5, "faults": [{"kind": "disconnect", "target": "sensor", "start_s": 1}]}"#,
+            "faults[0]",
+        ),
+    ] {
+        let (status, err) = d.json("POST", "/api/experiments", Some(body)).await;
+        assert_eq!(status, 422, "{body}: {err}");
+        let named = err["field"]
+            .as_str()
+            .unwrap_or_else(|| panic!("{body}: no field: {err}"));
+        assert!(
+            named.starts_with(field),
+            "{body}: field {named}, expected {field}"
+        );
+    }
+    let (status, err) = d
+        .json(
+            "PUT",
+            "/api/residual",
+            Some(r#"{"lower": "low", "upper": 1}"#),
+        )
+        .await;
+    assert_eq!(
+        (status, err["field"].as_str()),
+        (422, Some("lower")),
+        "{err}"
+    );
+    let (status, err) = d
+        .json("POST", "/api/calibrations", Some(r#"{"runs": 1.5}"#))
+        .await;
+    assert_eq!(
+        (status, err["field"].as_str()),
+        (422, Some("runs")),
+        "{err}"
+    );
+    d.server.shutdown().await.unwrap();
+}
+
+// schemathesis: POST /api/experiments and POST /api/calibrations timed out after
+// 10 s. A samples download read every sample through the store's one connection
+// and built the whole answer in memory: 680,000 samples held that connection for
+// over 25 s (other requests waited; a POST took 8.5 s) and grew the daemon to 2 GB.
+// Now streamed from a connection of its own.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_long_samples_download_holds_up_no_other_request() {
+    let d = daemon().await;
+    let (_, e) = d
+        .json("POST", "/api/experiments", Some(r#"{"duration_s": 3600}"#))
+        .await;
+    let id = e["id"].as_i64().unwrap();
+    d.wait_state(id, &["running"]).await;
+    // Record for a while (unpaced: a few hundred thousand samples), then stop.
+    tokio::time::sleep(Duration::from_secs(6)).await;
+    d.json("POST", &format!("/api/experiments/{id}/stop"), None)
+        .await;
+    let e = d.wait_state(id, &["stopped"]).await;
+    let samples = e["samples"].as_u64().unwrap();
+    assert!(samples > 100_000, "only {samples} samples recorded");
+
+    let url = format!("{}/api/experiments/{id}/samples?format=csv", d.base);
+    let http = d.http.clone();
+    let download = tokio::spawn(async move {
+        let r = http.get(url).send().await.unwrap();
+        assert_eq!(r.status(), 200);
+        r.text().await.unwrap()
+    });
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let since = Instant::now();
+    let (status, e) = d
+        .json("POST", "/api/experiments", Some(r#"{"duration_s": 0.1}"#))
+        .await;
+    let took = since.elapsed();
+    assert_eq!(status, 201, "{e}");
+    assert!(
+        took < Duration::from_secs(2),
+        "a POST during the download took {took:?}"
+    );
+    let csv = download.await.unwrap();
+    assert_eq!(
+        csv.lines().count() as u64,
+        samples + 1,
+        "every sample, after the header"
+    );
+    assert!(csv.starts_with("tick,loop_tick,"));
+    d.server.shutdown().await.unwrap();
+}
