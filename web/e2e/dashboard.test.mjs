@@ -87,8 +87,9 @@ function countPixels(page, chart, classes, region = {}) {
         speed: (r, g, b) => Math.max(r, g, b) - Math.min(r, g, b) > 60 || Math.max(r, g, b) < 170,
         // r, #1f2328: dark and grey.
         ink: (r, g, b) => Math.max(r, g, b) < 170 && Math.max(r, g, b) - Math.min(r, g, b) < 40,
-        // u applied, #CC79A7: red and blue over green.
-        purple: (r, g, b) => r - g > 40 && b - g > 20 && r > b,
+        // u applied, #CC79A7: red and blue over green, down to a third of its
+        // strength (a flat 1 px line on a pixel boundary is two half-strength rows).
+        purple: (r, g, b) => r - g > 20 && b - g > 8 && r > b,
         // the alarm side bar, solid #D55E00.
         vermillion: (r, g, b) => r > 190 && g > 70 && g < 120 && b < 30,
       };

@@ -335,22 +335,24 @@ async fn bad_requests_get_one_json_error_and_change_nothing() {
     d.server.shutdown().await.unwrap();
 }
 
-// With `pace = "free"` the loop outruns SQLite: the hub holds the recorder's backlog
-// near its bound (the loop waits) instead of queueing the whole run in memory, and
-// every sample is still recorded.
+// With `pace = "free"` the loop outruns SQLite: the status counts the recorder's
+// backlog, which drains to 0 once the run is committed, with every sample recorded.
+// (That the hub keeps the backlog bounded meanwhile is the soak run's check,
+// crates/server/examples/soak.rs: in a debug build the loop and SQLite are too close
+// in speed for a test to tell a bound from none.)
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn an_accelerated_run_keeps_the_recorder_backlog_bounded() {
+async fn an_accelerated_run_drains_the_recorder_backlog_and_records_every_sample() {
     let d = daemon("").await;
     let (status, e) = d
         .post("/api/experiments", r#"{"duration_s": 600, "faults": []}"#)
         .await;
     assert_eq!(status, 201, "{e}");
     let id = e["id"].as_i64().unwrap();
-    let mut max_backlog = 0;
+    let mut seen_backlog = false;
     let since = Instant::now();
     loop {
         let (_, st) = d.get("/api/status").await;
-        max_backlog = max_backlog.max(st["recorder"]["backlog_rows"].as_u64().unwrap());
+        seen_backlog |= st["recorder"]["backlog_rows"].as_u64().unwrap() > 0;
         let (_, e) = d.get(&format!("/api/experiments/{id}")).await;
         if e["state"] != "queued" && e["state"] != "running" {
             assert_eq!(e["state"], "finished", "{e}");
@@ -358,8 +360,10 @@ async fn an_accelerated_run_keeps_the_recorder_backlog_bounded() {
         }
         assert!(since.elapsed() < Duration::from_secs(120), "{e}");
     }
-    // The bound (20 000 rows) plus what one hub pass and one commit batch add.
-    assert!(max_backlog <= 30_000, "backlog reached {max_backlog} rows");
+    assert!(
+        seen_backlog,
+        "the status never showed rows waiting to be committed"
+    );
     assert!(d.server.daemon.recorder.flush(Duration::from_secs(30)));
     let (_, st) = d.get("/api/status").await;
     assert_eq!(st["recorder"]["backlog_rows"], 0, "{st}");
