@@ -1015,8 +1015,10 @@ async fn drive(
     if let Err(e) = d.command(Command::StartExperiment(start)) {
         return Outcome::Failed(e);
     }
-    // Generous: the schedule's own time, plus slack for a loaded machine.
-    let limit = Duration::from_secs_f64(q.schedule.duration_s * 2.0 + 30.0);
+    // Generous: the schedule's own time, plus slack for a loaded machine. Clamped
+    // (the API admits at most a day) so that no duration can overflow the deadline.
+    let limit =
+        Duration::from_secs_f64((q.schedule.duration_s * 2.0 + 30.0).clamp(30.0, 3.0 * 86_400.0));
     let deadline = tokio::time::Instant::now() + limit;
     loop {
         let ev = tokio::select! {
