@@ -1066,7 +1066,7 @@ fn stream_samples(db: std::path::PathBuf, id: i64, period_s: f64, csv: bool) -> 
             ));
         }
         let mut first = true;
-        let result = each_sample(&db, id, |r| {
+        let result = crate::store::each_sample(&db, id, |r| {
             if csv {
                 r.write_csv(&mut out);
             } else {
@@ -1102,48 +1102,4 @@ fn stream_samples(db: std::path::PathBuf, id: i64, period_s: f64, csv: bool) -> 
         rx.recv().await.map(|chunk| (chunk, rx))
     });
     axum::body::Body::from_stream(stream)
-}
-
-/// Calls `f` with each sample of experiment `id` in tick order, on a read-only
-/// connection of its own, until `f` returns false.
-fn each_sample(
-    db: &std::path::Path,
-    id: i64,
-    mut f: impl FnMut(&SampleRow) -> bool,
-) -> rusqlite::Result<()> {
-    let conn = rusqlite::Connection::open_with_flags(
-        db,
-        rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY | rusqlite::OpenFlags::SQLITE_OPEN_NO_MUTEX,
-    )?;
-    conn.busy_timeout(std::time::Duration::from_secs(5))?;
-    let mut stmt = conn.prepare(
-        "SELECT tick, loop_tick, t_s, u_v, y, y_hat, r, alarm, late, fault_active,
-                sensor_offset, sensor_disconnected, actuator_offset, actuator_disconnected
-         FROM samples WHERE experiment_id = ?1 ORDER BY tick",
-    )?;
-    let mut rows = stmt.query([id])?;
-    // NULL is how the store keeps NaN (SQLite has none).
-    let nan = |v: Option<f64>| v.unwrap_or(f64::NAN);
-    while let Some(r) = rows.next()? {
-        let s = SampleRow {
-            tick: r.get::<_, i64>(0)? as u64,
-            loop_tick: r.get::<_, i64>(1)? as u64,
-            t_s: r.get(2)?,
-            u_v: nan(r.get(3)?),
-            y: nan(r.get(4)?),
-            y_hat: nan(r.get(5)?),
-            r: nan(r.get(6)?),
-            alarm: r.get(7)?,
-            late: r.get(8)?,
-            fault_active: r.get(9)?,
-            sensor_offset: r.get(10)?,
-            sensor_disconnected: r.get(11)?,
-            actuator_offset: r.get(12)?,
-            actuator_disconnected: r.get(13)?,
-        };
-        if !f(&s) {
-            break;
-        }
-    }
-    Ok(())
 }

@@ -249,34 +249,12 @@ impl Store {
     pub fn samples(&self, id: i64) -> Result<Vec<SampleRow>, StoreError> {
         let conn = self.conn();
         let mut stmt = conn
-            .prepare_cached(
-                "SELECT tick, loop_tick, t_s, u_v, y, y_hat, r, alarm, late, fault_active,
-                        sensor_offset, sensor_disconnected, actuator_offset, actuator_disconnected
-                 FROM samples WHERE experiment_id = ?1 ORDER BY tick",
-            )
+            .prepare_cached(SELECT_SAMPLES)
             .map_err(err(&self.path, "reading samples"))?;
-        let nan = |v: Option<f64>| v.unwrap_or(f64::NAN);
-        stmt.query_map(params![id], |r| {
-            Ok(SampleRow {
-                tick: r.get::<_, i64>(0)? as u64,
-                loop_tick: r.get::<_, i64>(1)? as u64,
-                t_s: r.get(2)?,
-                u_v: nan(r.get(3)?),
-                y: nan(r.get(4)?),
-                y_hat: nan(r.get(5)?),
-                r: nan(r.get(6)?),
-                alarm: r.get(7)?,
-                late: r.get(8)?,
-                fault_active: r.get(9)?,
-                sensor_offset: r.get(10)?,
-                sensor_disconnected: r.get(11)?,
-                actuator_offset: r.get(12)?,
-                actuator_disconnected: r.get(13)?,
-            })
-        })
-        .map_err(err(&self.path, "reading samples"))?
-        .collect::<Result<Vec<_>, _>>()
-        .map_err(err(&self.path, "reading samples"))
+        stmt.query_map(params![id], sample_row)
+            .map_err(err(&self.path, "reading samples"))?
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(err(&self.path, "reading samples"))
     }
 
     /// `PRAGMA integrity_check`: `"ok"` for a sound file.
@@ -285,6 +263,55 @@ impl Store {
             .query_row("PRAGMA integrity_check", [], |r| r.get(0))
             .map_err(err(&self.path, "checking integrity"))
     }
+}
+
+const SELECT_SAMPLES: &str =
+    "SELECT tick, loop_tick, t_s, u_v, y, y_hat, r, alarm, late, fault_active,
+            sensor_offset, sensor_disconnected, actuator_offset, actuator_disconnected
+     FROM samples WHERE experiment_id = ?1 ORDER BY tick";
+
+fn sample_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<SampleRow> {
+    // NULL is how the store keeps NaN (SQLite has none).
+    let nan = |v: Option<f64>| v.unwrap_or(f64::NAN);
+    Ok(SampleRow {
+        tick: r.get::<_, i64>(0)? as u64,
+        loop_tick: r.get::<_, i64>(1)? as u64,
+        t_s: r.get(2)?,
+        u_v: nan(r.get(3)?),
+        y: nan(r.get(4)?),
+        y_hat: nan(r.get(5)?),
+        r: nan(r.get(6)?),
+        alarm: r.get(7)?,
+        late: r.get(8)?,
+        fault_active: r.get(9)?,
+        sensor_offset: r.get(10)?,
+        sensor_disconnected: r.get(11)?,
+        actuator_offset: r.get(12)?,
+        actuator_disconnected: r.get(13)?,
+    })
+}
+
+/// Calls `f` with each sample of experiment `id` in tick order, on a read-only
+/// connection of its own (a long download must not hold the store's connection),
+/// until `f` returns false.
+pub fn each_sample(
+    db: &Path,
+    id: i64,
+    mut f: impl FnMut(&SampleRow) -> bool,
+) -> rusqlite::Result<()> {
+    let conn = Connection::open_with_flags(
+        db,
+        rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY | rusqlite::OpenFlags::SQLITE_OPEN_NO_MUTEX,
+    )?;
+    conn.busy_timeout(Duration::from_secs(5))?;
+    let mut stmt = conn.prepare(SELECT_SAMPLES)?;
+    let mut rows = stmt.query([id])?;
+    while let Some(r) = rows.next()? {
+        if !f(&sample_row(r)?) {
+            break;
+        }
+    }
+    Ok(())
 }
 
 const SELECT_EXPERIMENT: &str =
