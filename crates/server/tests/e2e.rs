@@ -13,50 +13,9 @@ use motorlab_rt::{Engine, run_unpaced};
 use serde_json::{Value, json};
 use tokio_tungstenite::tungstenite::Message;
 
-/// The default configuration with experiments accelerated (the simulated card's
-/// experiments run as fast as the daemon records them).
-fn setup(extra: &str) -> motorlab_config::Setup {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/default.toml");
-    let text =
-        std::fs::read_to_string(&path)
-            .unwrap()
-            .replacen("[loop]", "[loop]\npace = \"free\"", 1);
-    motorlab_config::parse(&format!("{text}\n{extra}"), &path).unwrap()
-}
+mod common;
 
-struct Daemon {
-    server: motorlab_server::Server,
-    base: String,
-    http: reqwest::Client,
-    _dir: tempfile::TempDir,
-}
-
-async fn daemon(extra: &str) -> Daemon {
-    daemon_with(setup(extra)).await
-}
-
-/// A daemon on `setup`, on an ephemeral port, recording in a fresh directory.
-async fn daemon_with(setup: motorlab_config::Setup) -> Daemon {
-    // The daemon's log, shown for a failing test.
-    let _ = tracing_subscriber::fmt().with_test_writer().try_init();
-    let dir = tempfile::tempdir().unwrap();
-    let server = motorlab_server::start(
-        setup,
-        motorlab_server::RunOptions {
-            listen: Some("127.0.0.1:0".parse().unwrap()),
-            storage_dir: Some(dir.path().to_path_buf()),
-            web_dir: None,
-        },
-    )
-    .await
-    .unwrap();
-    Daemon {
-        base: format!("http://{}", server.addr),
-        server,
-        http: reqwest::Client::new(),
-        _dir: dir,
-    }
-}
+use common::{Daemon, daemon, daemon_with, setup};
 
 /// `config/default.toml` with `[loop] voltage_v = 6.0` followed by `loop_keys`.
 fn default_with_loop_keys(loop_keys: &str) -> motorlab_config::Setup {
@@ -511,7 +470,7 @@ async fn queue_stop_and_delete() {
         .unwrap();
     assert_eq!(r.status().as_u16(), 409);
     // Shutdown stops it and marks it so.
-    let store_dir = d._dir.path().to_path_buf();
+    let store_dir = d.dir.path().to_path_buf();
     d.server.shutdown().await.unwrap();
     let opened = motorlab_server::store::Store::open(&store_dir).unwrap();
     let row = opened.store.get(bid).unwrap().unwrap();

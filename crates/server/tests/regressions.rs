@@ -2,48 +2,16 @@
 //! REST fuzzing found, one test per finding, named after it. Each fails without its
 //! fix.
 
-use std::path::Path;
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
-/// The default configuration with experiments unpaced (they run as fast as they
-/// are recorded).
-fn setup() -> motorlab_config::Setup {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/default.toml");
-    let text =
-        std::fs::read_to_string(&path)
-            .unwrap()
-            .replacen("[loop]", "[loop]\npace = \"free\"", 1);
-    motorlab_config::parse(&text, &path).unwrap()
-}
+mod common;
 
-struct Daemon {
-    server: motorlab_server::Server,
-    base: String,
-    http: reqwest::Client,
-    _dir: tempfile::TempDir,
-}
+use common::Daemon;
 
 async fn daemon() -> Daemon {
-    let _ = tracing_subscriber::fmt().with_test_writer().try_init();
-    let dir = tempfile::tempdir().unwrap();
-    let server = motorlab_server::start(
-        setup(),
-        motorlab_server::RunOptions {
-            listen: Some("127.0.0.1:0".parse().unwrap()),
-            storage_dir: Some(dir.path().to_path_buf()),
-            web_dir: None,
-        },
-    )
-    .await
-    .unwrap();
-    Daemon {
-        base: format!("http://{}", server.addr),
-        server,
-        http: reqwest::Client::new(),
-        _dir: dir,
-    }
+    common::daemon("").await
 }
 
 impl Daemon {
