@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 use motorlab_config::{CardSetup, ConfigError, Setup, parse};
 use proptest::prelude::*;
 use proptest::sample::Index;
-use proptest::test_runner::{Config, FileFailurePersistence, RngSeed};
+use proptest::test_runner::Config;
 
 /// Every table and key the configuration has: an error must name one of them (or a
 /// TOML position).
@@ -86,18 +86,8 @@ const KEYS: &[&str] = &[
 
 /// The proptest settings of this file: a fixed case count, no failure files in
 /// the source tree (a failing case is printed, shrunk, with its seed).
-/// The seed of every property in this file.
-const SEED: u64 = 20_260_501;
-
 fn cases(n: u32) -> Config {
-    Config {
-        cases: n,
-        failure_persistence: Some(Box::new(FileFailurePersistence::Off)),
-        // The same cases on every run (CI must not pass or fail by chance); change
-        // the seed to explore others.
-        rng_seed: RngSeed::Fixed(SEED),
-        ..Config::default()
-    }
+    motorlab_testkit::fixed_cases(n)
 }
 
 fn repo(path: &str) -> PathBuf {

@@ -18,23 +18,13 @@
 use motorlab_fdd::{Fault, FaultInjector, Scenario, Schedule, first_tick_at_or_after};
 use proptest::prelude::*;
 use proptest::sample::Index;
-use proptest::test_runner::{Config, FileFailurePersistence, RngSeed};
+use proptest::test_runner::Config;
 use serde_json::{Value, json};
 
 const PERIOD_S: f64 = 0.005;
 
-/// The seed of every property in this file.
-const SEED: u64 = 20_260_501;
-
 fn cases(n: u32) -> Config {
-    Config {
-        cases: n,
-        failure_persistence: Some(Box::new(FileFailurePersistence::Off)),
-        // The same cases on every run (CI must not pass or fail by chance); change
-        // the seed to explore others.
-        rng_seed: RngSeed::Fixed(SEED),
-        ..Config::default()
-    }
+    motorlab_testkit::fixed_cases(n)
 }
 
 /// The README's example and the paper's five scenarios.

@@ -16,23 +16,13 @@ use std::time::{Duration, Instant};
 use motorlab_fdd::{Scenario, Schedule};
 use proptest::prelude::*;
 use proptest::sample::Index;
-use proptest::test_runner::{Config, FileFailurePersistence, RngSeed, TestCaseError, TestRunner};
+use proptest::test_runner::{Config, TestCaseError, TestRunner};
 use serde_json::{Value, json};
 
 const TOKEN: &str = "fuzz-token-0123456789abcdef";
 
-/// The seed of every property in this file.
-const SEED: u64 = 20_260_501;
-
 fn cases(n: u32) -> Config {
-    Config {
-        cases: n,
-        failure_persistence: Some(Box::new(FileFailurePersistence::Off)),
-        // The same cases on every run (CI must not pass or fail by chance); change
-        // the seed to explore others.
-        rng_seed: RngSeed::Fixed(SEED),
-        ..Config::default()
-    }
+    motorlab_testkit::fixed_cases(n)
 }
 
 /// One daemon and the runtime it lives on, for one property.

@@ -1,7 +1,8 @@
 //! # motorlab-testkit: test support
 //!
-//! Two tools the crates' tests share: a counting global allocator, and a check of
-//! hand-written FFI declarations against an installed C header.
+//! Three tools the crates' tests share: a counting global allocator, a check of
+//! hand-written FFI declarations against an installed C header, and the fixed
+//! configuration of the property-based (fuzz) tests, [`fixed_cases`].
 //!
 //! [`CountingAllocator`] forwards to the system allocator and counts the calls made
 //! on one thread while [`heap_calls_in`] measures — allocations, reallocations and,
@@ -168,4 +169,19 @@ pub fn header_mismatches(pkg: &str, headers: &[&str], values: &[(&str, u64)]) ->
         .filter(|(name, value)| from_c.get(name) != Some(value))
         .map(|(name, value)| format!("{name}: Rust {value:#x}, C {:?}", from_c.get(name)))
         .collect()
+}
+
+/// The seed of every property-based test.
+pub const PROPTEST_SEED: u64 = 20_260_501;
+
+/// A proptest configuration running `n` cases from [`PROPTEST_SEED`], with no
+/// failure files: the same cases on every run, so CI cannot pass or fail by chance.
+/// Change the seed by hand to explore others.
+pub fn fixed_cases(n: u32) -> proptest::test_runner::Config {
+    proptest::test_runner::Config {
+        cases: n,
+        failure_persistence: Some(Box::new(proptest::test_runner::FileFailurePersistence::Off)),
+        rng_seed: proptest::test_runner::RngSeed::Fixed(PROPTEST_SEED),
+        ..proptest::test_runner::Config::default()
+    }
 }
