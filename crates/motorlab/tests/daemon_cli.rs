@@ -4,7 +4,6 @@
 
 mod util;
 
-use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -27,15 +26,7 @@ fn start(storage: &Path) -> Proc {
         .stderr(Stdio::null())
         .spawn()
         .expect("the daemon starts");
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    let base = line
-        .trim()
-        .strip_prefix("motorlab: listening on ")
-        .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
-        .to_string();
+    let base = util::listening_address(&mut child);
     Proc { child, base }
 }
 

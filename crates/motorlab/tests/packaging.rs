@@ -11,7 +11,6 @@
 
 mod util;
 
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -443,31 +442,6 @@ fn the_unit_writes_where_its_configuration_records() {
     assert_eq!(unit_value("LimitMEMLOCK"), "infinity");
 }
 
-/// Waits (at most 20 s) until process `pid` catches SIGTERM (`SigCgt` in
-/// /proc/PID/status has bit 15).
-fn wait_for_sigterm_handler(pid: &str) {
-    let since = Instant::now();
-    loop {
-        let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
-        let caught = status
-            .lines()
-            .find_map(|l| l.strip_prefix("SigCgt:"))
-            .and_then(|m| u64::from_str_radix(m.trim(), 16).ok())
-            .unwrap_or(0);
-        if caught & (1 << (SIGTERM - 1)) != 0 {
-            return;
-        }
-        assert!(
-            since.elapsed() < Duration::from_secs(20),
-            "the daemon installed no SIGTERM handler within 20 s"
-        );
-        std::thread::sleep(Duration::from_millis(5));
-    }
-}
-
-/// SIGTERM's number on Linux (x86-64 and arm64 alike).
-const SIGTERM: u32 = 15;
-
 /// The unit's command line for `key`, with the binary and the configuration
 /// replaced by the test build and `config`.
 fn unit_command(key: &str, config: &Path) -> Command {
@@ -502,17 +476,10 @@ fn the_units_commands_serve_stop_cleanly_on_its_kill_signal_and_reach_the_safe_s
         .stderr(Stdio::null())
         .spawn()
         .expect("ExecStart runs");
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    assert!(line.starts_with("motorlab: listening on "), "{line:?}");
-    // The daemon prints that line before it installs its SIGTERM handler, and a
-    // SIGTERM in between kills it outright (reported; a daemon fix, not the
-    // unit's). Stop it once the handler is in place, as `systemctl stop` of a
-    // running service would.
+    util::listening_address(&mut child);
+    // Stopped at once, as `systemctl stop` right after a start would: the daemon
+    // catches SIGTERM from before it says it listens.
     let pid = child.id().to_string();
-    wait_for_sigterm_handler(&pid);
     // KillSignal: a clean stop is exit 0, which Restart=on-failure leaves stopped.
     Command::new("kill")
         .args(["-TERM", &pid])

@@ -11,7 +11,7 @@
 
 mod util;
 
-use std::io::{BufRead, BufReader, Read};
+use std::io::Read;
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -82,15 +82,7 @@ fn start(dir: &Path) -> Daemon {
         .stderr(log)
         .spawn()
         .expect("the daemon starts");
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    let base = line
-        .trim()
-        .strip_prefix("motorlab: listening on ")
-        .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
-        .to_string();
+    let base = util::listening_address(&mut child);
     Daemon { child, base }
 }
 

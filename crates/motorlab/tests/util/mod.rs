@@ -1,8 +1,9 @@
 //! Running the `motorlab` binary as a user would, for the command-line tests.
 #![allow(dead_code)]
 
+use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::{Child, Command, Output};
 
 use serde_json::Value;
 
@@ -49,4 +50,17 @@ pub fn fails(args: &[&str]) -> String {
     );
     assert!(out.stdout.is_empty(), "nothing on stdout when failing");
     stderr
+}
+
+/// The base URL (`http://127.0.0.1:PORT`) of a `motorlab run` child started with
+/// piped stdout, from its first line.
+pub fn listening_address(child: &mut Child) -> String {
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().expect("stdout is piped"))
+        .read_line(&mut line)
+        .unwrap();
+    line.trim()
+        .strip_prefix("motorlab: listening on ")
+        .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
+        .to_string()
 }
