@@ -555,7 +555,8 @@ async fn status(State(d): State<Arc<Daemon>>) -> axum::Json<Value> {
         "queue": live.queue.iter().map(|q| q.id).collect::<Vec<_>>(),
         "alarms_raised": live.alarms_raised,
         "last_alarm_raised_tick": live.last_raise_tick,
-        "recorder": {"backlog_rows": d.recorder.backlog_rows()},
+        "recorder": {"backlog_rows": d.recorder.backlog_rows(),
+            "backlog_peak_rows": d.recorder.backlog_peak_rows()},
         "ws_clients": d.ws_clients.load(Ordering::Relaxed),
         "webhooks": {
             "queue_depth": queue_depth,

@@ -38,8 +38,10 @@ const FRAME_EVERY: Duration = Duration::from_millis(33);
 const FRAME_MAX_SAMPLES: usize = 512;
 const HUB_NAP: Duration = Duration::from_millis(2);
 /// With `pace = "free"`, the hub waits while the recorder has more rows than this
-/// to commit (about 5 MB, 100 s of samples at 200 Hz).
-const ACCELERATED_BACKLOG_ROWS: u64 = 20_000;
+/// to commit (about 5 MB, 100 s of samples at 200 Hz). A hub pass hands over at
+/// most one ring of samples ([`LoopConfig::sample_capacity`]) before it checks
+/// again, so the backlog never exceeds this plus the ring's capacity.
+pub const ACCELERATED_BACKLOG_ROWS: u64 = 20_000;
 /// How long a real motor may take to come to rest before an experiment fails.
 pub const REST_TIMEOUT: Duration = Duration::from_secs(30);
 
@@ -580,11 +582,17 @@ fn hub(
     };
     let mut loop_stopped = false;
     loop {
-        drain_samples(&d, &mut samples, &mut batch);
-        while let Ok(e) = events.pop() {
-            // Samples pushed before this event are in the ring now: take them first,
-            // so an experiment's last samples are recorded before it is finished.
-            drain_samples(&d, &mut samples, &mut batch);
+        // A pass takes what the rings hold now and no more: an accelerated loop
+        // refills its ring as fast as the hub empties it, and an unbounded drain
+        // would hand the recorder any number of rows between two backlog checks.
+        // The events are counted first: every sample pushed before one of them is
+        // then among the samples counted, so an experiment's last samples are
+        // recorded before it is finished.
+        let events_now = events.slots();
+        let samples_now = samples.slots();
+        drain_samples(&d, &mut samples, &mut batch, samples_now);
+        for _ in 0..events_now {
+            let Ok(e) = events.pop() else { break };
             if handle_event(&d, e) {
                 loop_stopped = true;
             }
@@ -627,10 +635,17 @@ fn hub(
     }
 }
 
-fn drain_samples(d: &Daemon, samples: &mut rtrb::Consumer<Sample>, batch: &mut Batch) {
+/// Takes at most `count` samples from the loop's ring.
+fn drain_samples(
+    d: &Daemon,
+    samples: &mut rtrb::Consumer<Sample>,
+    batch: &mut Batch,
+    count: usize,
+) {
     let period_s = d.period_s;
     let mut live = d.live();
-    while let Ok(s) = samples.pop() {
+    for _ in 0..count {
+        let Ok(s) = samples.pop() else { break };
         let experiment = s.experiment.map(|id| id as i64);
         let t_s = match experiment {
             Some(_) => s.out.t_s,

@@ -358,6 +358,9 @@ pub struct Recorder {
     /// channel and the writer's batch hold. At 200 Hz it stays near one batch; a
     /// slow disk, or an accelerated loop, makes it grow.
     backlog: Arc<AtomicU64>,
+    /// The largest `backlog` since start-up: what an accelerated run's bound is
+    /// checked against (a sampled status could miss a peak).
+    backlog_peak: Arc<AtomicU64>,
 }
 
 impl std::fmt::Debug for Write {
@@ -378,7 +381,11 @@ impl Recorder {
         if let Err(e) = spawned {
             tracing::error!("cannot start the recorder thread: {e}");
         }
-        Recorder { tx, backlog }
+        Recorder {
+            tx,
+            backlog,
+            backlog_peak: Arc::new(AtomicU64::new(0)),
+        }
     }
 
     /// Records a new experiment (queued); its id.
@@ -417,7 +424,8 @@ impl Recorder {
     pub fn samples(&self, id: i64, rows: Vec<SampleRow>) {
         let n = rows.len() as u64;
         // Counted before the send: the writer may commit them before send returns.
-        self.backlog.fetch_add(n, Ordering::Relaxed);
+        let now = self.backlog.fetch_add(n, Ordering::Relaxed) + n;
+        self.backlog_peak.fetch_max(now, Ordering::Relaxed);
         if self.tx.send(Write::Samples(id, rows)).is_err() {
             self.backlog.fetch_sub(n, Ordering::Relaxed);
         }
@@ -426,6 +434,11 @@ impl Recorder {
     /// Sample rows handed over and not yet committed.
     pub fn backlog_rows(&self) -> u64 {
         self.backlog.load(Ordering::Relaxed)
+    }
+
+    /// The largest backlog since start-up (rows).
+    pub fn backlog_peak_rows(&self) -> u64 {
+        self.backlog_peak.load(Ordering::Relaxed)
     }
 
     /// Waits until everything sent so far is committed (bounded by `timeout`).
