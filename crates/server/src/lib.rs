@@ -27,6 +27,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use axum::serve::ListenerExt;
 use motorlab_config::Setup;
 use motorlab_rt::Command;
 
@@ -75,6 +76,14 @@ pub struct Server {
     stop_http: tokio::sync::oneshot::Sender<()>,
 }
 
+/// The kernel's send buffer for each connection (`SO_SNDBUF`; Linux doubles it).
+/// Left to itself Linux grows it to `net.ipv4.tcp_wmem`'s maximum (4 MiB by
+/// default) per client: a WebSocket client that falls behind would then hide behind
+/// megabytes of stream already handed to the kernel, its pings queued after them,
+/// instead of showing in the daemon's own accounting (gap frames, a lag
+/// disconnection). 128 KiB still keeps a download on a LAN near wire speed.
+pub const SEND_BUFFER_BYTES: usize = 128 * 1024;
+
 /// Starts the daemon: store, card (with its self-check), loop thread, hub, manager,
 /// HTTP server. Must run inside a multi-threaded tokio runtime.
 pub async fn start(setup: Setup, opts: RunOptions) -> Result<Server, ServeError> {
@@ -103,11 +112,16 @@ pub async fn start(setup: Setup, opts: RunOptions) -> Result<Server, ServeError>
         .map_err(|source| ServeError::Listen {
             addr: listen.to_string(),
             source,
+        })?
+        .tap_io(|tcp| {
+            // Best effort: without it a connection only buffers more.
+            let _ = socket2::SockRef::from(&*tcp).set_send_buffer_size(SEND_BUFFER_BYTES);
+        });
+    let addr =
+        axum::serve::Listener::local_addr(&listener).map_err(|source| ServeError::Listen {
+            addr: listen.to_string(),
+            source,
         })?;
-    let addr = listener.local_addr().map_err(|source| ServeError::Listen {
-        addr: listen.to_string(),
-        source,
-    })?;
     let started = Daemon::start(setup, &storage)?;
     let daemon = Arc::clone(&started.daemon);
     let app = api::app(Arc::clone(&daemon), opts.web_dir);

@@ -4,9 +4,14 @@
 //! everything from `?since_tick=N` that is still kept), then live frames. Each client
 //! reads the hub's `broadcast` channel at its own pace: one that falls more than the
 //! channel's length behind loses the oldest frames and is told so in a `gap` frame
-//! with the ticks it missed; one that stays behind (three gaps within 30 s, a send
-//! that does not complete in 5 s, or no answer to pings for 15 s) is disconnected. Neither ever slows the loop, the
+//! with the ticks it missed; one that stays behind (a fourth gap within
+//! [`LAG_WINDOW_FRAMES`] frames of the stream, a send that does not complete in 5 s,
+//! or no answer to pings for 15 s) is disconnected. Neither ever slows the loop, the
 //! recorder or the other clients.
+//!
+//! The lag window is counted in frames, not seconds: the frame rate is about 30 per
+//! second live and far more in an accelerated run, and a client is too slow by how
+//! much of the stream it keeps up with, whatever the stream's pace.
 
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
@@ -25,7 +30,12 @@ use crate::daemon::{Daemon, Frame};
 
 const SEND_TIMEOUT: Duration = Duration::from_secs(5);
 const LAGS_ALLOWED: usize = 3;
-const LAG_WINDOW: Duration = Duration::from_secs(30);
+/// The stretch of the stream, in frames, within which more than [`LAGS_ALLOWED`]
+/// gaps disconnect a client: four times the frames kept for it (about 35 s live). A
+/// client that fell behind once (a burst, a busy moment) gets a gap and goes on
+/// from the oldest frame kept; one that stays slower than the stream lags again at
+/// once, and soon after is disconnected, to reconnect and resume from its tick.
+pub const LAG_WINDOW_FRAMES: u64 = 4 * crate::daemon::FRAME_BUFFER as u64;
 /// A ping this often; a client that has not answered any for [`PONG_TIMEOUT`] is
 /// not reading (the kernel's socket buffers can hide that for minutes) and is
 /// disconnected.
@@ -133,7 +143,10 @@ async fn client(d: Arc<Daemon>, socket: WebSocket, since: Option<u64>) {
         ok = timed(tx.send(send(f))).await;
     }
     let mut lagged: Option<u64> = None;
-    let mut lags: Vec<Instant> = Vec::new();
+    // Frames of the stream this client has passed (received or missed), and where
+    // in it each gap was.
+    let mut position: u64 = 0;
+    let mut lags: std::collections::VecDeque<u64> = std::collections::VecDeque::new();
     while ok && !reader.is_finished() && !d.is_stopping() {
         if Instant::now() >= next_ping {
             let silent = last_pong
@@ -154,11 +167,16 @@ async fn client(d: Arc<Daemon>, socket: WebSocket, since: Option<u64>) {
         }
         let frame: Frame = tokio::select! {
             r = frames.recv() => match r {
-                Ok(f) => f,
+                Ok(f) => {
+                    position += 1;
+                    f
+                }
                 Err(RecvError::Lagged(n)) => {
-                    let now = Instant::now();
-                    lags.retain(|t| now.duration_since(*t) < LAG_WINDOW);
-                    lags.push(now);
+                    position += n;
+                    while lags.front().is_some_and(|&p| position - p >= LAG_WINDOW_FRAMES) {
+                        lags.pop_front();
+                    }
+                    lags.push_back(position);
                     if lags.len() > LAGS_ALLOWED {
                         let _ = timed(tx.send(Message::Close(Some(CloseFrame {
                             code: 1008,
