@@ -13,7 +13,16 @@ pub fn run(
     storage: Option<PathBuf>,
     web_dir: Option<PathBuf>,
 ) -> Result<()> {
-    let setup = motorlab_config::load(config)?;
+    let mut setup = motorlab_config::load(config)?;
+    // The environment's token wins over the file's (a container's secret need not
+    // be written into its configuration). Read here, at the edge: the daemon's
+    // library takes its token from the setup only.
+    if let Some(token) = std::env::var("MOTORLAB_TOKEN")
+        .ok()
+        .filter(|t| !t.is_empty())
+    {
+        setup.config.server.token = Some(token);
+    }
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_env("MOTORLAB_LOG")

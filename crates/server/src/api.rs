@@ -428,12 +428,11 @@ async fn metrics(State(d): State<Arc<Daemon>>) -> Response {
         .into_response()
 }
 
-/// The daemon's bearer token: `MOTORLAB_TOKEN`, else `[server] token`.
+/// The daemon's bearer token, `[server] token` of its setup (the binary puts
+/// `MOTORLAB_TOKEN` there: the library reads no environment, so a daemon in a test
+/// is the one its setup describes, whatever the developer's shell exports).
 pub fn token(d: &Daemon) -> Option<String> {
-    std::env::var("MOTORLAB_TOKEN")
-        .ok()
-        .filter(|t| !t.is_empty())
-        .or_else(|| d.setup.config.server.token.clone())
+    d.setup.config.server.token.clone()
 }
 
 /// Mutating requests need the token when one is set; oversized bodies are 413 in
