@@ -3,8 +3,9 @@
 //! walk-through of the REST API and the webhook receiver. Each test asserts what
 //! the client prints, which is what a lab user reading it would rely on.
 //!
-//! They need `python3`, `curl`, `bash` and Python's `websockets` package
-//! (`python3 -m pip install -r crates/motorlab/examples/clients/requirements.txt`).
+//! They need `python3`, `curl`, `bash` and Python's `websockets` package: `cargo
+//! xtask setup` installs them (websockets into `target/xtask/venv`, whose python3 is
+//! used first: `motorlab_testkit::tools`).
 
 mod util;
 
@@ -16,6 +17,7 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
+use motorlab_testkit::tools;
 use serde_json::Value;
 use util::repo;
 
@@ -30,7 +32,6 @@ const TOKEN: &str = "clients-test-token-0123456789";
 const SECRET: &str = "whsec_bW90b3JsYWItY2xpZW50cy10ZXN0LWsx";
 /// Someone else's key, for the forged request.
 const OTHER_SECRET: &str = "whsec_c29tZW9uZS1lbHNlLXNpZ25pbmcta2V5";
-const INSTALL: &str = "python3 -m pip install -r crates/motorlab/examples/clients/requirements.txt";
 
 fn clients_dir() -> PathBuf {
     repo("crates/motorlab/examples/clients")
@@ -39,7 +40,7 @@ fn clients_dir() -> PathBuf {
 /// Fails the test with one message when a tool the clients need is missing.
 fn require_tools() {
     let runs = |program: &str, args: &[&str]| {
-        Command::new(program)
+        tools::command(program)
             .args(args)
             .stdout(Stdio::null())
             .stderr(Stdio::null())
@@ -64,15 +65,17 @@ fn require_tools() {
     }
     assert!(
         missing.is_empty(),
-        "the example clients' tests need {}: not found. Install with `{INSTALL}` \
-         (and the tools, on Debian: `apt-get install -y python3 python3-pip curl`)",
-        missing.join(", ")
+        "the example clients' tests need {}: not found (in target/xtask/venv nor on PATH): \
+         {} (it installs curl and a venv with crates/motorlab/examples/clients/requirements.txt)",
+        missing.join(", "),
+        tools::SETUP
     );
 }
 
-/// A command with no proxy settings: everything here is on 127.0.0.1.
+/// A command with no proxy settings: everything here is on 127.0.0.1. The program,
+/// and what the clients' scripts run (python3), are the xtask venv's when it is there.
 fn command(program: &str) -> Command {
-    let mut c = Command::new(program);
+    let mut c = tools::command(program);
     for v in [
         "http_proxy",
         "https_proxy",

@@ -6,8 +6,10 @@
 //! slow responses), on a fixed seed and a bounded budget. Afterwards the daemon
 //! must still be healthy, must not have panicked, and must stop cleanly.
 //!
-//! Needs `python3 -m pip install schemathesis==4.32.5` (the test says so when it
-//! is missing). Per-operation exceptions are in `tests/schemathesis.toml`.
+//! Needs schemathesis 4.32.5 (`crates/motorlab/tests/requirements.txt`): `cargo xtask
+//! setup` installs it into `target/xtask/venv`, whose python3 is used first
+//! (`motorlab_testkit::tools`); the test says so when it is missing. Per-operation
+//! exceptions are in `tests/schemathesis.toml`.
 
 mod util;
 
@@ -16,20 +18,23 @@ use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use motorlab_testkit::tools;
 use util::repo;
 
 /// The schemathesis release this test is written for (its options and checks).
 const SCHEMATHESIS: &str = "4.32.5";
-const INSTALL: &str = "python3 -m pip install schemathesis==4.32.5";
+const INSTALL: &str =
+    "run `cargo xtask setup` (it installs schemathesis==4.32.5 into target/xtask/venv)";
 /// What schemathesis may spend generating and sending requests (s).
 const BUDGET_S: u64 = 100;
 /// The whole run, start-up and shrinking included, is killed after this.
 const HARD_LIMIT: Duration = Duration::from_secs(170);
 const TOKEN: &str = "schemathesis-token-0123456789";
 
-/// Runs schemathesis' CLI through python3, so no console script needs to be on PATH.
+/// Runs schemathesis' CLI through python3 (the xtask venv's when it is there), so no
+/// console script needs to be on PATH.
 fn schemathesis() -> Command {
-    let mut c = Command::new("python3");
+    let mut c = tools::command("python3");
     c.args([
         "-c",
         "import sys; from schemathesis.cli import schemathesis; sys.argv[0] = 'schemathesis'; sys.exit(schemathesis())",
@@ -39,7 +44,7 @@ fn schemathesis() -> Command {
 
 /// Fails with the install command unless the pinned release is importable.
 fn require_schemathesis() {
-    let out = Command::new("python3")
+    let out = tools::command("python3")
         .args([
             "-c",
             "import importlib.metadata as m, schemathesis.cli; print(m.version('schemathesis'))",
@@ -48,10 +53,10 @@ fn require_schemathesis() {
     let version = match out {
         Ok(o) if o.status.success() => String::from_utf8_lossy(&o.stdout).trim().to_string(),
         Ok(o) => panic!(
-            "schemathesis is not installed for python3 ({}); install it: {INSTALL}",
+            "schemathesis is not installed for python3 ({}): {INSTALL}",
             String::from_utf8_lossy(&o.stderr).trim()
         ),
-        Err(e) => panic!("python3 does not run ({e}); install Python 3, then: {INSTALL}"),
+        Err(e) => panic!("python3 does not run ({e}): {INSTALL}"),
     };
     assert_eq!(
         version, SCHEMATHESIS,

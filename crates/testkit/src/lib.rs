@@ -1,8 +1,12 @@
 //! # motorlab-testkit: test support
 //!
-//! Three tools the crates' tests share: a counting global allocator, a check of
-//! hand-written FFI declarations against an installed C header, and the fixed
-//! configuration of the property-based (fuzz) tests, [`fixed_cases`].
+//! What the crates' tests share: a counting global allocator, a check of
+//! hand-written FFI declarations against an installed C header, the fixed
+//! configuration of the property-based (fuzz) tests, [`fixed_cases`], the
+//! dashboard's Node.js tools checked before a test runs them, [`node`], and what
+//! the kernel will grant the real-time loop, [`privileges`]. The programs the tests
+//! run are found through [`tools`]: where `cargo xtask setup` installed them
+//! (`target/xtask`), else on PATH.
 //!
 //! [`CountingAllocator`] forwards to the system allocator and counts the calls made
 //! on one thread while [`heap_calls_in`] measures — allocations, reallocations and,
@@ -14,6 +18,10 @@
 //! #[global_allocator]
 //! static GLOBAL: motorlab_testkit::CountingAllocator = motorlab_testkit::CountingAllocator;
 //! ```
+
+pub mod node;
+pub mod privileges;
+pub mod tools;
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
