@@ -12,16 +12,7 @@
 # <Dockerfile>.dockerignore next to the Dockerfile before a .dockerignore at the
 # context root.
 
-# ---- 1. The dashboard (Node), so that the Rust stage needs no npm. ----
-FROM node:20.20.2-bookworm-slim AS web
-WORKDIR /web
-# The lockfile first: `npm ci` stays cached until the dependencies change.
-COPY web/package.json web/package-lock.json ./
-RUN npm ci --no-audit --no-fund --loglevel=error
-COPY web/ ./
-RUN npm run build
-
-# ---- 2. The binary, with the Comedi card (links libcomedi). ----
+# ---- 1. The binary, with the Comedi card (links libcomedi). ----
 # The same glibc as the runtime stage (bookworm); Rust at or above the workspace's
 # rust-version (1.85), pinned to the toolchain the project is tested with.
 FROM rust:1.95.0-bookworm AS build
@@ -36,17 +27,18 @@ RUN apt-get update \
 WORKDIR /src
 COPY Cargo.toml Cargo.lock ./
 COPY crates/ crates/
-COPY --from=web /web/dist /web-dist
+# The dashboard bundle is committed (web/dist, embedded by crates/server): no Node
+# stage, and the image embeds exactly the page the tests checked.
+COPY web/dist/ web/dist/
 # The target dir and the registry are BuildKit caches (a rebuild after a source
 # change does not start from zero); the binary is copied out of the cache in the
 # same step.
 RUN --mount=type=cache,target=/usr/local/cargo/registry \
     --mount=type=cache,target=/src/target \
-    MOTORLAB_WEB_DIST=/web-dist \
     cargo build --release --locked -p motorlab --features comedi \
     && install -D -m 0755 target/release/motorlab /out/motorlab
 
-# ---- 3. The runtime image. ----
+# ---- 2. The runtime image. ----
 FROM debian:bookworm-slim
 # libcomedi0: the card's library (and the udev rule, unused in a container).
 # ca-certificates: webhooks over https. curl: the health check.

@@ -320,6 +320,78 @@ test('the abrupt scenario started from the page raises an alarm at its scheduled
   assert.deepEqual(errors, [], 'console errors');
 });
 
+test('fault and start labels stay whole inside the plot, also when the window starts inside the fault', async (t) => {
+  const d = await daemon(t);
+  const { page, errors } = await open(t, d.base);
+  // A fault that starts after the 10 s window has filled (so the window's right edge
+  // follows the newest sample) and lasts longer than the window: the window first
+  // ends just after the fault's start (its label at the right edge), then starts
+  // inside it (the label's start x left of the plot).
+  const schedule = { name: 'e2e-label', duration_s: 24, faults: [{ kind: 'incipient', target: 'sensor', start_s: 10.5, slope_per_s: 0.12 }] };
+  const label = 'incipient sensor 0.12/s';
+  // Where the speed chart really draws its labels: each fillText of a fault or
+  // start/end label, with the plot's edges and whether the fault began before the
+  // window, recorded as it is drawn (every frame, none missed between two polls).
+  await page.evaluate((label) => {
+    const { charts } = window.__motorlab;
+    const u = charts.speed;
+    const fill = u.ctx.fillText;
+    window.__labels = [];
+    u.ctx.fillText = function (text, x, y, ...rest) {
+      if (text === label || /^[▶■] #\d+$/.test(text)) {
+        const f = charts.view.faults.find((f) => f.label === text);
+        // The ink's extent as drawn, whatever the alignment in force.
+        const m = this.measureText(text);
+        window.__labels.push({
+          text,
+          x: x - m.actualBoundingBoxLeft,
+          w: m.actualBoundingBoxLeft + m.actualBoundingBoxRight,
+          left: u.bbox.left,
+          right: u.bbox.left + u.bbox.width,
+          anchor: f ? u.valToPos(f.x0, 'x', true) : null,
+          pad: 3 * (window.devicePixelRatio || 1),
+          inside: f ? f.x0 < charts.view.xmin : false,
+        });
+      }
+      return fill.call(this, text, x, y, ...rest);
+    };
+  }, label);
+  const created = await page.request.post(`${d.base}/api/experiments`, { data: schedule });
+  assert.equal(created.status(), 201, await created.text());
+  // Until a frame has drawn the label with the window starting a second inside the
+  // fault (21.5 s of loop time after the experiment's start).
+  await until(
+    page,
+    (label) => {
+      const v = window.__motorlab.charts.view;
+      const f = v.faults.find((f) => f.label === label);
+      return f && v.xmin > f.x0 + 1 && window.__labels.some((l) => l.text === label && l.inside);
+    },
+    label,
+    60_000,
+  );
+  const drawn = await page.evaluate(() => window.__labels);
+  const faults = drawn.filter((l) => l.text === label);
+  const px = (l) => `${l.text} at x ${l.x.toFixed(1)}, ${l.w.toFixed(1)} px wide, plot ${l.left.toFixed(1)}…${l.right.toFixed(1)}`;
+  // Both edges were exercised: drawn 3 px right of its start, the label would have
+  // run past the right edge, and later begun left of the plot.
+  assert.ok(faults.some((l) => l.anchor + l.pad + l.w > l.right), 'no frame drew the fault label near the right edge');
+  assert.ok(faults.some((l) => l.anchor < l.left), 'no frame drew the fault label with its start left of the plot');
+  for (const l of [...faults, ...drawn.filter((l) => l.text !== label)]) {
+    assert.ok(l.x >= l.left && l.x + l.w <= l.right + 0.5, `cut by the plot's edge: ${px(l)}`);
+  }
+  // With room on both sides (its pad on each), the label starts just right of the
+  // fault's start.
+  const free = faults.filter((l) => l.anchor >= l.left && l.anchor + 2 * l.pad + l.w < l.right - 1);
+  assert.ok(free.length > 0, 'no frame drew the fault label in the middle of the plot');
+  for (const l of free) assert.ok(Math.abs(l.x - l.anchor - l.pad) < 2, `start at x ${l.anchor.toFixed(1)}: ${px(l)}`);
+  // Inside the fault, the label sits at the plot's left edge, readable.
+  const last = faults[faults.length - 1];
+  assert.ok(last.inside && last.x - last.left < 10, `window inside the fault: ${px(last)}`);
+  await shot(page, '07-fault-label.png');
+  assert.deepEqual(errors, [], 'console errors');
+});
+
 test('stopping the daemon shows "disconnected"; restarting it recovers the stream', async (t) => {
   const d = await daemon(t);
   const s = await open(t, d.base);
@@ -330,8 +402,22 @@ test('stopping the daemon shows "disconnected"; restarting it recovers the strea
   await d.stop();
   await page.waitForSelector('[data-testid=ws-state][data-state=disconnected]', { timeout: 10_000 });
   assert.equal(await page.textContent('[data-testid=ws-state]'), 'disconnected');
-  // It stays "disconnected" through its retries (no flicker to "connecting").
-  await page.waitForTimeout(2500);
+  // It stays "disconnected" through its retries (no flicker to "connecting"): every
+  // change of the indicator is recorded until two more reconnection attempts have
+  // failed, whatever time that takes.
+  const retries = await page.evaluate(() => {
+    const el = document.querySelector('[data-testid=ws-state]');
+    window.__wsStates = [];
+    new MutationObserver(() => window.__wsStates.push(`${el.dataset.state}/${el.textContent}`)).observe(el, {
+      attributes: true,
+      childList: true,
+      characterData: true,
+      subtree: true,
+    });
+    return window.__motorlab.stream.reconnects;
+  });
+  await until(page, (r) => window.__motorlab.stream.reconnects >= r + 2, retries);
+  assert.deepEqual(await page.evaluate(() => window.__wsStates), [], 'the indicator changed during the retries');
   assert.equal(await page.textContent('[data-testid=ws-state]'), 'disconnected');
   await shot(page, '03-disconnected.png');
 
@@ -396,20 +482,24 @@ test('a history row downloads its samples as CSV, one row per recorded sample, a
   const created = await page.request.post(`${d.base}/api/experiments`, { data: schedule });
   assert.equal(created.status(), 201);
   const { id } = await created.json();
-  let e;
-  for (let i = 0; i < 100; i++) {
-    e = await (await page.request.get(`${d.base}/api/experiments/${id}`)).json();
-    if (e.state !== 'queued' && e.state !== 'running') break;
-    await page.waitForTimeout(200);
-  }
+
+  // The page learns of the end from the stream and lists it: its history row leaves
+  // queued/running (the condition itself, not a time that a loaded machine can miss).
+  const row = page.locator(`[data-testid=history-row-${id}]`);
+  const state = await until(
+    page,
+    (id) => {
+      const s = document.querySelector(`[data-testid=history-state-${id}]`)?.textContent;
+      return s && !/^(queued|running)/.test(s) ? s : null;
+    },
+    id,
+    60_000,
+  );
+  assert.match(state, /^finished/);
+  const e = await (await page.request.get(`${d.base}/api/experiments/${id}`)).json();
   assert.equal(e.state, 'finished');
   assert.equal((await band(-0.05, 0.05)).status(), 200);
   assert.ok(e.samples > 300, `${e.samples} samples recorded`);
-
-  // The page learns of the end from the stream and lists it.
-  const row = page.locator(`[data-testid=history-row-${id}]`);
-  await row.waitFor({ timeout: 15_000 });
-  await page.waitForFunction((id) => document.querySelector(`[data-testid=history-state-${id}]`)?.textContent.startsWith('finished'), id);
   assert.match(await row.textContent(), new RegExp(`#${id}.*e2e-csv.*finished`));
 
   const [download] = await Promise.all([page.waitForEvent('download'), page.click(`[data-testid=csv-${id}]`)]);

@@ -37,6 +37,17 @@ export function fmtSeconds(v) {
 const nul = (v) => (v === v ? v : null); // NaN → null: uPlot leaves a gap
 
 /**
+ * The x (canvas px) of a label `textWidth` wide that belongs to something starting
+ * at `anchor` (a fault window, an alarm episode, a start line): `pad` right of it,
+ * but inside the plot [left, right], so the text reads whole also when the thing
+ * began before the window (its start is left of the plot) or starts near the right
+ * edge. A label wider than the plot starts at its left edge.
+ */
+function labelX(anchor, textWidth, left, right, pad) {
+  return Math.max(left + pad, Math.min(anchor + pad, right - pad - textWidth));
+}
+
+/**
  * The window [t0, t1] (ticks) of `ring` as uPlot columns, and the alarm episodes in
  * it. Below two samples per pixel column the samples go through as they are;
  * above, each column keeps the first sample's x with every series' minimum and the
@@ -288,9 +299,16 @@ export class Charts {
     ctx.clip();
     ctx.font = `${11 * dpr}px system-ui, sans-serif`;
     ctx.textBaseline = 'top';
+    // uPlot leaves the context as its last axis drew (the y values: right-aligned),
+    // which put every label left of its x, so that a fault begun just before the
+    // window lost the start of its text ("ensor 0.12/s"). labelX places left edges.
+    ctx.textAlign = 'left';
     ctx.lineWidth = dpr;
     ctx.strokeStyle = COLORS.ink;
     ctx.fillStyle = COLORS.ink;
+    const pad = 3 * dpr;
+    const right = left + width;
+    const at = (anchor, text) => labelX(anchor, ctx.measureText(text).width, left, right, pad);
     ctx.setLineDash([5 * dpr, 4 * dpr]);
     for (const m of v.marks) {
       const xp = Math.round(u.valToPos(m.x, 'x', true)) + 0.5;
@@ -298,14 +316,14 @@ export class Charts {
       ctx.moveTo(xp, top);
       ctx.lineTo(xp, top + height);
       ctx.stroke();
-      if (which === 'speed') ctx.fillText(m.label, xp + 3 * dpr, top + 2 * dpr);
+      // A line's label only while the line is in view (outside, it names nothing).
+      if (which === 'speed' && xp >= left && xp <= right) ctx.fillText(m.label, at(xp, m.label), top + 2 * dpr);
     }
     ctx.setLineDash([]);
     if (which === 'speed') {
       ctx.fillStyle = '#8a5a00';
       for (const f of v.faults) {
-        const a = u.valToPos(f.x0, 'x', true);
-        ctx.fillText(f.label, a + 3 * dpr, top + 16 * dpr);
+        ctx.fillText(f.label, at(u.valToPos(f.x0, 'x', true), f.label), top + 16 * dpr);
       }
     }
     if (which === 'residual') {
@@ -322,7 +340,7 @@ export class Charts {
         const text = `⚠ ${e.side === 'upper' ? '▲ upper' : e.side === 'lower' ? '▼ lower' : 'invalid'}`;
         const ty = e.side === 'lower' ? top + height - bar - 15 * dpr : top + bar + 2 * dpr;
         ctx.fillStyle = COLORS.vermillion;
-        ctx.fillText(text, a + 3 * dpr, ty);
+        ctx.fillText(text, at(a, text), ty);
       }
     }
     ctx.restore();

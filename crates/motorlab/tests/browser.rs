@@ -2,26 +2,17 @@
 //! runner, playwright-core driving Debian's Chromium) against this crate's `motorlab`
 //! binary, with the dashboard it embeds. The scenarios themselves are in that file.
 //!
-//! Needs Node.js and Chromium (`.ci/run` installs both when missing); the
-//! playwright-core package is installed into `web/node_modules` from the lockfile the
-//! first time. Screenshots of each step are written to
+//! Needs Node.js, `web/node_modules` (playwright-core, installed from the lockfile
+//! by `cargo xtask setup`, which runs `npm ci` in web/) and Chromium. The test
+//! installs nothing itself: without one of them it fails with one line saying what
+//! is missing. Screenshots of each step are written to
 //! `target/tmp/dashboard-screenshots/`.
 
 mod util;
 
 use std::path::Path;
-use std::process::Command;
 
 use util::repo;
-
-/// What a developer must install, said once, instead of a failure deep in a script.
-fn require(cmd: &str, args: &[&str], hint: &str) {
-    let ok = Command::new(cmd)
-        .args(args)
-        .output()
-        .is_ok_and(|o| o.status.success());
-    assert!(ok, "`{cmd}` is needed for the browser tests: {hint}");
-}
 
 fn chromium() -> String {
     if let Ok(path) = std::env::var("CHROMIUM") {
@@ -42,31 +33,12 @@ fn chromium() -> String {
 #[test]
 fn dashboard_in_chromium() {
     let web = repo("web");
-    require(
-        "node",
-        &["--version"],
-        "install Node.js 20 or newer (.ci/run does it)",
-    );
+    // Node.js, web/node_modules as the lockfile says, and a Node.js that
+    // playwright-core accepts (its engines.node), or one line saying what is missing.
+    motorlab_testkit::node::require_web_package("playwright-core", "the browser tests");
     let browser = chromium();
-    if !web
-        .join("node_modules/playwright-core/package.json")
-        .is_file()
-    {
-        // The developer install of web/ (gitignored), from the committed lockfile.
-        let out = Command::new("npm")
-            .args(["ci", "--no-audit", "--no-fund", "--loglevel=error"])
-            .current_dir(&web)
-            .output()
-            .expect("npm runs");
-        assert!(
-            out.status.success(),
-            "npm ci in web/ failed:\n{}{}",
-            String::from_utf8_lossy(&out.stdout),
-            String::from_utf8_lossy(&out.stderr)
-        );
-    }
     let shots = Path::new(env!("CARGO_TARGET_TMPDIR")).join("dashboard-screenshots");
-    let out = Command::new("node")
+    let out = motorlab_testkit::tools::command("node")
         .args([
             "--test",
             "--test-reporter=spec",

@@ -261,6 +261,49 @@ fn hadolint_catches_an_untagged_base_image() {
     assert!(!clean && findings.contains("DL3006"), "{findings}");
 }
 
+// The image embeds the committed dashboard bundle, as every other build does: no
+// Node stage, the build stage copies web/dist to where crates/server/build.rs looks
+// for it (/src/web/dist), and the ignore file keeps it in the context (without it
+// the build stops) and node_modules out.
+#[test]
+fn the_image_embeds_the_committed_dashboard_bundle() {
+    let text = dockerfile();
+    assert!(
+        !text
+            .lines()
+            .any(|l| l.trim_start().starts_with("FROM node")),
+        "docker/Dockerfile has a Node stage: the bundle is committed (web/dist)"
+    );
+    assert!(
+        text.contains("\nWORKDIR /src\n") && text.contains("\nCOPY web/dist/ web/dist/\n"),
+        "docker/Dockerfile does not copy web/dist/ to /src/web/dist/ in the build stage"
+    );
+    let ignore = std::fs::read_to_string(repo("docker/Dockerfile.dockerignore")).unwrap();
+    let patterns: Vec<&str> = ignore
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty() && !l.starts_with('#'))
+        .map(|l| l.trim_end_matches('/'))
+        .collect();
+    for p in [
+        "web",
+        "web/*",
+        "web/dist",
+        "web/dist/*",
+        "web/dist/**",
+        "**/dist",
+    ] {
+        assert!(
+            !patterns.contains(&p),
+            "docker/Dockerfile.dockerignore: `{p}` leaves the dashboard bundle out of the context"
+        );
+    }
+    assert!(
+        patterns.iter().any(|p| p.ends_with("node_modules")),
+        "docker/Dockerfile.dockerignore lets node_modules into the context"
+    );
+}
+
 #[test]
 fn compose_file_is_valid_and_gives_the_container_the_card() {
     let model = compose_model();

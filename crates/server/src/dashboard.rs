@@ -1,12 +1,17 @@
-//! The dashboard's files, built from `web/` by the build script and embedded in the
-//! binary, so a bench PC needs nothing else. `motorlab run --web-dir DIR` serves a
-//! directory instead (development).
+//! The dashboard's files, embedded in the binary, so a bench PC needs nothing else.
+//!
+//! Key decision: what is embedded is the committed bundle `web/dist/` (`npm run
+//! build` in `web/`), not a build made during `cargo build`: building the daemon
+//! needs neither Node.js nor the network, and is a no-op when nothing changed.
+//! `tests/dashboard.rs` checks that the bundle is what the sources build and that
+//! it is what the binary serves. `motorlab run --web-dir DIR` serves a directory
+//! instead (development).
 
 use axum::http::{HeaderValue, StatusCode, Uri, header};
 use axum::response::{IntoResponse, Response};
 use include_dir::{Dir, include_dir};
 
-static DASHBOARD: Dir<'static> = include_dir!("$OUT_DIR/dashboard");
+static DASHBOARD: Dir<'static> = include_dir!("$CARGO_MANIFEST_DIR/../../web/dist");
 
 fn content_type(path: &str) -> &'static str {
     match path.rsplit('.').next().unwrap_or("") {
@@ -50,7 +55,7 @@ pub async fn serve(uri: Uri) -> Response {
         .into_response()
 }
 
-/// Whether a dashboard is embedded (the build always embeds one; see build.rs).
+/// Whether a dashboard is embedded (build.rs refuses to build without one).
 pub fn embedded() -> bool {
     DASHBOARD.get_file("index.html").is_some()
 }
