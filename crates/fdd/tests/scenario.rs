@@ -118,12 +118,47 @@ fn abrupt_caught_at_onset() {
     assert_relative_eq!(outs.last().unwrap().r, g * 0.5, max_relative = 1e-6);
 }
 
-// Incipient: the 0.2 rad/s² ramp is caught about 0.5 s after onset (Fig. 6).
+// Incipient: the 0.12 rad/s² sensor ramp leaves the ±0.05 band at the tick scipy
+// computes for the same observer's error system (tests/reference/ramp.json, made
+// by make_reference.py): 0.775 s after onset here, where the paper's bench band
+// and noise give about 0.5 s (Fig. 6; the `simulate` tests check that one).
 #[test]
-fn incipient_caught_about_half_a_second_late() {
-    let (_, s) = simulate(Scenario::Incipient);
-    let delay = s.faults[0].delay_s.expect("ramp detected");
-    assert!((0.3..0.9).contains(&delay), "delay {delay}");
+fn incipient_caught_at_the_tick_scipy_computes() {
+    let reference: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/reference/ramp.json"),
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    let schedule = Scenario::Incipient.schedule();
+    let motorlab_fdd::Fault::Incipient {
+        slope_per_s,
+        start_s,
+        ..
+    } = schedule.faults[0]
+    else {
+        panic!("{schedule:?}")
+    };
+    assert_eq!(reference["slope_per_s"], slope_per_s, "the same ramp");
+    assert_eq!(reference["start_s"], start_s);
+    let (outs, s) = simulate(Scenario::Incipient);
+    let crossing = reference["crossing_tick"].as_u64().unwrap() as usize;
+    assert_eq!(
+        s.faults[0].delay_s,
+        reference["delay_s"].as_f64(),
+        "raised at tick {crossing}"
+    );
+    assert_eq!(outs[crossing].residual_alarm, Some(Side::Upper));
+    assert_eq!(outs[crossing - 1].residual_alarm, None);
+    for (tick, key) in [
+        (crossing - 1, "r_before"),
+        (crossing, "r_at"),
+        (outs.len() - 1, "r_end"),
+    ] {
+        let want = reference[key].as_f64().unwrap();
+        assert_relative_eq!(outs[tick].r, want, max_relative = 1e-9);
+    }
     assert_eq!(s.false_alarms, 0);
 }
 

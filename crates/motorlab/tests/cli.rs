@@ -48,12 +48,13 @@ fn paper_abrupt_is_detected_within_one_tick() {
     assert_eq!(v["false_alarms"], 0);
 }
 
-// Figure 6: the incipient ramp is caught about half a second after onset.
+// Figure 6: the incipient ramp crosses the band at 3.5 s, half a second after its
+// onset; this run (noise seed 0) raises within one tick of that.
 #[test]
-fn paper_incipient_is_detected_about_half_a_second_late() {
+fn paper_incipient_is_detected_half_a_second_late() {
     let v = simulate("config/paper.toml", "incipient");
     let d = delay(&v, 0);
-    assert!((0.35..=0.65).contains(&d), "delay {d}");
+    assert!((d - 0.5).abs() <= ONE_TICK, "delay {d}");
     assert_eq!(v["false_alarms"], 0);
 }
 

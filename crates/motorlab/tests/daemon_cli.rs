@@ -17,15 +17,23 @@ struct Proc {
 }
 
 fn start(storage: &Path) -> Proc {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_motorlab"))
-        .args(["run", "--config"])
+    start_with_token(storage, None)
+}
+
+/// A daemon with `MOTORLAB_TOKEN` set to `token`, or unset.
+fn start_with_token(storage: &Path, token: Option<&str>) -> Proc {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_motorlab"));
+    cmd.args(["run", "--config"])
         .arg(repo("config/default.toml"))
         .args(["--listen", "127.0.0.1:0", "--storage"])
         .arg(storage)
         .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("the daemon starts");
+        .stderr(Stdio::null());
+    match token {
+        Some(t) => cmd.env("MOTORLAB_TOKEN", t),
+        None => cmd.env_remove("MOTORLAB_TOKEN"),
+    };
+    let mut child = cmd.spawn().expect("the daemon starts");
     let base = util::listening_address(&mut child);
     Proc { child, base }
 }
@@ -34,13 +42,19 @@ fn start(storage: &Path) -> Proc {
 /// HTTP/1.0, so that every answer, a streamed download too, comes whole and
 /// unchunked, delimited by the close.
 fn http(base: &str, method: &str, path: &str, body: &str) -> (u16, String) {
+    http_as(base, None, method, path, body)
+}
+
+/// [`http`] with `Authorization: Bearer token`.
+fn http_as(base: &str, token: Option<&str>, method: &str, path: &str, body: &str) -> (u16, String) {
     use std::io::{Read, Write};
     let addr = base.strip_prefix("http://").unwrap();
     let mut s = std::net::TcpStream::connect(addr).unwrap();
     s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+    let auth = token.map_or(String::new(), |t| format!("Authorization: Bearer {t}\r\n"));
     write!(
         s,
-        "{method} {path} HTTP/1.0\r\nHost: {addr}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
+        "{method} {path} HTTP/1.0\r\nHost: {addr}\r\n{auth}Content-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
         body.len()
     )
     .unwrap();
@@ -62,7 +76,7 @@ fn wait_for(what: &str, mut f: impl FnMut() -> bool) {
     let since = Instant::now();
     while !f() {
         assert!(
-            since.elapsed() < Duration::from_secs(20),
+            since.elapsed() < Duration::from_secs(60),
             "timed out waiting for {what}"
         );
         std::thread::sleep(Duration::from_millis(20));
@@ -133,8 +147,12 @@ fn kill_9_mid_experiment_leaves_a_sound_database_and_an_interrupted_experiment()
         r#"{"duration_s": 30, "faults": []}"#,
     );
     let id = json(&body)["id"].as_i64().unwrap();
-    // Let it record for a while (several batches committed).
-    std::thread::sleep(Duration::from_millis(1500));
+    // Until it has recorded a while: several batches committed (a paced run of 30 s
+    // cannot end meanwhile).
+    wait_for("200 samples committed", || {
+        json(&http(&p.base, "GET", &format!("/api/experiments/{id}"), "").1)["samples"].as_u64()
+            >= Some(200)
+    });
     p.child.kill().unwrap(); // SIGKILL: no chance to clean up
     p.child.wait().unwrap();
 
@@ -142,7 +160,10 @@ fn kill_9_mid_experiment_leaves_a_sound_database_and_an_interrupted_experiment()
     let e = json(&http(&p.base, "GET", &format!("/api/experiments/{id}"), "").1);
     assert_eq!(e["state"], "interrupted", "{e}");
     let recorded = e["samples"].as_u64().unwrap();
-    assert!(recorded >= 100, "the flushed samples are kept: {recorded}");
+    assert!(
+        recorded >= 200,
+        "the committed samples are kept: {recorded}"
+    );
     let (status, csv) = http(
         &p.base,
         "GET",
@@ -150,14 +171,26 @@ fn kill_9_mid_experiment_leaves_a_sound_database_and_an_interrupted_experiment()
         "",
     );
     assert_eq!(status, 200);
-    // Contiguous from tick 0: what was committed is intact.
-    let ticks: Vec<u64> = csv
+    // What was committed is intact: every row from tick 0 on, in order, each hole
+    // in the ticks a period the loop missed (its next row says so: `late`).
+    let rows: Vec<(u64, bool)> = csv
         .lines()
         .skip(1)
-        .map(|l| l.split(',').next().unwrap().parse().unwrap())
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (f[0].parse().unwrap(), f[8] == "1")
+        })
         .collect();
-    assert_eq!(ticks.len() as u64, recorded);
-    assert!(ticks.iter().enumerate().all(|(i, &t)| t == i as u64));
+    assert!(csv.starts_with("tick,loop_tick,t_s,u_v,y,y_hat,r,alarm,late,"));
+    assert_eq!(rows.len() as u64, recorded);
+    assert_eq!(rows[0].0, 0);
+    for w in rows.windows(2) {
+        let ((a, _), (b, late)) = (w[0], w[1]);
+        assert!(
+            b == a + 1 || (b > a && late),
+            "tick {b} after {a} (late: {late})"
+        );
+    }
     stop(p);
     let opened = motorlab_server::store::Store::open(dir.path()).unwrap();
     assert_eq!(opened.store.integrity_check().unwrap(), "ok");
@@ -167,4 +200,110 @@ fn stop(mut p: Proc) {
     let pid = p.child.id().to_string();
     let _ = Command::new("kill").args(["-TERM", &pid]).status();
     let _ = p.child.wait();
+}
+
+// The token can come from the environment (a container's secret need not be in its
+// configuration file): then every change needs it, and reading does not.
+#[test]
+fn motorlab_token_from_the_environment_guards_every_change() {
+    const TOKEN: &str = "a-token-from-the-environment";
+    let dir = tempfile::tempdir().unwrap();
+    let p = start_with_token(dir.path(), Some(TOKEN));
+    let body = r#"{"duration_s": 1, "faults": []}"#;
+    let (status, answer) = http(&p.base, "POST", "/api/experiments", body);
+    assert_eq!(status, 401, "{answer}");
+    let (status, answer) = http_as(
+        &p.base,
+        Some("a-wrong-token"),
+        "POST",
+        "/api/experiments",
+        body,
+    );
+    assert_eq!(status, 401, "{answer}");
+    let (status, answer) = http_as(&p.base, Some(TOKEN), "POST", "/api/experiments", body);
+    assert_eq!(status, 201, "{answer}");
+    assert_eq!(http(&p.base, "GET", "/api/status", "").0, 200);
+    stop(p);
+}
+
+/// `motorlab run` on config/default.toml with the real-time rights taken away:
+/// no `RLIMIT_RTPRIO` nor locked memory, and as root also no `CAP_SYS_NICE` nor
+/// `CAP_IPC_LOCK` (util-linux's `prlimit` and `setpriv`). Its stderr goes to `log`.
+fn start_without_realtime(storage: &Path, log: &Path) -> Proc {
+    let mut cmd = Command::new("prlimit");
+    cmd.args(["--rtprio=0:0", "--memlock=65536:65536", "--"]);
+    let root = std::fs::read_to_string("/proc/self/status")
+        .unwrap()
+        .lines()
+        .any(|l| l.starts_with("Uid:") && l.split_whitespace().nth(1) == Some("0"));
+    if root {
+        cmd.args([
+            "setpriv",
+            "--inh-caps=-sys_nice,-ipc_lock",
+            "--bounding-set=-sys_nice,-ipc_lock",
+            "--",
+        ]);
+    }
+    cmd.arg(env!("CARGO_BIN_EXE_motorlab"))
+        .args(["run", "--config"])
+        .arg(repo("config/default.toml"))
+        .args(["--listen", "127.0.0.1:0", "--storage"])
+        .arg(storage)
+        .env_remove("MOTORLAB_TOKEN")
+        .stdout(Stdio::piped())
+        .stderr(std::fs::File::create(log).unwrap());
+    let mut child = cmd.spawn().expect("prlimit and setpriv (util-linux) run");
+    let base = util::listening_address(&mut child);
+    Proc { child, base }
+}
+
+// config/default.toml asks for SCHED_FIFO and mlockall. Where the system grants
+// them (root here), the loop is real-time, and the status says so; where it
+// refuses them, the daemon runs anyway: its log and its status say which request
+// was refused and why, and an experiment runs to its end.
+#[test]
+fn the_default_configuration_is_real_time_and_a_refusal_never_stops_the_run() {
+    use motorlab_testkit::privileges::{may_lock_all_memory, may_run_fifo};
+    let dir = tempfile::tempdir().unwrap();
+    let p = start(dir.path());
+    let st = json(&http(&p.base, "GET", "/api/status", "").1);
+    let granted = may_run_fifo(80) && may_lock_all_memory();
+    assert_eq!(st["loop"]["realtime"], granted, "{}", st["loop"]);
+    stop(p);
+
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("stderr.log");
+    let p = start_without_realtime(&dir.path().join("data"), &log);
+    let st = json(&http(&p.base, "GET", "/api/status", "").1);
+    let settings = &st["loop"]["realtime_settings"];
+    assert_eq!(st["loop"]["realtime"], false, "{settings}");
+    for key in ["fifo", "memory_locked"] {
+        assert_eq!(settings[key]["state"], "failed", "{key}: {settings}");
+        let why = settings[key]["detail"].as_str().unwrap_or("");
+        assert!(
+            why.contains("not permitted") || why.contains("Cannot allocate"),
+            "{key}: {settings}"
+        );
+    }
+    let (status, body) = http(
+        &p.base,
+        "POST",
+        "/api/experiments",
+        r#"{"duration_s": 0.5, "faults": []}"#,
+    );
+    assert_eq!(status, 201, "{body}");
+    let id = json(&body)["id"].as_i64().unwrap();
+    wait_for("the experiment to finish", || {
+        json(&http(&p.base, "GET", &format!("/api/experiments/{id}"), "").1)["state"] == "finished"
+    });
+    stop(p);
+    let log = std::fs::read_to_string(&log).unwrap();
+    for name in ["SCHED_FIFO", "mlockall"] {
+        assert!(
+            log.lines().any(|l| l.contains(name)
+                && l.contains("not in effect")
+                && l.contains("running without it")),
+            "no warning about {name}:\n{log}"
+        );
+    }
 }

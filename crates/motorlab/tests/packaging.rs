@@ -548,8 +548,36 @@ fn the_units_commands_serve_stop_cleanly_on_its_kill_signal_and_reach_the_safe_s
         std::thread::sleep(Duration::from_millis(20));
     };
     assert!(status.success(), "SIGTERM ended the daemon with {status}");
-    // ExecStopPost is a valid safe-state invocation.
+    // ExecStopPost is `safe-state` on the very configuration ExecStart serves, and
+    // runs. On this simulated card there is nothing to drive, and it says exactly
+    // that; that `safe-state` writes 0 V on every output of a PCI-6229, through
+    // the real libcomedi, is crates/daq/tests/comedi.rs's test of
+    // force_safe_state against the emulated card.
+    let start: Vec<String> = unit_value("ExecStart")
+        .split_whitespace()
+        .map(String::from)
+        .collect();
+    let stop: Vec<String> = unit_value("ExecStopPost")
+        .split_whitespace()
+        .map(String::from)
+        .collect();
+    assert_eq!(stop[1], "safe-state", "{stop:?}");
+    let config_of = |words: &[String]| {
+        let at = words
+            .iter()
+            .position(|w| w == "--config")
+            .expect("--config");
+        words[at + 1].clone()
+    };
+    assert_eq!(
+        config_of(&stop),
+        config_of(&start),
+        "the same configuration"
+    );
     let (ok, text) = run(&mut unit_command("ExecStopPost", &config));
     assert!(ok, "ExecStopPost failed: {text}");
-    assert!(text.contains("0 V"), "{text}");
+    assert_eq!(
+        text.trim(),
+        "simulated card: no hardware output to drive (a simulated card starts at 0 V)"
+    );
 }

@@ -112,9 +112,11 @@ fn ten_real_seconds_at_200_hz_on_the_emulated_card_detect_the_abrupt_fault() {
         deadman_misses: 1_000_000,
         ..LoopConfig::default()
     };
-    let (lp, mut control) =
-        RtLoop::new(engine(&s, comedi_card(&dev)), config, MonotonicClock).unwrap();
+    let card = comedi_card(&dev);
+    let outputs = card.output_channels().len() as u64;
+    let (lp, mut control) = RtLoop::new(engine(&s, card), config, MonotonicClock).unwrap();
     control.commands.send(start(1, Scenario::Abrupt)).unwrap();
+    let writes_before = dev.counters().writes;
     let started = std::time::Instant::now();
     let running = lp.spawn().unwrap();
     let mut samples = Vec::new();
@@ -133,9 +135,17 @@ fn ten_real_seconds_at_200_hz_on_the_emulated_card_detect_the_abrupt_fault() {
     assert!(elapsed >= 9.99, "paced in real time: {elapsed} s");
     assert_eq!(dev.ao_raw(0), Some(ZERO_RAW), "0 V after the run");
     assert!(samples.iter().any(|x| x.out.u_applied == 6.0));
-    assert!(dev.counters().writes >= 1990);
-
     let st = control.status.snapshot();
+    // Every one of the run's 2000 instants was either ticked or counted missed (a
+    // loaded machine), and the card saw one output write per tick, plus the 0 V of
+    // the safe state on each of its outputs.
+    assert_eq!(samples.len() as u64 + st.missed_periods, 2000, "{st:?}");
+    assert_eq!(
+        dev.counters().writes - writes_before,
+        samples.len() as u64 + outputs,
+        "one write per tick, then 0 V on each of the {outputs} outputs"
+    );
+
     let raised = alarm_transitions(&mut control)
         .into_iter()
         .find_map(|(tick, t)| matches!(t, Transition::Raised(_)).then_some(tick))

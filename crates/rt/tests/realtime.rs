@@ -14,6 +14,9 @@ use motorlab_rt::{
 };
 use util::{Cue, ScriptedCard, engine, quiet_sim_config, setup, sim};
 
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+
 const TS_NS: u64 = 5_000_000;
 
 fn drain_samples(control: &mut Control) -> Vec<Sample> {
@@ -445,7 +448,9 @@ fn a_slow_consumer_loses_samples_not_ticks() {
 }
 
 // On the real clock, with the real-time settings asked for: the loop runs whether or
-// not the system grants them, reports which it got, and stops on its tick limit.
+// not the system grants them, reports which it got (exactly what this process's
+// capabilities and limits allow: as root, SCHED_FIFO must be applied), and stops
+// on its tick limit.
 #[test]
 fn real_time_settings_are_tried_and_reported() {
     let s = setup("paper.toml");
@@ -467,11 +472,16 @@ fn real_time_settings_are_tried_and_reported() {
     let (lp, control) = RtLoop::new(e, config, MonotonicClock).unwrap();
     let running = lp.spawn().unwrap();
     let report = running.realtime.clone();
-    for setting in [&report.fifo, &report.pinned] {
-        assert!(
-            matches!(setting, Setting::Applied | Setting::Failed(_)),
-            "{setting:?}"
-        );
+    use motorlab_testkit::privileges::{may_run_fifo, may_run_on_cpu};
+    for (name, setting, granted) in [
+        ("SCHED_FIFO", &report.fifo, may_run_fifo(10)),
+        ("CPU 0", &report.pinned, may_run_on_cpu(0)),
+    ] {
+        if granted {
+            assert_eq!(*setting, Setting::Applied, "{name} is allowed here");
+        } else {
+            assert!(matches!(setting, Setting::Failed(_)), "{name}: {setting:?}");
+        }
     }
     assert_eq!(report.memory_locked, Setting::NotRequested);
     if let Setting::Failed(why) = &report.fifo {
@@ -544,7 +554,9 @@ fn an_accelerated_experiment_loses_no_sample_to_a_slow_consumer() {
         sample_capacity: 32,
         ..LoopConfig::default()
     };
-    let (lp, mut control) = RtLoop::new(engine(&s, sim(&s)), config, MonotonicClock).unwrap();
+    let waits = Arc::new(AtomicU64::new(0));
+    let clock = CountingClock(Arc::clone(&waits));
+    let (lp, mut control) = RtLoop::new(engine(&s, sim(&s)), config, clock).unwrap();
     control.commands.send(start(5, &schedule)).unwrap();
     let started = std::time::Instant::now();
     let running = lp.spawn().unwrap();
@@ -565,6 +577,21 @@ fn an_accelerated_experiment_loses_no_sample_to_a_slow_consumer() {
         assert_eq!(a.out.r.to_bits(), b.r.to_bits(), "tick {}", b.tick);
     }
     assert_eq!(control.status.snapshot().sample_drops, 0);
-    // 2,000 ticks of 5 ms took far less than their 10 s.
-    assert!(started.elapsed().as_secs_f64() < 9.0);
+    // Unpaced: the 2,000 ticks waited for no deadline. (The one wait is the first
+    // tick's, taken before the loop read the command that starts the experiment.)
+    assert_eq!(waits.load(Ordering::Relaxed), 1);
+}
+
+/// The monotonic clock, counting the deadlines slept for.
+struct CountingClock(Arc<AtomicU64>);
+
+impl motorlab_rt::Clock for CountingClock {
+    fn now_ns(&self) -> u64 {
+        MonotonicClock.now_ns()
+    }
+
+    fn sleep_until_ns(&mut self, deadline_ns: u64) {
+        self.0.fetch_add(1, Ordering::Relaxed);
+        MonotonicClock.sleep_until_ns(deadline_ns);
+    }
 }

@@ -5,10 +5,11 @@
 //! hurts nobody; shutdown stops the experiment and leaves 0 V.
 
 use std::path::Path;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use futures_util::{SinkExt, StreamExt};
-use motorlab_fdd::{Detector, EpisodeLog, Scenario};
+use motorlab_fdd::{Detector, EpisodeLog, Scenario, TickOutput};
 use motorlab_rt::{Engine, run_unpaced};
 use serde_json::{Value, json};
 use tokio_tungstenite::tungstenite::Message;
@@ -53,6 +54,22 @@ impl Daemon {
         (status, r.json().await.unwrap_or(Value::Null))
     }
 
+    /// `GET path` until `done` holds for its answer (≤ 60 s, as a failure bound).
+    async fn wait_for(&self, path: &str, done: impl Fn(&Value) -> bool) -> Value {
+        let since = Instant::now();
+        loop {
+            let (_, v) = self.get(path).await;
+            if done(&v) {
+                return v;
+            }
+            assert!(
+                since.elapsed() < Duration::from_secs(60),
+                "{path} never got there: {v}"
+            );
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    }
+
     async fn wait_final(&self, id: i64) -> Value {
         let since = Instant::now();
         loop {
@@ -70,8 +87,8 @@ impl Daemon {
     }
 }
 
-/// The offline run of `simulate` on the same configuration.
-fn offline(s: &motorlab_config::Setup, scenario: Scenario) -> Vec<(f64, Option<&'static str>)> {
+/// The offline run of `simulate` on the same configuration: every tick's output.
+fn offline(s: &motorlab_config::Setup, scenario: Scenario) -> Vec<TickOutput> {
     let motorlab_daq::CardSetup::Sim(cfg) = &s.card else {
         unreachable!()
     };
@@ -81,26 +98,62 @@ fn offline(s: &motorlab_config::Setup, scenario: Scenario) -> Vec<(f64, Option<&
         motorlab_daq::Channels::default(),
         cfg.tach_v_per_rad_s,
     );
+    let mut outs = Vec::new();
+    run_unpaced(&mut e, &scenario.schedule(), 6.0, |o| outs.push(*o)).unwrap();
+    outs
+}
+
+/// The alarm episodes of an offline run: start (s) and side.
+fn episodes(outs: &[TickOutput]) -> Vec<(f64, Option<&'static str>)> {
     let mut log = EpisodeLog::new();
-    run_unpaced(&mut e, &scenario.schedule(), 6.0, |o| log.record(o)).unwrap();
+    for o in outs {
+        log.record(o);
+    }
     log.episodes()
         .iter()
         .map(|ep| (ep.start_tick as f64 * 0.005, ep.side.map(|x| x.as_str())))
         .collect()
 }
 
+/// A JSON number, or NaN for the `null` an invalid measurement is written as.
+fn f64_of(v: &Value) -> f64 {
+    if v.is_null() {
+        f64::NAN
+    } else {
+        v.as_f64().unwrap()
+    }
+}
+
+/// Every text frame of a WebSocket, read by a task of its own: the client keeps
+/// reading (and so answering the daemon's pings) whatever the test does meanwhile,
+/// as a browser does.
+fn collect_frames(
+    mut ws: tokio_tungstenite::WebSocketStream<
+        tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>,
+    >,
+) -> Arc<Mutex<Vec<Value>>> {
+    let frames: Arc<Mutex<Vec<Value>>> = Arc::default();
+    let store = Arc::clone(&frames);
+    tokio::spawn(async move {
+        while let Some(Ok(m)) = ws.next().await {
+            if let Message::Text(t) = m {
+                store
+                    .lock()
+                    .unwrap()
+                    .push(serde_json::from_str(&t).unwrap());
+            }
+        }
+    });
+    frames
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn every_paper_run_over_rest_and_websocket_matches_simulate() {
     let d = daemon("").await;
-    let (mut ws, _) = tokio_tungstenite::connect_async(format!("ws://{}/ws", d.server.addr))
+    let (ws, _) = tokio_tungstenite::connect_async(format!("ws://{}/ws", d.server.addr))
         .await
         .unwrap();
-    let hello: Value = match ws.next().await.unwrap().unwrap() {
-        Message::Text(t) => serde_json::from_str(&t).unwrap(),
-        m => panic!("{m:?}"),
-    };
-    assert_eq!(hello["type"], "hello");
-    assert_eq!(hello["period_s"], 0.005);
+    let frames = collect_frames(ws);
 
     let s = setup("");
     let mut ids = Vec::new();
@@ -113,7 +166,8 @@ async fn every_paper_run_over_rest_and_websocket_matches_simulate() {
         assert_eq!(done["state"], "finished", "{done}");
 
         // The same alarms as simulate, from the daemon's own scoring.
-        let expected = offline(&s, scenario);
+        let outs = offline(&s, scenario);
+        let expected = episodes(&outs);
         let got: Vec<(f64, Option<String>)> = done["score"]["alarms"]
             .as_array()
             .unwrap()
@@ -145,7 +199,31 @@ async fn every_paper_run_over_rest_and_websocket_matches_simulate() {
         }
         ids.push((scenario, id));
 
-        // Its samples, as CSV: a header and one row per tick.
+        // Its samples are simulate's, tick for tick and bit for bit.
+        let (status, recorded) = d.get(&format!("/api/experiments/{id}/samples")).await;
+        assert_eq!(status, 200, "{recorded}");
+        let recorded = recorded["samples"].as_array().unwrap();
+        assert_eq!(recorded.len(), outs.len(), "{scenario:?}: one row per tick");
+        for (row, o) in recorded.iter().zip(&outs) {
+            assert_eq!(row["tick"], o.tick, "{scenario:?}");
+            for (name, want) in [
+                ("u_v", o.u_applied),
+                ("y", o.y),
+                ("y_hat", o.y_hat),
+                ("r", o.r),
+            ] {
+                assert_eq!(
+                    f64_of(&row[name]).to_bits(),
+                    want.to_bits(),
+                    "{scenario:?} tick {}: {name} = {} recorded, {want} offline",
+                    o.tick,
+                    row[name]
+                );
+            }
+            assert_eq!(row["alarm"], o.alarm(), "{scenario:?} tick {}", o.tick);
+        }
+
+        // And as CSV: a header and one row per tick.
         let csv = d
             .http
             .get(format!(
@@ -162,34 +240,39 @@ async fn every_paper_run_over_rest_and_websocket_matches_simulate() {
         assert!(csv.starts_with("tick,loop_tick,t_s,u_v,y,y_hat,r,alarm"));
     }
 
-    // The WebSocket saw each run's alarms, each within one tick of its fault.
-    let mut alarms: Vec<Value> = Vec::new();
-    let mut raised_ticks: Vec<u64> = Vec::new();
-    let mut finished = 0;
+    // The WebSocket saw every run end (the hello first), and each run's alarms, each
+    // within one tick of its fault.
     let since = Instant::now();
-    while finished < Scenario::ALL.len() && since.elapsed() < Duration::from_secs(20) {
-        let Ok(Some(Ok(Message::Text(t)))) =
-            tokio::time::timeout(Duration::from_secs(5), ws.next()).await
-        else {
-            break;
-        };
-        let v: Value = serde_json::from_str(&t).unwrap();
-        if v["type"] == "alarm" && v["state"] == "raised" {
-            raised_ticks.push(v["tick"].as_u64().unwrap());
+    let frames = loop {
+        let seen = frames.lock().unwrap().clone();
+        let finished = seen
+            .iter()
+            .filter(|v| v["type"] == "experiment" && v["state"] == "finished")
+            .count();
+        if finished == Scenario::ALL.len() {
+            break seen;
         }
-        match v["type"].as_str() {
-            Some("alarm") if v["state"] == "raised" && !v["experiment_id"].is_null() => {
-                alarms.push(v)
-            }
-            Some("experiment") if v["state"] == "finished" => finished += 1,
-            _ => {}
-        }
-    }
-    assert_eq!(
-        finished,
-        Scenario::ALL.len(),
-        "every experiment's end arrived"
+        assert!(
+            since.elapsed() < Duration::from_secs(60),
+            "{finished} of the runs' ends arrived over the WebSocket"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    };
+    assert_eq!(frames[0]["type"], "hello");
+    assert_eq!(frames[0]["period_s"], 0.005);
+    assert!(
+        frames.iter().all(|v| v["type"] != "gap"),
+        "a reading client misses nothing"
     );
+    let raised_ticks: Vec<u64> = frames
+        .iter()
+        .filter(|v| v["type"] == "alarm" && v["state"] == "raised")
+        .map(|v| v["tick"].as_u64().unwrap())
+        .collect();
+    let alarms: Vec<&Value> = frames
+        .iter()
+        .filter(|v| v["type"] == "alarm" && v["state"] == "raised" && !v["experiment_id"].is_null())
+        .collect();
     for (scenario, id) in ids {
         let first = alarms
             .iter()
@@ -295,12 +378,12 @@ async fn bad_requests_get_one_json_error_and_change_nothing() {
 }
 
 // With `pace = "free"` the loop outruns SQLite: the status counts the recorder's
-// backlog, which drains to 0 once the run is committed, with every sample recorded.
-// (That the hub keeps the backlog bounded meanwhile is the soak run's check,
-// crates/server/examples/soak.rs: in a debug build the loop and SQLite are too close
-// in speed for a test to tell a bound from none.)
+// backlog, which never exceeds the hub's bound (the rows it waits at, plus one ring
+// of samples: what one hub pass hands over), and drains to 0 once the run is
+// committed, with every sample recorded. The peak is the recorder's own high-water
+// mark, so no sampled status can miss it.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn an_accelerated_run_drains_the_recorder_backlog_and_records_every_sample() {
+async fn an_accelerated_run_keeps_the_recorder_backlog_bounded_and_records_every_sample() {
     let d = daemon("").await;
     let (status, e) = d
         .post("/api/experiments", r#"{"duration_s": 600, "faults": []}"#)
@@ -317,7 +400,7 @@ async fn an_accelerated_run_drains_the_recorder_backlog_and_records_every_sample
             assert_eq!(e["state"], "finished", "{e}");
             break;
         }
-        assert!(since.elapsed() < Duration::from_secs(120), "{e}");
+        assert!(since.elapsed() < Duration::from_secs(300), "{e}");
     }
     assert!(
         seen_backlog,
@@ -326,6 +409,13 @@ async fn an_accelerated_run_drains_the_recorder_backlog_and_records_every_sample
     assert!(d.server.daemon.recorder.flush(Duration::from_secs(30)));
     let (_, st) = d.get("/api/status").await;
     assert_eq!(st["recorder"]["backlog_rows"], 0, "{st}");
+    let bound = motorlab_server::daemon::ACCELERATED_BACKLOG_ROWS
+        + motorlab_rt::LoopConfig::default().sample_capacity as u64;
+    let peak = st["recorder"]["backlog_peak_rows"].as_u64().unwrap();
+    assert!(
+        peak <= bound,
+        "the backlog peaked at {peak} rows, above {bound}"
+    );
     let (_, e) = d.get(&format!("/api/experiments/{id}")).await;
     assert_eq!(e["samples"], 120_000, "{e}");
     assert_eq!(st["loop"]["sample_drops"], 0, "{st}");
@@ -453,15 +543,23 @@ async fn queue_stop_and_delete() {
         .collect();
     assert_eq!(ids, vec![bid, a["id"].as_i64().unwrap()], "newest first");
 
-    tokio::time::sleep(Duration::from_millis(300)).await;
+    // Stopped once it has recorded samples (its 30 s cannot end meanwhile: the
+    // loop is paced in real time).
     let aid = a["id"].as_i64().unwrap();
+    d.wait_for(&format!("/api/experiments/{aid}"), |e| {
+        e["samples"].as_u64() > Some(0)
+    })
+    .await;
     let (status, _) = d.post(&format!("/api/experiments/{aid}/stop"), "").await;
     assert_eq!(status, 200);
     let done = d.wait_final(aid).await;
     assert_eq!(done["state"], "stopped", "{done}");
     assert!(done["samples"].as_u64().unwrap() > 0);
     // The next one starts by itself; deleting it now is refused.
-    tokio::time::sleep(Duration::from_millis(200)).await;
+    d.wait_for(&format!("/api/experiments/{bid}"), |e| {
+        e["state"] == "running"
+    })
+    .await;
     let r = d
         .http
         .delete(format!("{}/api/experiments/{bid}", d.base))
@@ -491,13 +589,14 @@ async fn a_client_that_stops_reading_hurts_nobody() {
     let url = format!("ws://{}/ws", d.server.addr);
     let (slow, _) = tokio_tungstenite::connect_async(&url).await.unwrap();
     let (mut good, _) = tokio_tungstenite::connect_async(&url).await.unwrap();
+    // 3 s of the stream, counted in ticks (a loaded machine's missed periods
+    // count too), not in seconds of the test's own clock.
     let mut last: Option<u64> = None;
+    let mut first_seen: Option<u64> = None;
     let mut lost = 0;
-    let mut received = 0;
-    let since = Instant::now();
-    while since.elapsed() < Duration::from_secs(3) {
+    while last.zip(first_seen).is_none_or(|(l, f)| l - f < 600) {
         let Ok(Some(Ok(Message::Text(t)))) =
-            tokio::time::timeout(Duration::from_secs(2), good.next()).await
+            tokio::time::timeout(Duration::from_secs(10), good.next()).await
         else {
             panic!("the reading client stopped receiving");
         };
@@ -508,11 +607,10 @@ async fn a_client_that_stops_reading_hurts_nobody() {
             if let Some(l) = last {
                 lost += first.saturating_sub(l + 1);
             }
+            first_seen.get_or_insert(first);
             last = Some(first + n - 1);
-            received += n;
         }
     }
-    assert!(received >= 400, "{received} samples in 3 s");
     // Every sample the loop took reached the reading client: the only holes in its
     // ticks are periods the loop itself missed (a loaded test machine), none dropped.
     let st = d.server.daemon.status.snapshot();
@@ -532,8 +630,9 @@ async fn a_client_that_stops_reading_hurts_nobody() {
 async fn a_reconnecting_client_resumes_from_its_tick() {
     let d = daemon("").await;
     let url = format!("ws://{}/ws", d.server.addr);
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    // A first connection learns a tick that exists (its backfill's second sample).
+    // A first connection learns a tick that exists: the second sample of a frame
+    // (a frame holds consecutive ticks; the loop may have missed the periods
+    // between two frames).
     let (mut ws, _) = tokio_tungstenite::connect_async(&url).await.unwrap();
     let next_text = async |ws: &mut tokio_tungstenite::WebSocketStream<_>| -> Value {
         loop {
@@ -544,9 +643,13 @@ async fn a_reconnecting_client_resumes_from_its_tick() {
         }
     };
     assert_eq!(next_text(&mut ws).await["type"], "hello");
-    let first = next_text(&mut ws).await;
-    assert_eq!(first["type"], "samples");
-    let since = first["first_tick"].as_u64().unwrap() + 1;
+    let since = loop {
+        let frame = next_text(&mut ws).await;
+        assert_eq!(frame["type"], "samples");
+        if frame["t_s"].as_array().unwrap().len() >= 2 {
+            break frame["first_tick"].as_u64().unwrap() + 1;
+        }
+    };
     let _ = ws.send(Message::Close(None)).await;
 
     let (mut ws, _) = tokio_tungstenite::connect_async(format!("{url}?since_tick={since}"))
@@ -617,7 +720,7 @@ async fn alarms_reach_the_webhook_signed() {
         if let (Some(r), Some(f)) = (find("alarm.raised"), find("experiment.finished")) {
             break (r, f);
         }
-        if since.elapsed() > Duration::from_secs(10) {
+        if since.elapsed() > Duration::from_secs(60) {
             let (_, log) = d.get("/api/webhooks/deliveries").await;
             let (_, st) = d.get("/api/status").await;
             panic!("deliveries: {all:?}\nlog: {log}\nstatus: {st}");
@@ -657,7 +760,7 @@ async fn alarms_reach_the_webhook_signed() {
             break c;
         }
         assert!(
-            since.elapsed() < Duration::from_secs(10),
+            since.elapsed() < Duration::from_secs(60),
             "no clearing: {all:?}"
         );
         tokio::time::sleep(Duration::from_millis(20)).await;
@@ -684,7 +787,10 @@ async fn alarms_reach_the_webhook_signed() {
 
 // The paper's threshold calibration: fault-free runs, a proposed band around the
 // residual's extremes; applying it is a separate request, and with it a fault-free
-// run raises nothing while the abrupt fault is still caught.
+// run raises nothing while the abrupt fault is still caught. The simulated card
+// restarts its noise with every experiment, so the runs that check the band are on
+// other noise seeds (daemons of their own): with the calibration's own seed they
+// would repeat its runs sample for sample, and pass whatever the band.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn calibration_proposes_a_band_and_applies_it_on_request() {
     let d = daemon("").await;
@@ -702,7 +808,7 @@ async fn calibration_proposes_a_band_and_applies_it_on_request() {
         if c["state"] != "running" {
             break c;
         }
-        assert!(since.elapsed() < Duration::from_secs(30), "{c}");
+        assert!(since.elapsed() < Duration::from_secs(120), "{c}");
         tokio::time::sleep(Duration::from_millis(20)).await;
     };
     assert_eq!(cal["state"], "finished", "{cal}");
@@ -737,35 +843,74 @@ async fn calibration_proposes_a_band_and_applies_it_on_request() {
         (Some(lo), Some(hi))
     );
 
-    for (faults, alarms) in [
-        (json!([]), 0),
-        (
-            json!([{"kind": "abrupt", "target": "sensor", "start_s": 3.0, "magnitude": 0.5}]),
-            1,
-        ),
-    ] {
-        let (_, e) = d
-            .post(
-                "/api/experiments",
-                &json!({"duration_s": 5.0, "faults": faults}).to_string(),
-            )
-            .await;
-        let done = d.wait_final(e["id"].as_i64().unwrap()).await;
-        assert_eq!(
-            done["score"]["alarms"].as_array().unwrap().len(),
-            alarms,
-            "{done}"
-        );
-    }
     let (status, err) = d.post("/api/calibrations", r#"{"runs": 0}"#).await;
     assert_eq!((status, err["field"].as_str()), (422, Some("runs")));
+    let first = cal["experiments"][0].as_i64().unwrap();
+    let (_, calibration_run) = d.get(&format!("/api/experiments/{first}/samples")).await;
     d.server.shutdown().await.unwrap();
+
+    let band = json!({"lower": lo, "upper": hi}).to_string();
+    for seed in 1..=3 {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/default.toml");
+        let text = std::fs::read_to_string(&path)
+            .unwrap()
+            .replacen("[loop]", "[loop]\npace = \"free\"", 1)
+            .replacen("seed = 0", &format!("seed = {seed}"), 1);
+        let d = daemon_with(motorlab_config::parse(&text, &path).unwrap()).await;
+        let r = d
+            .http
+            .put(format!("{}/api/residual", d.base))
+            .body(band.clone())
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status().as_u16(), 200);
+        for (faults, alarms) in [
+            (json!([]), 0),
+            (
+                json!([{"kind": "abrupt", "target": "sensor", "start_s": 3.0, "magnitude": 0.5}]),
+                1,
+            ),
+        ] {
+            let (_, e) = d
+                .post(
+                    "/api/experiments",
+                    &json!({"duration_s": 5.0, "faults": faults}).to_string(),
+                )
+                .await;
+            let done = d.wait_final(e["id"].as_i64().unwrap()).await;
+            assert_eq!(
+                done["score"]["alarms"].as_array().unwrap().len(),
+                alarms,
+                "seed {seed}: {done}"
+            );
+        }
+        // Not the calibration's noise: its fault-free run's residual is another.
+        let (_, checked) = d.get("/api/experiments/1/samples").await;
+        let residuals = |v: &Value| -> Vec<Option<f64>> {
+            v["samples"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|x| x["r"].as_f64())
+                .collect()
+        };
+        assert_ne!(
+            residuals(&checked),
+            residuals(&calibration_run),
+            "seed {seed}"
+        );
+        d.server.shutdown().await.unwrap();
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn metrics_are_prometheus_text_and_cors_is_closed() {
     let d = daemon("").await;
-    tokio::time::sleep(Duration::from_millis(200)).await;
+    d.wait_for("/api/status", |st| {
+        st["loop"]["loop_tick"].as_u64() >= Some(1)
+    })
+    .await;
     let r = d
         .http
         .get(format!("{}/metrics", d.base))
@@ -912,7 +1057,7 @@ async fn a_tripped_loop_is_reported_and_refuses_experiments() {
             break h;
         }
         assert!(
-            since.elapsed() < Duration::from_secs(10),
+            since.elapsed() < Duration::from_secs(60),
             "never tripped: {h}"
         );
         tokio::time::sleep(Duration::from_millis(50)).await;
@@ -1049,8 +1194,44 @@ async fn each_experiment_records_its_provenance() {
     let id = e["id"].as_i64().unwrap();
     d.wait_final(id).await;
     let p = d.server.daemon.store.provenance(id).unwrap().unwrap();
-    let s = setup("");
-    assert_eq!(p["design"], motorlab_server::report::design_json(&s.design));
+    // The design, against scipy's for the same motor, period and poles
+    // (crates/fdd/tests/reference/make_reference.py), not against the code that
+    // wrote it.
+    let reference: Value = serde_json::from_str(
+        &std::fs::read_to_string(
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../fdd/tests/reference/designs.json"),
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    let scipy = reference
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["name"] == "paper_s_-15_-115")
+        .unwrap();
+    assert_eq!(p["config"]["motor"], scipy["motor"], "the same motor");
+    for key in [
+        "A",
+        "B",
+        "C",
+        "Ad",
+        "Bd",
+        "L",
+        "plant_poles_s",
+        "observer_poles_z",
+        "sensor_bias_gain",
+    ] {
+        if key.ends_with("poles_s") || key.ends_with("poles_z") {
+            assert_close(
+                &sorted_pairs(&p["design"][key]),
+                &sorted_pairs(&scipy[key]),
+                key,
+            );
+        } else {
+            assert_close(&p["design"][key], &scipy[key], key);
+        }
+    }
     assert_eq!(p["thresholds"]["lower"], -0.07);
     assert_eq!(p["thresholds"]["upper"], 0.08);
     assert_eq!(p["schedule"]["duration_s"], 2);
@@ -1058,4 +1239,35 @@ async fn each_experiment_records_its_provenance() {
     assert_eq!(p["software"]["version"], env!("CARGO_PKG_VERSION"));
     assert_eq!(p["card"]["kind"], "sim");
     d.server.shutdown().await.unwrap();
+}
+
+/// Numbers, or nested arrays of them, equal to 1e-9 relative (1e-12 absolute).
+fn assert_close(got: &Value, want: &Value, what: &str) {
+    match (got, want) {
+        (Value::Array(g), Value::Array(w)) => {
+            assert_eq!(g.len(), w.len(), "{what}: {got} vs {want}");
+            for (g, w) in g.iter().zip(w) {
+                assert_close(g, w, what);
+            }
+        }
+        _ => {
+            let (g, w) = (got.as_f64().unwrap(), want.as_f64().unwrap());
+            assert!(
+                (g - w).abs() <= 1e-12 + 1e-9 * w.abs(),
+                "{what}: {got} vs scipy's {want}"
+            );
+        }
+    }
+}
+
+/// Complex numbers (`[re, im]` pairs) in order of real, then imaginary part.
+fn sorted_pairs(v: &Value) -> Value {
+    let mut pairs: Vec<(f64, f64)> = v
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| (p[0].as_f64().unwrap(), p[1].as_f64().unwrap()))
+        .collect();
+    pairs.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    json!(pairs.iter().map(|&(re, im)| [re, im]).collect::<Vec<_>>())
 }

@@ -52,8 +52,10 @@ impl Daemon {
             if states.contains(&e["state"].as_str().unwrap_or("")) {
                 return e;
             }
+            // A failure bound, not a pace: a debug build on a loaded machine
+            // records a 600 s unpaced run in well under this.
             assert!(
-                since.elapsed() < Duration::from_secs(30),
+                since.elapsed() < Duration::from_secs(180),
                 "experiment {id} never reached {states:?}: {e}"
             );
             tokio::time::sleep(Duration::from_millis(20)).await;
@@ -180,9 +182,13 @@ async fn calibration_settings_may_be_null_as_documented() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_deleted_experiment_is_gone_at_once() {
     let d = daemon().await;
-    // A long run keeps the recorder busy while the others are deleted.
+    // A long run keeps the recorder busy while the others are deleted: a day of
+    // samples, which takes the recorder minutes at its fastest (SQLite commits at
+    // most ~300,000 rows/s here, see README's Performance), while the 20 rounds
+    // below take a fraction of a second. That it still runs at the end is checked,
+    // not assumed.
     let (status, running) = d
-        .json("POST", "/api/experiments", Some(r#"{"duration_s": 3600}"#))
+        .json("POST", "/api/experiments", Some(r#"{"duration_s": 86400}"#))
         .await;
     assert_eq!(status, 201, "{running}");
     let running = running["id"].as_i64().unwrap();
@@ -205,6 +211,13 @@ async fn a_deleted_experiment_is_gone_at_once() {
             assert_eq!(status, 404, "{path} after its DELETE: {err}");
         }
     }
+    let (_, long) = d
+        .json("GET", &format!("/api/experiments/{running}"), None)
+        .await;
+    assert_eq!(
+        long["state"], "running",
+        "the recorder was busy throughout: {long}"
+    );
     d.json("POST", &format!("/api/experiments/{running}/stop"), None)
         .await;
     d.server.shutdown().await.unwrap();
@@ -341,42 +354,79 @@ async fn a_value_of_the_wrong_type_names_its_field() {
 // 10 s. A samples download read every sample through the store's one connection
 // and built the whole answer in memory: 680,000 samples held that connection for
 // over 25 s (other requests waited; a POST took 8.5 s) and grew the daemon to 2 GB.
-// Now streamed from a connection of its own.
+// Now streamed from a connection of its own: a download its client has stopped
+// reading, midway, holds up no other request.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_long_samples_download_holds_up_no_other_request() {
     let d = daemon().await;
+    // 360,000 samples, recorded to the end (unpaced, so it takes what the recorder
+    // takes): far more CSV than the sockets' buffers hold, checked below.
     let (_, e) = d
-        .json("POST", "/api/experiments", Some(r#"{"duration_s": 3600}"#))
+        .json("POST", "/api/experiments", Some(r#"{"duration_s": 1800}"#))
         .await;
     let id = e["id"].as_i64().unwrap();
-    d.wait_state(id, &["running"]).await;
-    // Record for a while (unpaced: a few hundred thousand samples), then stop.
-    tokio::time::sleep(Duration::from_secs(6)).await;
-    d.json("POST", &format!("/api/experiments/{id}/stop"), None)
-        .await;
-    let e = d.wait_state(id, &["stopped"]).await;
+    let e = d.wait_state(id, &["finished"]).await;
     let samples = e["samples"].as_u64().unwrap();
-    assert!(samples > 100_000, "only {samples} samples recorded");
+    assert_eq!(samples, 360_000, "{e}");
 
-    let url = format!("{}/api/experiments/{id}/samples?format=csv", d.base);
-    let http = d.http.clone();
-    let download = tokio::spawn(async move {
-        let r = http.get(url).send().await.unwrap();
-        assert_eq!(r.status(), 200);
-        r.text().await.unwrap()
-    });
-    tokio::time::sleep(Duration::from_millis(200)).await;
-    let since = Instant::now();
-    let (status, e) = d
-        .json("POST", "/api/experiments", Some(r#"{"duration_s": 0.1}"#))
-        .await;
-    let took = since.elapsed();
-    assert_eq!(status, 201, "{e}");
+    // The download, on a socket whose receive buffer is small and fixed (no
+    // autotuning), read for its first bytes and then left unread.
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    const RECEIVE_BUFFER: u32 = 64 * 1024;
+    let socket = tokio::net::TcpSocket::new_v4().unwrap();
+    socket.set_recv_buffer_size(RECEIVE_BUFFER).unwrap();
+    let mut download = socket.connect(d.server.addr).await.unwrap();
+    download
+        .write_all(
+            format!(
+                "GET /api/experiments/{id}/samples?format=csv HTTP/1.0\r\nHost: {}\r\n\r\n",
+                d.server.addr
+            )
+            .as_bytes(),
+        )
+        .await
+        .unwrap();
+    let mut answer = vec![0u8; 4096];
+    let n = download.read(&mut answer).await.unwrap();
+    answer.truncate(n);
     assert!(
-        took < Duration::from_secs(2),
-        "a POST during the download took {took:?}"
+        answer.starts_with(b"HTTP/1.0 200"),
+        "{}",
+        String::from_utf8_lossy(&answer)
     );
-    let csv = download.await.unwrap();
+    // The download is under way and its client reads no more: other requests are
+    // answered meanwhile, reads of the store and a change. (The bound only turns a
+    // request held up for good into a failure instead of a hang.)
+    let others = async {
+        let (status, e) = d
+            .json("POST", "/api/experiments", Some(r#"{"duration_s": 0.1}"#))
+            .await;
+        assert_eq!(status, 201, "{e}");
+        let (status, list) = d.json("GET", "/api/experiments", None).await;
+        assert_eq!(status, 200, "{list}");
+        assert_eq!(list["total"], 2, "{list}");
+        let (status, _) = d.json("GET", &format!("/api/experiments/{id}"), None).await;
+        assert_eq!(status, 200);
+    };
+    tokio::time::timeout(Duration::from_secs(60), others)
+        .await
+        .expect("requests held up by a download nobody reads");
+    download.read_to_end(&mut answer).await.unwrap();
+    let answer = String::from_utf8(answer).unwrap();
+    let (_, csv) = answer.split_once("\r\n\r\n").unwrap();
+    // The daemon cannot have written the whole answer into the sockets' buffers
+    // (the kernel's largest send buffer and this socket's receive buffer) while it
+    // was not read.
+    let send_max: usize = std::fs::read_to_string("/proc/sys/net/ipv4/tcp_wmem")
+        .ok()
+        .and_then(|t| t.split_whitespace().nth(2)?.parse().ok())
+        .unwrap_or(64 << 20);
+    let buffers = send_max + 2 * RECEIVE_BUFFER as usize;
+    assert!(
+        csv.len() > 2 * buffers,
+        "the download ({} bytes) outsizes the sockets' buffers ({buffers} bytes)",
+        csv.len()
+    );
     assert_eq!(
         csv.lines().count() as u64,
         samples + 1,

@@ -27,8 +27,9 @@ use tokio::task::JoinHandle;
 
 /// The Standard Webhooks example secret.
 const SECRET: &str = "whsec_MfKQ9r8GKYqrTwjUPD8ILPZIo2LaLaSw";
-/// Longest wait for anything expected to happen within about a second.
-const WAIT: Duration = Duration::from_secs(10);
+/// Longest wait (a failure bound, generous for a loaded machine) for anything
+/// expected to happen within about a second.
+const WAIT: Duration = Duration::from_secs(60);
 
 // ---------------------------------------------------------------- receiver
 
@@ -697,7 +698,7 @@ async fn pending_deliveries_survive_a_restart_while_the_receiver_is_down() {
         "the queue was persisted"
     );
     let receiver = Receiver::start_at(addr, Vec::new()).await;
-    wait_for("every delivery delivered", Duration::from_secs(15), || {
+    wait_for("every delivery delivered", Duration::from_secs(60), || {
         ids.iter()
             .all(|&id| delivery(&run.outbox, id).state == DeliveryState::Delivered)
             .then_some(())

@@ -22,6 +22,16 @@ For each case below this script computes, for the DC-motor model
 * sensor_bias_gain -- g = 1 - C (I - Ad + L C)^{-1} L;
 * steady_state     -- x_ss = -A^{-1} B u at the case's voltage.
 
+and, in ramp.json, the paper's incipient scenario on a noise-free plant equal to
+the model: the residual of a sensor ramp f[k] = s (t[k] - t0) for t[k] >= t0 (0
+before) through the observer's error system
+
+    e[k+1] = (Ad - L C) e[k] - L f[k],   r[k] = C e[k] + f[k],   e[0] = 0,
+
+simulated with scipy.signal.dlsim, and the first tick at which r leaves the band
+(the tick a band with raise_after = 1 raises at), with the residual on either
+side of the crossing to show it is not a rounding-close call.
+
 poles_s / poles_z are the requested poles in the order given; plant_poles_s and
 observer_poles_z are sorted by real part, then imaginary part. Complex numbers are
 written as [re, im]. Output: designs.json next to this script (a JSON list,
@@ -36,7 +46,7 @@ import pathlib
 
 import control
 import numpy as np
-from scipy.signal import cont2discrete
+from scipy.signal import cont2discrete, dlsim
 
 PAPER = dict(R=2.4021, L=0.0197991, Kb=1.0452, Kt=1.04, J=0.076058, B=0.069858)
 OTHER = dict(R=1.2, L=0.005, Kb=0.05, Kt=0.05, J=0.0002, B=0.00001)
@@ -117,11 +127,44 @@ def design(name, m, ts, poles_s, poles_z):
     }
 
 
+# The incipient scenario of crates/fdd/src/scenario.rs, in the band of the fdd
+# scenario tests (+-0.05 rad/s, raise_after = 1), for 10 s at 5 ms.
+RAMP = dict(case="paper_s_-15_-115", slope_per_s=0.12, start_s=3.0, upper=0.05, duration_s=10.0)
+
+
+def ramp(designs):
+    d = next(x for x in designs if x["name"] == RAMP["case"])
+    Ad, L, C = np.array(d["Ad"]), np.array(d["L"]), np.array(d["C"])
+    ts = d["period_s"]
+    n = int(round(RAMP["duration_s"] / ts))
+    t = np.arange(n) * ts
+    k0 = int(round(RAMP["start_s"] / ts))
+    f = np.where(np.arange(n) >= k0, RAMP["slope_per_s"] * (t - RAMP["start_s"]), 0.0)
+    _, r, _ = dlsim((Ad - L @ C, -L, C, np.ones((1, 1)), ts), f.reshape(-1, 1))
+    r = r.ravel()
+    crossing = int(np.argmax(r > RAMP["upper"]))
+    assert r[crossing] > RAMP["upper"] and np.all(r[:crossing] <= RAMP["upper"])
+    return {
+        **RAMP,
+        "period_s": ts,
+        "start_tick": k0,
+        "crossing_tick": crossing,
+        "delay_s": (crossing - k0) * ts,
+        "r_before": float(r[crossing - 1]),
+        "r_at": float(r[crossing]),
+        "r_end": float(r[-1]),
+    }
+
+
 if __name__ == "__main__":
     designs = [design(*case) for case in CASES]
     out = pathlib.Path(__file__).with_name("designs.json")
     out.write_text(json.dumps(designs, indent=1) + "\n")
     print(f"wrote {len(designs)} cases to {out}")
+    out = pathlib.Path(__file__).with_name("ramp.json")
+    r = ramp(designs)
+    out.write_text(json.dumps(r, indent=1) + "\n")
+    print(f"wrote the incipient crossing to {out}: tick {r['crossing_tick']}, delay {r['delay_s']} s")
     d = designs[0]
     for key in ("Ad", "Bd", "L", "sensor_bias_gain"):
         print(f"{d['name']} {key} = {d[key]}")
