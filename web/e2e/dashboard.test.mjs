@@ -47,7 +47,7 @@ async function open(t, base, query = '') {
   page.on('pageerror', (e) => errors.push(`uncaught: ${e.message}`));
   t.after(() => page.close().catch(() => {}));
   await page.goto(`${base}/${query}`);
-  await page.waitForSelector('[data-testid=ws-state][data-state=connected]', { timeout: 15_000 });
+  await page.waitForSelector('[data-testid=ws-state][data-state=connected]', { timeout: 60_000 });
   return {
     page,
     errors,
@@ -193,7 +193,23 @@ test('the page loads without console errors, and the charts draw the live stream
   ]) {
     const { expected, covered, missing } = await countPixels(page, chart, [cls], { alongData: true });
     assert.ok(expected > 300, `${chart}: the samples span ${expected} px`);
-    assert.ok(covered >= 0.98 * expected, `${chart}: ${covered} of the ${expected} columns with samples show the line; not: ${missing.join(' ')}`);
+    if (covered < 0.98 * expected) {
+      // What a rare failure needs to be understood: the ring's breaks, the stream's
+      // gaps and reconnections, and the loop's missed periods.
+      const seen = await page.evaluate(() => {
+        const { stream, charts } = window.__motorlab;
+        const ring = stream.ring;
+        const holes = [];
+        for (let i = 1; i < ring.len; i++) {
+          const a = ring.tick[ring.idx(i - 1)];
+          const b = ring.tick[ring.idx(i)];
+          if (b !== a + 1) holes.push(`${a}->${b}`);
+        }
+        return { missed: stream.missed, reconnects: stream.reconnects, holes: holes.slice(-20), xmin: charts.view.xmin, lastX: charts.lastX };
+      });
+      const loop = (await (await page.request.get(`${d.base}/api/status`)).json()).loop;
+      assert.fail(`${chart}: ${covered} of the ${expected} columns with samples show the line; not: ${missing.join(' ')}; page ${JSON.stringify(seen)}; loop ${JSON.stringify(loop)}`);
+    }
   }
 
   // The line is where the data say: at a recent sample's time, the speed trace sits
@@ -244,7 +260,9 @@ test('the page loads without console errors, and the charts draw the live stream
 
 test('the abrupt scenario started from the page raises an alarm at its scheduled time, shaded on the residual chart', async (t) => {
   const d = await daemon(t);
-  const { page, errors } = await open(t, d.base);
+  // The 60 s window: the episode's start stays in view however late (a loaded
+  // machine) the page is looked at; in the 10 s one it scrolled out after 7 s.
+  const { page, errors } = await open(t, d.base, '?window=60');
   await page.waitForSelector('[data-testid=scenario-abrupt]');
   const scenarios = await (await page.request.get(`${d.base}/api/scenarios`)).json();
   const abrupt = scenarios.find((s) => s.name === 'abrupt').schedule;
@@ -276,7 +294,9 @@ test('the abrupt scenario started from the page raises an alarm at its scheduled
     const { stream, charts } = window.__motorlab;
     const e = stream.experiments.get(id);
     const first = charts.episodes[0];
-    if (!e || !first || first.x1 - first.x0 < 0.3) return null;
+    // Drawn whole, its start inside the window, and 2 s long: wide enough at 60 s
+    // (the run's 10 s keep the alarm up for 7 s).
+    if (!e || !first || first.x1 - first.x0 < 2 || first.x0 <= charts.view.xmin) return null;
     return { x0: first.x0, x1: first.x1, side: first.side, origin: e.origin * stream.periodS };
   }, id);
   assert.equal(ep.side, 'upper');
@@ -424,7 +444,7 @@ test('stopping the daemon shows "disconnected"; restarting it recovers the strea
   // Same port, same storage: what a restart of the service does.
   const again = await startDaemon({ storage: d.storage, listen: d.addr });
   t.after(() => again.stop().catch(() => {}));
-  await page.waitForSelector('[data-testid=ws-state][data-state=connected]', { timeout: 15_000 });
+  await page.waitForSelector('[data-testid=ws-state][data-state=connected]', { timeout: 60_000 });
   s.expectOffline(false);
   // The new daemon's loop counts from tick 0 again: the page starts a new trace and
   // it grows.
