@@ -199,6 +199,19 @@ pub struct LoopSection {
     pub max_voltage_v: Option<f64>,
 }
 
+impl LoopSection {
+    /// What an experiment may command at any instant: the card's output range
+    /// ([`OUTPUT_RANGE`]) narrowed by `max_voltage_v`. The REST API and `motorlab
+    /// simulate` check every schedule against it ([`motorlab_fdd::check_output`]).
+    pub fn output_limits(&self) -> motorlab_fdd::OutputLimits {
+        motorlab_fdd::OutputLimits {
+            card_min_v: OUTPUT_RANGE.min_v,
+            card_max_v: OUTPUT_RANGE.max_v,
+            max_abs_v: self.max_voltage_v,
+        }
+    }
+}
+
 fn default_deadman_misses() -> u64 {
     20
 }

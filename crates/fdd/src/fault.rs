@@ -14,6 +14,10 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::first_tick_at_or_after;
+use crate::limits::{
+    MAX_ACTUATOR_OFFSET_V, MAX_ACTUATOR_SLOPE_V_PER_S, MAX_DURATION_S, MAX_FAULT_WINDOWS,
+    MAX_SENSOR_OFFSET_RAD_S, MAX_SENSOR_SLOPE_RAD_S_PER_S,
+};
 
 /// What a fault acts on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -200,7 +204,20 @@ impl Schedule {
         first_tick_at_or_after(self.duration_s, period_s)
     }
 
-    /// Checks that the schedule can run at `period_s`.
+    /// Number of fault windows: one per fault, one per pulse of an intermittent one.
+    pub fn window_count(&self) -> usize {
+        self.faults
+            .iter()
+            .map(|f| match f {
+                Fault::Intermittent { pulses, .. } => pulses.len(),
+                _ => 1,
+            })
+            .sum()
+    }
+
+    /// Checks that the schedule can run at `period_s` and that every number is within
+    /// its physical bound ([`crate::limits`]). The voltage it commands is checked
+    /// against an output range by [`crate::output::check_output`].
     pub fn validate(&self, period_s: f64) -> Result<(), ScheduleError> {
         if !(period_s.is_finite() && period_s > 0.0) {
             return Err(bad(
@@ -222,6 +239,23 @@ impl Schedule {
                 "duration_s",
                 d,
                 format!("shorter than one loop period ({period_s} s)"),
+            ));
+        }
+        if d > MAX_DURATION_S {
+            return Err(bad(
+                "duration_s",
+                d,
+                format!("longer than the limit of {MAX_DURATION_S} s (one day)"),
+            ));
+        }
+        let windows = self.window_count();
+        if windows > MAX_FAULT_WINDOWS {
+            return Err(bad(
+                "faults",
+                format!("{windows} fault windows"),
+                format!(
+                    "more than {MAX_FAULT_WINDOWS} fault windows (one per fault, one per pulse)"
+                ),
             ));
         }
         if let Some(v) = self.voltage_v
@@ -248,19 +282,46 @@ impl Schedule {
                 }
                 Ok(())
             };
-            let check_finite = |k: String, v: f64| -> Result<(), ScheduleError> {
-                if v.is_finite() {
-                    Ok(())
-                } else {
-                    Err(bad(k, v, "must be a finite number"))
-                }
+            // Sizes are bounded by what they act on: rad/s on the sensor, V on the
+            // actuator.
+            let (offset_max, slope_max, unit) = match fault.target() {
+                Target::Sensor => (
+                    MAX_SENSOR_OFFSET_RAD_S,
+                    MAX_SENSOR_SLOPE_RAD_S_PER_S,
+                    "rad/s",
+                ),
+                Target::Actuator => (MAX_ACTUATOR_OFFSET_V, MAX_ACTUATOR_SLOPE_V_PER_S, "V"),
             };
+            let check_size =
+                |k: String, v: f64, max: f64, unit: &str| -> Result<(), ScheduleError> {
+                    if !v.is_finite() {
+                        return Err(bad(k, v, "must be a finite number"));
+                    }
+                    if v.abs() > max {
+                        return Err(bad(
+                            k,
+                            v,
+                            format!(
+                                "beyond the limit of ±{max} {unit} for a {} fault",
+                                fault.target().as_str()
+                            ),
+                        ));
+                    }
+                    Ok(())
+                };
             let check_length = |k: String, start: f64, v: f64| -> Result<(), ScheduleError> {
                 if !(v.is_finite() && v > 0.0) {
                     return Err(bad(
                         k,
                         v,
                         "must be a finite number of seconds greater than 0",
+                    ));
+                }
+                if v > MAX_DURATION_S {
+                    return Err(bad(
+                        k,
+                        v,
+                        format!("longer than the limit of {MAX_DURATION_S} s (one day)"),
                     ));
                 }
                 // A length so small that start + length rounds to start (1e-261 at
@@ -285,7 +346,7 @@ impl Schedule {
                 } => {
                     check_start(key("start_s"), *start_s)?;
                     check_end(key("end_s"), *start_s, *end_s)?;
-                    check_finite(key("magnitude"), *magnitude)?;
+                    check_size(key("magnitude"), *magnitude, offset_max, unit)?;
                 }
                 Fault::Incipient {
                     start_s,
@@ -295,7 +356,12 @@ impl Schedule {
                 } => {
                     check_start(key("start_s"), *start_s)?;
                     check_end(key("end_s"), *start_s, *end_s)?;
-                    check_finite(key("slope_per_s"), *slope_per_s)?;
+                    check_size(
+                        key("slope_per_s"),
+                        *slope_per_s,
+                        slope_max,
+                        &format!("{unit} per s"),
+                    )?;
                 }
                 Fault::Intermittent { pulses, .. } => {
                     if pulses.is_empty() {
@@ -309,7 +375,7 @@ impl Schedule {
                         let pk = |k: &str| format!("faults[{i}].pulses[{j}].{k}");
                         check_start(pk("start_s"), p.start_s)?;
                         check_length(pk("duration_s"), p.start_s, p.duration_s)?;
-                        check_finite(pk("magnitude"), p.magnitude)?;
+                        check_size(pk("magnitude"), p.magnitude, offset_max, unit)?;
                     }
                 }
                 Fault::Disconnect {
@@ -332,6 +398,11 @@ fn check_end(key: String, start_s: f64, end_s: Option<f64>) -> Result<(), Schedu
             key,
             e,
             format!("must be a finite time after start_s = {start_s}"),
+        )),
+        Some(e) if e > MAX_DURATION_S => Err(bad(
+            key,
+            e,
+            format!("later than the limit of {MAX_DURATION_S} s (one day)"),
         )),
         _ => Ok(()),
     }

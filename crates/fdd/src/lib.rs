@@ -10,6 +10,8 @@
 //!   sensor-bias gain `g`, and the observer step;
 //! - [`residual`]: the threshold band and the alarm state machines;
 //! - [`fault`]: fault models and schedules; [`scenario`]: the paper's five runs;
+//! - [`limits`]: the physical bounds of every number; [`output`]: the voltage a
+//!   schedule commands, checked against the card's range before it runs;
 //! - [`detector`]: one tick (fault → observer → residual → alarm), the code the
 //!   real-time loop and every offline run share;
 //! - [`score`]: detection delays and false alarms against a schedule.
@@ -25,8 +27,10 @@ pub mod detector;
 pub mod discretize;
 pub mod error;
 pub mod fault;
+pub mod limits;
 pub mod motor;
 pub mod observer;
+pub mod output;
 pub mod residual;
 pub mod scenario;
 pub mod score;
@@ -41,6 +45,7 @@ pub use nalgebra::Complex;
 pub use observer::{
     Observer, ObserverDesign, Pole, PoleSpec, check_observable, design_observer, poles_to_z,
 };
+pub use output::{CommandRange, OutputError, OutputLimits, check_output};
 pub use residual::{
     AlarmConfig, AlarmConfigError, Band, InvalidAlarm, ResidualAlarm, Side, Transition,
 };

@@ -11,6 +11,8 @@
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
+use crate::limits::{MAX_ALARM_TICKS, MAX_ARM_AFTER_S, MAX_BAND_RAD_S};
+
 /// Which side of the band a residual sample is on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -95,6 +97,18 @@ pub enum AlarmConfigError {
     /// A negative or non-finite arming delay.
     #[error("arm_after_s = {0}: must be a finite number of seconds of at least 0")]
     ArmAfter(f64),
+    /// A finite value beyond its physical bound ([`crate::limits`]).
+    #[error("{name} = {value}: beyond the limit of {limit} {unit}")]
+    TooLarge {
+        /// `upper`, `lower`, `raise_after`, `clear_after` or `arm_after_s`.
+        name: &'static str,
+        /// The value.
+        value: f64,
+        /// The bound (in magnitude).
+        limit: f64,
+        /// Its unit.
+        unit: &'static str,
+    },
 }
 
 impl AlarmConfig {
@@ -103,6 +117,16 @@ impl AlarmConfig {
         for (name, value) in [("upper", self.band.upper), ("lower", self.band.lower)] {
             if !value.is_finite() {
                 return Err(AlarmConfigError::NotFinite { name, value });
+            }
+        }
+        for (name, value) in [("upper", self.band.upper), ("lower", self.band.lower)] {
+            if value.abs() > MAX_BAND_RAD_S {
+                return Err(AlarmConfigError::TooLarge {
+                    name,
+                    value,
+                    limit: MAX_BAND_RAD_S,
+                    unit: "rad/s either side of 0",
+                });
             }
         }
         if self.band.lower >= self.band.upper {
@@ -121,8 +145,29 @@ impl AlarmConfig {
                 name: "clear_after",
             });
         }
+        for (name, value) in [
+            ("raise_after", self.raise_after),
+            ("clear_after", self.clear_after),
+        ] {
+            if value > MAX_ALARM_TICKS {
+                return Err(AlarmConfigError::TooLarge {
+                    name,
+                    value: f64::from(value),
+                    limit: f64::from(MAX_ALARM_TICKS),
+                    unit: "ticks",
+                });
+            }
+        }
         if !(self.arm_after_s.is_finite() && self.arm_after_s >= 0.0) {
             return Err(AlarmConfigError::ArmAfter(self.arm_after_s));
+        }
+        if self.arm_after_s > MAX_ARM_AFTER_S {
+            return Err(AlarmConfigError::TooLarge {
+                name: "arm_after_s",
+                value: self.arm_after_s,
+                limit: MAX_ARM_AFTER_S,
+                unit: "s",
+            });
         }
         Ok(())
     }

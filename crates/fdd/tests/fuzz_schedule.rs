@@ -13,15 +13,35 @@
 //!   every tick of the run;
 //! - one it refuses names a key that is in the JSON, with the value found there;
 //! - an accepted schedule survives the round trip to JSON and back unchanged (the
-//!   daemon stores it and runs what it stored).
+//!   daemon stores it and runs what it stored);
+//! - every number of an accepted schedule is within its physical bound
+//!   (`motorlab_fdd::limits`);
+//! - the output check (`check_output`, at 6 V within ±10 V) accepts a schedule
+//!   exactly when the voltage the loop's own fault injector commands stays within
+//!   ±10 V at every tick of the run, and a refusal names a key of the JSON: an
+//!   accepted schedule never makes the card refuse a write (issue 12).
 
-use motorlab_fdd::{Fault, FaultInjector, Scenario, Schedule, first_tick_at_or_after};
+use motorlab_fdd::limits::{
+    MAX_ACTUATOR_OFFSET_V, MAX_ACTUATOR_SLOPE_V_PER_S, MAX_DURATION_S, MAX_FAULT_WINDOWS,
+    MAX_SENSOR_OFFSET_RAD_S, MAX_SENSOR_SLOPE_RAD_S_PER_S,
+};
+use motorlab_fdd::{
+    Fault, FaultInjector, OutputLimits, Pulse, Scenario, Schedule, Target, check_output,
+    first_tick_at_or_after,
+};
 use proptest::prelude::*;
 use proptest::sample::Index;
 use proptest::test_runner::Config;
 use serde_json::{Value, json};
 
 const PERIOD_S: f64 = 0.005;
+/// The daemon's default voltage and the card's range.
+const VOLTAGE_V: f64 = 6.0;
+const LIMITS: OutputLimits = OutputLimits {
+    card_min_v: -10.0,
+    card_max_v: 10.0,
+    max_abs_v: None,
+};
 
 fn cases(n: u32) -> Config {
     motorlab_testkit::fixed_cases(n)
@@ -170,9 +190,128 @@ fn check(json: &Value) -> Result<(), TestCaseError> {
                 prop_assert_eq!(said, n, "{} names another value than the JSON's", e);
             }
         }
-        Ok(()) => accepted(&schedule)?,
+        Ok(()) => {
+            accepted(&schedule)?;
+            output_checked(json, &schedule)?;
+        }
     }
     Ok(())
+}
+
+/// The ticks to look at: all of a run up to 20,000 ticks; of a longer one, the
+/// first 20,000, the last 2,000, and the two ticks either side of every window edge
+/// (where the command changes).
+fn ticks_to_check(s: &Schedule) -> Vec<u64> {
+    let ticks = s.ticks(PERIOD_S);
+    if ticks <= 20_000 {
+        return (0..ticks).collect();
+    }
+    let mut out: Vec<u64> = (0..20_000).chain(ticks - 2_000..ticks).collect();
+    for w in s.faults.iter().flat_map(|f| f.windows()) {
+        let edges = [
+            Some(first_tick_at_or_after(w.start_s, PERIOD_S)),
+            w.end_s.map(|e| first_tick_at_or_after(e, PERIOD_S)),
+        ];
+        for e in edges.into_iter().flatten() {
+            out.extend([e.saturating_sub(1), e].into_iter().filter(|&k| k < ticks));
+        }
+    }
+    out
+}
+
+/// The output check against the injector, tick by tick.
+fn output_checked(json: &Value, s: &Schedule) -> Result<(), TestCaseError> {
+    let u0 = s.voltage_v.unwrap_or(VOLTAGE_V);
+    let injector = FaultInjector::new(&s.faults, PERIOD_S);
+    match check_output(s, VOLTAGE_V, PERIOD_S, LIMITS) {
+        Ok(range) => {
+            for k in ticks_to_check(s) {
+                let u = injector.truth(k).apply_actuator(u0);
+                prop_assert!(
+                    LIMITS.contains(u),
+                    "accepted, but tick {} commands {} V: {:?}",
+                    k,
+                    u,
+                    s
+                );
+                prop_assert!(
+                    range.min_v <= u && u <= range.max_v,
+                    "tick {k}: {u} V outside {range:?}"
+                );
+            }
+        }
+        Err(e) => {
+            prop_assert!(
+                at_path(json, &e.field) != Found::Missing || e.field == "voltage_v",
+                "refused naming {} which is not in {}: {}",
+                e.field,
+                json,
+                e
+            );
+            prop_assert!(!LIMITS.contains(e.voltage_v), "{e}");
+            let k = first_tick_at_or_after(e.t_s, PERIOD_S);
+            if e.field != "voltage_v" {
+                prop_assert_eq!(injector.truth(k).apply_actuator(u0), e.voltage_v);
+            }
+        }
+    }
+    Ok(())
+}
+
+/// A schedule of up to 3 s with up to four actuator faults of any kind, sizes up to
+/// ±25 V: about as often inside ±10 V as outside it.
+fn actuator_schedule() -> impl Strategy<Value = Schedule> {
+    let time = 0.0..3.0f64;
+    let size = -25.0..25.0f64;
+    let fault = prop_oneof![
+        (time.clone(), prop::option::of(0.001..3.0f64), size.clone()).prop_map(
+            |(start_s, len, magnitude)| Fault::Abrupt {
+                target: Target::Actuator,
+                start_s,
+                end_s: len.map(|l| start_s + l),
+                magnitude,
+            }
+        ),
+        (
+            time.clone(),
+            prop::option::of(0.001..3.0f64),
+            -20.0..20.0f64
+        )
+            .prop_map(|(start_s, len, slope_per_s)| Fault::Incipient {
+                target: Target::Actuator,
+                start_s,
+                end_s: len.map(|l| start_s + l),
+                slope_per_s,
+            }),
+        prop::collection::vec((time.clone(), 0.001..1.0f64, size), 1..4).prop_map(|p| {
+            Fault::Intermittent {
+                target: Target::Actuator,
+                pulses: p
+                    .into_iter()
+                    .map(|(start_s, duration_s, magnitude)| Pulse {
+                        start_s,
+                        duration_s,
+                        magnitude,
+                    })
+                    .collect(),
+            }
+        }),
+        (time, 0.001..1.0f64).prop_map(|(start_s, duration_s)| Fault::Disconnect {
+            target: Target::Actuator,
+            start_s,
+            duration_s,
+        }),
+    ];
+    (
+        3.0..3.5f64,
+        prop::option::of(-10.0..10.0f64),
+        prop::collection::vec(fault, 0..5),
+    )
+        .prop_map(|(duration_s, voltage_v, faults)| Schedule {
+            duration_s,
+            voltage_v,
+            faults,
+        })
 }
 
 fn accepted(s: &Schedule) -> Result<(), TestCaseError> {
@@ -193,16 +332,28 @@ fn accepted(s: &Schedule) -> Result<(), TestCaseError> {
                 prop_assert!(end.is_finite() && end > w.start_s, "{f:?}");
             }
         }
+        let (offset_max, slope_max) = match f.target() {
+            Target::Sensor => (MAX_SENSOR_OFFSET_RAD_S, MAX_SENSOR_SLOPE_RAD_S_PER_S),
+            Target::Actuator => (MAX_ACTUATOR_OFFSET_V, MAX_ACTUATOR_SLOPE_V_PER_S),
+        };
         match f {
-            Fault::Abrupt { magnitude: x, .. } | Fault::Incipient { slope_per_s: x, .. } => {
-                prop_assert!(x.is_finite())
+            Fault::Abrupt { magnitude: x, .. } => prop_assert!(x.abs() <= offset_max, "{f:?}"),
+            Fault::Incipient { slope_per_s: x, .. } => {
+                prop_assert!(x.abs() <= slope_max, "{f:?}")
             }
             Fault::Intermittent { pulses, .. } => {
-                prop_assert!(pulses.iter().all(|p| p.magnitude.is_finite()))
+                prop_assert!(
+                    pulses
+                        .iter()
+                        .all(|p| p.magnitude.abs() <= offset_max && p.duration_s <= MAX_DURATION_S),
+                    "{f:?}"
+                )
             }
-            Fault::Disconnect { .. } => {}
+            Fault::Disconnect { duration_s, .. } => prop_assert!(*duration_s <= MAX_DURATION_S),
         }
     }
+    prop_assert!(d <= MAX_DURATION_S, "duration_s = {d} accepted");
+    prop_assert!(s.window_count() <= MAX_FAULT_WINDOWS);
     // The injector is what the tick runs: a fault is active exactly at the ticks
     // `start ≤ k·Ts < end` of one of its windows (README "Schedules"), checked over
     // the first 2,000 and the last 100 ticks of the run. Its offsets may overflow
@@ -395,6 +546,21 @@ proptest! {
     #[test]
     fn arbitrary_json_never_panics(v in any_json()) {
         check(&v)?;
+    }
+
+    #[test]
+    fn an_actuator_schedule_is_accepted_exactly_when_every_tick_is_within_range(
+        s in actuator_schedule(),
+    ) {
+        let json = serde_json::to_value(&s).unwrap();
+        s.validate(PERIOD_S).map_err(|e| TestCaseError::fail(format!("{e}: {s:?}")))?;
+        output_checked(&json, &s)?;
+        // Exactly: refused only when some tick leaves the range.
+        let u0 = s.voltage_v.unwrap_or(VOLTAGE_V);
+        let injector = FaultInjector::new(&s.faults, PERIOD_S);
+        let any_outside = (0..s.ticks(PERIOD_S))
+            .any(|k| !LIMITS.contains(injector.truth(k).apply_actuator(u0)));
+        prop_assert_eq!(check_output(&s, VOLTAGE_V, PERIOD_S, LIMITS).is_err(), any_outside);
     }
 
     #[test]

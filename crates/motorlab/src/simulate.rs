@@ -48,6 +48,15 @@ pub fn simulate(
             setup.card.kind()
         );
     };
+    // The check the daemon makes: every instant's command within the card's range
+    // and `[loop] max_voltage_v`.
+    schedule.validate(setup.design.period_s())?;
+    motorlab_fdd::check_output(
+        schedule,
+        setup.config.loop_.voltage_v,
+        setup.design.period_s(),
+        setup.config.loop_.output_limits(),
+    )?;
     let card = SimCard::new(sim.clone()).context("card.sim")?;
     let detector = Detector::new(&setup.design.observer, setup.alarm);
     let mut engine = Engine::new(card, detector, Channels::default(), sim.tach_v_per_rad_s);

@@ -329,6 +329,18 @@ fn broken_schedules_name_the_key() {
             r#"{"duration_s": 5, "voltage_v": 30}"#,
             "voltage_v = 30",
         ),
+        // Issue 12: the voltage plus an actuator fault, checked as the daemon checks
+        // it (on main the run failed mid-way with the card's refusal).
+        (
+            "actuator",
+            r#"{"duration_s": 2, "faults": [{"kind": "abrupt", "target": "actuator", "start_s": 0.5, "magnitude": 5}]}"#,
+            "faults[0].magnitude = 5: commands 11 V at t = 0.5 s",
+        ),
+        (
+            "huge",
+            r#"{"duration_s": 2, "faults": [{"kind": "abrupt", "target": "sensor", "start_s": 0.5, "magnitude": 1e308}]}"#,
+            "faults[0].magnitude = 100000000",
+        ),
     ];
     for (name, text, needle) in cases {
         let path = write(dir.path(), &format!("{name}.json"), text);

@@ -1,7 +1,10 @@
 //! One tick on a card, and the offline driver.
 
 use motorlab_daq::{Channels, Daq, DaqError, ErrorKind};
-use motorlab_fdd::{Detector, FaultInjector, PeriodMismatch, Schedule, ScheduleError, TickOutput};
+use motorlab_fdd::{
+    Detector, FaultInjector, OutputLimits, PeriodMismatch, Schedule, ScheduleError, TickOutput,
+    check_output,
+};
 
 /// A card and a detector, advanced one tick at a time.
 #[derive(Debug)]
@@ -48,6 +51,10 @@ pub enum RunError {
         /// The card's range.
         range: motorlab_daq::VoltRange,
     },
+    /// The schedule would command a voltage outside the card's output range (its
+    /// voltage plus actuator faults) at some instant.
+    #[error(transparent)]
+    Output(#[from] motorlab_fdd::OutputError),
     /// The card failed at a tick; the output was driven to 0 V (or that failed too,
     /// which `safe_state` says).
     #[error("card error at tick {tick}: {error}{}", safe_state.as_ref().map_or(String::new(), |e| format!("; driving the output to 0 V also failed: {e}")))]
@@ -207,6 +214,18 @@ pub fn run_unpaced<D: Daq>(
             range,
         });
     }
+    // Every instant's command, actuator faults included: the card would refuse
+    // one outside its range mid-run.
+    check_output(
+        schedule,
+        voltage_v,
+        period_s,
+        OutputLimits {
+            card_min_v: range.min_v,
+            card_max_v: range.max_v,
+            max_abs_v: None,
+        },
+    )?;
     let ticks = schedule.ticks(period_s);
     engine
         .detector

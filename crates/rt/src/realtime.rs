@@ -18,7 +18,8 @@ use std::{fmt, io, thread};
 
 use motorlab_daq::{Daq, DaqError, VoltRange};
 use motorlab_fdd::{
-    AlarmConfig, AlarmKind, FaultInjector, Schedule, ScheduleError, TickOutput, Transition,
+    AlarmConfig, AlarmKind, CommandRange, FaultInjector, OutputLimits, Schedule, ScheduleError,
+    TickOutput, Transition, check_output,
 };
 use rtrb::{Consumer, Producer, RingBuffer};
 use serde::Serialize;
@@ -128,6 +129,10 @@ pub struct ExperimentStart {
     pub ticks: u64,
     /// The voltage applied during the experiment (V).
     pub voltage_v: f64,
+    /// The lowest and highest voltage the experiment will command, actuator faults
+    /// included ([`motorlab_fdd::check_output`]): the loop refuses to start one that
+    /// would leave the card's range, instead of stopping when the card refuses it.
+    pub command: CommandRange,
 }
 
 impl ExperimentStart {
@@ -140,11 +145,20 @@ impl ExperimentStart {
         voltage_v: f64,
     ) -> Result<Self, ScheduleError> {
         schedule.validate(period_s)?;
+        // Unbounded limits never fail: this only measures the extremes, which the
+        // loop compares with the card's range it alone knows.
+        let command = check_output(schedule, voltage_v, period_s, OutputLimits::UNBOUNDED)
+            .map_err(|e| ScheduleError {
+                key: e.field.clone(),
+                value: e.voltage_v.to_string(),
+                problem: e.to_string(),
+            })?;
         Ok(Self {
             id,
             faults: FaultInjector::new(&schedule.faults, period_s),
             ticks: schedule.ticks(period_s),
             voltage_v: schedule.voltage_v.unwrap_or(voltage_v),
+            command,
         })
     }
 }
@@ -247,6 +261,21 @@ pub enum Rejection {
     Voltage {
         /// The voltage asked for.
         voltage_v: f64,
+        /// The card's range.
+        range: VoltRange,
+    },
+    /// The experiment would command a voltage outside the card's output range at
+    /// some instant (its voltage plus actuator faults).
+    #[error(
+        "experiment {id}: it would command {voltage_v} V at t = {t_s} s, outside the card's output range {range}"
+    )]
+    Output {
+        /// The refused experiment.
+        id: u64,
+        /// The voltage it would command.
+        voltage_v: f64,
+        /// When (s from its start).
+        t_s: f64,
         /// The card's range.
         range: VoltRange,
     },
@@ -968,6 +997,20 @@ impl<D: Daq, C: Clock> RtLoop<D, C> {
                 voltage_v: start.voltage_v,
                 range: self.output_range,
             })
+        } else if !self.output_range.contains(start.command.min_v) {
+            Some(Rejection::Output {
+                id: start.id,
+                voltage_v: start.command.min_v,
+                t_s: start.command.min_t_s,
+                range: self.output_range,
+            })
+        } else if !self.output_range.contains(start.command.max_v) {
+            Some(Rejection::Output {
+                id: start.id,
+                voltage_v: start.command.max_v,
+                t_s: start.command.max_t_s,
+                range: self.output_range,
+            })
         } else {
             None
         };
@@ -993,6 +1036,7 @@ impl<D: Daq, C: Clock> RtLoop<D, C> {
             faults,
             ticks,
             voltage_v,
+            ..
         } = start;
         // An experiment starts from rest: a simulated card restarts its motor and its
         // noise (so the run is exactly `simulate`'s); a real motor must already be at

@@ -424,6 +424,44 @@ fn commands_stop_refuse_and_retune() {
     assert_eq!(control.status.snapshot().experiment, None);
 }
 
+// Defence in depth (issue 12): an experiment whose voltage plus actuator fault would
+// leave the card's range is refused when it is started, before anything is written,
+// and the loop keeps running; on main the card refused 11 V mid-run and the loop
+// stopped.
+#[test]
+fn an_experiment_commanding_outside_the_range_is_refused_and_the_loop_runs_on() {
+    let (mut lp, mut control, _) = manual_loop(paper_card(None), LoopConfig::default());
+    let schedule = Schedule {
+        duration_s: 2.0,
+        voltage_v: None,
+        faults: vec![motorlab_fdd::Fault::Abrupt {
+            target: motorlab_fdd::Target::Actuator,
+            start_s: 0.5,
+            end_s: None,
+            magnitude: 5.0,
+        }],
+    };
+    let start = ExperimentStart::new(1, &schedule, 0.005, 6.0).unwrap();
+    assert_eq!((start.command.max_v, start.command.max_t_s), (11.0, 0.5));
+    control
+        .commands
+        .send(Command::StartExperiment(start))
+        .unwrap();
+    for _ in 0..200 {
+        assert!(lp.run_one_iteration().is_none(), "the loop stopped");
+    }
+    let events: Vec<EventKind> = drain_events(&mut control)
+        .into_iter()
+        .map(|e| e.kind)
+        .collect();
+    assert!(
+        events.iter().any(|e| matches!(e, EventKind::Rejected(Rejection::Output { id: 1, voltage_v, t_s, .. }) if *voltage_v == 11.0 && *t_s == 0.5)),
+        "{events:?}"
+    );
+    assert_eq!(control.status.snapshot().experiment, None);
+    assert!(lp.stop_reason().is_none());
+}
+
 // A consumer that never reads: samples beyond the ring's capacity are dropped and
 // counted, and the loop keeps ticking at full pace.
 #[test]

@@ -28,7 +28,8 @@ pub const MAX_BODY: usize = 64 * 1024;
 /// Longest experiment accepted (s): one day. Without a bound a huge `duration_s`
 /// (schemathesis sent 4e306) overflowed the manager's deadline arithmetic, killed it,
 /// and left that experiment running and recording forever with the queue stalled.
-pub const MAX_DURATION_S: f64 = 86_400.0;
+/// [`Schedule::validate`] enforces it ([`motorlab_fdd::limits`]).
+pub const MAX_DURATION_S: f64 = motorlab_fdd::limits::MAX_DURATION_S;
 /// Largest `limit` of the webhook delivery log.
 pub const MAX_DELIVERIES_LIMIT: u32 = 500;
 /// Oversized bodies up to this size are read and dropped before the 413.
@@ -757,37 +758,17 @@ fn schedule_of(d: &Daemon, body: &[u8]) -> ApiResult<(Option<String>, Schedule, 
     schedule.validate(d.period_s).map_err(|e| {
         ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid", e.to_string()).field(e.key)
     })?;
-    if schedule.duration_s > MAX_DURATION_S {
-        return Err(ApiError::new(
-            StatusCode::UNPROCESSABLE_ENTITY,
-            "invalid",
-            format!(
-                "schedule: duration_s = {}: longer than the daemon's limit of {MAX_DURATION_S} s (one day)",
-                schedule.duration_s
-            ),
-        )
-        .field("duration_s"));
-    }
-    let voltage = schedule.voltage_v.unwrap_or(d.setup.config.loop_.voltage_v);
-    let range = motorlab_config::OUTPUT_RANGE;
-    if !range.contains(voltage) {
-        return Err(ApiError::new(
-            StatusCode::UNPROCESSABLE_ENTITY,
-            "invalid",
-            format!("voltage_v = {voltage}: outside the card's output range {range}"),
-        )
-        .field("voltage_v"));
-    }
-    if let Some(max) = d.setup.config.loop_.max_voltage_v
-        && voltage.abs() > max
-    {
-        return Err(ApiError::new(
-            StatusCode::UNPROCESSABLE_ENTITY,
-            "invalid",
-            format!("voltage_v = {voltage}: above loop.max_voltage_v = {max}"),
-        )
-        .field("voltage_v"));
-    }
+    // Every instant's command, actuator faults included, within the card's range and
+    // `[loop] max_voltage_v`: the card refuses a write outside it and the loop stops.
+    motorlab_fdd::check_output(
+        &schedule,
+        d.setup.config.loop_.voltage_v,
+        d.period_s,
+        d.setup.config.loop_.output_limits(),
+    )
+    .map_err(|e| {
+        ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid", e.to_string()).field(e.field)
+    })?;
     Ok((name, schedule, v))
 }
 

@@ -814,7 +814,8 @@ fn handle_event(d: &Daemon, e: motorlab_rt::Event) -> bool {
         EventKind::Rejected(r) => {
             let id = match &r {
                 motorlab_rt::Rejection::Busy { id, .. }
-                | motorlab_rt::Rejection::Period { id, .. } => Some(*id as i64),
+                | motorlab_rt::Rejection::Period { id, .. }
+                | motorlab_rt::Rejection::Output { id, .. } => Some(*id as i64),
                 motorlab_rt::Rejection::Voltage { .. } => None,
             };
             tracing::warn!("the loop refused a command: {r}");

@@ -53,16 +53,28 @@ fn fault(kind: &str, required: &[&str], properties: Value) -> Value {
 
 /// The document.
 pub fn document(version: &str, limits: Limits) -> Value {
+    use motorlab_fdd::limits as L;
     let any = json!({"type": "object"});
     let max_duration = crate::api::MAX_DURATION_S;
     // A fault starts inside the run: before `duration_s`, which the schema cannot
     // relate to; the daemon answers 422 naming the field.
     let start = json!({"type": "number", "minimum": 0, "exclusiveMaximum": max_duration});
-    let length = json!({"type": "number", "exclusiveMinimum": 0});
-    let end = json!({"type": ["number", "null"], "exclusiveMinimum": 0});
+    let length = json!({"type": "number", "exclusiveMinimum": 0, "maximum": max_duration});
+    let end = json!({"type": ["number", "null"], "exclusiveMinimum": 0, "maximum": max_duration});
+    // The bounds of motorlab_fdd::limits. A size's bound depends on its target
+    // (rad/s on the sensor, V on the actuator), which the schema cannot relate to:
+    // it states the wider one, and the daemon answers 422 naming the field.
+    let size_max = L::MAX_SENSOR_OFFSET_RAD_S.max(L::MAX_ACTUATOR_OFFSET_V);
+    let slope_max = L::MAX_SENSOR_SLOPE_RAD_S_PER_S.max(L::MAX_ACTUATOR_SLOPE_V_PER_S);
+    let size = json!({"type": "number", "minimum": -size_max, "maximum": size_max,
+        "description": "rad/s on the sensor (at most 1000), V on the actuator (at most 100); on the actuator, voltage_v plus the faults active at any instant must stay within the output range (422 naming the fault otherwise)"});
+    let slope = json!({"type": "number", "minimum": -slope_max, "maximum": slope_max,
+        "description": "rad/s per s on the sensor (at most 1000), V per s on the actuator (at most 100)"});
+    let band =
+        json!({"type": "number", "minimum": -L::MAX_BAND_RAD_S, "maximum": L::MAX_BAND_RAD_S});
     // Optional settings take null as "the default" (schemathesis: `"runs": null` was
     // accepted while the document said integer).
-    let count = json!({"type": ["integer", "null"], "minimum": 1, "maximum": u32::MAX});
+    let count = json!({"type": ["integer", "null"], "minimum": 1, "maximum": L::MAX_ALARM_TICKS});
     let mutating_errors = |extra: &[(&str, &str)]| {
         let mut r = serde_json::Map::new();
         r.insert(
@@ -106,17 +118,17 @@ pub fn document(version: &str, limits: Limits) -> Value {
                 // was valid here and refused by the daemon.
                 "Fault": {"oneOf": [
                     fault("abrupt", &["start_s", "magnitude"], json!({
-                        "start_s": start, "end_s": end, "magnitude": {"type": "number"}})),
+                        "start_s": start, "end_s": end, "magnitude": size})),
                     fault("incipient", &["start_s", "slope_per_s"], json!({
-                        "start_s": start, "end_s": end, "slope_per_s": {"type": "number"}})),
+                        "start_s": start, "end_s": end, "slope_per_s": slope})),
                     fault("intermittent", &["pulses"], json!({
-                        "pulses": {"type": "array", "minItems": 1, "items": {
+                        "pulses": {"type": "array", "minItems": 1, "maxItems": L::MAX_FAULT_WINDOWS, "items": {
                             "type": "object",
                             "required": ["start_s", "duration_s", "magnitude"],
                             "properties": {
                                 "start_s": start,
                                 "duration_s": length,
-                                "magnitude": {"type": "number"}
+                                "magnitude": size
                             },
                             "additionalProperties": false
                         }}})),
@@ -125,13 +137,13 @@ pub fn document(version: &str, limits: Limits) -> Value {
                 ]},
                 "ExperimentRequest": {
                     "type": "object",
-                    "description": "A schedule. Every fault must start before duration_s and end after it starts; the daemon refuses others with 422 naming the field.",
+                    "description": "A schedule. Every fault must start before duration_s and end after it starts; the voltage commanded at every instant (voltage_v plus the actuator faults active then) must stay within the card's output range and [loop] max_voltage_v; at most 1000 fault windows (one per fault, one per pulse). The daemon refuses others with 422 naming the field.",
                     "required": ["duration_s"],
                     "properties": {
                         "name": {"type": ["string", "null"], "maxLength": 200},
                         "duration_s": {"type": "number", "minimum": limits.period_s, "maximum": max_duration},
                         "voltage_v": {"type": ["number", "null"], "minimum": -limits.max_voltage_v, "maximum": limits.max_voltage_v},
-                        "faults": {"type": "array", "items": {"$ref": "#/components/schemas/Fault"}}
+                        "faults": {"type": "array", "maxItems": L::MAX_FAULT_WINDOWS, "items": {"$ref": "#/components/schemas/Fault"}}
                     },
                     "additionalProperties": false
                 },
@@ -156,14 +168,14 @@ pub fn document(version: &str, limits: Limits) -> Value {
                 },
                 "Residual": {
                     "type": "object",
-                    "description": "lower must be below upper; the daemon refuses an empty band with 422.",
+                    "description": "lower must be below upper, both within ±1000 rad/s; the daemon refuses others with 422 naming the field.",
                     "required": ["lower", "upper"],
                     "properties": {
-                        "lower": {"type": "number"},
-                        "upper": {"type": "number"},
+                        "lower": band,
+                        "upper": band,
                         "raise_after": count,
                         "clear_after": count,
-                        "arm_after_s": {"type": ["number", "null"], "minimum": 0}
+                        "arm_after_s": {"type": ["number", "null"], "minimum": 0, "maximum": L::MAX_ARM_AFTER_S}
                     },
                     "additionalProperties": false
                 },

@@ -5,7 +5,12 @@
 //! - a 4xx body is the API's error shape `{"error", "message", "field"}` (JSON);
 //! - a 4xx changes nothing: no experiment created, the band as it was;
 //! - a 422 for a JSON object names the field;
-//! - what is accepted is valid: a queued schedule validates, a new band is non-empty.
+//! - what is accepted is valid: a queued schedule validates and commands no voltage
+//!   outside the card's range at any instant, a new band is non-empty and within
+//!   its bounds;
+//! - no request stops the loop: random actuator-fault schedules either run to their
+//!   end (the card never refuses a voltage) or are 422 naming the field, and
+//!   `/api/health` stays 200 (issue 12, finding 1).
 //!
 //! Accepted experiments and calibrations are stopped at once, so the run stays
 //! bounded (about 600 requests in all).
@@ -20,6 +25,12 @@ use proptest::test_runner::{Config, TestCaseError, TestRunner};
 use serde_json::{Value, json};
 
 const TOKEN: &str = "fuzz-token-0123456789abcdef";
+/// The default configuration's output: the card's ±10 V, no `max_voltage_v`.
+const LIMITS: motorlab_fdd::OutputLimits = motorlab_fdd::OutputLimits {
+    card_min_v: -10.0,
+    card_max_v: 10.0,
+    max_abs_v: None,
+};
 
 fn cases(n: u32) -> Config {
     motorlab_testkit::fixed_cases(n)
@@ -402,6 +413,10 @@ fn post_experiments_answers_every_body_and_changes_nothing_on_4xx() {
                     let s: Schedule = serde_json::from_value(e["schedule"].clone())
                         .map_err(|err| TestCaseError::fail(format!("{what}: stored {err}")))?;
                     prop_assert!(s.validate(0.005).is_ok(), "{what}: invalid schedule queued");
+                    prop_assert!(
+                        motorlab_fdd::check_output(&s, 6.0, 0.005, LIMITS).is_ok(),
+                        "{what}: queued a schedule commanding outside the card's range"
+                    );
                     prop_assert!(s.duration_s <= motorlab_server::api::MAX_DURATION_S);
                 }
                 _ => {
@@ -424,6 +439,79 @@ fn post_experiments_answers_every_body_and_changes_nothing_on_4xx() {
                     }
                 }
             }
+            Ok(())
+        })
+        .unwrap_or_else(|e| panic!("{e}"));
+}
+
+/// A short schedule with up to three actuator faults of any kind, sizes up to ±25 V:
+/// about as often within the card's ±10 V as outside it.
+fn actuator_schedule() -> impl Strategy<Value = Value> {
+    let fault = prop_oneof![
+        (0.0..0.3f64, -25.0..25.0f64).prop_map(|(start_s, magnitude)| json!({
+            "kind": "abrupt", "target": "actuator", "start_s": start_s, "magnitude": magnitude})),
+        (0.0..0.3f64, -150.0..150.0f64).prop_map(|(start_s, slope)| json!({
+            "kind": "incipient", "target": "actuator", "start_s": start_s, "slope_per_s": slope})),
+        prop::collection::vec((0.0..0.3f64, 0.001..0.1f64, -25.0..25.0f64), 1..3).prop_map(
+            |p| json!({"kind": "intermittent", "target": "actuator", "pulses": p.into_iter()
+                .map(|(s, d, m)| json!({"start_s": s, "duration_s": d, "magnitude": m}))
+                .collect::<Vec<_>>()})
+        ),
+        (0.0..0.3f64, 0.001..0.1f64).prop_map(|(start_s, d)| json!({
+            "kind": "disconnect", "target": "actuator", "start_s": start_s, "duration_s": d})),
+    ];
+    (
+        prop::option::of(-10.0..10.0f64),
+        prop::collection::vec(fault, 0..4),
+    )
+        .prop_map(|(voltage_v, faults)| {
+            let mut v = json!({"duration_s": 0.4, "faults": faults});
+            if let Some(u) = voltage_v {
+                v["voltage_v"] = json!(u);
+            }
+            v
+        })
+}
+
+#[test]
+fn no_schedule_stops_the_loop() {
+    let f = Fixture::new();
+    let mut runner = TestRunner::new(cases(40));
+    runner
+        .run(&actuator_schedule(), |body| {
+            let text = body.to_string();
+            let what = format!("POST /api/experiments {text}");
+            let r = f.send("POST", "/api/experiments", Some(text.as_bytes()), true);
+            well_formed(&r, &what)?;
+            match r.status {
+                201 => {
+                    let id = r.json()["id"].as_i64().unwrap();
+                    let since = Instant::now();
+                    let e = loop {
+                        let e = f.get(&format!("/api/experiments/{id}")).json();
+                        if !["queued", "running"].contains(&e["state"].as_str().unwrap_or("")) {
+                            break e;
+                        }
+                        prop_assert!(
+                            since.elapsed() < Duration::from_secs(30),
+                            "{what}: never ended"
+                        );
+                        std::thread::sleep(Duration::from_millis(10));
+                    };
+                    prop_assert_eq!(&e["state"], "finished", "{}: {}", what, e);
+                }
+                422 => {
+                    let e = r.json();
+                    let field = e["field"].as_str().unwrap_or("");
+                    prop_assert!(
+                        field == "voltage_v" || field.starts_with("faults["),
+                        "{what}: {e}"
+                    );
+                }
+                other => prop_assert!(false, "{what}: {other} {}", r.json()),
+            }
+            let h = f.get("/api/health");
+            prop_assert_eq!(h.status, 200, "{}: the loop stopped: {}", what, h.json());
             Ok(())
         })
         .unwrap_or_else(|e| panic!("{e}"));
@@ -468,6 +556,8 @@ fn put_residual_answers_every_body_and_keeps_the_band_on_4xx() {
                 prop_assert_eq!(&f.band(), &b, "{}: GET disagrees with the PUT", what);
                 let (lo, hi) = (b["lower"].as_f64().unwrap(), b["upper"].as_f64().unwrap());
                 prop_assert!(lo.is_finite() && hi.is_finite() && lo < hi, "{what}: {b}");
+                let max = motorlab_fdd::limits::MAX_BAND_RAD_S;
+                prop_assert!(lo.abs() <= max && hi.abs() <= max, "{what}: {b}");
                 prop_assert!(b["raise_after"].as_u64().unwrap() >= 1);
                 let restore = f.send(
                     "PUT",

@@ -1,0 +1,222 @@
+//! Issue 12, finding 1 and the re-arm: no request can stop the real-time loop, and a
+//! loop that stopped can be re-armed without restarting the daemon.
+//!
+//! - Every schedule is checked against the voltage it commands at every instant
+//!   (`voltage_v` plus actuator faults): the audit's four requests are 422 naming the
+//!   field, and the loop runs on (`/api/health` 200, a following experiment finishes).
+//!   Absurd numbers (±1e308) in schedules and bands are 422 naming the field.
+//! - `POST /api/loop/start` re-arms a stopped loop after the card's self-check.
+//!
+//! Real daemons on 127.0.0.1, real SQLite files; every wait is bounded.
+
+use std::time::{Duration, Instant};
+
+use serde_json::{Value, json};
+
+mod common;
+
+use common::Daemon;
+
+impl Daemon {
+    async fn send(&self, method: &str, path: &str, body: Option<Value>) -> (u16, Value) {
+        let m = reqwest::Method::from_bytes(method.as_bytes()).unwrap();
+        let mut req = self.http.request(m, format!("{}{path}", self.base));
+        if let Some(b) = body {
+            req = req
+                .header("content-type", "application/json")
+                .body(b.to_string());
+        }
+        let r = req.send().await.unwrap();
+        let status = r.status().as_u16();
+        (status, r.json().await.unwrap_or(Value::Null))
+    }
+
+    /// `GET path` until `done` holds for its status and answer (≤ 60 s, a failure
+    /// bound).
+    async fn wait_for(&self, path: &str, done: impl Fn(u16, &Value) -> bool) -> Value {
+        let since = Instant::now();
+        loop {
+            let (status, v) = self.send("GET", path, None).await;
+            if done(status, &v) {
+                return v;
+            }
+            assert!(
+                since.elapsed() < Duration::from_secs(60),
+                "{path} never got there: {status} {v}"
+            );
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    }
+
+    /// Queues `schedule` and waits for its end; the final experiment.
+    async fn run(&self, schedule: Value) -> Value {
+        let (status, e) = self.send("POST", "/api/experiments", Some(schedule)).await;
+        assert_eq!(status, 201, "{e}");
+        let id = e["id"].as_i64().unwrap();
+        self.wait_for(&format!("/api/experiments/{id}"), |_, e| {
+            !["queued", "running"].contains(&e["state"].as_str().unwrap_or(""))
+        })
+        .await
+    }
+
+    async fn health(&self) -> (u16, Value) {
+        self.send("GET", "/api/health", None).await
+    }
+}
+
+// The audit's four requests (finding 1), each answered 201 on main, after which the
+// card refused the voltage mid-run and the loop stayed stopped until a restart. Now
+// each is 422 naming the field, and the loop runs on.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn schedules_commanding_outside_the_output_are_refused_and_the_loop_runs_on() {
+    let d = common::daemon("").await;
+    let abrupt = |voltage_v: Option<f64>, magnitude: f64| {
+        let mut s = json!({"duration_s": 2, "faults": [{"kind": "abrupt", "target": "actuator",
+            "start_s": 0.5, "magnitude": magnitude}]});
+        if let Some(v) = voltage_v {
+            s["voltage_v"] = json!(v);
+        }
+        s
+    };
+    let requests = [
+        // 6 V (the configuration's) + 5 V = 11 V at 0.5 s.
+        (abrupt(None, 5.0), "faults[0].magnitude", Some("11 V")),
+        (
+            abrupt(Some(10.0), 0.01),
+            "faults[0].magnitude",
+            Some("10.01 V"),
+        ),
+        (
+            json!({"duration_s": 2, "faults": [{"kind": "intermittent", "target": "actuator",
+                "pulses": [{"start_s": 0.5, "duration_s": 0.25, "magnitude": -17}]}]}),
+            "faults[0].pulses[0].magnitude",
+            Some("-11 V"),
+        ),
+        (abrupt(None, 1e308), "faults[0].magnitude", None),
+        (abrupt(None, -1e308), "faults[0].magnitude", None),
+    ];
+    for (body, field, voltage) in requests {
+        let (status, err) = d.send("POST", "/api/experiments", Some(body.clone())).await;
+        assert_eq!(
+            (status, err["field"].as_str()),
+            (422, Some(field)),
+            "{body}: {err}"
+        );
+        let message = err["message"].as_str().unwrap();
+        if let Some(v) = voltage {
+            for part in [v, "t = 0.5 s", "[-10, 10] V"] {
+                assert!(message.contains(part), "{part} missing: {message}");
+            }
+        } else {
+            assert!(message.contains("limit"), "{message}");
+        }
+    }
+    // Exactly at the edge is accepted and runs to its end at 10 V.
+    let e = d.run(abrupt(None, 4.0)).await;
+    assert_eq!(e["state"], "finished", "{e}");
+    let (status, h) = d.health().await;
+    assert_eq!(status, 200, "{h}");
+    let e = d.run(json!({"duration_s": 1})).await;
+    assert_eq!(e["state"], "finished", "{e}");
+    d.server.shutdown().await.unwrap();
+}
+
+// `[loop] max_voltage_v` bounds the command at every instant too, faults included.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn max_voltage_bounds_the_command_with_its_faults() {
+    let setup = {
+        let mut s = common::setup("");
+        s.config.loop_.max_voltage_v = Some(7.0);
+        s
+    };
+    let d = common::daemon_with(setup).await;
+    let body = json!({"duration_s": 1, "faults": [{"kind": "abrupt", "target": "actuator",
+        "start_s": 0.5, "magnitude": 1.5}]});
+    let (status, err) = d.send("POST", "/api/experiments", Some(body)).await;
+    assert_eq!(
+        (status, err["field"].as_str()),
+        (422, Some("faults[0].magnitude")),
+        "{err}"
+    );
+    assert!(
+        err["message"]
+            .as_str()
+            .unwrap()
+            .contains("loop.max_voltage_v = 7"),
+        "{err}"
+    );
+    let e = d
+        .run(
+            json!({"duration_s": 1, "faults": [{"kind": "abrupt", "target": "actuator",
+            "start_s": 0.5, "magnitude": 1}]}),
+        )
+        .await;
+    assert_eq!(e["state"], "finished", "{e}");
+    d.server.shutdown().await.unwrap();
+}
+
+// The minor item of finding 9: sensor fault sizes and bands of ±1e308 were accepted.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn absurd_sizes_and_bands_are_refused_naming_the_field() {
+    let d = common::daemon("").await;
+    for (body, field) in [
+        (
+            json!({"duration_s": 2, "faults": [{"kind": "abrupt", "target": "sensor",
+                "start_s": 0.5, "magnitude": 1e308}]}),
+            "faults[0].magnitude",
+        ),
+        (
+            json!({"duration_s": 2, "faults": [{"kind": "incipient", "target": "sensor",
+                "start_s": 0.5, "slope_per_s": -1e308}]}),
+            "faults[0].slope_per_s",
+        ),
+        (
+            json!({"duration_s": 2, "faults": [{"kind": "abrupt", "target": "sensor",
+                "start_s": 0.5, "end_s": 1e308, "magnitude": 1}]}),
+            "faults[0].end_s",
+        ),
+        (
+            json!({"duration_s": 2, "faults": [{"kind": "disconnect", "target": "sensor",
+                "start_s": 0.5, "duration_s": 1e308}]}),
+            "faults[0].duration_s",
+        ),
+    ] {
+        let (status, err) = d.send("POST", "/api/experiments", Some(body.clone())).await;
+        assert_eq!(
+            (status, err["field"].as_str()),
+            (422, Some(field)),
+            "{body}: {err}"
+        );
+    }
+    let (_, before) = d.send("GET", "/api/residual", None).await;
+    for (body, field) in [
+        (json!({"lower": -1e308, "upper": 0.1}), "lower"),
+        (json!({"lower": -0.1, "upper": 1e308}), "upper"),
+        (
+            json!({"lower": -0.1, "upper": 0.1, "arm_after_s": 1e308}),
+            "arm_after_s",
+        ),
+        (
+            json!({"lower": -0.1, "upper": 0.1, "raise_after": 4000000000u32}),
+            "raise_after",
+        ),
+    ] {
+        let (status, err) = d.send("PUT", "/api/residual", Some(body.clone())).await;
+        assert_eq!(
+            (status, err["field"].as_str()),
+            (422, Some(field)),
+            "{body}: {err}"
+        );
+    }
+    let (_, after) = d.send("GET", "/api/residual", None).await;
+    assert_eq!(before, after, "a refused band changed nothing");
+    let (status, _) = d
+        .send(
+            "PUT",
+            "/api/residual",
+            Some(json!({"lower": -1000, "upper": 1000})),
+        )
+        .await;
+    assert_eq!(status, 200, "the bounds themselves are accepted");
+    d.server.shutdown().await.unwrap();
+}
