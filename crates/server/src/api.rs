@@ -113,6 +113,7 @@ pub fn app(d: Arc<Daemon>, web_dir: Option<std::path::PathBuf>) -> Router {
         .route("/api/experiments/{id}/samples", get(get_samples))
         .route("/api/experiments/{id}/provenance", get(get_provenance))
         .route("/api/webhooks/deliveries", get(list_deliveries))
+        .route("/api/loop/start", axum::routing::post(crate::rearm::start))
         // Unknown API paths are JSON errors, also when the dashboard's files are
         // served for everything else.
         .route(
@@ -819,7 +820,7 @@ async fn post_experiment(State(d): State<Arc<Daemon>>, body: Bytes) -> ApiResult
         return Err(ApiError::new(
             StatusCode::CONFLICT,
             "loop_stopped",
-            "the real-time loop has stopped; restart the daemon",
+            "the real-time loop has stopped; re-arm it with POST /api/loop/start (it runs the card's self-check again)",
         ));
     }
     let (name, schedule, schedule_json) = schedule_of(&d, &body)?;

@@ -92,7 +92,7 @@ pub struct Current {
 
 /// One sample as the WebSocket and the backfill carry it.
 #[derive(Debug, Clone, Copy)]
-struct WireSample {
+pub(crate) struct WireSample {
     loop_tick: u64,
     experiment: Option<i64>,
     t_s: f64,
@@ -123,11 +123,11 @@ pub struct Live {
     pub last_raise_tick: Option<u64>,
     /// Why the loop stopped, once it has.
     pub loop_stop: Option<String>,
-    monitor_origin: u64,
+    pub(crate) monitor_origin: u64,
     /// Where each alarm (residual, invalid) was last raised: loop tick and
     /// experiment, so that its clearing names the raise it ends.
-    raised_at: [Option<(u64, Option<i64>)>; 2],
-    recent: VecDeque<WireSample>,
+    pub(crate) raised_at: [Option<(u64, Option<i64>)>; 2],
+    pub(crate) recent: VecDeque<WireSample>,
     recent_cap: usize,
 }
 
@@ -142,8 +142,8 @@ pub struct Daemon {
     pub card: CardInfo,
     /// The card's start-up self-check.
     pub self_check: Vec<String>,
-    /// The loop's live status.
-    pub status: Arc<LoopStatus>,
+    /// The live status of the loop in service (a re-armed loop has its own).
+    pub status: StatusCell,
     /// Read access to the recording.
     pub store: Store,
     /// The recorder.
@@ -158,21 +158,64 @@ pub struct Daemon {
     pub ws_clients: std::sync::atomic::AtomicUsize,
     /// The webhook outbox (in the same database).
     pub outbox: Arc<crate::webhook::Outbox>,
-    commands: Mutex<CommandSender>,
-    work: Notify,
-    lifecycle: mpsc::UnboundedSender<Lifecycle>,
-    hub_done: AtomicBool,
+    pub(crate) commands: Mutex<CommandSender>,
+    pub(crate) work: Notify,
+    pub(crate) lifecycle: mpsc::UnboundedSender<Lifecycle>,
+    pub(crate) hub_done: AtomicBool,
+    /// The loop thread and the hub thread in service: joined at shutdown, or when a
+    /// stopped loop is re-armed ([`crate::rearm`]).
+    pub(crate) threads: Mutex<Threads>,
+    /// Held while a re-arm runs, and by shutdown: one at a time.
+    pub(crate) rearming: Mutex<()>,
     stopping: AtomicBool,
     /// The last loop tick sent in a samples frame: a new client's backfill ends
     /// there, and the live frames it receives begin after it.
-    last_broadcast_tick: std::sync::atomic::AtomicU64,
+    pub(crate) last_broadcast_tick: std::sync::atomic::AtomicU64,
     calibrations: Mutex<Vec<crate::calibration::Calibration>>,
     next_calibration: std::sync::atomic::AtomicU64,
 }
 
+/// The live status of the loop in service. A re-armed loop is a new loop with a
+/// status of its own (its stop reason is set once), so the daemon's reference to it
+/// is replaced then; readers take the current one for each read.
+#[derive(Debug)]
+pub struct StatusCell(Mutex<Arc<LoopStatus>>);
+
+impl StatusCell {
+    pub(crate) fn new(status: Arc<LoopStatus>) -> Self {
+        Self(Mutex::new(status))
+    }
+
+    /// The status of the loop in service.
+    pub fn current(&self) -> Arc<LoopStatus> {
+        Arc::clone(&lock(&self.0))
+    }
+
+    /// A copy of it now.
+    pub fn snapshot(&self) -> motorlab_rt::StatusSnapshot {
+        self.current().snapshot()
+    }
+
+    /// Why the loop in service stopped, once it has.
+    pub fn stop_reason(&self) -> Option<StopReason> {
+        self.current().stop_reason().cloned()
+    }
+
+    pub(crate) fn replace(&self, status: Arc<LoopStatus>) {
+        *lock(&self.0) = status;
+    }
+}
+
+/// The threads of the loop in service.
+#[derive(Debug, Default)]
+pub(crate) struct Threads {
+    pub(crate) loop_thread: Option<motorlab_rt::Running<Card>>,
+    pub(crate) hub: Option<std::thread::JoinHandle<()>>,
+}
+
 /// A loop event that concerns the manager.
 #[derive(Debug)]
-enum Lifecycle {
+pub(crate) enum Lifecycle {
     Started(i64),
     Finished(i64, u64),
     Stopped(i64, u64),
@@ -197,7 +240,7 @@ pub enum StartError {
     Loop(String),
 }
 
-fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+pub(crate) fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     m.lock().unwrap_or_else(PoisonError::into_inner)
 }
 
@@ -225,15 +268,12 @@ pub fn loop_config(setup: &Setup) -> LoopConfig {
     }
 }
 
-/// The parts [`Daemon::start`] hands back: the shared state and its tasks.
+/// The parts [`Daemon::start`] hands back: the shared state and its tasks (the
+/// loop and hub threads are the daemon's: [`Daemon::take_threads`]).
 #[derive(Debug)]
 pub struct Started {
     /// Shared state.
     pub daemon: Arc<Daemon>,
-    /// The loop thread.
-    pub loop_thread: motorlab_rt::Running<Card>,
-    /// The hub thread.
-    pub hub: std::thread::JoinHandle<()>,
     /// Set to true to stop the manager.
     pub shutdown: watch::Sender<bool>,
     /// The manager task.
@@ -292,7 +332,7 @@ impl Daemon {
             period_s,
             card: card_info,
             self_check,
-            status,
+            status: StatusCell::new(status),
             store: opened.store,
             recorder: opened.recorder,
             live: Mutex::new(Live {
@@ -321,26 +361,25 @@ impl Daemon {
             work: Notify::new(),
             lifecycle: lifecycle_tx,
             hub_done: AtomicBool::new(false),
+            threads: Mutex::new(Threads::default()),
+            rearming: Mutex::new(()),
             stopping: AtomicBool::new(false),
             last_broadcast_tick: std::sync::atomic::AtomicU64::new(u64::MAX),
             calibrations: Mutex::new(Vec::new()),
             next_calibration: std::sync::atomic::AtomicU64::new(1),
             setup,
         });
-        let hub = {
-            let d = Arc::clone(&daemon);
-            std::thread::Builder::new()
-                .name("motorlab-hub".to_string())
-                .spawn(move || hub(d, samples, events))
-                .map_err(|e| StartError::Loop(format!("starting the hub thread: {e}")))?
+        let hub = spawn_hub(&daemon, samples, events)
+            .map_err(|e| StartError::Loop(format!("starting the hub thread: {e}")))?;
+        *lock(&daemon.threads) = Threads {
+            loop_thread: Some(loop_thread),
+            hub: Some(hub),
         };
         let (shutdown, shutdown_rx) = watch::channel(false);
         let deliverer = tokio::spawn(crate::webhook::run_deliverer(outbox, shutdown_rx.clone()));
         let manager = tokio::spawn(manager(Arc::clone(&daemon), lifecycle_rx, shutdown_rx));
         Ok(Started {
             daemon,
-            loop_thread,
-            hub,
             shutdown,
             manager,
             deliverer,
@@ -429,6 +468,18 @@ impl Daemon {
         self.command(Command::SetAlarm(alarm))?;
         self.live().alarm = alarm;
         Ok(())
+    }
+
+    /// The loop and hub threads in service, for shutdown to join (none after a
+    /// re-arm that failed).
+    pub fn take_threads(
+        &self,
+    ) -> (
+        Option<motorlab_rt::Running<Card>>,
+        Option<std::thread::JoinHandle<()>>,
+    ) {
+        let mut t = lock(&self.threads);
+        (t.loop_thread.take(), t.hub.take())
     }
 
     /// Whether the hub has finished (the loop stopped and everything was handed on).
@@ -570,6 +621,18 @@ struct Batch {
     first_unix_ms: f64,
 }
 
+/// Starts the hub thread on a loop's rings.
+pub(crate) fn spawn_hub(
+    d: &Arc<Daemon>,
+    samples: rtrb::Consumer<Sample>,
+    events: rtrb::Consumer<motorlab_rt::Event>,
+) -> std::io::Result<std::thread::JoinHandle<()>> {
+    let d = Arc::clone(d);
+    std::thread::Builder::new()
+        .name("motorlab-hub".to_string())
+        .spawn(move || hub(d, samples, events))
+}
+
 fn hub(
     d: Arc<Daemon>,
     mut samples: rtrb::Consumer<Sample>,
@@ -608,7 +671,7 @@ fn hub(
         if !loop_stopped
             && events.is_empty()
             && samples.is_empty()
-            && let Some(reason) = d.status.stop_reason().cloned()
+            && let Some(reason) = d.status.stop_reason()
             && !d.status.snapshot().running
         {
             std::thread::sleep(HUB_NAP);

@@ -17,6 +17,7 @@ pub mod daemon;
 pub mod dashboard;
 pub mod model;
 pub mod openapi;
+pub mod rearm;
 pub mod report;
 pub mod store;
 pub mod webhook;
@@ -157,18 +158,30 @@ impl Server {
                 tokio::time::sleep(Duration::from_millis(10)).await;
             }
         }
-        let _ = d.command(Command::Shutdown);
+        // A re-arm in progress finishes first (it sees the daemon stopping and
+        // leaves the loop stopped): the threads taken below are then the last ones.
+        let threads = {
+            let d = Arc::clone(d);
+            tokio::task::spawn_blocking(move || {
+                let _one_at_a_time = crate::daemon::lock(&d.rearming);
+                let _ = d.command(Command::Shutdown);
+                d.take_threads()
+            })
+            .await
+            .map_err(|e| format!("stopping the loop: {e}"))?
+        };
         let Started {
-            loop_thread,
-            hub,
             shutdown,
             manager,
             deliverer,
             ..
         } = self.started;
         let exit = tokio::task::spawn_blocking(move || {
-            let exit = loop_thread.join();
-            let _ = hub.join();
+            let (loop_thread, hub) = threads;
+            let exit = loop_thread.map(motorlab_rt::Running::join);
+            if let Some(hub) = hub {
+                let _ = hub.join();
+            }
             exit
         })
         .await
@@ -184,7 +197,7 @@ impl Server {
         };
         let _ = self.stop_http.send(());
         let _ = tokio::time::timeout(Duration::from_secs(5), self.http).await;
-        if let Some(e) = exit.safe_state {
+        if let Some(e) = exit.and_then(|x| x.safe_state) {
             return Err(format!("driving the output to 0 V failed: {e}"));
         }
         if !flushed {

@@ -274,6 +274,9 @@ pub fn document(version: &str, limits: Limits) -> Value {
                 "parameters": [id_param()],
                 "responses": merge(json!({"200": ok_json("retrying", any.clone())}),
                     mutating_errors(&[("400", "not an id"), ("404", "no such delivery"), ("409", "its endpoint is disabled or gone")]))}},
+            "/api/loop/start": {"post": {"summary": "Re-arm a stopped real-time loop: the card's self-check again, then a new loop, idle at 0 V (trips stay latched until this request)", "security": [{"bearer": []}],
+                "responses": merge(json!({"200": ok_json("the loop runs again, idle at 0 V; the card's self-check", any.clone())}),
+                    mutating_errors(&[("409", "the loop is already running, or a re-arm is under way"), ("503", "the card failed its self-check (the loop stays stopped), or the daemon is shutting down")]))}},
             "/api/openapi.json": {"get": {"summary": "This document", "responses": {"200": ok_json("OpenAPI 3.1", any.clone())}}},
             "/metrics": {"get": {"summary": "Prometheus metrics", "responses": {
                 "200": {"description": "text format 0.0.4", "content": {"text/plain": {"schema": {"type": "string"}}}}

@@ -220,3 +220,132 @@ async fn absurd_sizes_and_bands_are_refused_naming_the_field() {
     assert_eq!(status, 200, "the bounds themselves are accepted");
     d.server.shutdown().await.unwrap();
 }
+
+/// The default configuration (monitoring at 6 V from start-up, experiments
+/// accelerated) with an over-speed trip at 2 rad/s, below the 5 rad/s of 6 V: the
+/// loop trips within a second of start-up. `extra` is more TOML.
+fn tripping(extra: &str) -> motorlab_config::Setup {
+    let mut s = common::setup(extra);
+    s.config.loop_.max_speed_rad_s = Some(2.0);
+    s
+}
+
+impl Daemon {
+    async fn wait_tripped(&self) -> Value {
+        self.wait_for("/api/health", |status, _| status == 503)
+            .await
+    }
+
+    async fn rearm(&self, token: Option<&str>) -> (u16, Value) {
+        let mut req = self
+            .http
+            .post(format!("{}/api/loop/start", self.base))
+            .header("content-type", "application/json")
+            .body("{}");
+        if let Some(t) = token {
+            req = req.bearer_auth(t);
+        }
+        let r = req.send().await.unwrap();
+        let status = r.status().as_u16();
+        (status, r.json().await.unwrap_or(Value::Null))
+    }
+}
+
+// The re-arm: an over-speed trip stays latched (health 503, experiments 409) until
+// POST /api/loop/start; then the loop runs again, idle at 0 V, health is 200 and an
+// experiment runs to its end. On main the path did not exist (404) and only a restart
+// of the daemon brought the loop back.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_tripped_loop_is_rearmed_on_request_and_runs_experiments_again() {
+    let d = common::daemon_with(tripping("")).await;
+    let h = d.wait_tripped().await;
+    assert!(h["reason"].as_str().unwrap().contains("over-speed"), "{h}");
+    // Latched: no automatic restart, experiments refused with the way out named.
+    let (status, err) = d
+        .send("POST", "/api/experiments", Some(json!({"duration_s": 1})))
+        .await;
+    assert_eq!(
+        (status, err["error"].as_str()),
+        (409, Some("loop_stopped")),
+        "{err}"
+    );
+    assert!(
+        err["message"]
+            .as_str()
+            .unwrap()
+            .contains("POST /api/loop/start"),
+        "{err}"
+    );
+    let (status, _) = d.health().await;
+    assert_eq!(status, 503, "still latched");
+
+    let (status, r) = d.rearm(None).await;
+    assert_eq!(status, 200, "{r}");
+    assert_eq!(r["status"], "running");
+    assert!(
+        r["was_stopped"].as_str().unwrap().contains("over-speed"),
+        "{r}"
+    );
+    let (status, h) = d.health().await;
+    assert_eq!((status, &h["status"]), (200, &json!("ok")), "{h}");
+    // Idle at 0 V: the monitoring voltage that tripped it is not applied again.
+    let st = d
+        .wait_for("/api/status", |_, st| {
+            st["loop"]["ticks"].as_u64() > Some(20)
+        })
+        .await;
+    assert_eq!(st["mode"], "idle", "{st}");
+    assert_eq!(st["loop"]["output_v"], 0.0, "{st}");
+    assert!(st["loop"]["running"].as_bool().unwrap(), "{st}");
+    // Once running, a second request is refused and changes nothing.
+    let (status, err) = d.rearm(None).await;
+    assert_eq!(
+        (status, err["error"].as_str()),
+        (409, Some("already_running")),
+        "{err}"
+    );
+    // 1 V keeps the motor below the trip: the experiment runs to its end.
+    let e = d.run(json!({"duration_s": 1, "voltage_v": 1.0})).await;
+    assert_eq!(e["state"], "finished", "{e}");
+    assert_eq!(e["samples"], 200, "{e}");
+    let (status, _) = d.health().await;
+    assert_eq!(status, 200);
+    // A trip of the re-armed loop latches again, and is re-armed again.
+    let (status, e) = d
+        .send(
+            "POST",
+            "/api/experiments",
+            Some(json!({"duration_s": 5, "voltage_v": 6.0})),
+        )
+        .await;
+    assert_eq!(status, 201, "{e}");
+    d.wait_tripped().await;
+    let (status, r) = d.rearm(None).await;
+    assert_eq!(status, 200, "{r}");
+    let e = d.run(json!({"duration_s": 0.5, "voltage_v": 1.0})).await;
+    assert_eq!(e["state"], "finished", "{e}");
+    d.server.shutdown().await.unwrap();
+}
+
+// The re-arm changes the bench: with a token configured it needs the token.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn rearming_needs_the_token_when_one_is_set() {
+    const TOKEN: &str = "rearm-token-0123456789";
+    let d = common::daemon_with(tripping(&format!("[server]\ntoken = \"{TOKEN}\"\n"))).await;
+    d.wait_tripped().await;
+    let (status, err) = d.rearm(None).await;
+    assert_eq!(
+        (status, err["error"].as_str()),
+        (401, Some("unauthorized")),
+        "{err}"
+    );
+    let (status, err) = d.rearm(Some("wrong-token-0123456789")).await;
+    assert_eq!(status, 401, "{err}");
+    let (status, _) = d.health().await;
+    assert_eq!(status, 503, "a refused request re-armed nothing");
+    let (status, r) = d.rearm(Some(TOKEN)).await;
+    assert_eq!(status, 200, "{r}");
+    let (status, _) = d.health().await;
+    assert_eq!(status, 200);
+    d.server.shutdown().await.unwrap();
+}

@@ -1,0 +1,215 @@
+//! `POST /api/loop/start`: re-arms a stopped real-time loop without restarting the
+//! daemon.
+//!
+//! Key decision: a re-armed loop is a new loop, built as at start-up. The stopped
+//! loop's thread is joined and its card dropped (a Comedi card's outputs are left at
+//! 0 V), the card is opened again — which is its self-check: board, channels, ranges,
+//! calibration — and a fresh loop thread and hub start on it. Nothing restarts by
+//! itself: a trip that protects the motor (over-speed, deadman, a card failure)
+//! stays latched until a user asks, and the re-armed loop starts idle at 0 V
+//! whatever `[monitor] autostart` says, since the voltage it was applying may be
+//! what tripped it. Until the new loop runs, the output stays at the 0 V the stop
+//! left it at, and a failed self-check leaves the loop stopped.
+
+use std::sync::{Arc, TryLockError};
+use std::time::{Duration, Instant};
+
+use axum::extract::State;
+use axum::http::StatusCode;
+use axum::response::{IntoResponse, Response};
+use motorlab_daq::{Card, DaqError};
+use motorlab_rt::{Control, Engine, LoopConfig, MonotonicClock, RtLoop};
+use serde_json::json;
+
+use crate::api::ApiError;
+use crate::daemon::{Daemon, Mode, Threads, lock, loop_config, spawn_hub};
+
+/// How long a re-arm waits for the hub to hand on the stopped loop's last samples
+/// and events (it takes a few milliseconds).
+pub const HUB_SETTLE: Duration = Duration::from_secs(5);
+
+/// Why a re-arm did not happen; the loop stays as it was.
+#[derive(Debug, thiserror::Error)]
+pub enum RearmError {
+    /// The loop runs: there is nothing to re-arm.
+    #[error("the real-time loop is already running")]
+    AlreadyRunning,
+    /// Another re-arm is under way.
+    #[error("a re-arm of the real-time loop is already under way")]
+    InProgress,
+    /// The daemon is shutting down.
+    #[error("the daemon is shutting down")]
+    ShuttingDown,
+    /// The stopped loop's last samples are still being handed on.
+    #[error("the stopped loop's last samples are still being recorded; try again in a moment")]
+    Settling,
+    /// The card failed its self-check (or could not be opened).
+    #[error("the card failed its self-check: {0}; the loop stays stopped with the output at 0 V")]
+    Card(DaqError),
+    /// The loop could not be set up or its threads started.
+    #[error("the real-time loop could not start: {0}; it stays stopped")]
+    Loop(String),
+}
+
+impl RearmError {
+    /// The HTTP status and error code it is answered with.
+    pub fn status(&self) -> (StatusCode, &'static str) {
+        match self {
+            Self::AlreadyRunning => (StatusCode::CONFLICT, "already_running"),
+            Self::InProgress => (StatusCode::CONFLICT, "rearm_in_progress"),
+            Self::ShuttingDown => (StatusCode::SERVICE_UNAVAILABLE, "shutting_down"),
+            Self::Settling => (StatusCode::SERVICE_UNAVAILABLE, "loop_settling"),
+            Self::Card(_) => (StatusCode::SERVICE_UNAVAILABLE, "card_failed"),
+            Self::Loop(_) => (StatusCode::SERVICE_UNAVAILABLE, "loop_failed"),
+        }
+    }
+}
+
+/// What a successful re-arm reports.
+#[derive(Debug, Clone)]
+pub struct Rearmed {
+    /// Why the loop had stopped.
+    pub was_stopped: String,
+    /// The card's self-check, one fact per line.
+    pub self_check: Vec<String>,
+    /// What the self-check wants a user to see.
+    pub warnings: Vec<String>,
+}
+
+/// Re-arms the stopped loop: joins the old one, re-opens (self-checks) the card,
+/// starts a new loop idle at 0 V and its hub. Blocking (up to [`HUB_SETTLE`] plus
+/// the card's self-check); call it off the async threads.
+pub fn rearm(d: &Arc<Daemon>) -> Result<Rearmed, RearmError> {
+    let _one_at_a_time = match d.rearming.try_lock() {
+        Ok(g) => g,
+        Err(TryLockError::WouldBlock) => return Err(RearmError::InProgress),
+        Err(TryLockError::Poisoned(p)) => p.into_inner(),
+    };
+    if d.is_stopping() {
+        return Err(RearmError::ShuttingDown);
+    }
+    let Some(was_stopped) = d.live().loop_stop.clone() else {
+        return Err(RearmError::AlreadyRunning);
+    };
+    // The hub records what the stopped loop produced last, then ends.
+    let since = Instant::now();
+    while !d.hub_done() {
+        if since.elapsed() > HUB_SETTLE {
+            return Err(RearmError::Settling);
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let (old_loop, old_hub) = d.take_threads();
+    if let Some(hub) = old_hub {
+        let _ = hub.join();
+    }
+    // The loop has stopped (in the safe state) before the hub ended, so its thread
+    // has returned or is returning. Dropping what it gives back closes the card,
+    // which must be free before it is opened again.
+    drop(old_loop.map(motorlab_rt::Running::join));
+    tracing::warn!("re-arming the real-time loop on request (it had stopped: {was_stopped})");
+    let card = Card::open(&d.setup.card).map_err(|e| {
+        tracing::error!("re-arm refused: the card's self-check failed: {e}");
+        RearmError::Card(e)
+    })?;
+    let self_check = card.self_check();
+    let warnings = card.warnings();
+    for line in &self_check {
+        tracing::info!("self-check: {line}");
+    }
+    for w in &warnings {
+        tracing::warn!("{w}");
+    }
+    let alarm = d.live().alarm;
+    let engine = Engine::new(
+        card,
+        motorlab_fdd::Detector::new(&d.setup.design.observer, alarm),
+        d.setup.card.channels(),
+        d.setup.card.tach_v_per_rad_s(),
+    );
+    let config = LoopConfig {
+        // Idle: the voltage it applied may be what tripped it.
+        voltage_v: 0.0,
+        ..loop_config(&d.setup)
+    };
+    let (lp, control) =
+        RtLoop::new(engine, config, MonotonicClock).map_err(|e| RearmError::Loop(e.to_string()))?;
+    let running = lp
+        .spawn()
+        .map_err(|e| RearmError::Loop(format!("starting its thread: {e}")))?;
+    for w in running.realtime.warnings() {
+        tracing::warn!("{w}");
+    }
+    let Control {
+        commands,
+        samples,
+        events,
+        status,
+    } = control;
+    // The new loop's parts replace the old ones before anyone is let in.
+    d.status.replace(status);
+    *lock(&d.commands) = commands;
+    d.hub_done
+        .store(false, std::sync::atomic::Ordering::Release);
+    // Its ticks count from 0 again: the backfill of the old loop's ticks would be
+    // misnumbered.
+    d.last_broadcast_tick
+        .store(u64::MAX, std::sync::atomic::Ordering::Release);
+    let hub = match spawn_hub(d, samples, events) {
+        Ok(h) => h,
+        Err(e) => {
+            // No hub, no loop: stop the new one in the safe state, and stay stopped.
+            let _ = d.command(motorlab_rt::Command::Shutdown);
+            drop(running.join());
+            d.hub_done.store(true, std::sync::atomic::Ordering::Release);
+            return Err(RearmError::Loop(format!("starting the hub thread: {e}")));
+        }
+    };
+    *lock(&d.threads) = Threads {
+        loop_thread: Some(running),
+        hub: Some(hub),
+    };
+    {
+        let mut live = d.live();
+        live.recent.clear();
+        live.monitor_origin = 0;
+        live.monitor_voltage_v = 0.0;
+        live.mode = Mode::Idle;
+        live.loop_stop = None;
+    }
+    d.work.notify_one();
+    // Clients learn that the loop runs again, idle, its ticks from 0.
+    let _ = d.frames.send(crate::daemon::Frame {
+        text: d.hello().into(),
+        ticks: None,
+    });
+    tracing::info!("the real-time loop runs again, idle at 0 V");
+    Ok(Rearmed {
+        was_stopped,
+        self_check,
+        warnings,
+    })
+}
+
+/// `POST /api/loop/start`: 200 with the self-check once the new loop runs; 409
+/// when it already runs (or another re-arm is under way); 503 naming the problem
+/// when the card fails its self-check (the loop stays stopped).
+pub async fn start(State(d): State<Arc<Daemon>>) -> Response {
+    let d2 = Arc::clone(&d);
+    match tokio::task::spawn_blocking(move || rearm(&d2)).await {
+        Ok(Ok(r)) => axum::Json(json!({
+            "status": "running",
+            "mode": "idle",
+            "output_v": 0.0,
+            "was_stopped": r.was_stopped,
+            "self_check": r.self_check,
+            "warnings": r.warnings,
+        }))
+        .into_response(),
+        Ok(Err(e)) => {
+            let (status, code) = e.status();
+            ApiError::new(status, code, e.to_string()).into_response()
+        }
+        Err(e) => ApiError::internal(e).into_response(),
+    }
+}
