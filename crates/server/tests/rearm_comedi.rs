@@ -1,0 +1,180 @@
+//! The re-arm on a card that fails (issue 12): the emulated NI PCI-6229 under the
+//! real libcomedi, the simulated motor behind it, the daemon on 127.0.0.1 at its
+//! real pace. The card goes away mid-run: the loop stops (health 503); a re-arm
+//! while it is still gone fails its self-check with one clear message and leaves the
+//! loop stopped; once the card is back, a re-arm runs the loop again (health 200)
+//! and an experiment finishes.
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use comedi_emu::{Board, EmulatedDevice, Fault, Plant};
+use motorlab_daq::{AnalogInput, AnalogOutput, Daq, SimCard};
+use serde_json::{Value, json};
+
+/// The simulated motor and a 1 V per rad/s tachogenerator, on AO0 and AI0.
+struct Motor(SimCard);
+
+impl Plant for Motor {
+    fn write(&mut self, channel: u32, volts: f64) {
+        if channel == 0 {
+            let _ = self.0.write_volts(AnalogOutput(0), volts);
+        }
+    }
+
+    fn read(&mut self, channel: u32, _aref: u32) -> f64 {
+        if channel != 0 {
+            return 0.0;
+        }
+        // Saturation is an error of the simulated card; at the pins, beyond range.
+        self.0.read_volts(AnalogInput(0)).unwrap_or(10.5)
+    }
+}
+
+/// `config/pci6229.toml` on the emulated device: nominal conversion, no
+/// `SCHED_FIFO` or `mlockall` (a test), a deadman generous enough for a loaded
+/// machine.
+fn setup(dev: &EmulatedDevice) -> motorlab_config::Setup {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/pci6229.toml");
+    let text = std::fs::read_to_string(&path)
+        .unwrap()
+        .replace("\"/dev/comedi0\"", &format!("{:?}", dev.path()))
+        .replace("calibration = \"default\"", "calibration = \"none\"")
+        .replace("priority = 80", "")
+        .replace("lock_memory = true", "lock_memory = false")
+        .replace("deadman_misses = 20", "deadman_misses = 2000");
+    motorlab_config::parse(&text, &path).unwrap()
+}
+
+fn bench() -> EmulatedDevice {
+    let default = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/default.toml");
+    let s = motorlab_config::load(&default).unwrap();
+    let motorlab_daq::CardSetup::Sim(mut cfg) = s.card else {
+        unreachable!("default.toml has a simulated card")
+    };
+    cfg.quantize = false;
+    cfg.tach_v_per_rad_s = 1.0;
+    let dev = EmulatedDevice::new(Board::pci6229());
+    dev.set_plant(Motor(SimCard::new(cfg).unwrap()));
+    dev
+}
+
+struct Lab {
+    server: motorlab_server::Server,
+    base: String,
+    http: reqwest::Client,
+    _dir: tempfile::TempDir,
+}
+
+impl Lab {
+    async fn send(&self, method: &str, path: &str, body: Option<Value>) -> (u16, Value) {
+        let m = reqwest::Method::from_bytes(method.as_bytes()).unwrap();
+        let mut req = self.http.request(m, format!("{}{path}", self.base));
+        if let Some(b) = body {
+            req = req
+                .header("content-type", "application/json")
+                .body(b.to_string());
+        }
+        let r = req.send().await.unwrap();
+        let status = r.status().as_u16();
+        (status, r.json().await.unwrap_or(Value::Null))
+    }
+
+    /// `GET path` until `done` holds (≤ 60 s, a failure bound).
+    async fn wait_for(&self, path: &str, done: impl Fn(u16, &Value) -> bool) -> Value {
+        let since = Instant::now();
+        loop {
+            let (status, v) = self.send("GET", path, None).await;
+            if done(status, &v) {
+                return v;
+            }
+            assert!(
+                since.elapsed() < Duration::from_secs(60),
+                "{path} never got there: {status} {v}"
+            );
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_card_that_failed_is_rearmed_once_its_self_check_passes() {
+    let _ = tracing_subscriber::fmt().with_test_writer().try_init();
+    let dev = bench();
+    let dir = tempfile::tempdir().unwrap();
+    let server = motorlab_server::start(
+        setup(&dev),
+        motorlab_server::RunOptions {
+            listen: Some("127.0.0.1:0".parse().unwrap()),
+            storage_dir: Some(dir.path().to_path_buf()),
+            web_dir: None,
+        },
+    )
+    .await
+    .unwrap();
+    let lab = Lab {
+        base: format!("http://{}", server.addr),
+        server,
+        http: reqwest::Client::builder()
+            .timeout(Duration::from_secs(60))
+            .build()
+            .unwrap(),
+        _dir: dir,
+    };
+    let (status, _) = lab.send("GET", "/api/health", None).await;
+    assert_eq!(status, 200);
+
+    // The card goes away mid-run: the loop stops.
+    dev.inject(Fault::Gone);
+    let h = lab.wait_for("/api/health", |s, _| s == 503).await;
+    assert!(h["reason"].as_str().unwrap().contains("card error"), "{h}");
+
+    // Still gone: the self-check fails, one clear message, the loop stays stopped.
+    let (status, err) = lab.send("POST", "/api/loop/start", Some(json!({}))).await;
+    assert_eq!(
+        (status, err["error"].as_str()),
+        (503, Some("card_failed")),
+        "{err}"
+    );
+    let message = err["message"].as_str().unwrap();
+    assert!(
+        message.contains("self-check") && message.contains(dev.path()),
+        "{message}"
+    );
+    let (status, _) = lab.send("GET", "/api/health", None).await;
+    assert_eq!(status, 503);
+    let (status, _) = lab
+        .send("POST", "/api/experiments", Some(json!({"duration_s": 1})))
+        .await;
+    assert_eq!(status, 409);
+
+    // Back: the re-arm runs the self-check again and the loop runs.
+    dev.clear_faults();
+    let (status, r) = lab.send("POST", "/api/loop/start", Some(json!({}))).await;
+    assert_eq!(status, 200, "{r}");
+    assert!(
+        r["self_check"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|l| l.as_str().unwrap().contains("pci-6229")),
+        "{r}"
+    );
+    let (status, _) = lab.send("GET", "/api/health", None).await;
+    assert_eq!(status, 200);
+    let (status, e) = lab
+        .send("POST", "/api/experiments", Some(json!({"duration_s": 1})))
+        .await;
+    assert_eq!(status, 201, "{e}");
+    let id = e["id"].as_i64().unwrap();
+    let e = lab
+        .wait_for(&format!("/api/experiments/{id}"), |_, e| {
+            !["queued", "running"].contains(&e["state"].as_str().unwrap_or(""))
+        })
+        .await;
+    assert_eq!(e["state"], "finished", "{e}");
+    assert_eq!(e["samples"], 200, "{e}");
+    lab.server.shutdown().await.unwrap();
+    // Shut down at 0 V on the card's output: raw 32768 of the ±10 V range.
+    assert_eq!(dev.ao_raw(0), Some(32768));
+}
