@@ -122,7 +122,7 @@ pub fn document(version: &str, limits: Limits) -> Value {
                     fault("incipient", &["start_s", "slope_per_s"], json!({
                         "start_s": start, "end_s": end, "slope_per_s": slope})),
                     fault("intermittent", &["pulses"], json!({
-                        "pulses": {"type": "array", "minItems": 1, "maxItems": L::MAX_FAULT_WINDOWS, "items": {
+                        "pulses": {"type": "array", "minItems": 1, "items": {
                             "type": "object",
                             "required": ["start_s", "duration_s", "magnitude"],
                             "properties": {
@@ -143,7 +143,7 @@ pub fn document(version: &str, limits: Limits) -> Value {
                         "name": {"type": ["string", "null"], "maxLength": 200},
                         "duration_s": {"type": "number", "minimum": limits.period_s, "maximum": max_duration},
                         "voltage_v": {"type": ["number", "null"], "minimum": -limits.max_voltage_v, "maximum": limits.max_voltage_v},
-                        "faults": {"type": "array", "maxItems": L::MAX_FAULT_WINDOWS, "items": {"$ref": "#/components/schemas/Fault"}}
+                        "faults": {"type": "array", "items": {"$ref": "#/components/schemas/Fault"}}
                     },
                     "additionalProperties": false
                 },
