@@ -38,12 +38,25 @@ fn a_full_loop_tick_never_touches_the_heap() {
         magnitude: 0.5,
     });
     let exp = ExperimentStart::new(1, &schedule, 0.005, 6.0).unwrap();
+    // One that would command 11 V: refused at its start (issue 12), counted too.
+    let mut too_much = schedule.clone();
+    too_much.faults.push(Fault::Abrupt {
+        target: Target::Actuator,
+        start_s: 2.0,
+        end_s: None,
+        magnitude: 4.5,
+    });
+    let refused = ExperimentStart::new(2, &too_much, 0.005, 6.0).unwrap();
     let mut band = s.alarm;
     band.band.upper = 0.5;
 
     for _ in 0..10 {
         lp.run_one_iteration();
     }
+    control
+        .commands
+        .send(Command::StartExperiment(refused))
+        .unwrap();
     control
         .commands
         .send(Command::StartExperiment(exp))
@@ -68,6 +81,16 @@ fn a_full_loop_tick_never_touches_the_heap() {
     assert!(st.sample_drops > 0 && st.event_drops > 0, "{st:?}");
     assert_eq!(st.experiment, None, "the experiment started and ended");
     assert!(lp.stop_reason().is_none());
+    let first = control.events.pop().map(|e| e.kind);
+    assert!(
+        matches!(
+            first,
+            Ok(motorlab_rt::EventKind::Rejected(
+                motorlab_rt::Rejection::Output { id: 2, .. }
+            ))
+        ),
+        "{first:?}"
+    );
     // The spent schedule came back to be freed here.
     control.commands.collect_garbage();
 }
