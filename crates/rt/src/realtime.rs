@@ -79,6 +79,10 @@ pub struct LoopConfig {
     pub event_capacity: usize,
     /// Capacity of the command ring (and of the ring that returns spent schedules).
     pub command_capacity: usize,
+    /// The loop tick of the first tick: 0 at start-up. A loop that replaces a stopped
+    /// one (the daemon's re-arm) goes on from the old one's next tick, so that loop
+    /// ticks stay unique and increasing for everyone who numbers samples by them.
+    pub first_loop_tick: u64,
 }
 
 impl Default for LoopConfig {
@@ -95,6 +99,7 @@ impl Default for LoopConfig {
             sample_capacity: 8192,
             event_capacity: 1024,
             command_capacity: 64,
+            first_loop_tick: 0,
         }
     }
 }
@@ -669,6 +674,7 @@ impl<D: Daq, C: Clock> RtLoop<D, C> {
         let (event_tx, event_rx) = RingBuffer::new(config.event_capacity);
         let status = Arc::new(LoopStatus::default());
         status.set_output_v(config.voltage_v);
+        status.set_loop_tick(config.first_loop_tick);
         let lp = Self {
             engine,
             clock,
@@ -680,7 +686,7 @@ impl<D: Daq, C: Clock> RtLoop<D, C> {
             events: event_tx,
             status: Arc::clone(&status),
             next_deadline_ns: None,
-            loop_tick: 0,
+            loop_tick: config.first_loop_tick,
             ticks_run: 0,
             consecutive_missed: 0,
             voltage_v: config.voltage_v,
@@ -946,7 +952,7 @@ impl<D: Daq, C: Clock> RtLoop<D, C> {
         if self
             .config
             .stop_after_ticks
-            .is_some_and(|n| self.loop_tick >= n)
+            .is_some_and(|n| self.loop_tick - self.config.first_loop_tick >= n)
         {
             stop = stop.or(Some(StopReason::TickLimit));
         }

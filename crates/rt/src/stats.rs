@@ -214,6 +214,10 @@ impl LoopStatus {
             .store(speed_rad_s.to_bits(), Ordering::Relaxed);
     }
 
+    pub(crate) fn set_loop_tick(&self, loop_tick: u64) {
+        self.loop_tick.store(loop_tick, Ordering::Relaxed);
+    }
+
     #[inline]
     pub(crate) fn missed(&self, periods: u64) {
         self.missed_periods.fetch_add(periods, Ordering::Relaxed);

@@ -92,7 +92,7 @@ pub struct Current {
 
 /// One sample as the WebSocket and the backfill carry it.
 #[derive(Debug, Clone, Copy)]
-pub(crate) struct WireSample {
+struct WireSample {
     loop_tick: u64,
     experiment: Option<i64>,
     t_s: f64,
@@ -126,8 +126,8 @@ pub struct Live {
     pub(crate) monitor_origin: u64,
     /// Where each alarm (residual, invalid) was last raised: loop tick and
     /// experiment, so that its clearing names the raise it ends.
-    pub(crate) raised_at: [Option<(u64, Option<i64>)>; 2],
-    pub(crate) recent: VecDeque<WireSample>,
+    raised_at: [Option<(u64, Option<i64>)>; 2],
+    recent: VecDeque<WireSample>,
     recent_cap: usize,
 }
 
@@ -170,7 +170,7 @@ pub struct Daemon {
     stopping: AtomicBool,
     /// The last loop tick sent in a samples frame: a new client's backfill ends
     /// there, and the live frames it receives begin after it.
-    pub(crate) last_broadcast_tick: std::sync::atomic::AtomicU64,
+    last_broadcast_tick: std::sync::atomic::AtomicU64,
     calibrations: Mutex<Vec<crate::calibration::Calibration>>,
     next_calibration: std::sync::atomic::AtomicU64,
 }

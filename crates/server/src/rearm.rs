@@ -127,9 +127,13 @@ pub fn rearm(d: &Arc<Daemon>) -> Result<Rearmed, RearmError> {
         d.setup.card.channels(),
         d.setup.card.tach_v_per_rad_s(),
     );
+    // Its ticks go on from the old loop's: samples, frames, the backfill and
+    // `?since_tick` number them, and a client must not take new ones for old.
+    let first_loop_tick = d.status.snapshot().loop_tick;
     let config = LoopConfig {
         // Idle: the voltage it applied may be what tripped it.
         voltage_v: 0.0,
+        first_loop_tick,
         ..loop_config(&d.setup)
     };
     let (lp, control) =
@@ -151,38 +155,41 @@ pub fn rearm(d: &Arc<Daemon>) -> Result<Rearmed, RearmError> {
     *lock(&d.commands) = commands;
     d.hub_done
         .store(false, std::sync::atomic::Ordering::Release);
-    // Its ticks count from 0 again: the backfill of the old loop's ticks would be
-    // misnumbered.
-    d.last_broadcast_tick
-        .store(u64::MAX, std::sync::atomic::Ordering::Release);
+    {
+        let mut live = d.live();
+        // Monitoring time counts from the re-arm.
+        live.monitor_origin = first_loop_tick;
+        live.monitor_voltage_v = 0.0;
+        live.mode = Mode::Idle;
+        live.loop_stop = None;
+    }
+    // Clients learn that the loop runs again, idle, before its first samples (the
+    // hub, started next, sends those).
+    let _ = d.frames.send(crate::daemon::Frame {
+        text: d.hello().into(),
+        ticks: None,
+    });
     let hub = match spawn_hub(d, samples, events) {
         Ok(h) => h,
         Err(e) => {
             // No hub, no loop: stop the new one in the safe state, and stay stopped.
+            let why = format!("the re-armed loop's hub thread did not start: {e}");
             let _ = d.command(motorlab_rt::Command::Shutdown);
             drop(running.join());
             d.hub_done.store(true, std::sync::atomic::Ordering::Release);
-            return Err(RearmError::Loop(format!("starting the hub thread: {e}")));
+            {
+                let mut live = d.live();
+                live.mode = Mode::Stopped;
+                live.loop_stop = Some(format!("{why}; output set to 0 V"));
+            }
+            return Err(RearmError::Loop(why));
         }
     };
     *lock(&d.threads) = Threads {
         loop_thread: Some(running),
         hub: Some(hub),
     };
-    {
-        let mut live = d.live();
-        live.recent.clear();
-        live.monitor_origin = 0;
-        live.monitor_voltage_v = 0.0;
-        live.mode = Mode::Idle;
-        live.loop_stop = None;
-    }
     d.work.notify_one();
-    // Clients learn that the loop runs again, idle, its ticks from 0.
-    let _ = d.frames.send(crate::daemon::Frame {
-        text: d.hello().into(),
-        ticks: None,
-    });
     tracing::info!("the real-time loop runs again, idle at 0 V");
     Ok(Rearmed {
         was_stopped,

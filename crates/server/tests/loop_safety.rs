@@ -11,7 +11,9 @@
 
 use std::time::{Duration, Instant};
 
+use futures_util::StreamExt;
 use serde_json::{Value, json};
+use tokio_tungstenite::tungstenite::Message;
 
 mod common;
 
@@ -347,5 +349,66 @@ async fn rearming_needs_the_token_when_one_is_set() {
     assert_eq!(status, 200, "{r}");
     let (status, _) = d.health().await;
     assert_eq!(status, 200);
+    d.server.shutdown().await.unwrap();
+}
+
+// A WebSocket client connected across the stop and the re-arm is told both (a
+// `stopped` frame, then a `hello`) and gets the new loop's samples: its ticks go on
+// from the old loop's (a client skips frames with ticks it already has, so ticks
+// numbered from 0 again would never have reached it).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_websocket_client_follows_the_loop_across_a_rearm() {
+    let d = common::daemon_with(tripping("")).await;
+    let (mut ws, _) = tokio_tungstenite::connect_async(format!("ws://{}/ws", d.server.addr))
+        .await
+        .unwrap();
+    // Every frame until `done` holds for one (≤ 60 s, a failure bound).
+    async fn until(
+        ws: &mut tokio_tungstenite::WebSocketStream<
+            tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>,
+        >,
+        done: impl Fn(&Value) -> bool,
+    ) -> Vec<Value> {
+        let mut seen = Vec::new();
+        let deadline = tokio::time::Instant::now() + Duration::from_secs(60);
+        loop {
+            let m = tokio::time::timeout_at(deadline, ws.next())
+                .await
+                .expect("the frame never came")
+                .expect("the stream ended")
+                .unwrap();
+            if let Message::Text(t) = m {
+                let f: Value = serde_json::from_str(&t).unwrap();
+                let stop = done(&f);
+                seen.push(f);
+                if stop {
+                    return seen;
+                }
+            }
+        }
+    }
+    let mut before = until(&mut ws, |f| f["type"] == "stopped").await;
+    let (status, r) = d.rearm(None).await;
+    assert_eq!(status, 200, "{r}");
+    // The old loop's last samples may follow its `stopped` frame; the new loop's
+    // come after the `hello` of the re-arm.
+    before.extend(until(&mut ws, |f| f["type"] == "hello").await);
+    assert_eq!(before.last().unwrap()["mode"], "idle");
+    let last_old = before
+        .iter()
+        .filter(|f| f["type"] == "samples")
+        .map(|f| f["first_tick"].as_u64().unwrap() + f["t_s"].as_array().unwrap().len() as u64 - 1)
+        .max()
+        .expect("samples before the trip");
+    let after = until(&mut ws, |f| f["type"] == "samples").await;
+    let new = after.last().unwrap();
+    assert_eq!(new["u_v"][0], 0.0, "idle: {new}");
+    let first_new = new["first_tick"].as_u64().unwrap();
+    assert!(
+        first_new > last_old,
+        "new ticks {first_new} after old {last_old}"
+    );
+    let (_, st) = d.send("GET", "/api/status", None).await;
+    assert!(st["loop"]["loop_tick"].as_u64().unwrap() > last_old, "{st}");
     d.server.shutdown().await.unwrap();
 }
