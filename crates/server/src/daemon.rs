@@ -1128,7 +1128,9 @@ async fn drive(
                 return Outcome::Stopped(format!("{why} after {ticks} ticks"));
             }
             Some(Lifecycle::Rejected(x, why)) if x == id => return Outcome::Failed(why),
-            Some(Lifecycle::LoopStopped(why)) => {
+            // Unless a re-arm has replaced the loop since: then the stop is an old
+            // loop's, left in the channel (the rest wait does not read it).
+            Some(Lifecycle::LoopStopped(why)) if d.live().loop_stop.is_some() => {
                 return Outcome::Failed(format!("the loop stopped: {why}"));
             }
             Some(_) => {}
