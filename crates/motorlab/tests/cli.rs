@@ -263,6 +263,12 @@ fn broken_configs_name_the_key() {
             paper_with("upper = -0.06", "upper = -0.2"),
             "residual.lower = -0.15 is not below upper = -0.2",
         ),
+        // Issue 12: a band of ±1e308 was accepted.
+        (
+            "huge band",
+            paper_with("lower = -0.15", "lower = -1e308"),
+            "beyond the limit of 1000 rad/s",
+        ),
         (
             "voltage",
             paper_with("voltage_v = 6.0", "voltage_v = 24.0"),
