@@ -9,6 +9,9 @@
 //!   the loop's events into alarm frames and experiment transitions.
 //! - The **manager** is a tokio task that runs the queued experiments one at a time:
 //!   motor to rest, schedule, scoring, back to monitoring.
+//! - A loop that stopped stays stopped (output at 0 V) until it is re-armed on
+//!   request ([`crate::rearm`]): a new loop thread and hub replace the old ones, so
+//!   the loop's status, command sender and threads are those of the loop in service.
 
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -64,7 +67,8 @@ pub enum Mode {
     Monitoring,
     /// An experiment runs (or its motor is coming to rest).
     Experiment,
-    /// The loop has stopped (a fault, or shutdown); the output is at 0 V.
+    /// The loop has stopped (a fault, or shutdown); the output is at 0 V until the
+    /// loop is re-armed (`POST /api/loop/start`).
     Stopped,
 }
 
