@@ -241,15 +241,33 @@ pub fn check_output(
         max_v: u0,
         max_t_s: 0.0,
     };
+    // What the loop will write at tick k, computed as the loop computes it.
+    let command = |k: u64| injector.truth(k).apply_actuator(u0);
     for piece in edges.windows(2) {
         let (first, last) = (piece[0], piece[1] - 1);
         for k in [first, last] {
-            // What the loop will write at tick k, computed as the loop computes it.
-            let u = injector.truth(k).apply_actuator(u0);
-            let t_s = k as f64 * period_s;
+            let u = command(k);
             if !limits.contains(u) {
+                // A ramp may cross the edge inside the piece: name the first tick
+                // outside (the command is monotonic there, so bisect).
+                let k = if k == last && limits.contains(command(first)) {
+                    let (mut inside, mut outside) = (first, last);
+                    while outside - inside > 1 {
+                        let mid = inside + (outside - inside) / 2;
+                        if limits.contains(command(mid)) {
+                            inside = mid;
+                        } else {
+                            outside = mid;
+                        }
+                    }
+                    outside
+                } else {
+                    k
+                };
+                let (u, t_s) = (command(k), k as f64 * period_s);
                 return Err(blame(&windows, k, period_s, u0, u, t_s, limits));
             }
+            let t_s = k as f64 * period_s;
             if u < range.min_v {
                 (range.min_v, range.min_t_s) = (u, t_s);
             }

@@ -18,8 +18,9 @@
 //!   (`motorlab_fdd::limits`);
 //! - the output check (`check_output`, at 6 V within ±10 V) accepts a schedule
 //!   exactly when the voltage the loop's own fault injector commands stays within
-//!   ±10 V at every tick of the run, and a refusal names a key of the JSON: an
-//!   accepted schedule never makes the card refuse a write (issue 12).
+//!   ±10 V at every tick of the run, and a refusal names a key of the JSON and the
+//!   first instant outside: an accepted schedule never makes the card refuse a
+//!   write (issue 12).
 
 use motorlab_fdd::limits::{
     MAX_ACTUATOR_OFFSET_V, MAX_ACTUATOR_SLOPE_V_PER_S, MAX_DURATION_S, MAX_FAULT_WINDOWS,
@@ -558,9 +559,18 @@ proptest! {
         // Exactly: refused only when some tick leaves the range.
         let u0 = s.voltage_v.unwrap_or(VOLTAGE_V);
         let injector = FaultInjector::new(&s.faults, PERIOD_S);
-        let any_outside = (0..s.ticks(PERIOD_S))
-            .any(|k| !LIMITS.contains(injector.truth(k).apply_actuator(u0)));
-        prop_assert_eq!(check_output(&s, VOLTAGE_V, PERIOD_S, LIMITS).is_err(), any_outside);
+        let first_outside = (0..s.ticks(PERIOD_S))
+            .find(|&k| !LIMITS.contains(injector.truth(k).apply_actuator(u0)));
+        match check_output(&s, VOLTAGE_V, PERIOD_S, LIMITS) {
+            Ok(_) => prop_assert_eq!(first_outside, None),
+            // The instant named is the first one outside.
+            Err(e) => prop_assert_eq!(
+                Some(first_tick_at_or_after(e.t_s, PERIOD_S)),
+                first_outside,
+                "{}",
+                e
+            ),
+        }
     }
 
     #[test]

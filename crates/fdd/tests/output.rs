@@ -99,9 +99,12 @@ fn a_ramp_is_checked_up_to_the_last_tick_of_the_run() {
     // Its last tick is 4.995 s: 6 + 3.995 V.
     let r = check_output(&ramp(5.0), 6.0, PERIOD_S, CARD).unwrap();
     assert!((r.max_v - 9.995).abs() < 1e-9, "{r:?}");
+    // At 5 s it commands exactly 10 V (accepted); the first instant over is the
+    // next tick.
     let e = check_output(&ramp(6.0), 6.0, PERIOD_S, CARD).unwrap_err();
     assert_eq!(e.field, "faults[0].slope_per_s");
-    assert!(e.voltage_v > 10.0, "{e}");
+    assert!((e.t_s - 5.005).abs() < 1e-9, "{e}");
+    assert!((e.voltage_v - 10.005).abs() < 1e-9, "{e}");
     // A ramp that ends in time is fine however long the run.
     let ended = schedule(json!({"duration_s": 60, "faults": [{"kind": "incipient",
         "target": "actuator", "start_s": 1.0, "end_s": 4.0, "slope_per_s": 1.0}]}));
