@@ -445,6 +445,9 @@ pub struct Setup {
     pub card: CardSetup,
 }
 
+/// The shortest bearer token accepted, from the file or from `MOTORLAB_TOKEN`.
+pub const MIN_TOKEN_CHARS: usize = 16;
+
 /// The output range every supported card has on the motor channel.
 pub const OUTPUT_RANGE: VoltRange = VoltRange::BIPOLAR_10V;
 
@@ -528,9 +531,11 @@ fn validate_daemon(c: &Config) -> Result<(), String> {
     let addr: std::net::SocketAddr = listen.parse().map_err(|_| {
         format!("server.listen = {listen:?}: not an address and port like \"127.0.0.1:8080\"")
     })?;
+    // The file's own check; the daemon checks again on the address it really
+    // listens on (`--listen`) with the token it really has (the environment's).
     if !addr.ip().is_loopback()
         && c.server.token.is_none()
-        && std::env::var_os("MOTORLAB_TOKEN").is_none()
+        && std::env::var("MOTORLAB_TOKEN").map_or(true, |t| t.is_empty())
     {
         return Err(format!(
             "server.listen = {listen:?}: listening beyond this machine needs server.token (or MOTORLAB_TOKEN)"

@@ -17,10 +17,7 @@ pub fn run(
     // The environment's token wins over the file's (a container's secret need not
     // be written into its configuration). Read here, at the edge: the daemon's
     // library takes its token from the setup only.
-    if let Some(token) = std::env::var("MOTORLAB_TOKEN")
-        .ok()
-        .filter(|t| !t.is_empty())
-    {
+    if let Some(token) = env_token()? {
         setup.config.server.token = Some(token);
     }
     tracing_subscriber::fmt()
@@ -55,6 +52,31 @@ pub fn run(
         );
         server.shutdown().await.map_err(|e| anyhow!("{e}"))
     })
+}
+
+/// `MOTORLAB_TOKEN`, held to the file token's rule. Set but empty (`MOTORLAB_TOKEN=`,
+/// a compose file's unset variable) is an error, not "no token": it used to pass the
+/// guard on a non-loopback address and then leave every change unauthenticated.
+fn env_token() -> Result<Option<String>> {
+    let Some(raw) = std::env::var_os("MOTORLAB_TOKEN") else {
+        return Ok(None);
+    };
+    let token = raw
+        .into_string()
+        .map_err(|_| anyhow!("MOTORLAB_TOKEN: not valid UTF-8"))?;
+    let chars = token.chars().count();
+    if chars < motorlab_config::MIN_TOKEN_CHARS {
+        return Err(anyhow!(
+            "MOTORLAB_TOKEN is set but {}: a token must be at least {} characters (unset the variable to run without one on loopback)",
+            if chars == 0 {
+                "empty".to_string()
+            } else {
+                format!("{chars} characters")
+            },
+            motorlab_config::MIN_TOKEN_CHARS
+        ));
+    }
+    Ok(Some(token))
 }
 
 /// SIGINT (Ctrl-C) and SIGTERM, caught from the moment they are installed.

@@ -307,3 +307,102 @@ fn the_default_configuration_is_real_time_and_a_refusal_never_stops_the_run() {
         );
     }
 }
+
+/// `motorlab run` on config/default.toml (loopback, no token) with `extra` args and
+/// `MOTORLAB_TOKEN` as given, expected to refuse to start: its exit status and
+/// stderr. A daemon that starts instead fails the test (and is killed).
+fn refused_start(storage: &Path, extra: &[&str], token: Option<&str>) -> String {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_motorlab"));
+    cmd.args(["run", "--config"])
+        .arg(repo("config/default.toml"))
+        .arg("--storage")
+        .arg(storage)
+        .args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    match token {
+        Some(t) => cmd.env("MOTORLAB_TOKEN", t),
+        None => cmd.env_remove("MOTORLAB_TOKEN"),
+    };
+    let mut child = cmd.spawn().expect("the daemon starts");
+    let since = Instant::now();
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        if since.elapsed() > Duration::from_secs(30) {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("motorlab run {extra:?} (MOTORLAB_TOKEN={token:?}) started instead of refusing");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let mut stdout = String::new();
+    let mut stderr = String::new();
+    use std::io::Read;
+    child
+        .stdout
+        .take()
+        .unwrap()
+        .read_to_string(&mut stdout)
+        .unwrap();
+    child
+        .stderr
+        .take()
+        .unwrap()
+        .read_to_string(&mut stderr)
+        .unwrap();
+    assert!(!status.success(), "{stdout}{stderr}");
+    assert!(
+        !stdout.contains("listening"),
+        "it must not have listened: {stdout}"
+    );
+    stderr
+}
+
+// The token guard checks the address the daemon really listens on and the token it
+// really has: `--listen 0.0.0.0` on a loopback configuration file started
+// unauthenticated, and an empty or short MOTORLAB_TOKEN passed (issue 12, finding 2).
+#[test]
+fn the_token_guard_checks_the_effective_address_and_the_environment_token() {
+    let dir = tempfile::tempdir().unwrap();
+    let any = ["--listen", "0.0.0.0:0"];
+    let err = refused_start(dir.path(), &any, None);
+    assert!(
+        err.contains("0.0.0.0") && err.contains("needs a token") && err.contains("MOTORLAB_TOKEN"),
+        "{err}"
+    );
+    for short in ["", "abc"] {
+        for listen in [["--listen", "0.0.0.0:0"], ["--listen", "127.0.0.1:0"]] {
+            let err = refused_start(dir.path(), &listen, Some(short));
+            assert!(
+                err.contains("MOTORLAB_TOKEN") && err.contains("at least 16 characters"),
+                "MOTORLAB_TOKEN={short:?}: {err}"
+            );
+        }
+    }
+    // A proper token from the environment: the daemon starts on every address,
+    // and every change needs that token.
+    const TOKEN: &str = "sixteen-chars-ok";
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_motorlab"));
+    cmd.args(["run", "--config"])
+        .arg(repo("config/default.toml"))
+        .args(["--listen", "0.0.0.0:0", "--storage"])
+        .arg(dir.path())
+        .env("MOTORLAB_TOKEN", TOKEN)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null());
+    let mut child = cmd.spawn().unwrap();
+    let listening = util::listening_address(&mut child);
+    let port = listening.rsplit(':').next().unwrap();
+    let p = Proc {
+        child,
+        base: format!("http://127.0.0.1:{port}"),
+    };
+    let body = r#"{"duration_s": 1, "faults": []}"#;
+    let (status, answer) = http(&p.base, "POST", "/api/experiments", body);
+    assert_eq!(status, 401, "{answer}");
+    let (status, answer) = http_as(&p.base, Some(TOKEN), "POST", "/api/experiments", body);
+    assert_eq!(status, 201, "{answer}");
+    stop(p);
+}

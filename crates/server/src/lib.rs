@@ -84,6 +84,26 @@ pub struct Server {
 /// disconnection). 128 KiB still keeps a download on a LAN near wire speed.
 pub const SEND_BUFFER_BYTES: usize = 128 * 1024;
 
+/// The token guard on the address the daemon will really listen on (the file's
+/// `listen` or `--listen`) with the token it really has (the file's or, put there
+/// by the binary, `MOTORLAB_TOKEN`). The configuration's own check sees only the
+/// file: `--listen 0.0.0.0:P` on a loopback file started unauthenticated.
+fn guard_listen(listen: SocketAddr, token: Option<&str>) -> Result<(), ServeError> {
+    match token {
+        Some(t) if t.chars().count() < motorlab_config::MIN_TOKEN_CHARS => {
+            Err(ServeError::Config(format!(
+                "server.token (or MOTORLAB_TOKEN): must be at least {} characters",
+                motorlab_config::MIN_TOKEN_CHARS
+            )))
+        }
+        None if !listen.ip().is_loopback() => Err(ServeError::Config(format!(
+            "listening on {listen} (beyond this machine) needs a token: set MOTORLAB_TOKEN or server.token (at least {} characters), or listen on 127.0.0.1",
+            motorlab_config::MIN_TOKEN_CHARS
+        ))),
+        _ => Ok(()),
+    }
+}
+
 /// Starts the daemon: store, card (with its self-check), loop thread, hub, manager,
 /// HTTP server. Must run inside a multi-threaded tokio runtime.
 pub async fn start(setup: Setup, opts: RunOptions) -> Result<Server, ServeError> {
@@ -96,6 +116,7 @@ pub async fn start(setup: Setup, opts: RunOptions) -> Result<Server, ServeError>
             ))
         })?,
     };
+    guard_listen(listen, setup.config.server.token.as_deref())?;
     let storage = opts
         .storage_dir
         .unwrap_or_else(|| setup.config.storage.dir.clone());
