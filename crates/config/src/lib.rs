@@ -23,6 +23,8 @@
 
 #![forbid(unsafe_code)]
 
+pub mod redact;
+
 use std::path::{Path, PathBuf};
 
 pub use motorlab_daq::CardSetup;
@@ -142,7 +144,10 @@ pub const WEBHOOK_EVENTS: [&str; 3] = ["alarm.raised", "alarm.cleared", "experim
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct WebhookSection {
-    /// `http://` or `https://` URL that receives the POSTs.
+    /// `http://` or `https://` URL that receives the POSTs. Serialized (the
+    /// provenance's effective configuration) with its secrets hidden:
+    /// [`redact::url`].
+    #[serde(serialize_with = "redact::serialize_url")]
     pub url: String,
     /// Signing secret, `whsec_` + base64 (Standard Webhooks).
     #[serde(skip_serializing)]
@@ -554,7 +559,7 @@ fn validate_daemon(c: &Config) -> Result<(), String> {
         if !(w.url.starts_with("http://") || w.url.starts_with("https://")) {
             return Err(format!(
                 "{key}.url = {:?}: must start with http:// or https://",
-                w.url
+                redact::url(&w.url)
             ));
         }
         let Some(b64) = w.secret.strip_prefix("whsec_") else {
@@ -580,7 +585,7 @@ fn validate_daemon(c: &Config) -> Result<(), String> {
         if c.webhooks[..i].iter().any(|o| o.url == w.url) {
             return Err(format!(
                 "{key}.url = {:?}: this endpoint is configured twice",
-                w.url
+                redact::url(&w.url)
             ));
         }
         for e in &w.events {

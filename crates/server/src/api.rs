@@ -942,7 +942,17 @@ async fn get_provenance(
     let d2 = Arc::clone(&d);
     blocking(move || d2.store.provenance(id).map_err(|e| e.to_string()))
         .await?
-        .map(axum::Json)
+        .map(|mut p| {
+            // A record written before webhook URLs were serialized redacted.
+            if let Some(hooks) = p["config"]["webhooks"].as_array_mut() {
+                for h in hooks {
+                    if let Some(u) = h["url"].as_str() {
+                        h["url"] = Value::String(motorlab_config::redact::url(u));
+                    }
+                }
+            }
+            axum::Json(p)
+        })
         .ok_or_else(|| ApiError::not_found(format!("no experiment {id}")).field("id"))
 }
 

@@ -42,7 +42,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use base64::Engine as _;
 use base64::engine::general_purpose::{STANDARD, STANDARD_PAD_INDIFFERENT};
 use hmac::{Hmac, KeyInit, Mac};
-use motorlab_config::{WEBHOOK_EVENTS, WebhookSection};
+use motorlab_config::{WEBHOOK_EVENTS, WebhookSection, redact};
 use rand::RngExt as _;
 use rusqlite::{Connection, OptionalExtension, params};
 use serde::Serialize;
@@ -100,10 +100,10 @@ pub enum WebhookError {
     #[error("unknown webhook event type {0:?} (expected one of {events})", events = WEBHOOK_EVENTS.join(", "))]
     UnknownEvent(String),
     /// Two `[[webhooks]]` entries with the same URL (endpoints are keyed by URL).
-    #[error("webhook endpoint {0} is configured twice")]
+    #[error("webhook endpoint {} is configured twice", redact::url(.0))]
     DuplicateEndpoint(String),
     /// An endpoint's settings cannot be used.
-    #[error("webhook endpoint {url}: {message}")]
+    #[error("webhook endpoint {}: {message}", redact::url(url))]
     Config {
         /// The endpoint.
         url: String,
@@ -117,10 +117,10 @@ pub enum WebhookError {
     #[error("webhook body: {0}")]
     Json(#[from] serde_json::Error),
     /// A retry was asked for a delivery whose endpoint was disabled by a 410.
-    #[error("webhook endpoint {0} is disabled (it answered 410 Gone)")]
+    #[error("webhook endpoint {} is disabled (it answered 410 Gone)", redact::url(.0))]
     EndpointDisabled(String),
     /// A retry was asked for a delivery whose endpoint is no longer configured.
-    #[error("webhook endpoint {0} is no longer in the configuration")]
+    #[error("webhook endpoint {} is no longer in the configuration", redact::url(.0))]
     EndpointNotConfigured(String),
     /// The outbox tables hold a value this code does not know.
     #[error("webhook outbox database: {0}")]
@@ -182,7 +182,7 @@ pub struct Delivery {
     pub id: i64,
     /// The message's `webhook-id` header, the same for every attempt.
     pub webhook_id: String,
-    /// Endpoint URL.
+    /// Endpoint URL, its user info and query values hidden ([`redact::url`]).
     pub url: String,
     /// Event type (`alarm.raised`, …).
     pub event_type: String,
@@ -317,14 +317,20 @@ impl Outbox {
                  ON CONFLICT(url) DO NOTHING",
                 params![section.url, now],
             )
-            .map_err(db(format!("registering endpoint {}", section.url)))?;
+            .map_err(db(format!(
+                "registering endpoint {}",
+                redact::url(&section.url)
+            )))?;
             let id: i64 = tx
                 .query_row(
                     "SELECT id FROM webhook_endpoints WHERE url = ?1",
                     params![section.url],
                     |r| r.get(0),
                 )
-                .map_err(db(format!("reading endpoint {}", section.url)))?;
+                .map_err(db(format!(
+                    "reading endpoint {}",
+                    redact::url(&section.url)
+                )))?;
             let timeout = Duration::try_from_secs_f64(section.timeout_s)
                 .ok()
                 .filter(|t| !t.is_zero())
@@ -455,7 +461,10 @@ impl Outbox {
                         params![endpoint.id],
                         |r| r.get(0),
                     )
-                    .map_err(db(format!("reading endpoint {}", endpoint.url)))?;
+                    .map_err(db(format!(
+                        "reading endpoint {}",
+                        redact::url(&endpoint.url)
+                    )))?;
                 let (state, next, error) = match disabled {
                     None => (DeliveryState::Pending, Some(now), None),
                     Some(_) => (
@@ -471,7 +480,7 @@ impl Outbox {
                      VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
                     params![msg_id, endpoint.id, event_type, body, state.as_str(), now, next, error],
                 )
-                .map_err(db(format!("enqueueing {event_type} for {}", endpoint.url)))?;
+                .map_err(db(format!("enqueueing {event_type} for {}", redact::url(&endpoint.url))))?;
                 ids.push(tx.last_insert_rowid());
             }
             tx.commit().map_err(db("committing an enqueue"))?;
@@ -743,7 +752,7 @@ impl Outbox {
                         .fetch_add(1, Ordering::Relaxed);
                     let url = self
                         .endpoint(job.endpoint_id)
-                        .map_or("?", |e| e.url.as_str());
+                        .map_or_else(|| "?".to_string(), |e| redact::url(&e.url));
                     warn!(
                         url,
                         pending_disabled = swept,
@@ -771,12 +780,13 @@ fn delivery_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<Result<Delivery, Webh
     Ok(Ok(Delivery {
         id: r.get(0)?,
         webhook_id: r.get(1)?,
-        url: r.get(2)?,
+        url: redact::url(&r.get::<_, String>(2)?),
         event_type: r.get(3)?,
         state,
         attempts: r.get(5)?,
         last_status: r.get(6)?,
-        last_error: r.get(7)?,
+        // Also rows recorded before errors were redacted.
+        last_error: r.get::<_, Option<String>>(7)?.map(|e| redact::text(&e)),
         created_ms: r.get(8)?,
         next_attempt_ms: r.get(9)?,
         last_attempt_ms: r.get(10)?,
@@ -979,7 +989,7 @@ async fn attempt(outbox: Arc<Outbox>, job: Job, request: AttemptRequest) {
     };
     debug!(
         delivery = job.id,
-        url = request.url,
+        url = redact::url(&request.url),
         elapsed_ms = t0.elapsed().as_millis() as u64,
         ?outcome,
         "webhook attempt"
@@ -1128,7 +1138,9 @@ fn error_chain(e: &dyn std::error::Error) -> String {
         }
         source = cause.source();
     }
-    s
+    // reqwest and hyper print the URL they failed on, user info and query too; this
+    // text is stored, served (`last_error`) and logged.
+    redact::text(&s)
 }
 
 /// The key of a `whsec_…` secret (the prefix is optional, as in the reference

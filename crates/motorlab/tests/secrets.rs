@@ -1,0 +1,142 @@
+//! Webhook URLs are credentials (a Slack-style hook's URL is its secret; others
+//! carry `user:pass@` or `?key=`): no API answer and no log line of the daemon may
+//! show them (issue 12, finding 7). The daemon runs as the binary, its log
+//! captured, with a hook whose receiver refuses connections: the HTTP client's
+//! error then quotes the URL it failed on.
+
+mod util;
+
+use std::io::{Read, Write};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use util::repo;
+
+const USER_SECRET: &str = "hookpass";
+const QUERY_SECRET: &str = "hooksecret";
+
+fn get(base: &str, path: &str) -> (u16, String) {
+    request(base, "GET", path, "")
+}
+
+/// A minimal HTTP/1.0 client (answers come whole, delimited by the close).
+fn request(base: &str, method: &str, path: &str, body: &str) -> (u16, String) {
+    let addr = base.strip_prefix("http://").unwrap();
+    let mut s = std::net::TcpStream::connect(addr).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+    write!(
+        s,
+        "{method} {path} HTTP/1.0\r\nHost: {addr}\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}",
+        body.len()
+    )
+    .unwrap();
+    let mut out = String::new();
+    s.read_to_string(&mut out).unwrap();
+    let status = out[9..12].parse().unwrap();
+    let body = out
+        .split_once("\r\n\r\n")
+        .map_or("", |(_, b)| b)
+        .to_string();
+    (status, body)
+}
+
+fn assert_hidden(what: &str, text: &str) {
+    assert!(
+        !text.contains(USER_SECRET) && !text.contains(QUERY_SECRET),
+        "{what} shows a webhook secret:\n{text}"
+    );
+}
+
+#[test]
+fn webhook_urls_are_redacted_in_every_answer_and_log_line() {
+    // A port nothing listens on: every attempt fails with "connection refused",
+    // and the client's error names the URL.
+    let port = {
+        let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        l.local_addr().unwrap().port()
+    };
+    let url = format!("http://hookuser:{USER_SECRET}@127.0.0.1:{port}/hook?key={QUERY_SECRET}&v=1");
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("motorlab.toml");
+    let text = std::fs::read_to_string(repo("config/default.toml"))
+        .unwrap()
+        .replacen("[loop]", "[loop]\npace = \"free\"", 1);
+    std::fs::write(
+        &config,
+        format!(
+            "{text}\n[[webhooks]]\nurl = \"{url}\"\nsecret = \"whsec_MfKQ9r8GKYqrTwjUPD8ILPZIo2LaLaSw\"\ntimeout_s = 1\n"
+        ),
+    )
+    .unwrap();
+    let log = dir.path().join("daemon.log");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_motorlab"))
+        .args(["run", "--config"])
+        .arg(&config)
+        .args(["--listen", "127.0.0.1:0", "--storage"])
+        .arg(dir.path().join("data"))
+        .env_remove("MOTORLAB_TOKEN")
+        // Every level: the attempt's own debug line names its URL too.
+        .env("MOTORLAB_LOG", "debug")
+        .stdout(Stdio::piped())
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .unwrap();
+    let base = util::listening_address(&mut child);
+
+    let (status, body) = request(&base, "POST", "/api/experiments", r#"{"duration_s": 0.5}"#);
+    assert_eq!(status, 201, "{body}");
+    let id = serde_json::from_str::<serde_json::Value>(&body).unwrap()["id"].clone();
+    // Wait (bounded) for a delivery whose attempt failed with the client's error.
+    let since = Instant::now();
+    let deliveries = loop {
+        let (status, body) = get(&base, "/api/webhooks/deliveries");
+        assert_eq!(status, 200, "{body}");
+        let v: serde_json::Value = serde_json::from_str(&body).unwrap();
+        let failed = v["items"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|d| d["attempts"].as_u64() >= Some(1) && d["last_error"].is_string());
+        if failed {
+            break body;
+        }
+        assert!(
+            since.elapsed() < Duration::from_secs(60),
+            "no failed attempt recorded: {body}"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert_hidden("GET /api/webhooks/deliveries", &deliveries);
+    assert!(
+        deliveries.contains(&format!("http://***@127.0.0.1:{port}/hook?key=***&v=***")),
+        "the endpoint is still recognisable: {deliveries}"
+    );
+    for path in [
+        format!("/api/experiments/{id}/provenance"),
+        format!("/api/experiments/{id}"),
+        "/api/experiments".to_string(),
+        "/api/status".to_string(),
+        "/metrics".to_string(),
+    ] {
+        let (status, body) = get(&base, &path);
+        assert_eq!(status, 200, "{path}: {body}");
+        assert_hidden(&path, &body);
+    }
+    let (_, provenance) = get(&base, &format!("/api/experiments/{id}/provenance"));
+    assert!(provenance.contains("127.0.0.1"), "{provenance}");
+
+    let _ = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status();
+    let since = Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        if since.elapsed() > Duration::from_secs(30) {
+            let _ = child.kill();
+            panic!("the daemon did not stop on SIGTERM");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let log = std::fs::read_to_string(&log).unwrap();
+    assert!(log.contains("webhook"), "the log has the attempts: {log}");
+    assert_hidden("the daemon's log", &log);
+}
