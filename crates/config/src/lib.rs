@@ -79,6 +79,21 @@ pub struct ServerSection {
     /// (default: none).
     #[serde(default)]
     pub allowed_origins: Vec<String>,
+    /// Names besides the daemon's own (its listen address, `localhost`,
+    /// `127.0.0.1`, `[::1]`, on its port) that a request's `Host` may carry:
+    /// `name` (on the daemon's port) or `name:port` (behind a proxy). Any other
+    /// `Host` is refused (421), so that a page on a rebinding DNS name cannot
+    /// reach the daemon. Default: none.
+    #[serde(default)]
+    pub allowed_hosts: Vec<String>,
+    /// Connections served at once (default 256); one more is answered 503 and
+    /// closed.
+    #[serde(default = "default_max_connections")]
+    pub max_connections: usize,
+}
+
+fn default_max_connections() -> usize {
+    256
 }
 
 fn default_listen() -> String {
@@ -91,6 +106,8 @@ impl Default for ServerSection {
             listen: default_listen(),
             token: None,
             allowed_origins: Vec::new(),
+            allowed_hosts: Vec::new(),
+            max_connections: default_max_connections(),
         }
     }
 }
@@ -547,9 +564,24 @@ fn validate_daemon(c: &Config) -> Result<(), String> {
         ));
     }
     if let Some(t) = &c.server.token
-        && t.len() < 16
+        && t.chars().count() < MIN_TOKEN_CHARS
     {
-        return Err("server.token: must be at least 16 characters".to_string());
+        return Err(format!(
+            "server.token: must be at least {MIN_TOKEN_CHARS} characters"
+        ));
+    }
+    if c.server.max_connections == 0 || c.server.max_connections > 65_536 {
+        return Err(format!(
+            "server.max_connections = {}: must be 1..=65536",
+            c.server.max_connections
+        ));
+    }
+    for (i, h) in c.server.allowed_hosts.iter().enumerate() {
+        if h.is_empty() || h.contains(['/', ' ', '@']) || h.contains("://") {
+            return Err(format!(
+                "server.allowed_hosts[{i}] = {h:?}: a host name, optionally with :port (e.g. \"bench.lab.example\" or \"bench.lab.example:443\")"
+            ));
+        }
     }
     if c.storage.dir.as_os_str().is_empty() {
         return Err("storage.dir = \"\": name a directory".to_string());

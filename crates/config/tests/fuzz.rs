@@ -66,6 +66,8 @@ const KEYS: &[&str] = &[
     "listen",
     "token",
     "allowed_origins",
+    "allowed_hosts",
+    "max_connections",
     "autostart",
     "dir",
     "url",

@@ -444,7 +444,7 @@ async fn guard(State(d): State<Arc<Daemon>>, req: Request, next: Next) -> Respon
             .headers()
             .get(header::AUTHORIZATION)
             .and_then(|v| v.to_str().ok())
-            .and_then(|v| v.strip_prefix("Bearer "));
+            .and_then(crate::strict::bearer);
         if !given.is_some_and(|g| constant_time_eq(g.as_bytes(), expected.as_bytes())) {
             return ApiError::new(
                 StatusCode::UNAUTHORIZED,
@@ -568,8 +568,7 @@ async fn list_deliveries(
     State(d): State<Arc<Daemon>>,
     page: Result<Query<Page>, axum::extract::rejection::QueryRejection>,
 ) -> ApiResult<axum::Json<Value>> {
-    let Query(page) =
-        page.map_err(|e| ApiError::new(StatusCode::BAD_REQUEST, "invalid_query", e.body_text()))?;
+    let Query(page) = page.map_err(|e| crate::strict::query_error(&e))?;
     // Refused like the experiments' limit, not clamped: the document promised
     // 1..=500 and limit=0 was answered as if it were 1.
     let limit = page.limit.unwrap_or(50);
@@ -663,6 +662,16 @@ async fn put_residual(State(d): State<Arc<Daemon>>, body: Bytes) -> ApiResult<ax
 pub(crate) fn parse_body<T: serde::de::DeserializeOwned>(body: &[u8]) -> ApiResult<T> {
     let mut de = serde_json::Deserializer::from_slice(body);
     let value = serde_path_to_error::deserialize(&mut de).map_err(json_error)?;
+    // Well-formed, but with a key twice in one object: which one counts is up to
+    // the parser, so neither does.
+    if let Some(key) = crate::strict::duplicate_key(body) {
+        return Err(ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "invalid",
+            format!("{key}: this key appears twice in its object; give it once"),
+        )
+        .field(key));
+    }
     // Trailing characters after the value are malformed JSON too.
     de.end().map_err(|e| {
         json_error(serde_path_to_error::Error::new(
@@ -743,7 +752,7 @@ fn schedule_of(d: &Daemon, body: &[u8]) -> ApiResult<(Option<String>, Schedule, 
     };
     let name = match obj.remove("name") {
         None | Some(Value::Null) => None,
-        Some(Value::String(s)) if s.len() <= 200 => Some(s),
+        Some(Value::String(s)) if s.chars().count() <= 200 => Some(s),
         Some(_) => {
             return Err(ApiError::new(
                 StatusCode::UNPROCESSABLE_ENTITY,
@@ -875,8 +884,7 @@ async fn list_experiments(
     State(d): State<Arc<Daemon>>,
     page: Result<Query<Page>, axum::extract::rejection::QueryRejection>,
 ) -> ApiResult<axum::Json<Value>> {
-    let Query(page) =
-        page.map_err(|e| ApiError::new(StatusCode::BAD_REQUEST, "invalid_query", e.body_text()))?;
+    let Query(page) = page.map_err(|e| crate::strict::query_error(&e))?;
     let limit = page.limit.unwrap_or(20);
     if !(1..=200).contains(&limit) {
         return Err(ApiError::new(
@@ -913,14 +921,7 @@ async fn row(d: &Arc<Daemon>, id: i64) -> ApiResult<ExperimentRow> {
 }
 
 pub(crate) fn id_of(raw: &str) -> ApiResult<i64> {
-    raw.parse::<i64>().map_err(|_| {
-        ApiError::new(
-            StatusCode::BAD_REQUEST,
-            "invalid_id",
-            format!("experiment id {raw:?} is not a number"),
-        )
-        .field("id")
-    })
+    crate::strict::id(raw)
 }
 
 async fn get_experiment(
@@ -1017,8 +1018,7 @@ async fn get_samples(
     q: Result<Query<SamplesQuery>, axum::extract::rejection::QueryRejection>,
 ) -> ApiResult<Response> {
     let id = id_of(&id)?;
-    let Query(q) =
-        q.map_err(|e| ApiError::new(StatusCode::BAD_REQUEST, "invalid_query", e.body_text()))?;
+    let Query(q) = q.map_err(|e| crate::strict::query_error(&e))?;
     let format = q.format.as_deref().unwrap_or("json");
     if format != "json" && format != "csv" {
         return Err(ApiError::new(

@@ -11,6 +11,7 @@
 
 #![forbid(unsafe_code)]
 
+pub mod access;
 pub mod api;
 pub mod calibration;
 pub mod daemon;
@@ -18,7 +19,9 @@ pub mod dashboard;
 pub mod model;
 pub mod openapi;
 pub mod report;
+mod serve;
 pub mod store;
+pub mod strict;
 pub mod webhook;
 pub mod ws;
 
@@ -27,7 +30,6 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use axum::serve::ListenerExt;
 use motorlab_config::Setup;
 use motorlab_rt::Command;
 
@@ -133,27 +135,21 @@ pub async fn start(setup: Setup, opts: RunOptions) -> Result<Server, ServeError>
         .map_err(|source| ServeError::Listen {
             addr: listen.to_string(),
             source,
-        })?
-        .tap_io(|tcp| {
-            // Best effort: without it a connection only buffers more.
-            let _ = socket2::SockRef::from(&*tcp).set_send_buffer_size(SEND_BUFFER_BYTES);
-        });
-    let addr =
-        axum::serve::Listener::local_addr(&listener).map_err(|source| ServeError::Listen {
-            addr: listen.to_string(),
-            source,
         })?;
+    let addr = listener.local_addr().map_err(|source| ServeError::Listen {
+        addr: listen.to_string(),
+        source,
+    })?;
     let started = Daemon::start(setup, &storage)?;
     let daemon = Arc::clone(&started.daemon);
-    let app = api::app(Arc::clone(&daemon), opts.web_dir);
+    // Outermost: a request from the wrong Host or origin, or a change that is not
+    // JSON, is refused before any other layer or handler sees it.
+    let access = Arc::new(access::Access::new(addr, &daemon.setup.config.server));
+    let app = api::app(Arc::clone(&daemon), opts.web_dir)
+        .layer(axum::middleware::from_fn_with_state(access, access::check));
     let (stop_http, stopped) = tokio::sync::oneshot::channel::<()>();
-    let http = tokio::spawn(async move {
-        axum::serve(listener, app)
-            .with_graceful_shutdown(async {
-                let _ = stopped.await;
-            })
-            .await
-    });
+    let max_connections = daemon.setup.config.server.max_connections;
+    let http = tokio::spawn(serve::serve(listener, app, max_connections, stopped));
     tracing::info!("listening on http://{addr}");
     Ok(Server {
         addr,

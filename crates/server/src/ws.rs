@@ -19,7 +19,7 @@ use std::time::{Duration, Instant};
 
 use axum::extract::ws::{CloseFrame, Message, WebSocket, WebSocketUpgrade};
 use axum::extract::{Query, State};
-use axum::http::{HeaderMap, StatusCode, header};
+use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 use futures_util::{SinkExt, StreamExt};
 use serde::Deserialize;
@@ -42,6 +42,10 @@ pub const LAG_WINDOW_FRAMES: u64 = 4 * crate::daemon::FRAME_BUFFER as u64;
 const PING_EVERY: Duration = Duration::from_secs(5);
 const PONG_TIMEOUT: Duration = Duration::from_secs(15);
 
+/// The largest message (and frame) a client may send; more closes its connection
+/// with code 1009 (message too big).
+pub const MAX_CLIENT_MESSAGE_BYTES: usize = 4 * 1024;
+
 /// `?since_tick=N`.
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -49,44 +53,13 @@ pub struct WsQuery {
     since_tick: Option<u64>,
 }
 
-/// Whether a browser page from `origin` may open the stream: its own host, a
-/// configured origin, or no `Origin` at all (not a browser).
-fn origin_allowed(d: &Daemon, headers: &HeaderMap) -> bool {
-    let Some(origin) = headers.get(header::ORIGIN).and_then(|v| v.to_str().ok()) else {
-        return true;
-    };
-    if d.setup
-        .config
-        .server
-        .allowed_origins
-        .iter()
-        .any(|o| o == origin)
-    {
-        return true;
-    }
-    let host = headers.get(header::HOST).and_then(|v| v.to_str().ok());
-    let origin_host = origin
-        .strip_prefix("http://")
-        .or_else(|| origin.strip_prefix("https://"));
-    matches!((host, origin_host), (Some(h), Some(o)) if h == o)
-}
-
 /// The upgrade handler.
 pub async fn upgrade(
     State(d): State<Arc<Daemon>>,
-    headers: HeaderMap,
     query: Result<Query<WsQuery>, axum::extract::rejection::QueryRejection>,
     ws: WebSocketUpgrade,
 ) -> Response {
-    if !origin_allowed(&d, &headers) {
-        return (
-            StatusCode::FORBIDDEN,
-            axum::Json(json!({"error": "forbidden_origin",
-                "message": "this page's origin may not open the stream (server.allowed_origins)",
-                "field": "Origin"})),
-        )
-            .into_response();
-    }
+    // The page's origin (and the Host) were judged before: crate::access.
     let since = match query {
         Ok(Query(q)) => q.since_tick,
         Err(e) => {
@@ -98,7 +71,12 @@ pub async fn upgrade(
                 .into_response();
         }
     };
-    ws.on_upgrade(move |socket| client(d, socket, since))
+    // The daemon reads nothing from a client but its pongs and its close: a small
+    // bound keeps a client from making it buffer megabytes (16 MiB frames and 64
+    // MiB messages by default).
+    ws.max_message_size(MAX_CLIENT_MESSAGE_BYTES)
+        .max_frame_size(MAX_CLIENT_MESSAGE_BYTES)
+        .on_upgrade(move |socket| client(d, socket, since))
 }
 
 struct Counted(Arc<Daemon>);
@@ -119,18 +97,23 @@ async fn client(d: Arc<Daemon>, socket: WebSocket, since: Option<u64>) {
     // the client's own pings).
     let last_pong = Arc::new(std::sync::Mutex::new(Instant::now()));
     let pong_seen = Arc::clone(&last_pong);
-    let reader = tokio::spawn(async move {
-        while let Some(Ok(m)) = rx.next().await {
+    // It ends with whether the client sent more than it may.
+    let mut reader = tokio::spawn(async move {
+        while let Some(m) = rx.next().await {
             match m {
-                Message::Close(_) => break,
-                Message::Pong(_) => {
+                Ok(Message::Close(_)) => break,
+                Ok(Message::Pong(_)) => {
                     *pong_seen
                         .lock()
                         .unwrap_or_else(std::sync::PoisonError::into_inner) = Instant::now();
                 }
-                _ => {}
+                Ok(_) => {}
+                // tungstenite's capacity error ("Space limit exceeded: Message too
+                // long: …"), which axum does not expose as a type.
+                Err(e) => return e.to_string().contains("too long"),
             }
         }
+        false
     });
     let mut next_ping = Instant::now() + PING_EVERY;
     let send = |text: String| Message::Text(text.into());
@@ -209,7 +192,18 @@ async fn client(d: Arc<Daemon>, socket: WebSocket, since: Option<u64>) {
             ok = timed(tx.send(Message::Text(frame.text.as_ref().into()))).await;
         }
     }
-    if d.is_stopping() {
+    if reader.is_finished() && matches!((&mut reader).await, Ok(true)) {
+        let _ = timed(
+            tx.send(Message::Close(Some(CloseFrame {
+                code: 1009,
+                reason: format!(
+                    "messages to the daemon are limited to {MAX_CLIENT_MESSAGE_BYTES} bytes"
+                )
+                .into(),
+            }))),
+        )
+        .await;
+    } else if d.is_stopping() {
         let _ = timed(tx.send(Message::Close(Some(CloseFrame {
             code: 1001,
             reason: "the daemon is shutting down".into(),

@@ -365,6 +365,7 @@ async fn bad_requests_get_one_json_error_and_change_nothing() {
     let (got, err) = d
         .http
         .put(format!("{}/api/residual", d.base))
+        .header("content-type", "application/json")
         .body(r#"{"lower": 1, "upper": -1}"#)
         .send()
         .await
@@ -430,6 +431,7 @@ async fn provenance_keeps_the_band_an_experiment_ran_with() {
     let put = |body: &'static str| {
         d.http
             .put(format!("{}/api/residual", d.base))
+            .header("content-type", "application/json")
             .body(body)
             .send()
     };
@@ -473,6 +475,7 @@ async fn the_band_is_read_and_set_live() {
     let r = d
         .http
         .put(format!("{}/api/residual", d.base))
+        .header("content-type", "application/json")
         .body(r#"{"lower": -0.2, "upper": 0.3}"#)
         .send()
         .await
@@ -498,6 +501,7 @@ async fn a_token_guards_every_change() {
         .http
         .post(format!("{}/api/experiments", d.base))
         .bearer_auth("a-very-long-lab-token")
+        .header("content-type", "application/json")
         .body(r#"{"duration_s": 1, "faults": []}"#)
         .send()
         .await
@@ -860,6 +864,7 @@ async fn calibration_proposes_a_band_and_applies_it_on_request() {
         let r = d
             .http
             .put(format!("{}/api/residual", d.base))
+            .header("content-type", "application/json")
             .body(band.clone())
             .send()
             .await
@@ -1183,6 +1188,7 @@ async fn each_experiment_records_its_provenance() {
     let r = d
         .http
         .put(format!("{}/api/residual", d.base))
+        .header("content-type", "application/json")
         .body(r#"{"lower": -0.07, "upper": 0.08}"#)
         .send()
         .await
