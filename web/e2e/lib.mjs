@@ -31,8 +31,9 @@ export function chromiumPath() {
 /**
  * A headless Chromium with a fresh profile of its own. The flags keep it off the
  * network (no component updates, no sync, no field trials): only loopback is used.
+ * `args` adds flags (the security tests map a foreign name to 127.0.0.1).
  */
-export async function launchBrowser() {
+export async function launchBrowser({ args = [] } = {}) {
   const profile = mkdtempSync(join(tmpdir(), 'motorlab-chromium-'));
   const context = await chromium.launchPersistentContext(profile, {
     executablePath: chromiumPath(),
@@ -50,6 +51,7 @@ export async function launchBrowser() {
       '--disable-component-update',
       '--disable-sync',
       '--disable-features=Translate,MediaRouter,OptimizationHints',
+      ...args,
     ],
     viewport: { width: 1400, height: 1000 },
     acceptDownloads: true,

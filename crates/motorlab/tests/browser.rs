@@ -62,3 +62,36 @@ fn dashboard_in_chromium() {
     println!("{report}");
     println!("screenshots: {}", shots.display());
 }
+
+// Cross-site request forgery and DNS rebinding as Chromium sends them, from a page
+// of another origin and from a foreign name resolving to 127.0.0.1 (issue 12,
+// finding 3): `web/e2e/security.test.mjs`.
+#[test]
+fn forged_and_rebound_requests_in_chromium() {
+    let web = repo("web");
+    motorlab_testkit::node::require_web_package("playwright-core", "the browser tests");
+    let browser = chromium();
+    let out = motorlab_testkit::tools::command("node")
+        .args([
+            "--test",
+            "--test-reporter=spec",
+            "--test-timeout=120000",
+            "e2e/security.test.mjs",
+        ])
+        .current_dir(&web)
+        .env("MOTORLAB_BIN", env!("CARGO_BIN_EXE_motorlab"))
+        .env("CHROMIUM", &browser)
+        .env_remove("MOTORLAB_E2E_WEB_DIR")
+        .output()
+        .expect("node runs");
+    let report = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        out.status.success(),
+        "browser security tests failed:\n{report}"
+    );
+    println!("{report}");
+}
