@@ -69,6 +69,18 @@ pub fn document(version: &str, limits: Limits) -> Value {
             "401".into(),
             error_response("a token is configured and the request lacks it"),
         );
+        r.insert(
+            "403".into(),
+            error_response(
+                "a browser page of another origin (Origin or Sec-Fetch-Site): only the daemon's own pages and server.allowed_origins may change things",
+            ),
+        );
+        r.insert(
+            "415".into(),
+            error_response(
+                "a body that is not Content-Type: application/json (a request without a body may omit it)",
+            ),
+        );
         for (code, what) in extra {
             r.insert((*code).into(), error_response(what));
         }
@@ -82,12 +94,12 @@ pub fn document(version: &str, limits: Limits) -> Value {
         }
         a
     };
-    json!({
+    let mut doc = json!({
         "openapi": "3.1.0",
         "info": {
             "title": "motorlab",
             "version": version,
-            "description": "Model-based fault detection on a DC motor bench: experiments, the residual band, status, recordings, webhook deliveries. Live data: the WebSocket /ws (JSON frames: hello, samples, alarm, experiment, gap, stopped)."
+            "description": "Model-based fault detection on a DC motor bench: experiments, the residual band, status, recordings, webhook deliveries. Live data: the WebSocket /ws (JSON frames: hello, samples, alarm, experiment, gap, stopped). Every request must name the daemon's own Host (421 otherwise); a change needs Content-Type: application/json when it has a body (415) and, from a browser, the daemon's own origin (403)."
         },
         "components": {
             "securitySchemes": {"bearer": {"type": "http", "scheme": "bearer"}},
@@ -267,5 +279,22 @@ pub fn document(version: &str, limits: Limits) -> Value {
                 "200": {"description": "text format 0.0.4", "content": {"text/plain": {"schema": {"type": "string"}}}}
             }}}
         }
-    })
+    });
+    // Every path, the dashboard's too, refuses a Host that is not the daemon's
+    // (crate::access: DNS rebinding).
+    if let Some(paths) = doc["paths"].as_object_mut() {
+        for ops in paths.values_mut().filter_map(Value::as_object_mut) {
+            for op in ops.values_mut() {
+                if let Some(r) = op["responses"].as_object_mut() {
+                    r.insert(
+                        "421".into(),
+                        error_response(
+                            "a Host that is not this daemon's (localhost, 127.0.0.1, [::1], its listen address, server.allowed_hosts)",
+                        ),
+                    );
+                }
+            }
+        }
+    }
+    doc
 }

@@ -713,3 +713,180 @@ fn any_method_on_any_api_path_gets_a_json_answer() {
     );
     assert_eq!(f.band(), band);
 }
+
+/// One HTTP/1.1 request with exactly these headers (plus `Content-Length` for a
+/// body and `Connection: close`), on a socket of its own: reqwest would set `Host`
+/// itself. Status and body.
+fn raw(f: &Fixture, method: &str, path: &str, headers: &[(String, String)], body: &[u8]) -> Reply {
+    use std::io::{Read, Write};
+    let addr = f.base.strip_prefix("http://").unwrap();
+    let mut s = std::net::TcpStream::connect(addr).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
+    let mut req = format!("{method} {path} HTTP/1.1\r\nConnection: close\r\n");
+    for (k, v) in headers {
+        req.push_str(&format!("{k}: {v}\r\n"));
+    }
+    if !body.is_empty() {
+        req.push_str(&format!("Content-Length: {}\r\n", body.len()));
+    }
+    req.push_str("\r\n");
+    let mut bytes = req.into_bytes();
+    bytes.extend_from_slice(body);
+    s.write_all(&bytes).unwrap();
+    let mut out = Vec::new();
+    let _ = s.read_to_end(&mut out);
+    let text = String::from_utf8_lossy(&out).to_string();
+    let status = text.get(9..12).and_then(|s| s.parse().ok()).unwrap_or(0);
+    let (head, body) = text.split_once("\r\n\r\n").unwrap_or((&text, ""));
+    let content_type = head
+        .lines()
+        .find_map(|l| {
+            l.split_once(':')
+                .filter(|(k, _)| k.eq_ignore_ascii_case("content-type"))
+                .map(|(_, v)| v.trim().to_string())
+        })
+        .unwrap_or_default();
+    Reply {
+        status,
+        content_type,
+        body: body.as_bytes().to_vec(),
+    }
+}
+
+// The access rules (crate::access) over every combination a browser, a rebinding
+// page or a client can send: Host, Origin, Sec-Fetch-Site, Content-Type, body,
+// token. The answer is exactly what the rules say, in their order (421, 403, 415,
+// then the token's 401), and nothing is created unless every rule passes.
+#[test]
+fn access_rules_hold_for_every_host_origin_and_content_type() {
+    let f = Fixture::new();
+    let port = f.base.rsplit(':').next().unwrap().to_string();
+    let own_hosts = vec![
+        format!("127.0.0.1:{port}"),
+        format!("localhost:{port}"),
+        format!("LocalHost:{port}"),
+        format!("[::1]:{port}"),
+    ];
+    let foreign_hosts = vec![
+        format!("evil.example:{port}"),
+        format!("127.0.0.1:{}", port.parse::<u16>().unwrap().wrapping_add(1)),
+        "127.0.0.1".to_string(),
+        format!("localhost.evil.example:{port}"),
+        format!("user@127.0.0.1:{port}"),
+        "".to_string(),
+    ];
+    let host = prop_oneof![
+        3 => prop::sample::select(own_hosts.clone()).prop_map(|h| (Some(h), true)),
+        2 => prop::sample::select(foreign_hosts).prop_map(|h| (Some(h), false)),
+        1 => "[a-z]{1,8}\\.[a-z]{2,4}(:[0-9]{1,5})?".prop_map(|h| (Some(h), false)),
+    ];
+    let origin = prop_oneof![
+        2 => Just((None, true)),
+        2 => prop::sample::select(own_hosts).prop_map(|h| (Some(format!("http://{h}")), true)),
+        1 => Just((Some("http://evil.example".to_string()), false)),
+        1 => Just((Some("null".to_string()), false)),
+        1 => Just((Some(format!("http://127.0.0.1:{}", port.parse::<u16>().unwrap().wrapping_add(1))), false)),
+        1 => Just((Some(format!("https://evil.example:{port}")), false)),
+    ];
+    let fetch_site = prop::sample::select(vec![
+        None,
+        Some("same-origin"),
+        Some("none"),
+        Some("same-site"),
+        Some("cross-site"),
+    ]);
+    let content_type = prop_oneof![
+        3 => Just((Some("application/json".to_string()), true)),
+        1 => Just((Some("application/json; charset=utf-8".to_string()), true)),
+        1 => Just((Some("APPLICATION/JSON".to_string()), true)),
+        2 => Just((None, false)),
+        1 => prop::sample::select(vec![
+            "text/plain",
+            "text/plain; charset=utf-8",
+            "application/x-www-form-urlencoded",
+            "multipart/form-data; boundary=x",
+            "application/jsonp",
+            "json",
+            "",
+        ])
+        .prop_map(|c| (Some(c.to_string()), false)),
+    ];
+    let has_body = any::<bool>();
+    let auth = 0u8..4;
+    runner_run(
+        &f,
+        (host, origin, fetch_site, content_type, has_body, auth),
+        |f, ((host, host_ok), (origin, origin_ok), site, (ct, ct_json), has_body, auth)| {
+            let auth = auth > 0;
+            let body: &[u8] = if has_body {
+                br#"{"duration_s": 0.2}"#
+            } else {
+                b""
+            };
+            let mut headers = Vec::new();
+            if let Some(h) = &host {
+                headers.push(("Host".to_string(), h.clone()));
+            }
+            if let Some(o) = &origin {
+                headers.push(("Origin".to_string(), o.clone()));
+            }
+            if let Some(s) = site {
+                headers.push(("Sec-Fetch-Site".to_string(), s.to_string()));
+            }
+            if let Some(c) = &ct {
+                headers.push(("Content-Type".to_string(), c.clone()));
+            }
+            if auth {
+                headers.push(("Authorization".to_string(), format!("Bearer {TOKEN}")));
+            }
+            let before = f.total();
+            let r = raw(f, "POST", "/api/experiments", &headers, body);
+            let what = format!("POST /api/experiments {headers:?} body {has_body}");
+            // An empty Host is a malformed request to hyper (400) or a foreign one.
+            let empty_host = host.as_deref() == Some("");
+            let cross = matches!(site, Some("same-site" | "cross-site"));
+            let expected = if !host_ok {
+                if empty_host { None } else { Some(421) }
+            } else if !origin_ok || (cross && origin.is_none()) {
+                Some(403)
+            } else if !(ct_json || (ct.is_none() && !has_body)) {
+                Some(415)
+            } else if !auth {
+                Some(401)
+            } else if !has_body {
+                Some(400)
+            } else {
+                Some(201)
+            };
+            match expected {
+                Some(code) => prop_assert_eq!(
+                    r.status,
+                    code,
+                    "{}: {}",
+                    what,
+                    String::from_utf8_lossy(&r.body)
+                ),
+                None => prop_assert!(r.status == 400 || r.status == 421, "{}: {}", what, r.status),
+            }
+            well_formed(&r, &what)?;
+            if r.status == 201 {
+                f.end(r.json()["id"].as_i64().unwrap());
+                prop_assert_eq!(f.total(), before + 1);
+            } else {
+                prop_assert_eq!(f.total(), before, "{}: {} created one", what, r.status);
+            }
+            Ok(())
+        },
+    );
+}
+
+/// Runs a property on its fixture with the file's fixed case count.
+fn runner_run<S: Strategy>(
+    f: &Fixture,
+    strategy: S,
+    test: impl Fn(&Fixture, S::Value) -> Result<(), TestCaseError>,
+) {
+    TestRunner::new(cases(200))
+        .run(&strategy, |v| test(f, v))
+        .unwrap_or_else(|e| panic!("{e}"));
+}
