@@ -231,7 +231,7 @@ fn explain(s: &Setup) -> String {
         srv.listen,
         if srv.token.is_some() {
             "changes need the bearer token"
-        } else if std::env::var_os("MOTORLAB_TOKEN").is_some() {
+        } else if std::env::var("MOTORLAB_TOKEN").is_ok_and(|t| !t.is_empty()) {
             "changes need the bearer token (from MOTORLAB_TOKEN)"
         } else {
             "no token: anyone who can reach it may change things"
@@ -247,7 +247,8 @@ fn explain(s: &Setup) -> String {
         let _ = writeln!(
             out,
             "webhook: {} gets {} (timeout {} s)",
-            w.url,
+            // Its secrets hidden: this text ends up in terminals, CI logs, tickets.
+            motorlab_config::redact::url(&w.url),
             w.events.join(", "),
             w.timeout_s
         );

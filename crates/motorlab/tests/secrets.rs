@@ -40,6 +40,18 @@ fn request(base: &str, method: &str, path: &str, body: &str) -> (u16, String) {
     (status, body)
 }
 
+/// The daemon, killed if the test fails before stopping it.
+struct Running(std::process::Child);
+
+impl Drop for Running {
+    fn drop(&mut self) {
+        if self.0.try_wait().ok().flatten().is_none() {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+}
+
 fn assert_hidden(what: &str, text: &str) {
     assert!(
         !text.contains(USER_SECRET) && !text.contains(QUERY_SECRET),
@@ -82,6 +94,7 @@ fn webhook_urls_are_redacted_in_every_answer_and_log_line() {
         .spawn()
         .unwrap();
     let base = util::listening_address(&mut child);
+    let mut child = Running(child);
 
     let (status, body) = request(&base, "POST", "/api/experiments", r#"{"duration_s": 0.5}"#);
     assert_eq!(status, 201, "{body}");
@@ -126,12 +139,11 @@ fn webhook_urls_are_redacted_in_every_answer_and_log_line() {
     assert!(provenance.contains("127.0.0.1"), "{provenance}");
 
     let _ = Command::new("kill")
-        .args(["-TERM", &child.id().to_string()])
+        .args(["-TERM", &child.0.id().to_string()])
         .status();
     let since = Instant::now();
-    while child.try_wait().unwrap().is_none() {
+    while child.0.try_wait().unwrap().is_none() {
         if since.elapsed() > Duration::from_secs(30) {
-            let _ = child.kill();
             panic!("the daemon did not stop on SIGTERM");
         }
         std::thread::sleep(Duration::from_millis(20));
@@ -139,4 +151,12 @@ fn webhook_urls_are_redacted_in_every_answer_and_log_line() {
     let log = std::fs::read_to_string(&log).unwrap();
     assert!(log.contains("webhook"), "the log has the attempts: {log}");
     assert_hidden("the daemon's log", &log);
+
+    // `check-config` explains the hook without its secrets.
+    let explained = util::stdout_of(&["check-config", config.to_str().unwrap()]);
+    assert!(
+        explained.contains(&format!("http://***@127.0.0.1:{port}/hook?key=***&v=***")),
+        "{explained}"
+    );
+    assert_hidden("check-config", &explained);
 }
