@@ -362,28 +362,39 @@ fn refused_start(storage: &Path, extra: &[&str], token: Option<&str>) -> String 
 
 // The token guard checks the address the daemon really listens on and the token it
 // really has: `--listen 0.0.0.0` on a loopback configuration file started
-// unauthenticated, and an empty or short MOTORLAB_TOKEN passed (issue 12, finding 2).
+// unauthenticated (issue 12, finding 2).
 #[test]
-fn the_token_guard_checks_the_effective_address_and_the_environment_token() {
+fn the_token_guard_checks_the_effective_listen_address() {
     let dir = tempfile::tempdir().unwrap();
-    let any = ["--listen", "0.0.0.0:0"];
-    let err = refused_start(dir.path(), &any, None);
+    let err = refused_start(dir.path(), &["--listen", "0.0.0.0:0"], None);
     assert!(
         err.contains("0.0.0.0") && err.contains("needs a token") && err.contains("MOTORLAB_TOKEN"),
         "{err}"
     );
+}
+
+// `MOTORLAB_TOKEN=` (set, empty) passed the guard and then disabled auth;
+// `MOTORLAB_TOKEN=abc` was taken though a file token needs 16 characters.
+#[test]
+fn an_empty_or_short_motorlab_token_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
     for short in ["", "abc"] {
         for listen in [["--listen", "0.0.0.0:0"], ["--listen", "127.0.0.1:0"]] {
             let err = refused_start(dir.path(), &listen, Some(short));
             assert!(
                 err.contains("MOTORLAB_TOKEN") && err.contains("at least 16 characters"),
-                "MOTORLAB_TOKEN={short:?}: {err}"
+                "MOTORLAB_TOKEN={short:?} {listen:?}: {err}"
             );
         }
     }
-    // A proper token from the environment: the daemon starts on every address,
-    // and every change needs that token.
+}
+
+// A proper token from the environment: the daemon starts beyond loopback, and
+// every change needs that token.
+#[test]
+fn a_long_motorlab_token_opens_every_address_and_is_required() {
     const TOKEN: &str = "sixteen-chars-ok";
+    let dir = tempfile::tempdir().unwrap();
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_motorlab"));
     cmd.args(["run", "--config"])
         .arg(repo("config/default.toml"))
