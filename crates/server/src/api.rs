@@ -90,7 +90,9 @@ impl IntoResponse for ApiError {
 type ApiResult<T> = Result<T, ApiError>;
 
 /// The router: every endpoint, the auth and body-size layers, and the dashboard at
-/// `/`: embedded in the binary, or served from `web_dir` (development).
+/// `/`: embedded in the binary, or served from `web_dir` (development). The
+/// Host, Origin and Content-Type rules ([`crate::access`]) need the bound address,
+/// so [`crate::start`] adds them around this router.
 pub fn app(d: Arc<Daemon>, web_dir: Option<std::path::PathBuf>) -> Router {
     let api = Router::new()
         .route("/api/health", get(health))

@@ -9,6 +9,10 @@
 //! or no answer to pings for 15 s) is disconnected. Neither ever slows the loop, the
 //! recorder or the other clients.
 //!
+//! The stream is read-only: a client's own messages (and frames) are limited to
+//! [`MAX_CLIENT_MESSAGE_BYTES`], and more closes it with 1009. Which pages may open
+//! it (`Host`, `Origin`) is judged before the upgrade, by [`crate::access`].
+//!
 //! The lag window is counted in frames, not seconds: the frame rate is about 30 per
 //! second live and far more in an accelerated run, and a client is too slow by how
 //! much of the stream it keeps up with, whatever the stream's pace.
