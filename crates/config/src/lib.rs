@@ -23,6 +23,8 @@
 
 #![forbid(unsafe_code)]
 
+pub mod redact;
+
 use std::path::{Path, PathBuf};
 
 pub use motorlab_daq::CardSetup;
@@ -77,6 +79,21 @@ pub struct ServerSection {
     /// (default: none).
     #[serde(default)]
     pub allowed_origins: Vec<String>,
+    /// Names besides the daemon's own (its listen address, `localhost`,
+    /// `127.0.0.1`, `[::1]`, on its port) that a request's `Host` may carry:
+    /// `name` (on the daemon's port) or `name:port` (behind a proxy). Any other
+    /// `Host` is refused (421), so that a page on a rebinding DNS name cannot
+    /// reach the daemon. Default: none.
+    #[serde(default)]
+    pub allowed_hosts: Vec<String>,
+    /// Connections served at once (default 256); one more is answered 503 and
+    /// closed.
+    #[serde(default = "default_max_connections")]
+    pub max_connections: usize,
+}
+
+fn default_max_connections() -> usize {
+    256
 }
 
 fn default_listen() -> String {
@@ -89,6 +106,8 @@ impl Default for ServerSection {
             listen: default_listen(),
             token: None,
             allowed_origins: Vec::new(),
+            allowed_hosts: Vec::new(),
+            max_connections: default_max_connections(),
         }
     }
 }
@@ -142,7 +161,10 @@ pub const WEBHOOK_EVENTS: [&str; 3] = ["alarm.raised", "alarm.cleared", "experim
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct WebhookSection {
-    /// `http://` or `https://` URL that receives the POSTs.
+    /// `http://` or `https://` URL that receives the POSTs. Serialized (the
+    /// provenance's effective configuration) with its secrets hidden:
+    /// [`redact::url`].
+    #[serde(serialize_with = "redact::serialize_url")]
     pub url: String,
     /// Signing secret, `whsec_` + base64 (Standard Webhooks).
     #[serde(skip_serializing)]
@@ -458,6 +480,9 @@ pub struct Setup {
     pub card: CardSetup,
 }
 
+/// The shortest bearer token accepted, from the file or from `MOTORLAB_TOKEN`.
+pub const MIN_TOKEN_CHARS: usize = 16;
+
 /// The output range every supported card has on the motor channel.
 pub const OUTPUT_RANGE: VoltRange = VoltRange::BIPOLAR_10V;
 
@@ -541,18 +566,35 @@ fn validate_daemon(c: &Config) -> Result<(), String> {
     let addr: std::net::SocketAddr = listen.parse().map_err(|_| {
         format!("server.listen = {listen:?}: not an address and port like \"127.0.0.1:8080\"")
     })?;
+    // The file's own check; the daemon checks again on the address it really
+    // listens on (`--listen`) with the token it really has (the environment's).
     if !addr.ip().is_loopback()
         && c.server.token.is_none()
-        && std::env::var_os("MOTORLAB_TOKEN").is_none()
+        && std::env::var("MOTORLAB_TOKEN").map_or(true, |t| t.is_empty())
     {
         return Err(format!(
             "server.listen = {listen:?}: listening beyond this machine needs server.token (or MOTORLAB_TOKEN)"
         ));
     }
     if let Some(t) = &c.server.token
-        && t.len() < 16
+        && t.chars().count() < MIN_TOKEN_CHARS
     {
-        return Err("server.token: must be at least 16 characters".to_string());
+        return Err(format!(
+            "server.token: must be at least {MIN_TOKEN_CHARS} characters"
+        ));
+    }
+    if c.server.max_connections == 0 || c.server.max_connections > 65_536 {
+        return Err(format!(
+            "server.max_connections = {}: must be 1..=65536",
+            c.server.max_connections
+        ));
+    }
+    for (i, h) in c.server.allowed_hosts.iter().enumerate() {
+        if h.is_empty() || h.contains(['/', ' ', '@']) || h.contains("://") {
+            return Err(format!(
+                "server.allowed_hosts[{i}] = {h:?}: a host name, optionally with :port (e.g. \"bench.lab.example\" or \"bench.lab.example:443\")"
+            ));
+        }
     }
     if c.storage.dir.as_os_str().is_empty() {
         return Err("storage.dir = \"\": name a directory".to_string());
@@ -562,7 +604,7 @@ fn validate_daemon(c: &Config) -> Result<(), String> {
         if !(w.url.starts_with("http://") || w.url.starts_with("https://")) {
             return Err(format!(
                 "{key}.url = {:?}: must start with http:// or https://",
-                w.url
+                redact::url(&w.url)
             ));
         }
         let Some(b64) = w.secret.strip_prefix("whsec_") else {
@@ -588,7 +630,7 @@ fn validate_daemon(c: &Config) -> Result<(), String> {
         if c.webhooks[..i].iter().any(|o| o.url == w.url) {
             return Err(format!(
                 "{key}.url = {:?}: this endpoint is configured twice",
-                w.url
+                redact::url(&w.url)
             ));
         }
         for e in &w.events {

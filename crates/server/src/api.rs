@@ -91,7 +91,9 @@ impl IntoResponse for ApiError {
 type ApiResult<T> = Result<T, ApiError>;
 
 /// The router: every endpoint, the auth and body-size layers, and the dashboard at
-/// `/`: embedded in the binary, or served from `web_dir` (development).
+/// `/`: embedded in the binary, or served from `web_dir` (development). The
+/// Host, Origin and Content-Type rules ([`crate::access`]) need the bound address,
+/// so [`crate::start`] adds them around this router.
 pub fn app(d: Arc<Daemon>, web_dir: Option<std::path::PathBuf>) -> Router {
     let api = Router::new()
         .route("/api/health", get(health))
@@ -446,7 +448,7 @@ async fn guard(State(d): State<Arc<Daemon>>, req: Request, next: Next) -> Respon
             .headers()
             .get(header::AUTHORIZATION)
             .and_then(|v| v.to_str().ok())
-            .and_then(|v| v.strip_prefix("Bearer "));
+            .and_then(crate::strict::bearer);
         if !given.is_some_and(|g| constant_time_eq(g.as_bytes(), expected.as_bytes())) {
             return ApiError::new(
                 StatusCode::UNAUTHORIZED,
@@ -570,8 +572,7 @@ async fn list_deliveries(
     State(d): State<Arc<Daemon>>,
     page: Result<Query<Page>, axum::extract::rejection::QueryRejection>,
 ) -> ApiResult<axum::Json<Value>> {
-    let Query(page) =
-        page.map_err(|e| ApiError::new(StatusCode::BAD_REQUEST, "invalid_query", e.body_text()))?;
+    let Query(page) = page.map_err(|e| crate::strict::query_error(&e))?;
     // Refused like the experiments' limit, not clamped: the document promised
     // 1..=500 and limit=0 was answered as if it were 1.
     let limit = page.limit.unwrap_or(50);
@@ -665,6 +666,16 @@ async fn put_residual(State(d): State<Arc<Daemon>>, body: Bytes) -> ApiResult<ax
 pub(crate) fn parse_body<T: serde::de::DeserializeOwned>(body: &[u8]) -> ApiResult<T> {
     let mut de = serde_json::Deserializer::from_slice(body);
     let value = serde_path_to_error::deserialize(&mut de).map_err(json_error)?;
+    // Well-formed, but with a key twice in one object: which one counts is up to
+    // the parser, so neither does.
+    if let Some(key) = crate::strict::duplicate_key(body) {
+        return Err(ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "invalid",
+            format!("{key}: this key appears twice in its object; give it once"),
+        )
+        .field(key));
+    }
     // Trailing characters after the value are malformed JSON too.
     de.end().map_err(|e| {
         json_error(serde_path_to_error::Error::new(
@@ -745,7 +756,7 @@ fn schedule_of(d: &Daemon, body: &[u8]) -> ApiResult<(Option<String>, Schedule, 
     };
     let name = match obj.remove("name") {
         None | Some(Value::Null) => None,
-        Some(Value::String(s)) if s.len() <= 200 => Some(s),
+        Some(Value::String(s)) if s.chars().count() <= 200 => Some(s),
         Some(_) => {
             return Err(ApiError::new(
                 StatusCode::UNPROCESSABLE_ENTITY,
@@ -857,8 +868,7 @@ async fn list_experiments(
     State(d): State<Arc<Daemon>>,
     page: Result<Query<Page>, axum::extract::rejection::QueryRejection>,
 ) -> ApiResult<axum::Json<Value>> {
-    let Query(page) =
-        page.map_err(|e| ApiError::new(StatusCode::BAD_REQUEST, "invalid_query", e.body_text()))?;
+    let Query(page) = page.map_err(|e| crate::strict::query_error(&e))?;
     let limit = page.limit.unwrap_or(20);
     if !(1..=200).contains(&limit) {
         return Err(ApiError::new(
@@ -895,14 +905,7 @@ async fn row(d: &Arc<Daemon>, id: i64) -> ApiResult<ExperimentRow> {
 }
 
 pub(crate) fn id_of(raw: &str) -> ApiResult<i64> {
-    raw.parse::<i64>().map_err(|_| {
-        ApiError::new(
-            StatusCode::BAD_REQUEST,
-            "invalid_id",
-            format!("experiment id {raw:?} is not a number"),
-        )
-        .field("id")
-    })
+    crate::strict::id(raw)
 }
 
 async fn get_experiment(
@@ -924,7 +927,17 @@ async fn get_provenance(
     let d2 = Arc::clone(&d);
     blocking(move || d2.store.provenance(id).map_err(|e| e.to_string()))
         .await?
-        .map(axum::Json)
+        .map(|mut p| {
+            // A record written before webhook URLs were serialized redacted.
+            if let Some(hooks) = p["config"]["webhooks"].as_array_mut() {
+                for h in hooks {
+                    if let Some(u) = h["url"].as_str() {
+                        h["url"] = Value::String(motorlab_config::redact::url(u));
+                    }
+                }
+            }
+            axum::Json(p)
+        })
         .ok_or_else(|| ApiError::not_found(format!("no experiment {id}")).field("id"))
 }
 
@@ -989,8 +1002,7 @@ async fn get_samples(
     q: Result<Query<SamplesQuery>, axum::extract::rejection::QueryRejection>,
 ) -> ApiResult<Response> {
     let id = id_of(&id)?;
-    let Query(q) =
-        q.map_err(|e| ApiError::new(StatusCode::BAD_REQUEST, "invalid_query", e.body_text()))?;
+    let Query(q) = q.map_err(|e| crate::strict::query_error(&e))?;
     let format = q.format.as_deref().unwrap_or("json");
     if format != "json" && format != "csv" {
         return Err(ApiError::new(

@@ -11,6 +11,7 @@
 
 #![forbid(unsafe_code)]
 
+pub mod access;
 pub mod api;
 pub mod calibration;
 pub mod daemon;
@@ -19,7 +20,9 @@ pub mod model;
 pub mod openapi;
 pub mod rearm;
 pub mod report;
+mod serve;
 pub mod store;
+pub mod strict;
 pub mod webhook;
 pub mod ws;
 
@@ -28,7 +31,6 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use axum::serve::ListenerExt;
 use motorlab_config::Setup;
 use motorlab_rt::Command;
 
@@ -85,6 +87,26 @@ pub struct Server {
 /// disconnection). 128 KiB still keeps a download on a LAN near wire speed.
 pub const SEND_BUFFER_BYTES: usize = 128 * 1024;
 
+/// The token guard on the address the daemon will really listen on (the file's
+/// `listen` or `--listen`) with the token it really has (the file's or, put there
+/// by the binary, `MOTORLAB_TOKEN`). The configuration's own check sees only the
+/// file: `--listen 0.0.0.0:P` on a loopback file started unauthenticated.
+fn guard_listen(listen: SocketAddr, token: Option<&str>) -> Result<(), ServeError> {
+    match token {
+        Some(t) if t.chars().count() < motorlab_config::MIN_TOKEN_CHARS => {
+            Err(ServeError::Config(format!(
+                "server.token (or MOTORLAB_TOKEN): must be at least {} characters",
+                motorlab_config::MIN_TOKEN_CHARS
+            )))
+        }
+        None if !listen.ip().is_loopback() => Err(ServeError::Config(format!(
+            "listening on {listen} (beyond this machine) needs a token: set MOTORLAB_TOKEN or server.token (at least {} characters), or listen on 127.0.0.1",
+            motorlab_config::MIN_TOKEN_CHARS
+        ))),
+        _ => Ok(()),
+    }
+}
+
 /// Starts the daemon: store, card (with its self-check), loop thread, hub, manager,
 /// HTTP server. Must run inside a multi-threaded tokio runtime.
 pub async fn start(setup: Setup, opts: RunOptions) -> Result<Server, ServeError> {
@@ -97,6 +119,7 @@ pub async fn start(setup: Setup, opts: RunOptions) -> Result<Server, ServeError>
             ))
         })?,
     };
+    guard_listen(listen, setup.config.server.token.as_deref())?;
     let storage = opts
         .storage_dir
         .unwrap_or_else(|| setup.config.storage.dir.clone());
@@ -113,27 +136,21 @@ pub async fn start(setup: Setup, opts: RunOptions) -> Result<Server, ServeError>
         .map_err(|source| ServeError::Listen {
             addr: listen.to_string(),
             source,
-        })?
-        .tap_io(|tcp| {
-            // Best effort: without it a connection only buffers more.
-            let _ = socket2::SockRef::from(&*tcp).set_send_buffer_size(SEND_BUFFER_BYTES);
-        });
-    let addr =
-        axum::serve::Listener::local_addr(&listener).map_err(|source| ServeError::Listen {
-            addr: listen.to_string(),
-            source,
         })?;
+    let addr = listener.local_addr().map_err(|source| ServeError::Listen {
+        addr: listen.to_string(),
+        source,
+    })?;
     let started = Daemon::start(setup, &storage)?;
     let daemon = Arc::clone(&started.daemon);
-    let app = api::app(Arc::clone(&daemon), opts.web_dir);
+    // Outermost: a request from the wrong Host or origin, or a change that is not
+    // JSON, is refused before any other layer or handler sees it.
+    let access = Arc::new(access::Access::new(addr, &daemon.setup.config.server));
+    let app = api::app(Arc::clone(&daemon), opts.web_dir)
+        .layer(axum::middleware::from_fn_with_state(access, access::check));
     let (stop_http, stopped) = tokio::sync::oneshot::channel::<()>();
-    let http = tokio::spawn(async move {
-        axum::serve(listener, app)
-            .with_graceful_shutdown(async {
-                let _ = stopped.await;
-            })
-            .await
-    });
+    let max_connections = daemon.setup.config.server.max_connections;
+    let http = tokio::spawn(serve::serve(listener, app, max_connections, stopped));
     tracing::info!("listening on http://{addr}");
     Ok(Server {
         addr,
