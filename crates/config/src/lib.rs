@@ -121,7 +121,15 @@ pub struct StorageSection {
     /// directory).
     #[serde(default = "default_storage_dir")]
     pub dir: PathBuf,
+    /// Largest size of the database file (bytes), if any: past it, writes fail as on
+    /// a full disk (counted, reported, 507 for new experiments) until rows are
+    /// deleted. Unset: the disk's own size is the limit.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_bytes: Option<u64>,
 }
+
+/// The smallest `[storage] max_bytes`: the schema and a batch of samples.
+pub const MIN_STORAGE_BYTES: u64 = 64 * 1024;
 
 fn default_storage_dir() -> PathBuf {
     PathBuf::from("data")
@@ -131,6 +139,7 @@ impl Default for StorageSection {
     fn default() -> Self {
         Self {
             dir: default_storage_dir(),
+            max_bytes: None,
         }
     }
 }
@@ -543,6 +552,13 @@ fn validate_daemon(c: &Config) -> Result<(), String> {
     }
     if c.storage.dir.as_os_str().is_empty() {
         return Err("storage.dir = \"\": name a directory".to_string());
+    }
+    if let Some(n) = c.storage.max_bytes
+        && n < MIN_STORAGE_BYTES
+    {
+        return Err(format!(
+            "storage.max_bytes = {n}: must be at least {MIN_STORAGE_BYTES} (64 KiB)"
+        ));
     }
     for (i, w) in c.webhooks.iter().enumerate() {
         let key = format!("webhooks[{i}]");

@@ -21,7 +21,7 @@ use serde_json::{Value, json};
 
 use crate::daemon::{Daemon, Queued};
 use crate::model::{ExperimentRow, ExperimentState, SampleRow};
-use crate::store::NewExperiment;
+use crate::store::{CreateError, NewExperiment};
 
 /// Largest request body accepted (bytes).
 pub const MAX_BODY: usize = 64 * 1024;
@@ -307,6 +307,24 @@ async fn metrics(State(d): State<Arc<Daemon>>) -> Response {
         &[("", f64::from(u8::from(st.running && mode_running)))],
     );
     metric(
+        "motorlab_storage_samples_lost_total",
+        "counter",
+        "Sample rows that could not be recorded (disk full, write errors).",
+        &[("", d.recorder.samples_lost() as f64)],
+    );
+    metric(
+        "motorlab_storage_write_errors_total",
+        "counter",
+        "Writes to the database that failed.",
+        &[("", d.recorder.write_errors() as f64)],
+    );
+    metric(
+        "motorlab_storage_writable",
+        "gauge",
+        "1 while the database takes writes, 0 while they fail.",
+        &[("", f64::from(u8::from(d.recorder.failing().is_none())))],
+    );
+    metric(
         "motorlab_loop_period_seconds",
         "gauge",
         "The loop period.",
@@ -494,13 +512,53 @@ fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
     a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
 }
 
+/// Records a new experiment: 507 while the store cannot write (or when this
+/// write finds it full).
+pub(crate) async fn create(d: &Daemon, new: NewExperiment) -> ApiResult<i64> {
+    if let Some(refusal) = storage_refusal(d) {
+        return Err(refusal);
+    }
+    let recorder = d.recorder.clone();
+    tokio::task::spawn_blocking(move || recorder.create(new))
+        .await
+        .map_err(ApiError::internal)?
+        .map_err(|e| match e {
+            CreateError::Full(message) => {
+                ApiError::new(StatusCode::INSUFFICIENT_STORAGE, "storage_full", message)
+            }
+            other => ApiError::internal(other),
+        })
+}
+
+/// 507 while the store cannot write: a new experiment could not be recorded.
+fn storage_refusal(d: &Daemon) -> Option<ApiError> {
+    d.recorder.failing().map(|_| {
+        ApiError::new(
+            StatusCode::INSUFFICIENT_STORAGE,
+            "storage_full",
+            d.recorder.full_message(),
+        )
+    })
+}
+
+/// `GET /api/health`: 200 `ok`; 503 `stopped` (the loop) or `degraded` (the loop
+/// runs, but nothing can be recorded: a monitor must notice, so not a 200).
 async fn health(State(d): State<Arc<Daemon>>) -> Response {
     let stop = d.live().loop_stop.clone();
-    match stop {
-        None => axum::Json(json!({"status": "ok"})).into_response(),
-        Some(reason) => (
+    match (stop, d.recorder.failing()) {
+        (None, None) => axum::Json(json!({"status": "ok"})).into_response(),
+        (Some(reason), _) => (
             StatusCode::SERVICE_UNAVAILABLE,
             axum::Json(json!({"status": "stopped", "reason": reason})),
+        )
+            .into_response(),
+        (None, Some(why)) => (
+            StatusCode::SERVICE_UNAVAILABLE,
+            axum::Json(json!({
+                "status": "degraded",
+                "reason": format!("storage {} cannot be written: {why}", d.store.path().display()),
+                "samples_lost": d.recorder.samples_lost(),
+            })),
         )
             .into_response(),
     }
@@ -516,6 +574,7 @@ async fn status(State(d): State<Arc<Daemon>>) -> axum::Json<Value> {
             .ok()
             .flatten()
     };
+    let failing = d.recorder.failing();
     let live = d.live();
     let current = live
         .current
@@ -556,6 +615,14 @@ async fn status(State(d): State<Arc<Daemon>>) -> axum::Json<Value> {
         "last_alarm_raised_tick": live.last_raise_tick,
         "recorder": {"backlog_rows": d.recorder.backlog_rows(),
             "backlog_peak_rows": d.recorder.backlog_peak_rows()},
+        "storage": {
+            "path": d.store.path(),
+            "writable": failing.is_none(),
+            "error": failing,
+            "samples_lost": d.recorder.samples_lost(),
+            "write_errors": d.recorder.write_errors(),
+            "pending_changes": d.recorder.pending_changes(),
+        },
         "ws_clients": d.ws_clients.load(Ordering::Relaxed),
         "webhooks": {
             "queue_depth": queue_depth,
@@ -843,13 +910,12 @@ async fn post_experiment(State(d): State<Arc<Daemon>>, body: Bytes) -> ApiResult
     }
     let (name, schedule, schedule_json) = schedule_of(&d, &body)?;
     let provenance = crate::daemon::provenance(&d, &schedule_json);
-    let recorder = d.recorder.clone();
     let new = NewExperiment {
         name,
         schedule: schedule_json,
         provenance,
     };
-    let id = blocking(move || recorder.create(new)).await?;
+    let id = create(&d, new).await?;
     d.enqueue(Queued { id, schedule });
     let row = {
         let d = Arc::clone(&d);

@@ -128,8 +128,7 @@ pub async fn create(State(d): State<Arc<Daemon>>, body: Bytes) -> Result<Respons
             schedule: schedule_json.clone(),
             provenance: crate::daemon::provenance(&d, &schedule_json),
         };
-        let recorder = d.recorder.clone();
-        let id = blocking(move || recorder.create(new)).await?;
+        let id = crate::api::create(&d, new).await?;
         d.enqueue(Queued {
             id,
             schedule: schedule.clone(),

@@ -42,6 +42,9 @@ const HUB_NAP: Duration = Duration::from_millis(2);
 /// most one ring of samples ([`LoopConfig::sample_capacity`]) before it checks
 /// again, so the backlog never exceeds this plus the ring's capacity.
 pub const ACCELERATED_BACKLOG_ROWS: u64 = 20_000;
+/// How long the end of an experiment waits for the recorder's count of its
+/// samples.
+const TALLY_TIMEOUT: Duration = Duration::from_secs(10);
 /// How long a real motor may take to come to rest before an experiment fails.
 pub const REST_TIMEOUT: Duration = Duration::from_secs(30);
 
@@ -183,6 +186,9 @@ enum Lifecycle {
 /// Why the daemon could not start.
 #[derive(Debug, thiserror::Error)]
 pub enum StartError {
+    /// Another daemon holds the storage directory or the card.
+    #[error(transparent)]
+    Lock(#[from] crate::lock::LockError),
     /// The storage.
     #[error(transparent)]
     Store(#[from] crate::store::StoreError),
@@ -240,13 +246,18 @@ pub struct Started {
     pub manager: tokio::task::JoinHandle<()>,
     /// The webhook deliverer task.
     pub deliverer: tokio::task::JoinHandle<()>,
+    /// The storage and card locks, held until the daemon has stopped.
+    pub locks: crate::lock::Locks,
 }
 
 impl Daemon {
     /// Opens the store and the card, starts the loop thread, the hub and the manager.
     /// Must be called inside a tokio runtime.
     pub fn start(setup: Setup, storage_dir: &std::path::Path) -> Result<Started, StartError> {
-        let opened = Store::open(storage_dir)?;
+        // First of all: nothing may touch the database (not even marking a running
+        // experiment interrupted) while another daemon owns it.
+        let locks = crate::lock::Locks::acquire(storage_dir, &setup.card)?;
+        let opened = Store::open_limited(storage_dir, setup.config.storage.max_bytes)?;
         let outbox = Arc::new(crate::webhook::Outbox::open(
             opened.store.path(),
             &setup.config.webhooks,
@@ -344,6 +355,7 @@ impl Daemon {
             shutdown,
             manager,
             deliverer,
+            locks,
         })
     }
 
@@ -907,8 +919,44 @@ async fn run_experiment(d: &Daemon, q: Queued, lifecycle: &mut mpsc::UnboundedRe
     };
     d.experiment_frame(id, ExperimentState::Running);
     let outcome = drive(d, &q, lifecycle).await;
+    // Every row the hub handed over has been tried once the writer answers: an
+    // experiment with a hole is never finished, nor scored as if whole.
+    let missing = {
+        let recorder = d.recorder.clone();
+        tokio::task::spawn_blocking(move || recorder.tally(id, TALLY_TIMEOUT))
+            .await
+            .ok()
+            .flatten()
+    };
+    let hole = match missing {
+        Some((handed, lost)) if lost > 0 => Some(format!(
+            "{lost} of {handed} samples could not be recorded ({})",
+            d.recorder
+                .failing()
+                .unwrap_or_else(|| "a write to the database failed".to_string())
+        )),
+        Some(_) => None,
+        None => {
+            tracing::warn!(
+                "experiment {id}: the recorder did not confirm its samples within {} s",
+                TALLY_TIMEOUT.as_secs()
+            );
+            None
+        }
+    };
     let mut pending_score: Option<Value> = None;
     let (state, message) = match outcome {
+        _ if hole.is_some() => {
+            let why = match outcome {
+                Outcome::Finished(_) => None,
+                Outcome::Stopped(m) | Outcome::Failed(m) => Some(m),
+            };
+            let hole = hole.unwrap_or_default();
+            (
+                ExperimentState::Failed,
+                Some(why.map_or(hole.clone(), |w| format!("{hole}; {w}"))),
+            )
+        }
         Outcome::Finished(ticks) => {
             let scoring = {
                 let live = d.live();

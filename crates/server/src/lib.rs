@@ -15,6 +15,7 @@ pub mod api;
 pub mod calibration;
 pub mod daemon;
 pub mod dashboard;
+pub mod lock;
 pub mod model;
 pub mod openapi;
 pub mod report;
@@ -164,6 +165,7 @@ impl Server {
             shutdown,
             manager,
             deliverer,
+            locks,
             ..
         } = self.started;
         let exit = tokio::task::spawn_blocking(move || {
@@ -184,6 +186,8 @@ impl Server {
         };
         let _ = self.stop_http.send(());
         let _ = tokio::time::timeout(Duration::from_secs(5), self.http).await;
+        // Last: another daemon may take the storage and the card from here on.
+        drop(locks);
         if let Some(e) = exit.safe_state {
             return Err(format!("driving the output to 0 V failed: {e}"));
         }

@@ -6,7 +6,22 @@
 //! through [`Store`]'s own connection; WAL lets them run beside the writer. At open,
 //! experiments left queued or running by a daemon that died are marked
 //! `interrupted`, keeping every sample that was committed.
+//!
+//! **Nothing is lost silently.** A full disk (or `[storage] max_bytes`) cannot be
+//! waited out at 200 Hz, so a batch of samples that fails to commit is dropped but
+//! *counted*, in total ([`Recorder::samples_lost`]) and per experiment
+//! ([`Recorder::tally`]: the experiment then ends `failed`, "N of M samples could not
+//! be recorded"). State changes (started, ended, score, delete) are few and must not
+//! be lost: they are kept in order and retried every [`RETRY_EVERY`] until they land.
+//! While writes fail the store is *failing* ([`Recorder::failing`]: health degraded,
+//! 507 for new experiments); a probe (a 64 KiB row written and deleted) clears it by
+//! itself once space returns. Only samples committed or the probe clear it: a small
+//! update fits where a batch does not.
+//!
+//! At open, `PRAGMA quick_check` runs on a read-only connection before anything
+//! writes: a damaged database is refused, untouched.
 
+use std::collections::{HashMap, VecDeque};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc;
@@ -27,19 +42,29 @@ const BATCH_AGE: Duration = Duration::from_millis(100);
 
 /// A storage failure, naming the file and what was being done.
 #[derive(Debug, thiserror::Error)]
-#[error("{path}: {what}: {source}")]
+#[error("{path}: {what}{}", source.as_ref().map(|e| format!(": {e}")).unwrap_or_default())]
 pub struct StoreError {
     path: String,
-    what: &'static str,
+    what: std::borrow::Cow<'static, str>,
     #[source]
-    source: rusqlite::Error,
+    source: Option<rusqlite::Error>,
+}
+
+impl StoreError {
+    /// Whether the failure is a full disk (or the `[storage] max_bytes` limit).
+    pub fn is_full(&self) -> bool {
+        self.source
+            .as_ref()
+            .and_then(rusqlite::Error::sqlite_error_code)
+            .is_some_and(|c| c == rusqlite::ErrorCode::DiskFull)
+    }
 }
 
 fn err<'a>(path: &'a Path, what: &'static str) -> impl FnOnce(rusqlite::Error) -> StoreError + 'a {
     move |source| StoreError {
         path: path.display().to_string(),
-        what,
-        source,
+        what: what.into(),
+        source: Some(source),
     }
 }
 
@@ -71,8 +96,8 @@ fn migrate(conn: &Connection, path: &Path) -> Result<(), StoreError> {
     if version > SCHEMA_VERSION {
         return Err(StoreError {
             path: path.display().to_string(),
-            what: "the database was written by a newer motorlab",
-            source: rusqlite::Error::InvalidQuery,
+            what: "the database was written by a newer motorlab".into(),
+            source: None,
         });
     }
     conn.execute_batch(
@@ -106,9 +131,55 @@ fn migrate(conn: &Connection, path: &Path) -> Result<(), StoreError> {
              actuator_disconnected INTEGER NOT NULL,
              PRIMARY KEY (experiment_id, tick)
          ) WITHOUT ROWID;
+         -- The recorder's probe of a failing store (always empty).
+         CREATE TABLE IF NOT EXISTS storage_probe (x BLOB);
          PRAGMA user_version = 1;",
     )
     .map_err(err(path, "creating the schema"))
+}
+
+/// Refuses a damaged database: `PRAGMA quick_check` on a read-only connection
+/// (the page structure of every table and index, in time linear in the file's
+/// size), before anything opens it for writing. A missing or empty file is new.
+fn check_sound(path: &Path) -> Result<(), StoreError> {
+    if std::fs::metadata(path).map_or(true, |m| m.len() == 0) {
+        return Ok(());
+    }
+    let damaged = |detail: String| {
+        StoreError {
+        path: path.display().to_string(),
+        what: format!(
+            "the database is damaged ({detail}); the daemon did not start and wrote nothing into it. \
+             Keep the file for inspection and restore a backup, or move it aside \
+             (with its -wal and -shm files) to start with an empty database"
+        )
+        .into(),
+        source: None,
+    }
+    };
+    let conn = Connection::open_with_flags(
+        path,
+        rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY | rusqlite::OpenFlags::SQLITE_OPEN_NO_MUTEX,
+    )
+    .map_err(err(path, "opening the database to check it"))?;
+    let found = (|| -> rusqlite::Result<Vec<String>> {
+        let mut stmt = conn.prepare("PRAGMA quick_check(5)")?;
+        stmt.query_map([], |r| r.get::<_, String>(0))?.collect()
+    })();
+    match found {
+        Ok(lines) if lines.len() == 1 && lines[0] == "ok" => Ok(()),
+        Ok(lines) => Err(damaged(format!("quick_check: {}", lines.join("; ")))),
+        // A header or first page that cannot even be read is damage too.
+        Err(e)
+            if matches!(
+                e.sqlite_error_code(),
+                Some(rusqlite::ErrorCode::DatabaseCorrupt | rusqlite::ErrorCode::NotADatabase)
+            ) =>
+        {
+            Err(damaged(e.to_string()))
+        }
+        Err(e) => Err(err(path, "checking the database")(e)),
+    }
 }
 
 /// Read access to the recording.
@@ -144,12 +215,22 @@ impl Store {
     /// Opens (creating) the database in `dir`, marks what a dead daemon left running
     /// as interrupted, and starts the writer thread.
     pub fn open(dir: &Path) -> Result<Opened, StoreError> {
+        Store::open_limited(dir, None)
+    }
+
+    /// [`Store::open`], the writer's database file limited to `max_bytes`
+    /// (`[storage] max_bytes`; SQLite's `max_page_count`, so that the limit fails
+    /// writes exactly as a full disk does).
+    pub fn open_limited(dir: &Path, max_bytes: Option<u64>) -> Result<Opened, StoreError> {
         std::fs::create_dir_all(dir).map_err(|e| StoreError {
             path: dir.display().to_string(),
-            what: "creating the storage directory",
-            source: rusqlite::Error::ToSqlConversionFailure(Box::new(e)),
+            what: format!("creating the storage directory: {e}").into(),
+            source: None,
         })?;
         let path = dir.join(DB_FILE);
+        // Before the first write (WAL mode, the schema, marking experiments): a
+        // damaged file is refused as it is.
+        check_sound(&path)?;
         let conn = connect(&path)?;
         migrate(&conn, &path)?;
         let interrupted = {
@@ -174,6 +255,15 @@ impl Store {
             ids
         };
         let writer = connect(&path)?;
+        if let Some(max) = max_bytes {
+            let page: u64 = writer
+                .pragma_query_value(None, "page_size", |r| r.get::<_, i64>(0))
+                .map_err(err(&path, "reading the page size"))?
+                .max(512) as u64;
+            writer
+                .pragma_update(None, "max_page_count", (max / page).max(1) as i64)
+                .map_err(err(&path, "setting [storage] max_bytes"))?;
+        }
         let recorder = Recorder::start(writer, path.clone());
         Ok(Opened {
             store: Store {
@@ -347,7 +437,63 @@ enum Write {
     Score(i64, serde_json::Value),
     Delete(i64),
     Samples(i64, Vec<SampleRow>),
+    /// Replies once everything before it has landed (state changes retried
+    /// included).
     Flush(mpsc::SyncSender<()>),
+    /// Replies, once every sample handed over before it has been tried, with the
+    /// experiment's sample rows: (handed over, lost).
+    Tally(i64, mpsc::SyncSender<(u64, u64)>),
+}
+
+/// How often a failing store is tried again (state changes waiting, or a probe).
+pub const RETRY_EVERY: Duration = Duration::from_secs(1);
+/// What the probe of a failing store writes (and deletes in the same
+/// transaction): room for a few batches of samples, so that "writable again"
+/// means samples fit again, not merely one more page.
+const PROBE_BYTES: usize = 64 * 1024;
+
+/// How the writer is doing, shared with the API: the counters a full disk shows
+/// in (`/api/status`, `/metrics`, `/api/health`).
+#[derive(Debug, Default)]
+pub struct WriteHealth {
+    /// Sample rows that could not be recorded since start-up.
+    samples_lost: AtomicU64,
+    /// Writes (samples, state changes, new experiments) that failed.
+    write_errors: AtomicU64,
+    /// State changes (started, ended, score, delete) waiting to be retried.
+    pending_changes: AtomicU64,
+    /// Why the last write failed, while writes fail; None once samples commit or
+    /// the probe succeeds.
+    failing: Mutex<Option<String>>,
+}
+
+impl WriteHealth {
+    fn fail(&self, path: &Path, e: &rusqlite::Error) {
+        self.write_errors.fetch_add(1, Ordering::Relaxed);
+        let mut failing = lock(&self.failing);
+        if failing.is_none() {
+            tracing::error!(
+                "{}: cannot write: {e}; samples are counted as lost and state changes kept for retry until writes succeed again",
+                path.display()
+            );
+        }
+        *failing = Some(e.to_string());
+    }
+
+    fn ok(&self, path: &Path) {
+        let mut failing = lock(&self.failing);
+        if failing.take().is_some() {
+            tracing::warn!(
+                "{}: writing again ({} samples lost since start-up)",
+                path.display(),
+                self.samples_lost.load(Ordering::Relaxed)
+            );
+        }
+    }
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
 /// The writer: a thread that owns its connection. Cheap to clone.
@@ -361,6 +507,8 @@ pub struct Recorder {
     /// The largest `backlog` since start-up: what an accelerated run's bound is
     /// checked against (a sampled status could miss a peak).
     backlog_peak: Arc<AtomicU64>,
+    health: Arc<WriteHealth>,
+    dir: PathBuf,
 }
 
 impl std::fmt::Debug for Write {
@@ -373,11 +521,21 @@ impl Recorder {
     fn start(conn: Connection, path: PathBuf) -> Recorder {
         let (tx, rx) = mpsc::channel();
         let backlog = Arc::new(AtomicU64::new(0));
-        let done = Arc::clone(&backlog);
+        let health = Arc::new(WriteHealth::default());
+        let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        let w = Writer {
+            conn,
+            path,
+            backlog: Arc::clone(&backlog),
+            health: Arc::clone(&health),
+            retry: VecDeque::new(),
+            tallies: HashMap::new(),
+            last_try: Instant::now(),
+        };
         // A thread of its own: SQLite is blocking, and the hub must never wait on it.
         let spawned = thread::Builder::new()
             .name("motorlab-recorder".to_string())
-            .spawn(move || writer(conn, path, rx, &done));
+            .spawn(move || w.run(rx));
         if let Err(e) = spawned {
             tracing::error!("cannot start the recorder thread: {e}");
         }
@@ -385,19 +543,58 @@ impl Recorder {
             tx,
             backlog,
             backlog_peak: Arc::new(AtomicU64::new(0)),
+            health,
+            dir,
         }
     }
 
     /// Records a new experiment (queued); its id.
-    pub fn create(&self, new: NewExperiment) -> Result<i64, String> {
+    pub fn create(&self, new: NewExperiment) -> Result<i64, CreateError> {
         let (reply, answer) = mpsc::sync_channel(1);
         self.tx
             .send(Write::Create(new, reply))
-            .map_err(|_| "the recorder has stopped".to_string())?;
+            .map_err(|_| CreateError::Stopped)?;
         answer
             .recv()
-            .map_err(|_| "the recorder has stopped".to_string())?
-            .map_err(|e| e.to_string())
+            .map_err(|_| CreateError::Stopped)?
+            .map_err(|e| {
+                if e.is_full() {
+                    CreateError::Full(self.full_message())
+                } else {
+                    CreateError::Store(e)
+                }
+            })
+    }
+
+    /// Why nothing can be recorded now, naming the disk: None while writes succeed.
+    pub fn failing(&self) -> Option<String> {
+        lock(&self.health.failing).clone()
+    }
+
+    /// The message a refused experiment gets while the store cannot write.
+    pub fn full_message(&self) -> String {
+        let why = self
+            .failing()
+            .unwrap_or_else(|| "database or disk is full".to_string());
+        format!(
+            "cannot record a new experiment: the storage {} cannot be written ({why}); free space on the disk holding it (or raise [storage] max_bytes), recording resumes by itself",
+            self.dir.display()
+        )
+    }
+
+    /// Sample rows that could not be recorded since start-up.
+    pub fn samples_lost(&self) -> u64 {
+        self.health.samples_lost.load(Ordering::Relaxed)
+    }
+
+    /// Writes that failed since start-up.
+    pub fn write_errors(&self) -> u64 {
+        self.health.write_errors.load(Ordering::Relaxed)
+    }
+
+    /// State changes waiting to be written.
+    pub fn pending_changes(&self) -> u64 {
+        self.health.pending_changes.load(Ordering::Relaxed)
     }
 
     /// The experiment's schedule started now.
@@ -446,138 +643,265 @@ impl Recorder {
         let (reply, done) = mpsc::sync_channel(1);
         self.tx.send(Write::Flush(reply)).is_ok() && done.recv_timeout(timeout).is_ok()
     }
+
+    /// Once every sample handed over so far has been tried: experiment `id`'s rows
+    /// (handed over, could not be recorded), forgotten by the writer afterwards.
+    /// None if the writer did not answer within `timeout`.
+    pub fn tally(&self, id: i64, timeout: Duration) -> Option<(u64, u64)> {
+        let (reply, done) = mpsc::sync_channel(1);
+        self.tx.send(Write::Tally(id, reply)).ok()?;
+        done.recv_timeout(timeout).ok()
+    }
 }
 
-fn writer(mut conn: Connection, path: PathBuf, rx: mpsc::Receiver<Write>, backlog: &AtomicU64) {
-    let mut pending: Vec<(i64, SampleRow)> = Vec::new();
-    let mut oldest: Option<Instant> = None;
-    loop {
-        let timeout = oldest.map_or(Duration::from_secs(3600), |t| {
-            BATCH_AGE.saturating_sub(t.elapsed())
-        });
-        match rx.recv_timeout(timeout) {
-            Ok(Write::Samples(id, rows)) => {
-                oldest.get_or_insert_with(Instant::now);
-                pending.extend(rows.into_iter().map(|r| (id, r)));
-                if pending.len() >= BATCH_ROWS {
-                    commit_samples(&mut conn, &path, &mut pending, backlog);
+/// Why [`Recorder::create`] failed.
+#[derive(Debug, thiserror::Error)]
+pub enum CreateError {
+    /// The disk (or `[storage] max_bytes`) is full: the API's 507.
+    #[error("{0}")]
+    Full(String),
+    /// Another storage failure.
+    #[error(transparent)]
+    Store(StoreError),
+    /// The writer thread is gone.
+    #[error("the recorder has stopped")]
+    Stopped,
+}
+
+/// The writer thread's state.
+struct Writer {
+    conn: Connection,
+    path: PathBuf,
+    backlog: Arc<AtomicU64>,
+    health: Arc<WriteHealth>,
+    /// State changes that failed, in order, retried every [`RETRY_EVERY`] until
+    /// they land (a `Flush` waits here behind them). An end that failed to write
+    /// must not leave an experiment `running`.
+    retry: VecDeque<Write>,
+    /// Per experiment: sample rows handed over and lost, until it is tallied.
+    tallies: HashMap<i64, (u64, u64)>,
+    last_try: Instant,
+}
+
+impl Writer {
+    fn run(mut self, rx: mpsc::Receiver<Write>) {
+        let mut pending: Vec<(i64, SampleRow)> = Vec::new();
+        let mut oldest: Option<Instant> = None;
+        loop {
+            let batch_wait = oldest.map_or(Duration::from_secs(3600), |t| {
+                BATCH_AGE.saturating_sub(t.elapsed())
+            });
+            let timeout = if self.is_failing() {
+                batch_wait.min(RETRY_EVERY.saturating_sub(self.last_try.elapsed()))
+            } else {
+                batch_wait
+            };
+            match rx.recv_timeout(timeout) {
+                Ok(Write::Samples(id, rows)) => {
+                    oldest.get_or_insert_with(Instant::now);
+                    self.tallies.entry(id).or_default().0 += rows.len() as u64;
+                    pending.extend(rows.into_iter().map(|r| (id, r)));
+                    if pending.len() >= BATCH_ROWS {
+                        self.commit_samples(&mut pending);
+                        oldest = None;
+                    }
+                }
+                Ok(other) => {
+                    // Keep the order: samples before whatever follows them.
+                    self.commit_samples(&mut pending);
                     oldest = None;
+                    self.handle(other);
+                }
+                Err(mpsc::RecvTimeoutError::Timeout) => {
+                    if oldest.is_some_and(|t| t.elapsed() >= BATCH_AGE) {
+                        self.commit_samples(&mut pending);
+                        oldest = None;
+                    }
+                }
+                Err(mpsc::RecvTimeoutError::Disconnected) => {
+                    self.commit_samples(&mut pending);
+                    self.retry_pending();
+                    if !self.retry.is_empty() {
+                        tracing::error!(
+                            "{}: {} state changes could not be written before the recorder stopped; the next start marks unfinished experiments interrupted",
+                            self.path.display(),
+                            self.retry.len()
+                        );
+                    }
+                    return;
                 }
             }
-            Ok(other) => {
-                // Keep the order: samples before whatever follows them.
-                commit_samples(&mut conn, &path, &mut pending, backlog);
-                oldest = None;
-                apply(&conn, &path, other);
-            }
-            Err(mpsc::RecvTimeoutError::Timeout) => {
-                commit_samples(&mut conn, &path, &mut pending, backlog);
-                oldest = None;
-            }
-            Err(mpsc::RecvTimeoutError::Disconnected) => {
-                commit_samples(&mut conn, &path, &mut pending, backlog);
-                return;
+            if self.is_failing() && self.last_try.elapsed() >= RETRY_EVERY {
+                self.last_try = Instant::now();
+                self.retry_pending();
+                if self.retry.is_empty() {
+                    self.probe();
+                }
             }
         }
     }
-}
 
-fn apply(conn: &Connection, path: &Path, w: Write) {
-    let result = match w {
-        Write::Create(new, reply) => {
-            let r = conn
-                .execute(
-                    "INSERT INTO experiments (name, state, schedule, provenance, created_ms)
-                     VALUES (?1, 'queued', ?2, ?3, ?4)",
-                    params![
-                        new.name,
-                        new.schedule.to_string(),
-                        new.provenance.to_string(),
-                        now_ms()
-                    ],
-                )
-                .map(|_| conn.last_insert_rowid())
-                .map_err(err(path, "recording a new experiment"));
-            let _ = reply.send(r);
-            Ok(0)
-        }
-        Write::Started(id, at) => conn.execute(
-            "UPDATE experiments SET state = 'running', started_ms = ?2 WHERE id = ?1",
-            params![id, at],
-        ),
-        Write::Ended(id, state, at, message) => conn.execute(
-            "UPDATE experiments SET state = ?2, ended_ms = ?3, message = ?4 WHERE id = ?1",
-            params![id, state.as_str(), at, message],
-        ),
-        Write::Score(id, score) => conn.execute(
-            "UPDATE experiments SET score = ?2 WHERE id = ?1",
-            params![id, score.to_string()],
-        ),
-        Write::Delete(id) => conn.execute(
-            "DELETE FROM experiments WHERE id = ?1 AND state = 'queued'",
-            params![id],
-        ),
-        Write::Flush(reply) => {
-            let _ = reply.send(());
-            Ok(0)
-        }
-        Write::Samples(..) => Ok(0),
-    };
-    if let Err(e) = result {
-        tracing::error!("{}: recording failed: {e}", path.display());
+    /// Changes wait for retry, or the last write of samples (or probe) failed.
+    fn is_failing(&self) -> bool {
+        !self.retry.is_empty() || lock(&self.health.failing).is_some()
     }
-}
 
-fn commit_samples(
-    conn: &mut Connection,
-    path: &Path,
-    pending: &mut Vec<(i64, SampleRow)>,
-    backlog: &AtomicU64,
-) {
-    if pending.is_empty() {
-        return;
+    fn handle(&mut self, w: Write) {
+        match w {
+            Write::Create(new, reply) => {
+                let r = self.create(&new);
+                let _ = reply.send(r);
+            }
+            Write::Tally(id, reply) => {
+                let _ = reply.send(self.tallies.remove(&id).unwrap_or_default());
+            }
+            // Behind the changes waiting: a flush means "all landed".
+            Write::Flush(reply) if self.retry.is_empty() => {
+                let _ = reply.send(());
+            }
+            change => {
+                // Order matters (started before ended): behind any that wait.
+                self.retry.push_back(change);
+                self.retry_pending();
+            }
+        }
     }
-    let result = (|| -> rusqlite::Result<()> {
-        let tx = conn.transaction_with_behavior(rusqlite::TransactionBehavior::Immediate)?;
-        {
-            let mut stmt = tx.prepare_cached(
-                "INSERT OR REPLACE INTO samples (experiment_id, tick, loop_tick, t_s, u_v, y,
-                     y_hat, r, alarm, late, fault_active, sensor_offset, sensor_disconnected,
-                     actuator_offset, actuator_disconnected)
-                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15)",
+
+    fn create(&self, new: &NewExperiment) -> Result<i64, StoreError> {
+        let r = self
+            .conn
+            .execute(
+                "INSERT INTO experiments (name, state, schedule, provenance, created_ms)
+                 VALUES (?1, 'queued', ?2, ?3, ?4)",
+                params![
+                    new.name,
+                    new.schedule.to_string(),
+                    new.provenance.to_string(),
+                    now_ms()
+                ],
+            )
+            .map(|_| self.conn.last_insert_rowid());
+        // A success does not clear a failure: a row fits where a batch may not;
+        // only samples committed, or the probe, say the store takes writes again.
+        if let Err(e) = &r {
+            self.health.fail(&self.path, e);
+        }
+        r.map_err(err(&self.path, "recording a new experiment"))
+    }
+
+    /// Writes the waiting state changes in order, stopping at the first failure.
+    fn retry_pending(&mut self) {
+        while let Some(w) = self.retry.pop_front() {
+            let r = match &w {
+                Write::Started(id, at) => self.conn.execute(
+                    "UPDATE experiments SET state = 'running', started_ms = ?2 WHERE id = ?1",
+                    params![id, at],
+                ),
+                Write::Ended(id, state, at, message) => self.conn.execute(
+                    "UPDATE experiments SET state = ?2, ended_ms = ?3, message = ?4 WHERE id = ?1",
+                    params![id, state.as_str(), at, message],
+                ),
+                Write::Score(id, score) => self.conn.execute(
+                    "UPDATE experiments SET score = ?2 WHERE id = ?1",
+                    params![id, score.to_string()],
+                ),
+                Write::Delete(id) => self.conn.execute(
+                    "DELETE FROM experiments WHERE id = ?1 AND state = 'queued'",
+                    params![id],
+                ),
+                Write::Flush(reply) => {
+                    let _ = reply.send(());
+                    Ok(0)
+                }
+                Write::Create(..) | Write::Samples(..) | Write::Tally(..) => Ok(0),
+            };
+            if let Err(e) = r {
+                self.health.fail(&self.path, &e);
+                self.retry.push_front(w);
+                break;
+            }
+        }
+        self.health
+            .pending_changes
+            .store(self.retry.len() as u64, Ordering::Relaxed);
+    }
+
+    /// Whether the store takes writes again, with nothing else to write: a
+    /// [`PROBE_BYTES`] row inserted and deleted in one committed transaction.
+    fn probe(&mut self) {
+        let r = (|| -> rusqlite::Result<()> {
+            let tx = self
+                .conn
+                .transaction_with_behavior(rusqlite::TransactionBehavior::Immediate)?;
+            tx.execute(
+                "INSERT INTO storage_probe (x) VALUES (zeroblob(?1))",
+                params![PROBE_BYTES as i64],
             )?;
-            // NaN is stored as NULL (SQLite has no NaN) and read back as NaN.
-            let finite = |v: f64| v.is_finite().then_some(v);
-            for (id, s) in pending.iter() {
-                stmt.execute(params![
-                    id,
-                    s.tick as i64,
-                    s.loop_tick as i64,
-                    s.t_s,
-                    finite(s.u_v),
-                    finite(s.y),
-                    finite(s.y_hat),
-                    finite(s.r),
-                    s.alarm,
-                    s.late,
-                    s.fault_active,
-                    s.sensor_offset,
-                    s.sensor_disconnected,
-                    s.actuator_offset,
-                    s.actuator_disconnected
-                ])?;
+            tx.execute("DELETE FROM storage_probe", [])?;
+            tx.commit()
+        })();
+        match r {
+            Ok(()) => self.health.ok(&self.path),
+            Err(e) => self.health.fail(&self.path, &e),
+        }
+    }
+
+    fn commit_samples(&mut self, pending: &mut Vec<(i64, SampleRow)>) {
+        if pending.is_empty() {
+            return;
+        }
+        let result = (|| -> rusqlite::Result<()> {
+            let tx = self
+                .conn
+                .transaction_with_behavior(rusqlite::TransactionBehavior::Immediate)?;
+            {
+                let mut stmt = tx.prepare_cached(
+                    "INSERT OR REPLACE INTO samples (experiment_id, tick, loop_tick, t_s, u_v, y,
+                         y_hat, r, alarm, late, fault_active, sensor_offset, sensor_disconnected,
+                         actuator_offset, actuator_disconnected)
+                     VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15)",
+                )?;
+                // NaN is stored as NULL (SQLite has no NaN) and read back as NaN.
+                let finite = |v: f64| v.is_finite().then_some(v);
+                for (id, s) in pending.iter() {
+                    stmt.execute(params![
+                        id,
+                        s.tick as i64,
+                        s.loop_tick as i64,
+                        s.t_s,
+                        finite(s.u_v),
+                        finite(s.y),
+                        finite(s.y_hat),
+                        finite(s.r),
+                        s.alarm,
+                        s.late,
+                        s.fault_active,
+                        s.sensor_offset,
+                        s.sensor_disconnected,
+                        s.actuator_offset,
+                        s.actuator_disconnected
+                    ])?;
+                }
+            }
+            tx.commit()
+        })();
+        match result {
+            Ok(()) => self.health.ok(&self.path),
+            Err(e) => {
+                // Counted, per experiment and in total: an experiment with a hole
+                // ends failed saying how many, and the status shows the loss.
+                self.health.fail(&self.path, &e);
+                self.health
+                    .samples_lost
+                    .fetch_add(pending.len() as u64, Ordering::Relaxed);
+                for (id, _) in pending.iter() {
+                    self.tallies.entry(*id).or_default().1 += 1;
+                }
             }
         }
-        tx.commit()
-    })();
-    if let Err(e) = result {
-        tracing::error!(
-            "{}: {} samples could not be recorded: {e}",
-            path.display(),
-            pending.len()
-        );
+        // Committed or counted as lost: either way no longer waiting.
+        self.backlog
+            .fetch_sub(pending.len() as u64, Ordering::Relaxed);
+        pending.clear();
     }
-    // Committed or given up on (and said so): either way no longer waiting.
-    backlog.fetch_sub(pending.len() as u64, Ordering::Relaxed);
-    pending.clear();
 }

@@ -1,0 +1,462 @@
+//! The storage's guarantees (issue 12, findings 4–6), against the real daemon on
+//! real SQLite files: one daemon per storage directory; a full store is loud (lost
+//! samples counted, the experiment with the hole failed saying how many, 507 for
+//! new experiments, health degraded) and recovers by itself when space returns; a
+//! damaged database is refused at start and left byte for byte as it was.
+//!
+//! Every wait polls a condition with a bounded deadline.
+
+use std::path::Path;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+mod common;
+
+/// A failure bound, not a pace.
+const WAIT: Duration = Duration::from_secs(120);
+
+/// The default configuration as shipped (paced: experiments take their time).
+fn paced(extra: &str) -> motorlab_config::Setup {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/default.toml");
+    let text = std::fs::read_to_string(&path).unwrap();
+    motorlab_config::parse(&format!("{text}\n{extra}"), &path).unwrap()
+}
+
+async fn start_on(
+    setup: motorlab_config::Setup,
+    dir: &Path,
+) -> Result<motorlab_server::Server, motorlab_server::ServeError> {
+    let _ = tracing_subscriber::fmt().with_test_writer().try_init();
+    motorlab_server::start(
+        setup,
+        motorlab_server::RunOptions {
+            listen: Some("127.0.0.1:0".parse().unwrap()),
+            storage_dir: Some(dir.to_path_buf()),
+            web_dir: None,
+        },
+    )
+    .await
+}
+
+struct Api {
+    base: String,
+    http: reqwest::Client,
+}
+
+impl Api {
+    fn of(server: &motorlab_server::Server) -> Api {
+        Api {
+            base: format!("http://{}", server.addr),
+            http: reqwest::Client::new(),
+        }
+    }
+
+    async fn get(&self, path: &str) -> (u16, Value) {
+        let r = self
+            .http
+            .get(format!("{}{path}", self.base))
+            .send()
+            .await
+            .unwrap();
+        let status = r.status().as_u16();
+        (status, r.json().await.unwrap_or(Value::Null))
+    }
+
+    async fn text(&self, path: &str) -> String {
+        let r = self
+            .http
+            .get(format!("{}{path}", self.base))
+            .send()
+            .await
+            .unwrap();
+        r.text().await.unwrap()
+    }
+
+    async fn post(&self, path: &str, body: &str) -> (u16, Value) {
+        let r = self
+            .http
+            .post(format!("{}{path}", self.base))
+            .header("content-type", "application/json")
+            .body(body.to_string())
+            .send()
+            .await
+            .unwrap();
+        let status = r.status().as_u16();
+        (status, r.json().await.unwrap_or(Value::Null))
+    }
+
+    /// Polls `path` until `done` holds.
+    async fn wait_for(&self, what: &str, path: &str, done: impl Fn(u16, &Value) -> bool) -> Value {
+        let since = Instant::now();
+        loop {
+            let (status, v) = self.get(path).await;
+            if done(status, &v) {
+                return v;
+            }
+            assert!(
+                since.elapsed() < WAIT,
+                "timed out waiting for {what}: {status} {v}"
+            );
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    }
+
+    async fn wait_state(&self, id: i64, states: &[&str]) -> Value {
+        self.wait_for(
+            &format!("experiment {id} in {states:?}"),
+            &format!("/api/experiments/{id}"),
+            |_, e| states.contains(&e["state"].as_str().unwrap_or("")),
+        )
+        .await
+    }
+}
+
+// ------------------------------------------------------------ webhook receiver
+
+/// Records the body of every POST to `/hook`.
+struct Receiver {
+    url: String,
+    bodies: Arc<Mutex<Vec<Value>>>,
+    task: tokio::task::JoinHandle<()>,
+}
+
+impl Receiver {
+    async fn start() -> Receiver {
+        let bodies = Arc::new(Mutex::new(Vec::new()));
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let addr = listener.local_addr().unwrap();
+        let kept = Arc::clone(&bodies);
+        let app = axum::Router::new().route(
+            "/hook",
+            axum::routing::post(move |body: axum::body::Bytes| {
+                let kept = Arc::clone(&kept);
+                async move {
+                    if let Ok(v) = serde_json::from_slice::<Value>(&body) {
+                        kept.lock().unwrap().push(v);
+                    }
+                    axum::http::StatusCode::NO_CONTENT
+                }
+            }),
+        );
+        let task = tokio::spawn(async move {
+            let _ = axum::serve(listener, app).await;
+        });
+        Receiver {
+            url: format!("http://{addr}/hook"),
+            bodies,
+            task,
+        }
+    }
+
+    /// The events of type `kind` received for experiment `id`.
+    fn ends_of(&self, id: i64) -> usize {
+        self.bodies
+            .lock()
+            .unwrap()
+            .iter()
+            .filter(|b| b["type"] == "experiment.finished" && b["data"]["id"] == id)
+            .count()
+    }
+
+    fn config(&self) -> String {
+        format!(
+            "[[webhooks]]\nurl = \"{}\"\nsecret = \"whsec_MfKQ9r8GKYqrTwjUPD8ILPZIo2LaLaSw\"\nevents = [\"experiment.finished\"]\n",
+            self.url
+        )
+    }
+}
+
+impl Drop for Receiver {
+    fn drop(&mut self) {
+        self.task.abort();
+    }
+}
+
+// ---------------------------------------------------------------- finding 4
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_second_daemon_on_the_same_storage_is_refused_and_the_first_runs_on() {
+    let receiver = Receiver::start().await;
+    let dir = tempfile::tempdir().unwrap();
+    let first = start_on(paced(&receiver.config()), dir.path())
+        .await
+        .unwrap();
+    let api = Api::of(&first);
+    let (status, e) = api
+        .post("/api/experiments", r#"{"duration_s": 3, "faults": []}"#)
+        .await;
+    assert_eq!(status, 201, "{e}");
+    let id = e["id"].as_i64().unwrap();
+    api.wait_for("the run", &format!("/api/experiments/{id}"), |_, e| {
+        e["phase"] == "running"
+    })
+    .await;
+
+    let second = start_on(paced(&receiver.config()), dir.path()).await;
+    let message = match second {
+        Ok(_) => panic!("a second daemon started on the same storage"),
+        Err(e) => e.to_string(),
+    };
+    assert!(
+        message.contains(&format!("storage directory {}", dir.path().display()))
+            && message.contains("in use by another motorlab daemon")
+            && message.contains(&format!("PID {}", std::process::id())),
+        "{message}"
+    );
+
+    // The first one's experiment is untouched: still running, then finished, with
+    // one end event.
+    let (_, e) = api.get(&format!("/api/experiments/{id}")).await;
+    assert_eq!(e["state"], "running", "{e}");
+    let e = api
+        .wait_state(id, &["finished", "failed", "stopped", "interrupted"])
+        .await;
+    assert_eq!(e["state"], "finished", "{e}");
+    let since = Instant::now();
+    while receiver.ends_of(id) < 1 {
+        assert!(since.elapsed() < WAIT, "no webhook for the end");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    first.shutdown().await.unwrap();
+    assert_eq!(receiver.ends_of(id), 1, "one end event per experiment");
+
+    // Once it has stopped, the storage is free again.
+    let again = start_on(paced(""), dir.path()).await.unwrap();
+    again.shutdown().await.unwrap();
+}
+
+// ---------------------------------------------------------------- finding 5
+
+/// What makes the store full, and frees it again.
+enum Filler {
+    /// `[storage] max_bytes`, and a ballast table in the database the test deletes.
+    Limit,
+    /// A small tmpfs mounted for the storage (root only), and a ballast file.
+    Tmpfs,
+}
+
+async fn full_store_is_loud_and_recovers(filler: Filler) {
+    let outer = tempfile::tempdir().unwrap();
+    let dir = outer.path().join("storage");
+    std::fs::create_dir_all(&dir).unwrap();
+    let ballast = dir.join("ballast");
+    let extra = match filler {
+        Filler::Limit => "[storage]\nmax_bytes = 1048576\n".to_string(),
+        Filler::Tmpfs => {
+            let ok = std::process::Command::new("mount")
+                .args(["-t", "tmpfs", "-o", "size=3m", "tmpfs"])
+                .arg(&dir)
+                .status()
+                .unwrap()
+                .success();
+            assert!(ok, "mount a tmpfs for the storage");
+            String::new()
+        }
+    };
+    // Unmounted however the test ends.
+    struct Unmount(std::path::PathBuf, bool);
+    impl Drop for Unmount {
+        fn drop(&mut self) {
+            if self.1 {
+                let _ = std::process::Command::new("umount")
+                    .arg("-l")
+                    .arg(&self.0)
+                    .status();
+            }
+        }
+    }
+    let _unmount = Unmount(dir.clone(), matches!(filler, Filler::Tmpfs));
+
+    let server = start_on(common::setup(&extra), &dir).await.unwrap();
+    let api = Api::of(&server);
+    let db = server.daemon.store.path().to_path_buf();
+    match filler {
+        Filler::Limit => {
+            // Half the limit in ballast rows, written beside the daemon (WAL).
+            let c = rusqlite::Connection::open(&db).unwrap();
+            c.busy_timeout(Duration::from_secs(10)).unwrap();
+            c.execute_batch(
+                "CREATE TABLE ballast (x BLOB);
+                 INSERT INTO ballast SELECT zeroblob(4000) FROM generate_series(1, 128);",
+            )
+            .unwrap_or_else(|_| {
+                // No generate_series in this SQLite: one row at a time.
+                for _ in 0..128 {
+                    c.execute("INSERT INTO ballast VALUES (zeroblob(4000))", [])
+                        .unwrap();
+                }
+            });
+        }
+        Filler::Tmpfs => {
+            // Leave about 1.5 MiB for the database.
+            std::fs::write(&ballast, vec![0u8; 1536 * 1024]).unwrap();
+        }
+    }
+
+    // A long accelerated run: far more rows than fit.
+    let (status, e) = api
+        .post("/api/experiments", r#"{"duration_s": 300, "faults": []}"#)
+        .await;
+    assert_eq!(status, 201, "{e}");
+    let id = e["id"].as_i64().unwrap();
+    let st = api
+        .wait_for("samples lost and the run over", "/api/status", |_, s| {
+            s["storage"]["samples_lost"].as_u64() > Some(0) && s["experiment"].is_null()
+        })
+        .await;
+    assert_eq!(st["storage"]["writable"], false, "{st}");
+    let metrics = api.text("/metrics").await;
+    let lost_metric: f64 = metrics
+        .lines()
+        .find_map(|l| l.strip_prefix("motorlab_storage_samples_lost_total "))
+        .expect("the lost samples in /metrics")
+        .parse()
+        .unwrap();
+    assert!(lost_metric > 0.0, "{metrics}");
+
+    let (status, health) = api.get("/api/health").await;
+    assert_eq!(
+        (status, &health["status"]),
+        (503, &Value::from("degraded")),
+        "{health}"
+    );
+    let (status, refused) = api
+        .post("/api/experiments", r#"{"duration_s": 1, "faults": []}"#)
+        .await;
+    assert_eq!(status, 507, "{refused}");
+    let message = refused["message"].as_str().unwrap();
+    assert!(message.contains(&dir.display().to_string()), "{message}");
+
+    // Space returns: recording resumes by itself.
+    match filler {
+        Filler::Limit => {
+            let c = rusqlite::Connection::open(&db).unwrap();
+            c.busy_timeout(Duration::from_secs(10)).unwrap();
+            c.execute_batch("DELETE FROM ballast;").unwrap();
+        }
+        Filler::Tmpfs => std::fs::remove_file(&ballast).unwrap(),
+    }
+    api.wait_for("health ok again", "/api/health", |status, h| {
+        status == 200 && h["status"] == "ok"
+    })
+    .await;
+
+    // The run with the hole: failed, saying how many of how many are missing, not
+    // scored; its end, which may have waited for space, has landed.
+    let e = api
+        .wait_state(id, &["failed", "finished", "stopped", "interrupted"])
+        .await;
+    assert_eq!(e["state"], "failed", "{e}");
+    assert!(e["score"].is_null(), "no score for a run with a hole: {e}");
+    let message = e["message"].as_str().unwrap();
+    let (n, m) = message
+        .split_once(" samples could not be recorded")
+        .and_then(|(head, _)| head.split_once(" of "))
+        .map(|(n, m)| (n.parse::<u64>().unwrap(), m.parse::<u64>().unwrap()))
+        .unwrap_or_else(|| panic!("no count in {message:?}"));
+    assert!(n > 0 && n <= m, "{message}");
+    assert_eq!(
+        e["samples"].as_u64().unwrap() + n,
+        m,
+        "recorded + lost = all: {e}"
+    );
+
+    // A new run records whole.
+    let (status, e) = api
+        .post("/api/experiments", r#"{"duration_s": 2, "faults": []}"#)
+        .await;
+    assert_eq!(status, 201, "{e}");
+    let id = e["id"].as_i64().unwrap();
+    let e = api
+        .wait_state(id, &["failed", "finished", "stopped", "interrupted"])
+        .await;
+    assert_eq!(e["state"], "finished", "{e}");
+    let ticks = e["score"]["ticks"].as_u64().unwrap();
+    assert!(ticks > 0);
+    assert_eq!(
+        e["samples"].as_u64(),
+        Some(ticks),
+        "every row of the new run: {e}"
+    );
+    let st = api.get("/api/status").await.1;
+    assert_eq!(st["storage"]["writable"], true, "{st}");
+    server.shutdown().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_store_at_its_size_limit_is_loud_and_recovers_by_itself() {
+    full_store_is_loud_and_recovers(Filler::Limit).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_full_disk_is_loud_and_recovers_by_itself() {
+    if !nix_root() {
+        eprintln!(
+            "skipped: mounting a tmpfs needs root (the size-limit test covers the same path)"
+        );
+        return;
+    }
+    full_store_is_loud_and_recovers(Filler::Tmpfs).await;
+}
+
+fn nix_root() -> bool {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find_map(|l| l.strip_prefix("Uid:"))
+                .and_then(|v| v.split_whitespace().nth(1).map(|e| e == "0"))
+        })
+        .unwrap_or(false)
+}
+
+// ---------------------------------------------------------------- finding 6
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_damaged_database_is_refused_and_left_untouched() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = start_on(common::setup(""), dir.path()).await.unwrap();
+    let api = Api::of(&server);
+    let (status, e) = api
+        .post("/api/experiments", r#"{"duration_s": 20, "faults": []}"#)
+        .await;
+    assert_eq!(status, 201, "{e}");
+    let id = e["id"].as_i64().unwrap();
+    api.wait_state(id, &["finished"]).await;
+    let db = server.daemon.store.path().to_path_buf();
+    server.shutdown().await.unwrap();
+    {
+        // Everything into the main file, so the damage below is all there is.
+        let c = rusqlite::Connection::open(&db).unwrap();
+        c.busy_timeout(Duration::from_secs(10)).unwrap();
+        c.query_row("PRAGMA wal_checkpoint(TRUNCATE)", [], |_| Ok(()))
+            .unwrap();
+    }
+    let mut bytes = std::fs::read(&db).unwrap();
+    let page = 4096;
+    let pages = bytes.len() / page;
+    assert!(pages > 20, "a database of {pages} pages");
+    // A page in the middle (a samples page), garbage; the header stays valid.
+    let at = (pages / 2) * page;
+    for (i, b) in bytes[at..at + page].iter_mut().enumerate() {
+        *b = (i as u8).wrapping_mul(37) ^ 0x5a;
+    }
+    std::fs::write(&db, &bytes).unwrap();
+
+    let refused = start_on(common::setup(""), dir.path()).await;
+    let message = match refused {
+        Ok(_) => panic!("a daemon started on a damaged database"),
+        Err(e) => e.to_string(),
+    };
+    assert!(
+        message.contains(&db.display().to_string()) && message.contains("damaged"),
+        "{message}"
+    );
+    assert!(
+        message.contains("restore a backup") || message.contains("move it aside"),
+        "{message}"
+    );
+    assert_eq!(std::fs::read(&db).unwrap(), bytes, "not a byte written");
+}
