@@ -512,9 +512,25 @@ fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
     a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
 }
 
-/// Records a new experiment: 507 while the store cannot write (or when this
-/// write finds it full).
-pub(crate) async fn create(d: &Daemon, new: NewExperiment) -> ApiResult<i64> {
+/// Held from an experiment's id to its place in the queue: the run order is the id
+/// order (FIFO) however many requests arrive together. Shared by the daemons of a
+/// process (tests run several): admitting one takes a millisecond.
+static ADMISSION: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+
+/// Records a new experiment and queues it: 507 while the store cannot write (or
+/// when this write finds it full). Its id and its place in the queue.
+pub(crate) async fn admit(
+    d: &Daemon,
+    new: NewExperiment,
+    schedule: Schedule,
+) -> ApiResult<(i64, usize)> {
+    let _order = ADMISSION.lock().await;
+    let id = create(d, new).await?;
+    let position = d.enqueue(Queued { id, schedule });
+    Ok((id, position))
+}
+
+async fn create(d: &Daemon, new: NewExperiment) -> ApiResult<i64> {
     if let Some(refusal) = storage_refusal(d) {
         return Err(refusal);
     }
@@ -915,8 +931,7 @@ async fn post_experiment(State(d): State<Arc<Daemon>>, body: Bytes) -> ApiResult
         schedule: schedule_json,
         provenance,
     };
-    let id = create(&d, new).await?;
-    d.enqueue(Queued { id, schedule });
+    let (id, _) = admit(&d, new, schedule).await?;
     let row = {
         let d = Arc::clone(&d);
         blocking(move || d.store.get(id).map_err(|e| e.to_string())).await?
@@ -978,6 +993,32 @@ async fn row(d: &Arc<Daemon>, id: i64) -> ApiResult<ExperimentRow> {
         .ok_or_else(|| ApiError::not_found(format!("no experiment {id}")).field("id"))
 }
 
+/// The answer to a stop or delete that found the experiment neither queued (nor
+/// running): its state *now*, read after the recorder has written what the request
+/// that won a race did (it may have been stopped, or deleted, meanwhile).
+async fn lost_race(d: &Arc<Daemon>, id: i64, code: &'static str, what: &str) -> ApiError {
+    let recorder = d.recorder.clone();
+    let _ = tokio::task::spawn_blocking(move || recorder.flush(std::time::Duration::from_secs(5)))
+        .await;
+    match row(d, id).await {
+        Err(e) if e.status == StatusCode::NOT_FOUND => {
+            ApiError::not_found(format!("no experiment {id}: it was deleted meanwhile")).field("id")
+        }
+        Err(e) => e,
+        Ok(r) => {
+            let state = experiment_json(d, &r)["state"]
+                .as_str()
+                .unwrap_or(r.state.as_str())
+                .to_string();
+            ApiError::new(
+                StatusCode::CONFLICT,
+                code,
+                format!("experiment {id} is already {state}: it {what}"),
+            )
+        }
+    }
+}
+
 pub(crate) fn id_of(raw: &str) -> ApiResult<i64> {
     raw.parse::<i64>().map_err(|_| {
         ApiError::new(
@@ -1017,16 +1058,9 @@ async fn stop_experiment(
     Path(id): Path<String>,
 ) -> ApiResult<axum::Json<Value>> {
     let id = id_of(&id)?;
-    let r = row(&d, id).await?;
+    row(&d, id).await?;
     if !d.stop_experiment(id) {
-        return Err(ApiError::new(
-            StatusCode::CONFLICT,
-            "not_running",
-            format!(
-                "experiment {id} is {}, neither queued nor running",
-                r.state.as_str()
-            ),
-        ));
+        return Err(lost_race(&d, id, "not_running", "cannot be stopped").await);
     }
     Ok(axum::Json(json!({"id": id, "stopping": true})))
 }
@@ -1036,18 +1070,15 @@ async fn delete_experiment(
     Path(id): Path<String>,
 ) -> ApiResult<Response> {
     let id = id_of(&id)?;
-    let r = row(&d, id).await?;
+    row(&d, id).await?;
     if !d.dequeue(id) {
-        return Err(ApiError::new(
-            StatusCode::CONFLICT,
+        return Err(lost_race(
+            &d,
+            id,
             "not_queued",
-            format!(
-                "experiment {id} is {}: only a queued experiment can be deleted (stop a running one)",
-                experiment_json(&d, &r)["state"]
-                    .as_str()
-                    .unwrap_or("unknown")
-            ),
-        ));
+            "cannot be deleted: only a queued experiment can be (stop a running one)",
+        )
+        .await);
     }
     // The 204 only once the row is gone: the recorder deletes it on its own thread,
     // and a GET right after the 204 still found it (schemathesis: use after free).

@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
 use crate::api::{ApiError, blocking, id_of, parse_body};
-use crate::daemon::{Daemon, Queued};
+use crate::daemon::Daemon;
 use crate::model::ExperimentState;
 use crate::store::NewExperiment;
 
@@ -128,11 +128,7 @@ pub async fn create(State(d): State<Arc<Daemon>>, body: Bytes) -> Result<Respons
             schedule: schedule_json.clone(),
             provenance: crate::daemon::provenance(&d, &schedule_json),
         };
-        let id = crate::api::create(&d, new).await?;
-        d.enqueue(Queued {
-            id,
-            schedule: schedule.clone(),
-        });
+        let (id, _) = crate::api::admit(&d, new, schedule.clone()).await?;
         experiments.push(id);
     }
     d.calibrations().push(Calibration {

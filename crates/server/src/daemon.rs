@@ -262,9 +262,9 @@ impl Daemon {
             opened.store.path(),
             &setup.config.webhooks,
         )?);
-        for id in &opened.interrupted {
-            tracing::warn!("experiment {id} was interrupted by the daemon's last stop");
-        }
+        // What a dead daemon left open gets its end events now (before any new one).
+        crate::closing::close_alarms(&outbox, opened.store.path(), now_unix_ms());
+        crate::closing::close_experiments(&outbox, &opened.closed);
         let card = Card::open(&setup.card)?;
         for line in card.self_check() {
             tracing::info!("self-check: {line}");
@@ -399,12 +399,7 @@ impl Daemon {
         if let Some(p) = live.queue.iter().position(|q| q.id == id) {
             live.queue.remove(p);
             drop(live);
-            self.recorder.ended(
-                id,
-                ExperimentState::Stopped,
-                Some("stopped before it ran".to_string()),
-            );
-            self.experiment_frame(id, ExperimentState::Stopped);
+            self.end_unrun(id, ExperimentState::Stopped, "stopped before it ran", None);
             return true;
         }
         match live.current.as_mut() {
@@ -441,6 +436,70 @@ impl Daemon {
         self.command(Command::SetAlarm(alarm))?;
         self.live().alarm = alarm;
         Ok(())
+    }
+
+    /// Ends an experiment that never ran: recorded, its frame, its one end event.
+    fn end_unrun(&self, id: i64, state: ExperimentState, message: &str, closed_by: Option<&str>) {
+        self.recorder.ended(id, state, Some(message.to_string()));
+        self.experiment_frame(id, state);
+        let data = crate::closing::experiment_end(id, state, Some(message), None, closed_by);
+        let outbox = Arc::clone(&self.outbox);
+        let enqueue = move || {
+            if let Err(e) = outbox.enqueue("experiment.finished", data) {
+                tracing::error!("experiment {id}'s end could not be queued for its webhooks: {e}");
+            }
+        };
+        // Off the async workers when there are some (a commit takes milliseconds).
+        match tokio::runtime::Handle::try_current() {
+            Ok(rt) => drop(rt.spawn_blocking(enqueue)),
+            Err(_) => enqueue(),
+        }
+    }
+
+    /// Shutdown: the queued experiments will never run (`not_run`, each with its
+    /// frame and end event). Call after [`Daemon::begin_stopping`].
+    pub fn close_queue(&self) {
+        let queued: Vec<i64> = self.live().queue.drain(..).map(|q| q.id).collect();
+        for id in queued {
+            self.end_unrun(
+                id,
+                ExperimentState::NotRun,
+                crate::store::NOT_RUN_MESSAGE,
+                Some("shutdown"),
+            );
+        }
+    }
+
+    /// Shutdown, once the loop and the hub have stopped: each alarm still raised
+    /// is closed (frame and `alarm.cleared`, `"closed_by": "shutdown"`), then the
+    /// streams end: every WebSocket client gets what was sent before this, then a
+    /// close (1001).
+    pub fn close_alarms_and_streams(&self) {
+        let raised: Vec<(usize, (u64, Option<i64>))> = {
+            let mut live = self.live();
+            (0..2)
+                .filter_map(|slot| live.raised_at[slot].take().map(|r| (slot, r)))
+                .collect()
+        };
+        for (slot, (tick, experiment)) in raised {
+            let kind = if slot == 0 {
+                "residual"
+            } else {
+                "measurement_invalid"
+            };
+            let raised = json!({"kind": kind, "tick": tick, "experiment_id": experiment});
+            let data = crate::closing::alarm_closing(&raised, "shutdown", now_unix_ms());
+            let mut frame = data.clone();
+            if let Some(o) = frame.as_object_mut() {
+                o.insert("type".to_string(), Value::from("alarm"));
+            }
+            self.broadcast(frame.to_string(), None);
+            if let Err(e) = self.outbox.enqueue("alarm.cleared", data) {
+                tracing::error!("an alarm's closing could not be queued for its webhooks: {e}");
+            }
+        }
+        // The end of the stream: an empty frame, the last one (see ws.rs).
+        self.broadcast(String::new(), None);
     }
 
     /// Whether the hub has finished (the loop stopped and everything was handed on).
@@ -869,15 +928,15 @@ async fn manager(
             let loop_dead = live.loop_stop.clone();
             if let Some(reason) = loop_dead {
                 // Nothing can run any more: fail what waits.
-                let failed: Vec<i64> = live.queue.drain(..).map(|q| q.id).collect();
+                let never: Vec<i64> = live.queue.drain(..).map(|q| q.id).collect();
                 drop(live);
-                for id in failed {
-                    d.recorder.ended(
+                for id in never {
+                    d.end_unrun(
                         id,
-                        ExperimentState::Failed,
-                        Some(format!("not run: the loop stopped ({reason})")),
+                        ExperimentState::NotRun,
+                        &format!("never ran: the loop stopped ({reason})"),
+                        None,
                     );
-                    d.experiment_frame(id, ExperimentState::Failed);
                 }
                 None
             } else if d.stopping.load(Ordering::Acquire) {
@@ -992,7 +1051,7 @@ async fn run_experiment(d: &Daemon, q: Queued, lifecycle: &mut mpsc::UnboundedRe
     d.recorder.ended(id, state, message.clone());
     // Every outcome is an end for the webhooks; only a finished run has a score.
     let data =
-        json!({"id": id, "state": state.as_str(), "message": message, "score": pending_score});
+        crate::closing::experiment_end(id, state, message.as_deref(), pending_score.as_ref(), None);
     let outbox = Arc::clone(&d.outbox);
     match tokio::task::spawn_blocking(move || outbox.enqueue("experiment.finished", data)).await {
         Ok(Ok(_)) => {}

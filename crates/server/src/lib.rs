@@ -13,6 +13,7 @@
 
 pub mod api;
 pub mod calibration;
+pub mod closing;
 pub mod daemon;
 pub mod dashboard;
 pub mod lock;
@@ -150,6 +151,7 @@ impl Server {
     pub async fn shutdown(self) -> Result<(), String> {
         let d = &self.daemon;
         d.begin_stopping();
+        d.close_queue();
         let running = d.live().current.as_ref().map(|c| c.id);
         if let Some(id) = running {
             d.stop_experiment(id);
@@ -175,6 +177,26 @@ impl Server {
         })
         .await
         .map_err(|e| format!("joining the loop thread: {e}"))?;
+        d.close_alarms_and_streams();
+        // Bounded waits: the clients get their last frames and the close, the
+        // receivers the end events (what is left is delivered at the next start).
+        let since = Instant::now();
+        while d.ws_clients.load(std::sync::atomic::Ordering::Relaxed) > 0
+            && since.elapsed() < Duration::from_secs(3)
+        {
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        let since = Instant::now();
+        while since.elapsed() < Duration::from_secs(2) {
+            let outbox = Arc::clone(&d.outbox);
+            let pending = tokio::task::spawn_blocking(move || outbox.pending().unwrap_or(0))
+                .await
+                .unwrap_or(0);
+            if pending == 0 {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
         let _ = shutdown.send(true);
         let _ = manager.await;
         let _ = deliverer.await;

@@ -17,8 +17,12 @@ pub enum ExperimentState {
     Stopped,
     /// Could not run or was cut short by a fault (card error, deadman, …).
     Failed,
-    /// The daemon died while it was queued or running (found so at the next start).
+    /// The daemon died while it was running (found so at the next start); the
+    /// samples recorded until then are kept.
     Interrupted,
+    /// It never ran: the daemon stopped (SIGTERM, or died) while it was queued.
+    #[serde(rename = "not_run")]
+    NotRun,
 }
 
 impl ExperimentState {
@@ -31,6 +35,7 @@ impl ExperimentState {
             Self::Stopped => "stopped",
             Self::Failed => "failed",
             Self::Interrupted => "interrupted",
+            Self::NotRun => "not_run",
         }
     }
 
@@ -43,6 +48,7 @@ impl ExperimentState {
             "stopped" => Self::Stopped,
             "failed" => Self::Failed,
             "interrupted" => Self::Interrupted,
+            "not_run" => Self::NotRun,
             _ => return None,
         })
     }

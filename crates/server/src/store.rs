@@ -4,8 +4,9 @@
 //! samples into transactions (at most 100 ms or 2,000 rows apart), so the hub never
 //! waits on the disk and a killed daemon loses at most the last batch. Reads go
 //! through [`Store`]'s own connection; WAL lets them run beside the writer. At open,
-//! experiments left queued or running by a daemon that died are marked
-//! `interrupted`, keeping every sample that was committed.
+//! experiments left running by a daemon that died are marked `interrupted` (ended
+//! at their last committed sample, every one of which is kept), those left queued
+//! `not_run`.
 //!
 //! **Nothing is lost silently.** A full disk (or `[storage] max_bytes`) cannot be
 //! waited out at 200 Hz, so a batch of samples that fails to commit is dropped but
@@ -15,8 +16,8 @@
 //! be lost: they are kept in order and retried every [`RETRY_EVERY`] until they land.
 //! While writes fail the store is *failing* ([`Recorder::failing`]: health degraded,
 //! 507 for new experiments); a probe (a 64 KiB row written and deleted) clears it by
-//! itself once space returns. Only samples committed or the probe clear it: a small
-//! update fits where a batch does not.
+//! itself once space returns. Only the probe clears it: a small update or a short
+//! batch fits where the next batch may not.
 //!
 //! At open, `PRAGMA quick_check` runs on a read-only connection before anything
 //! writes: a damaged database is refused, untouched.
@@ -196,8 +197,78 @@ pub struct Opened {
     pub store: Store,
     /// The writer.
     pub recorder: Recorder,
-    /// Experiments a previous daemon left queued or running, now `interrupted`.
-    pub interrupted: Vec<i64>,
+    /// Experiments a previous daemon left queued or running, closed now:
+    /// `interrupted` (it ran) or `not_run` (it was queued). Their end events were
+    /// never sent: the daemon sends them now.
+    pub closed: Vec<Closed>,
+}
+
+/// An experiment a dead daemon left open, as closed at the next start.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Closed {
+    /// Its id.
+    pub id: i64,
+    /// `interrupted` or `not_run`.
+    pub state: ExperimentState,
+    /// Why, in words.
+    pub message: String,
+}
+
+const INTERRUPTED_MESSAGE: &str =
+    "the daemon stopped before the experiment ended; samples recorded until then are kept";
+/// The message of an experiment that was still queued when the daemon stopped.
+pub const NOT_RUN_MESSAGE: &str = "never ran: the daemon stopped";
+
+/// Closes what a dead daemon left open: a running experiment becomes `interrupted`
+/// and ends at its last recorded sample (or its start, with none), a queued one
+/// `not_run` (no end time: it never began).
+fn close_unfinished(conn: &Connection, path: &Path) -> Result<Vec<Closed>, StoreError> {
+    let what = "closing the experiments a stopped daemon left open";
+    let mut stmt = conn
+        .prepare(
+            "SELECT id, state = 'running' OR started_ms IS NOT NULL
+                 OR EXISTS (SELECT 1 FROM samples s WHERE s.experiment_id = e.id)
+             FROM experiments e WHERE state IN ('queued', 'running') ORDER BY id",
+        )
+        .map_err(err(path, what))?;
+    let open = stmt
+        .query_map([], |r| Ok((r.get::<_, i64>(0)?, r.get::<_, bool>(1)?)))
+        .map_err(err(path, what))?
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(err(path, what))?;
+    drop(stmt);
+    let mut closed = Vec::with_capacity(open.len());
+    for (id, ran) in open {
+        let c = if ran {
+            conn.execute(
+                "UPDATE experiments SET state = 'interrupted', message = ?2,
+                     ended_ms = coalesce(started_ms
+                         + (SELECT CAST(round(max(t_s) * 1000) AS INTEGER)
+                            FROM samples WHERE experiment_id = ?1), started_ms, created_ms)
+                 WHERE id = ?1",
+                params![id, INTERRUPTED_MESSAGE],
+            )
+            .map_err(err(path, what))?;
+            Closed {
+                id,
+                state: ExperimentState::Interrupted,
+                message: INTERRUPTED_MESSAGE.to_string(),
+            }
+        } else {
+            conn.execute(
+                "UPDATE experiments SET state = 'not_run', message = ?2 WHERE id = ?1",
+                params![id, NOT_RUN_MESSAGE],
+            )
+            .map_err(err(path, what))?;
+            Closed {
+                id,
+                state: ExperimentState::NotRun,
+                message: NOT_RUN_MESSAGE.to_string(),
+            }
+        };
+        closed.push(c);
+    }
+    Ok(closed)
 }
 
 /// A new experiment, as submitted.
@@ -233,27 +304,7 @@ impl Store {
         check_sound(&path)?;
         let conn = connect(&path)?;
         migrate(&conn, &path)?;
-        let interrupted = {
-            let mut stmt = conn
-                .prepare(
-                    "SELECT id FROM experiments WHERE state IN ('queued', 'running') ORDER BY id",
-                )
-                .map_err(err(&path, "finding unfinished experiments"))?;
-            let ids = stmt
-                .query_map([], |r| r.get::<_, i64>(0))
-                .map_err(err(&path, "finding unfinished experiments"))?
-                .collect::<Result<Vec<_>, _>>()
-                .map_err(err(&path, "finding unfinished experiments"))?;
-            drop(stmt);
-            conn.execute(
-                "UPDATE experiments SET state = 'interrupted', ended_ms = ?1,
-                     message = 'the daemon stopped before the experiment ended; samples recorded until then are kept'
-                 WHERE state IN ('queued', 'running')",
-                params![now_ms()],
-            )
-            .map_err(err(&path, "marking unfinished experiments interrupted"))?;
-            ids
-        };
+        let closed = close_unfinished(&conn, &path)?;
         let writer = connect(&path)?;
         if let Some(max) = max_bytes {
             let page: u64 = writer
@@ -271,7 +322,7 @@ impl Store {
                 conn: Mutex::new(conn),
             },
             recorder,
-            interrupted,
+            closed,
         })
     }
 
@@ -462,8 +513,8 @@ pub struct WriteHealth {
     write_errors: AtomicU64,
     /// State changes (started, ended, score, delete) waiting to be retried.
     pending_changes: AtomicU64,
-    /// Why the last write failed, while writes fail; None once samples commit or
-    /// the probe succeeds.
+    /// Why the last write failed, while writes fail; None once the probe
+    /// succeeds.
     failing: Mutex<Option<String>>,
 }
 
@@ -741,7 +792,7 @@ impl Writer {
         }
     }
 
-    /// Changes wait for retry, or the last write of samples (or probe) failed.
+    /// Changes wait for retry, or a write failed and no probe has succeeded since.
     fn is_failing(&self) -> bool {
         !self.retry.is_empty() || lock(&self.health.failing).is_some()
     }
@@ -782,7 +833,7 @@ impl Writer {
             )
             .map(|_| self.conn.last_insert_rowid());
         // A success does not clear a failure: a row fits where a batch may not;
-        // only samples committed, or the probe, say the store takes writes again.
+        // only the probe says the store takes writes again.
         if let Err(e) = &r {
             self.health.fail(&self.path, e);
         }
@@ -886,7 +937,9 @@ impl Writer {
             tx.commit()
         })();
         match result {
-            Ok(()) => self.health.ok(&self.path),
+            // Only the probe clears a failure: a last small batch may fit in a
+            // page where the next full one will not.
+            Ok(()) => {}
             Err(e) => {
                 // Counted, per experiment and in total: an experiment with a hole
                 // ends failed saying how many, and the status shows the loss.

@@ -147,7 +147,9 @@ async fn client(d: Arc<Daemon>, socket: WebSocket, since: Option<u64>) {
     // in it each gap was.
     let mut position: u64 = 0;
     let mut lags: std::collections::VecDeque<u64> = std::collections::VecDeque::new();
-    while ok && !reader.is_finished() && !d.is_stopping() {
+    // Until the daemon's last frame (an empty one, after the end events of a
+    // shutdown), so that a client sees every experiment and alarm closed.
+    while ok && !reader.is_finished() {
         if Instant::now() >= next_ping {
             let silent = last_pong
                 .lock()
@@ -190,8 +192,17 @@ async fn client(d: Arc<Daemon>, socket: WebSocket, since: Option<u64>) {
                 }
                 Err(RecvError::Closed) => break,
             },
-            _ = tokio::time::sleep(Duration::from_secs(1)) => continue,
+            _ = tokio::time::sleep(Duration::from_secs(1)) => {
+                // Connected after the last frame was sent.
+                if d.is_stopping() && d.hub_done() {
+                    break;
+                }
+                continue;
+            }
         };
+        if frame.text.is_empty() {
+            break; // the last frame: the daemon is shutting down
+        }
         if let Some((first, last)) = frame.ticks {
             if last_tick.is_some_and(|t| last <= t) {
                 continue; // already in the backfill

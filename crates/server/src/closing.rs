@@ -1,0 +1,142 @@
+//! One end event for everything that began: every experiment gets exactly one
+//! `experiment.finished` (and one `experiment` frame with its final state), every
+//! raised alarm exactly one `alarm.cleared` (webhook and frame), however the daemon
+//! stopped.
+//!
+//! The key decision: **what a stopping daemon leaves open it closes itself, and
+//! what a dead one left open the next start closes, marked as closed by the stop
+//! (`"closed_by": "shutdown"` or `"restart"`)**, so a receiver never keeps an open
+//! incident and a client can tell a real clearing (the residual came back) from a
+//! closing. On SIGTERM the queued experiments become `not_run` and the alarms
+//! still raised are closed before the streams end. After `kill -9` the next start
+//! closes the experiments in the store (see [`crate::store`]) and the alarms whose
+//! last webhook event was a raise: the outbox, in the same database, is the durable
+//! record of what receivers were told (with no endpoint, nobody was told, and there
+//! is nothing to close).
+
+use std::path::Path;
+
+use rusqlite::{Connection, OpenFlags};
+use serde_json::{Value, json};
+
+use crate::model::ExperimentState;
+use crate::store::Closed;
+use crate::webhook::Outbox;
+
+/// The data of an `experiment.finished` event.
+pub fn experiment_end(
+    id: i64,
+    state: ExperimentState,
+    message: Option<&str>,
+    score: Option<&Value>,
+    closed_by: Option<&str>,
+) -> Value {
+    let mut data = json!({"id": id, "state": state.as_str(), "message": message, "score": score});
+    if let (Some(by), Some(o)) = (closed_by, data.as_object_mut()) {
+        o.insert("closed_by".to_string(), Value::from(by));
+    }
+    data
+}
+
+/// Queues the end event of each experiment a dead daemon left open.
+pub fn close_experiments(outbox: &Outbox, closed: &[Closed]) {
+    for c in closed {
+        tracing::warn!(
+            "experiment {} was left {} by the daemon's last stop: {}",
+            c.id,
+            if c.state == ExperimentState::NotRun {
+                "queued"
+            } else {
+                "running"
+            },
+            c.state.as_str()
+        );
+        let data = experiment_end(c.id, c.state, Some(&c.message), None, Some("restart"));
+        if let Err(e) = outbox.enqueue("experiment.finished", data) {
+            tracing::error!(
+                "experiment {}'s end could not be queued for its webhooks: {e}",
+                c.id
+            );
+        }
+    }
+}
+
+/// The alarm events' data whose last webhook event was a raise (one per alarm
+/// kind), from the outbox in `db`.
+pub fn open_alarms(db: &Path) -> Vec<Value> {
+    let found = (|| -> rusqlite::Result<Vec<(String, String)>> {
+        let conn = Connection::open_with_flags(
+            db,
+            OpenFlags::SQLITE_OPEN_READ_ONLY | OpenFlags::SQLITE_OPEN_NO_MUTEX,
+        )?;
+        conn.busy_timeout(std::time::Duration::from_secs(5))?;
+        let mut stmt = conn.prepare(
+            "SELECT event_type, body FROM webhook_deliveries
+             WHERE event_type IN ('alarm.raised', 'alarm.cleared') ORDER BY id",
+        )?;
+        stmt.query_map([], |r| Ok((r.get(0)?, r.get(1)?)))?
+            .collect()
+    })();
+    let rows = match found {
+        Ok(rows) => rows,
+        Err(e) => {
+            tracing::error!(
+                "{}: cannot read the alarms sent before the last stop: {e}",
+                db.display()
+            );
+            return Vec::new();
+        }
+    };
+    // Per kind, the last event told (an event has a row per endpoint: the same).
+    let mut last: Vec<(String, Option<Value>)> = Vec::new();
+    for (event, body) in rows {
+        let Some(data) = serde_json::from_str::<Value>(&body)
+            .ok()
+            .and_then(|b| b.get("data").cloned())
+        else {
+            continue;
+        };
+        let kind = data["kind"].as_str().unwrap_or("").to_string();
+        let open = (event == "alarm.raised").then_some(data);
+        match last.iter_mut().find(|(k, _)| *k == kind) {
+            Some(slot) => slot.1 = open,
+            None => last.push((kind, open)),
+        }
+    }
+    last.into_iter().filter_map(|(_, open)| open).collect()
+}
+
+/// The `alarm.cleared` data (and frame, with `"type": "alarm"`) that closes the
+/// alarm raised as `raised`: no residual and no tick of its own, the raise it ends,
+/// and who closed it.
+pub fn alarm_closing(raised: &Value, closed_by: &str, unix_ms: f64) -> Value {
+    json!({
+        "state": "cleared",
+        "kind": raised["kind"],
+        "tick": Value::Null,
+        "experiment_tick": Value::Null,
+        "t_s": Value::Null,
+        "side": Value::Null,
+        "residual": Value::Null,
+        "experiment_id": raised["experiment_id"],
+        "unix_ms": unix_ms,
+        "raised_tick": raised["tick"],
+        "raised_experiment_id": raised["experiment_id"],
+        "closed_by": closed_by,
+    })
+}
+
+/// Queues the closing of each alarm a dead daemon left raised.
+pub fn close_alarms(outbox: &Outbox, db: &Path, unix_ms: f64) {
+    for raised in open_alarms(db) {
+        tracing::warn!(
+            "the {} alarm raised at tick {} was still raised when the daemon last stopped: closed",
+            raised["kind"],
+            raised["tick"]
+        );
+        if let Err(e) = outbox.enqueue("alarm.cleared", alarm_closing(&raised, "restart", unix_ms))
+        {
+            tracing::error!("an alarm's closing could not be queued for its webhooks: {e}");
+        }
+    }
+}

@@ -1,0 +1,381 @@
+//! Consistent lives for experiments and alarms (issue 12, finding 9), against the
+//! real daemon: run order equals id order under concurrent POSTs; a stop or delete
+//! that loses a race says what happened; a shutdown (what SIGTERM runs) closes
+//! everything it leaves open: the running experiment `stopped`, the queued ones
+//! `not_run`, the raised alarm cleared (`"closed_by": "shutdown"`), each with one
+//! frame for WebSocket clients (before their close) and one webhook.
+//!
+//! Every wait polls a condition with a bounded deadline.
+
+use std::path::Path;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use futures_util::StreamExt;
+use serde_json::{Value, json};
+
+mod common;
+
+const WAIT: Duration = Duration::from_secs(120);
+
+fn paced(extra: &str) -> motorlab_config::Setup {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/default.toml");
+    let text = std::fs::read_to_string(&path).unwrap();
+    motorlab_config::parse(&format!("{text}\n{extra}"), &path).unwrap()
+}
+
+async fn start_on(setup: motorlab_config::Setup, dir: &Path) -> motorlab_server::Server {
+    let _ = tracing_subscriber::fmt().with_test_writer().try_init();
+    motorlab_server::start(
+        setup,
+        motorlab_server::RunOptions {
+            listen: Some("127.0.0.1:0".parse().unwrap()),
+            storage_dir: Some(dir.to_path_buf()),
+            web_dir: None,
+        },
+    )
+    .await
+    .unwrap()
+}
+
+#[derive(Clone)]
+struct Api {
+    base: String,
+    http: reqwest::Client,
+}
+
+impl Api {
+    fn of(server: &motorlab_server::Server) -> Api {
+        Api {
+            base: format!("http://{}", server.addr),
+            http: reqwest::Client::new(),
+        }
+    }
+
+    async fn call(&self, method: &str, path: &str, body: Option<&str>) -> (u16, Value) {
+        let m = reqwest::Method::from_bytes(method.as_bytes()).unwrap();
+        let mut req = self.http.request(m, format!("{}{path}", self.base));
+        if let Some(b) = body {
+            req = req
+                .header("content-type", "application/json")
+                .body(b.to_string());
+        }
+        let r = req.send().await.unwrap();
+        let status = r.status().as_u16();
+        (status, r.json().await.unwrap_or(Value::Null))
+    }
+
+    async fn get(&self, path: &str) -> Value {
+        self.call("GET", path, None).await.1
+    }
+
+    async fn post(&self, body: &str) -> i64 {
+        let (status, e) = self.call("POST", "/api/experiments", Some(body)).await;
+        assert_eq!(status, 201, "{e}");
+        e["id"].as_i64().unwrap()
+    }
+
+    async fn wait_for(&self, what: &str, path: &str, done: impl Fn(&Value) -> bool) -> Value {
+        let since = Instant::now();
+        loop {
+            let v = self.get(path).await;
+            if done(&v) {
+                return v;
+            }
+            assert!(since.elapsed() < WAIT, "timed out waiting for {what}: {v}");
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    }
+
+    async fn wait_final(&self, id: i64) -> Value {
+        self.wait_for(
+            &format!("experiment {id} to end"),
+            &format!("/api/experiments/{id}"),
+            |e| !matches!(e["state"].as_str(), Some("queued" | "running")),
+        )
+        .await
+    }
+}
+
+// ------------------------------------------------------------ webhook receiver
+
+struct Receiver {
+    url: String,
+    bodies: Arc<Mutex<Vec<Value>>>,
+    task: tokio::task::JoinHandle<()>,
+}
+
+impl Receiver {
+    async fn start() -> Receiver {
+        let bodies = Arc::new(Mutex::new(Vec::new()));
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let addr = listener.local_addr().unwrap();
+        let kept = Arc::clone(&bodies);
+        let app = axum::Router::new().route(
+            "/hook",
+            axum::routing::post(move |body: axum::body::Bytes| {
+                let kept = Arc::clone(&kept);
+                async move {
+                    if let Ok(v) = serde_json::from_slice::<Value>(&body) {
+                        kept.lock().unwrap().push(v);
+                    }
+                    axum::http::StatusCode::NO_CONTENT
+                }
+            }),
+        );
+        let task = tokio::spawn(async move {
+            let _ = axum::serve(listener, app).await;
+        });
+        Receiver {
+            url: format!("http://{addr}/hook"),
+            bodies,
+            task,
+        }
+    }
+
+    fn config(&self) -> String {
+        format!(
+            "[[webhooks]]\nurl = \"{}\"\nsecret = \"whsec_MfKQ9r8GKYqrTwjUPD8ILPZIo2LaLaSw\"\nevents = [\"alarm.raised\", \"alarm.cleared\", \"experiment.finished\"]\n",
+            self.url
+        )
+    }
+
+    fn of_type(&self, kind: &str) -> Vec<Value> {
+        self.bodies
+            .lock()
+            .unwrap()
+            .iter()
+            .filter(|b| b["type"] == kind)
+            .map(|b| b["data"].clone())
+            .collect()
+    }
+
+    async fn wait_for(&self, what: &str, done: impl Fn(&Receiver) -> bool) {
+        let since = Instant::now();
+        while !done(self) {
+            assert!(
+                since.elapsed() < WAIT,
+                "timed out waiting for {what}: {:?}",
+                self.bodies.lock().unwrap()
+            );
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    }
+}
+
+impl Drop for Receiver {
+    fn drop(&mut self) {
+        self.task.abort();
+    }
+}
+
+// ---------------------------------------------------------------- FIFO
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn concurrent_posts_run_in_id_order() {
+    let d = common::daemon("").await;
+    let api = Api::of(&d.server);
+    for round in 0..3 {
+        let posts: Vec<_> = (0..12)
+            .map(|_| {
+                let api = api.clone();
+                tokio::spawn(async move { api.post(r#"{"duration_s": 0.2, "faults": []}"#).await })
+            })
+            .collect();
+        let mut ids = Vec::new();
+        for p in posts {
+            ids.push(p.await.unwrap());
+        }
+        ids.sort_unstable();
+        // The loop tick of each run's first sample: the order they ran in.
+        let mut first_ticks = Vec::new();
+        for &id in &ids {
+            let e = api.wait_final(id).await;
+            assert_eq!(e["state"], "finished", "{e}");
+            let csv = api
+                .http
+                .get(format!(
+                    "{}/api/experiments/{id}/samples?format=csv",
+                    api.base
+                ))
+                .send()
+                .await
+                .unwrap()
+                .text()
+                .await
+                .unwrap();
+            let loop_tick: u64 = csv
+                .lines()
+                .nth(1)
+                .and_then(|l| l.split(',').nth(1))
+                .and_then(|t| t.parse().ok())
+                .unwrap_or_else(|| panic!("no first sample for {id}: {csv:.200}"));
+            first_ticks.push((loop_tick, id));
+        }
+        let mut by_run = first_ticks.clone();
+        by_run.sort_unstable();
+        let ran: Vec<i64> = by_run.iter().map(|&(_, id)| id).collect();
+        assert_eq!(ran, ids, "round {round}: run order must be id order");
+    }
+    d.server.shutdown().await.unwrap();
+}
+
+// ---------------------------------------------------------------- races
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stop_or_delete_that_loses_a_race_says_what_happened() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = start_on(paced(""), dir.path()).await;
+    let api = Api::of(&server);
+    // A long run ahead keeps each new one queued.
+    let blocker = api.post(r#"{"duration_s": 120, "faults": []}"#).await;
+    let mut losers = Vec::new();
+    for _ in 0..25 {
+        let id = api.post(r#"{"duration_s": 1, "faults": []}"#).await;
+        let stop_path = format!("/api/experiments/{id}/stop");
+        let delete_path = format!("/api/experiments/{id}");
+        let (a, b) = (api.clone(), api.clone());
+        let stop = tokio::spawn(async move { a.call("POST", &stop_path, None).await });
+        let delete = tokio::spawn(async move { b.call("DELETE", &delete_path, None).await });
+        let (stop, delete) = (stop.await.unwrap(), delete.await.unwrap());
+        let winners = u8::from(stop.0 == 200) + u8::from(delete.0 == 204);
+        assert_eq!(
+            winners, 1,
+            "exactly one wins: stop {stop:?}, delete {delete:?}"
+        );
+        let loser = if stop.0 == 200 { delete } else { stop };
+        let message = loser.1["message"].as_str().unwrap_or("").to_string();
+        // Never the state read before the race was lost.
+        assert!(
+            !message.contains("is queued"),
+            "the loser ({}) says: {message}",
+            loser.0
+        );
+        assert!(
+            // Deleted: gone (404); stopped: it says so.
+            loser.0 == 404 || (loser.0 == 409 && message.contains("already stopped")),
+            "the loser: {} {message}",
+            loser.0
+        );
+        losers.push(loser.0);
+    }
+    let (status, _) = api
+        .call("POST", &format!("/api/experiments/{blocker}/stop"), None)
+        .await;
+    assert_eq!(status, 200);
+    server.shutdown().await.unwrap();
+}
+
+// ---------------------------------------------------------------- shutdown
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_shutdown_closes_every_experiment_and_alarm_it_leaves_open() {
+    let receiver = Receiver::start().await;
+    let dir = tempfile::tempdir().unwrap();
+    let server = start_on(paced(&receiver.config()), dir.path()).await;
+    let api = Api::of(&server);
+    let (mut ws, _) = tokio_tungstenite::connect_async(format!("ws://{}/ws", server.addr))
+        .await
+        .unwrap();
+    // A band the residual (near 0) stays below: an alarm raised that never clears
+    // by itself.
+    let (status, band) = api
+        .call(
+            "PUT",
+            "/api/residual",
+            Some(r#"{"lower": 1.0, "upper": 2.0}"#),
+        )
+        .await;
+    assert_eq!(status, 200, "{band}");
+    let running = api.post(r#"{"duration_s": 60, "faults": []}"#).await;
+    let queued = [
+        api.post(r#"{"duration_s": 1, "faults": []}"#).await,
+        api.post(r#"{"duration_s": 1, "faults": []}"#).await,
+    ];
+    api.wait_for("the run", &format!("/api/experiments/{running}"), |e| {
+        e["phase"] == "running"
+    })
+    .await;
+    api.wait_for("an alarm raised", "/api/status", |s| {
+        s["alarms_raised"].as_u64() >= Some(1)
+    })
+    .await;
+
+    server.shutdown().await.unwrap();
+
+    // The stream: everything up to the close.
+    let mut frames: Vec<Value> = Vec::new();
+    let mut closed = None;
+    let since = Instant::now();
+    while closed.is_none() {
+        assert!(since.elapsed() < WAIT, "no close: {frames:?}");
+        match tokio::time::timeout(WAIT, ws.next()).await {
+            Ok(Some(Ok(tokio_tungstenite::tungstenite::Message::Text(t)))) => {
+                let v: Value = serde_json::from_str(&t).unwrap();
+                if v["type"] != "samples" {
+                    frames.push(v);
+                }
+            }
+            Ok(Some(Ok(tokio_tungstenite::tungstenite::Message::Close(c)))) => {
+                closed = Some(c.map(|c| u16::from(c.code)));
+            }
+            Ok(Some(Ok(_))) => {}
+            other => panic!("the stream ended without a close: {other:?}; {frames:?}"),
+        }
+    }
+    assert_eq!(closed, Some(Some(1001)), "a going-away close");
+    let state_of = |id: i64| {
+        frames
+            .iter()
+            .filter(|f| f["type"] == "experiment" && f["id"] == id)
+            .map(|f| f["state"].as_str().unwrap_or("").to_string())
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(
+        state_of(running).last().map(String::as_str),
+        Some("stopped"),
+        "{frames:?}"
+    );
+    for id in queued {
+        assert_eq!(state_of(id), ["not_run"], "{frames:?}");
+    }
+    let alarms: Vec<&Value> = frames.iter().filter(|f| f["type"] == "alarm").collect();
+    let raised = alarms.iter().filter(|f| f["state"] == "raised").count();
+    let cleared: Vec<&&Value> = alarms.iter().filter(|f| f["state"] == "cleared").collect();
+    assert!(raised >= 1, "{frames:?}");
+    assert_eq!(raised, cleared.len(), "one clearing per raise: {alarms:?}");
+    assert_eq!(
+        cleared.last().map(|f| f["closed_by"].clone()),
+        Some(json!("shutdown")),
+        "{alarms:?}"
+    );
+
+    // The record, and one webhook per end (what the receiver had not got before
+    // the exit is delivered by the next start).
+    let again = start_on(paced(&receiver.config()), dir.path()).await;
+    let api = Api::of(&again);
+    let e = api.get(&format!("/api/experiments/{running}")).await;
+    assert_eq!(e["state"], "stopped", "{e}");
+    for id in queued {
+        let e = api.get(&format!("/api/experiments/{id}")).await;
+        assert_eq!(e["state"], "not_run", "{e}");
+        assert_eq!(e["message"], "never ran: the daemon stopped", "{e}");
+    }
+    let ids = [running, queued[0], queued[1]];
+    receiver
+        .wait_for("an end per experiment and a clearing per raise", |r| {
+            let ends = r.of_type("experiment.finished");
+            ids.iter()
+                .all(|id| ends.iter().filter(|e| e["id"] == *id).count() == 1)
+                && r.of_type("alarm.raised").len() == r.of_type("alarm.cleared").len()
+        })
+        .await;
+    let ends = receiver.of_type("experiment.finished");
+    assert_eq!(ends.len(), 3, "{ends:?}");
+    let cleared = receiver.of_type("alarm.cleared");
+    assert!(
+        cleared.iter().any(|c| c["closed_by"] == "shutdown"),
+        "{cleared:?}"
+    );
+    again.shutdown().await.unwrap();
+}
