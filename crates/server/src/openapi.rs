@@ -141,7 +141,7 @@ pub fn document(version: &str, limits: Limits) -> Value {
                     "properties": {
                         "id": {"type": "integer"},
                         "name": {"type": ["string", "null"]},
-                        "state": {"enum": ["queued", "running", "finished", "stopped", "failed", "interrupted"]},
+                        "state": {"enum": ["queued", "running", "finished", "stopped", "failed", "interrupted", "not_run"]},
                         "phase": {"enum": ["resting", "running", null]},
                         "position": {"type": ["integer", "null"]},
                         "schedule": {"type": "object"},
@@ -184,9 +184,9 @@ pub fn document(version: &str, limits: Limits) -> Value {
             "/": {"get": {"summary": "The dashboard", "responses": {
                 "200": {"description": "HTML", "content": {"text/html": {"schema": {"type": "string"}}}}
             }}},
-            "/api/health": {"get": {"summary": "Whether the real-time loop runs", "responses": {
-                "200": ok_json("running", any.clone()),
-                "503": ok_json("the loop has stopped", any.clone())
+            "/api/health": {"get": {"summary": "Whether the real-time loop runs and the storage takes writes", "responses": {
+                "200": ok_json("ok: running and recording", any.clone()),
+                "503": ok_json("stopped (the loop has stopped) or degraded (the storage cannot be written: samples are being lost)", any.clone())
             }}},
             "/api/status": {"get": {"summary": "Card, loop timing, mode, experiment, queue, webhooks", "responses": {
                 "200": ok_json("status", any.clone())
@@ -214,7 +214,7 @@ pub fn document(version: &str, limits: Limits) -> Value {
                 "post": {"summary": "Queue an experiment", "security": [{"bearer": []}],
                     "requestBody": {"required": true, "content": {"application/json": {"schema": {"$ref": "#/components/schemas/ExperimentRequest"}}}},
                     "responses": merge(json!({"201": ok_json("queued", json!({"$ref": "#/components/schemas/Experiment"}))}),
-                        mutating_errors(&[("400", "malformed JSON"), ("409", "the loop has stopped"), ("413", "body too large"), ("422", "an invalid schedule")]))}
+                        mutating_errors(&[("400", "malformed JSON"), ("409", "the loop has stopped"), ("413", "body too large"), ("422", "an invalid schedule"), ("507", "the storage cannot be written (disk full or [storage] max_bytes reached)")]))}
             },
             "/api/experiments/{id}": {
                 "get": {"summary": "One experiment with its scoring", "parameters": [id_param()], "responses": {
@@ -223,12 +223,12 @@ pub fn document(version: &str, limits: Limits) -> Value {
                 }},
                 "delete": {"summary": "Remove a queued experiment", "security": [{"bearer": []}], "parameters": [id_param()],
                     "responses": merge(json!({"204": {"description": "removed"}}),
-                        mutating_errors(&[("400", "not an id"), ("404", "no such experiment"), ("409", "not queued")]))}
+                        mutating_errors(&[("400", "not an id"), ("404", "no such experiment (or deleted meanwhile)"), ("409", "not queued (the message says its state now)")]))}
             },
             "/api/experiments/{id}/stop": {"post": {"summary": "Stop a queued or running experiment", "security": [{"bearer": []}],
                 "parameters": [id_param()],
                 "responses": merge(json!({"200": ok_json("stopping", any.clone())}),
-                    mutating_errors(&[("400", "not an id"), ("404", "no such experiment"), ("409", "already ended")]))}},
+                    mutating_errors(&[("400", "not an id"), ("404", "no such experiment (or deleted meanwhile)"), ("409", "already ended (the message says how)")]))}},
             "/api/experiments/{id}/samples": {"get": {"summary": "An experiment's samples", "parameters": [id_param(),
                 {"name": "format", "in": "query", "schema": {"enum": ["json", "csv"], "default": "json"}}],
                 "responses": {
@@ -246,7 +246,7 @@ pub fn document(version: &str, limits: Limits) -> Value {
             "/api/calibrations": {"post": {"summary": "Calibrate the band from fault-free runs", "security": [{"bearer": []}],
                 "requestBody": {"content": {"application/json": {"schema": {"$ref": "#/components/schemas/CalibrationRequest"}}}},
                 "responses": merge(json!({"201": ok_json("running", any.clone())}),
-                    mutating_errors(&[("400", "malformed JSON"), ("409", "the loop has stopped"), ("413", "body too large"), ("422", "invalid settings")]))}},
+                    mutating_errors(&[("400", "malformed JSON"), ("409", "the loop has stopped"), ("413", "body too large"), ("422", "invalid settings"), ("507", "the storage cannot be written (disk full or [storage] max_bytes reached)")]))}},
             "/api/calibrations/{id}": {"get": {"summary": "A calibration and its proposal", "parameters": [id_param()], "responses": {
                 "200": ok_json("the calibration", any.clone()), "400": error_response("not an id"), "404": error_response("no such calibration")
             }}},
