@@ -460,3 +460,125 @@ async fn a_damaged_database_is_refused_and_left_untouched() {
     );
     assert_eq!(std::fs::read(&db).unwrap(), bytes, "not a byte written");
 }
+
+// ------------------------------------------------- finding 5: state changes
+
+/// An end that could not be written is kept and retried until it lands: the
+/// experiment never stays `running` for the rest of the daemon's life.
+fn an_end_that_cannot_be_written_lands_when_space_returns(filler: Filler) {
+    use motorlab_server::model::ExperimentState;
+    use motorlab_server::store::{NewExperiment, Store};
+    let outer = tempfile::tempdir().unwrap();
+    let dir = outer.path().join("storage");
+    std::fs::create_dir_all(&dir).unwrap();
+    struct Unmount(std::path::PathBuf, bool);
+    impl Drop for Unmount {
+        fn drop(&mut self) {
+            if self.1 {
+                let _ = std::process::Command::new("umount")
+                    .arg("-l")
+                    .arg(&self.0)
+                    .status();
+            }
+        }
+    }
+    let tmpfs = matches!(filler, Filler::Tmpfs);
+    if tmpfs {
+        let ok = std::process::Command::new("mount")
+            .args(["-t", "tmpfs", "-o", "size=2m", "tmpfs"])
+            .arg(&dir)
+            .status()
+            .unwrap()
+            .success();
+        assert!(ok, "mount a tmpfs for the storage");
+    }
+    let _unmount = Unmount(dir.clone(), tmpfs);
+    let opened = Store::open_limited(&dir, (!tmpfs).then_some(256 * 1024)).unwrap();
+    let (store, recorder) = (opened.store, opened.recorder);
+    let id = recorder
+        .create(NewExperiment {
+            name: None,
+            schedule: serde_json::json!({"duration_s": 1}),
+            provenance: serde_json::json!({}),
+        })
+        .unwrap();
+    recorder.started(id);
+    assert!(recorder.flush(WAIT));
+    // No room left at all.
+    let ballast = dir.join("ballast");
+    if tmpfs {
+        let chunk = vec![0u8; 64 * 1024];
+        let mut f = std::fs::File::create(&ballast).unwrap();
+        use std::io::Write as _;
+        for _ in 0..64 {
+            if f.write_all(&chunk).and_then(|()| f.sync_all()).is_err() {
+                break;
+            }
+        }
+    } else {
+        let c = rusqlite::Connection::open(store.path()).unwrap();
+        c.busy_timeout(Duration::from_secs(10)).unwrap();
+        c.execute_batch("CREATE TABLE ballast (x BLOB);").unwrap();
+        for _ in 0..80 {
+            c.execute("INSERT INTO ballast VALUES (zeroblob(4000))", [])
+                .unwrap();
+        }
+    }
+    // An end with a long message: it needs pages the store cannot have.
+    let message = "x".repeat(100_000);
+    recorder.ended(id, ExperimentState::Finished, Some(message.clone()));
+    let since = Instant::now();
+    while recorder.pending_changes() == 0 {
+        assert!(
+            since.elapsed() < WAIT,
+            "the end was written on a full store?"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert!(recorder.failing().is_some());
+    assert_eq!(
+        store.get(id).unwrap().unwrap().state,
+        ExperimentState::Running
+    );
+
+    // Space returns: the end lands by itself, and the store says it writes again.
+    if tmpfs {
+        std::fs::remove_file(&ballast).unwrap();
+    } else {
+        let c = rusqlite::Connection::open(store.path()).unwrap();
+        c.busy_timeout(Duration::from_secs(10)).unwrap();
+        c.execute_batch("DROP TABLE ballast;").unwrap();
+    }
+    let since = Instant::now();
+    loop {
+        let row = store.get(id).unwrap().unwrap();
+        if row.state == ExperimentState::Finished && recorder.failing().is_none() {
+            assert_eq!(row.message.as_deref(), Some(message.as_str()));
+            break;
+        }
+        assert!(
+            since.elapsed() < WAIT,
+            "the end never landed: {:?}, pending {}",
+            row.state,
+            recorder.pending_changes()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert_eq!(recorder.pending_changes(), 0);
+}
+
+#[test]
+fn an_end_that_cannot_be_written_lands_once_the_size_limit_allows() {
+    an_end_that_cannot_be_written_lands_when_space_returns(Filler::Limit);
+}
+
+#[test]
+fn an_end_that_cannot_be_written_lands_once_the_disk_has_room() {
+    if !nix_root() {
+        eprintln!(
+            "skipped: mounting a tmpfs needs root (the size-limit test covers the same path)"
+        );
+        return;
+    }
+    an_end_that_cannot_be_written_lands_when_space_returns(Filler::Tmpfs);
+}
