@@ -675,7 +675,9 @@ impl Recorder {
         let now = self.backlog.fetch_add(n, Ordering::Relaxed) + n;
         self.backlog_peak.fetch_max(now, Ordering::Relaxed);
         if self.tx.send(Write::Samples(id, rows)).is_err() {
+            // The writer is gone: these will never be recorded, and say so.
             self.backlog.fetch_sub(n, Ordering::Relaxed);
+            self.health.samples_lost.fetch_add(n, Ordering::Relaxed);
         }
     }
 
