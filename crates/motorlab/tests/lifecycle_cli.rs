@@ -257,15 +257,12 @@ fn after_kill_9_the_next_start_closes_what_was_left_open() {
     // The dead daemon's lock file is still there, naming it: no obstacle.
     let lock = std::fs::read_to_string(storage.join("motorlab.lock")).unwrap();
     assert_eq!(lock.trim(), old_pid.to_string());
-    let restarted_ms = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .unwrap()
-        .as_millis() as i64;
 
     let p = start(&config, &storage);
     let e = experiment(&p.base, running);
     assert_eq!(e["state"], "interrupted", "{e}");
-    // Its end is its last recorded sample, not the restart.
+    // Its end is its last recorded sample (its start plus the sample's t_s), not
+    // the restart.
     let csv = http_text(
         &p.base,
         &format!("/api/experiments/{running}/samples?format=csv"),
@@ -279,7 +276,6 @@ fn after_kill_9_the_next_start_closes_what_was_left_open() {
     let started = e["started_ms"].as_i64().unwrap();
     let ended = e["ended_ms"].as_i64().unwrap();
     assert_eq!(ended, started + (last_t_s * 1000.0).round() as i64, "{e}");
-    assert!(ended < restarted_ms, "{e}");
     for id in queued {
         let e = experiment(&p.base, id);
         assert_eq!(e["state"], "not_run", "{e}");

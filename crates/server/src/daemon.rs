@@ -487,19 +487,25 @@ impl Daemon {
             } else {
                 "measurement_invalid"
             };
-            let raised = json!({"kind": kind, "tick": tick, "experiment_id": experiment});
-            let data = crate::closing::alarm_closing(&raised, "shutdown", now_unix_ms());
-            let mut frame = data.clone();
-            if let Some(o) = frame.as_object_mut() {
-                o.insert("type".to_string(), Value::from("alarm"));
-            }
-            self.broadcast(frame.to_string(), None);
-            if let Err(e) = self.outbox.enqueue("alarm.cleared", data) {
-                tracing::error!("an alarm's closing could not be queued for its webhooks: {e}");
-            }
+            self.close_alarm(kind, tick, experiment, "shutdown");
         }
         // The end of the stream: an empty frame, the last one (see ws.rs).
         self.broadcast(String::new(), None);
+    }
+
+    /// Closes the alarm of `kind` raised at loop tick `tick` that no clearing will
+    /// end: its frame and its `alarm.cleared`, saying who closed it.
+    fn close_alarm(&self, kind: &str, tick: u64, experiment: Option<i64>, closed_by: &str) {
+        let raised = json!({"kind": kind, "tick": tick, "experiment_id": experiment});
+        let data = crate::closing::alarm_closing(&raised, closed_by, now_unix_ms());
+        let mut frame = data.clone();
+        if let Some(o) = frame.as_object_mut() {
+            o.insert("type".to_string(), Value::from("alarm"));
+        }
+        self.broadcast(frame.to_string(), None);
+        if let Err(e) = self.outbox.enqueue("alarm.cleared", data) {
+            tracing::error!("an alarm's closing could not be queued for its webhooks: {e}");
+        }
     }
 
     /// Whether the hub has finished (the loop stopped and everything was handed on).
@@ -812,13 +818,16 @@ fn handle_event(d: &Daemon, e: motorlab_rt::Event) -> bool {
         } => {
             let experiment = experiment.map(|id| id as i64);
             let slot = usize::from(alarm == AlarmKind::MeasurementInvalid);
-            let (t_s, raised) = {
+            let (t_s, raised, superseded) = {
                 let mut live = d.live();
+                let mut superseded = None;
                 let raised = match transition {
                     Transition::Raised(_) => {
                         live.alarms_raised += 1;
                         live.last_raise_tick = Some(e.loop_tick);
-                        live.raised_at[slot] = Some((e.loop_tick, experiment));
+                        // A raise never cleared (the detector restarted: a new band,
+                        // an experiment's start) is closed before the new one.
+                        superseded = live.raised_at[slot].replace((e.loop_tick, experiment));
                         None
                     }
                     // An alarm raised in an experiment may clear after it ended.
@@ -828,7 +837,7 @@ fn handle_event(d: &Daemon, e: motorlab_rt::Event) -> bool {
                     Some(_) => t_s,
                     None => e.loop_tick.saturating_sub(live.monitor_origin) as f64 * d.period_s,
                 };
-                (t_s, raised)
+                (t_s, raised, superseded)
             };
             let (state, side) = match transition {
                 Transition::Raised(side) => ("raised", side),
@@ -838,6 +847,9 @@ fn handle_event(d: &Daemon, e: motorlab_rt::Event) -> bool {
                 AlarmKind::Residual => "residual",
                 AlarmKind::MeasurementInvalid => "measurement_invalid",
             };
+            if let Some((tick, experiment)) = superseded {
+                d.close_alarm(kind, tick, experiment, "reset");
+            }
             let frame = json!({
                 "type": "alarm",
                 "state": state,
