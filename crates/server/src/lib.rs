@@ -146,8 +146,10 @@ pub async fn start(setup: Setup, opts: RunOptions) -> Result<Server, ServeError>
 }
 
 impl Server {
-    /// Stops everything in order: no new experiment; the running one stopped (and
-    /// marked so); the loop to 0 V; the recorder flushed; connections closed.
+    /// Stops everything in order: no new experiment; the queued ones `not_run`; the
+    /// running one stopped (and marked so); the loop to 0 V; the alarms still
+    /// raised closed; the WebSocket streams ended after those frames; the recorder
+    /// flushed; connections closed; the storage and card locks released.
     pub async fn shutdown(self) -> Result<(), String> {
         let d = &self.daemon;
         d.begin_stopping();
