@@ -21,7 +21,7 @@ use serde_json::{Value, json};
 
 use crate::daemon::{Daemon, Queued};
 use crate::model::{ExperimentRow, ExperimentState, SampleRow};
-use crate::store::NewExperiment;
+use crate::store::{CreateError, NewExperiment};
 
 /// Largest request body accepted (bytes).
 pub const MAX_BODY: usize = 64 * 1024;
@@ -311,6 +311,24 @@ async fn metrics(State(d): State<Arc<Daemon>>) -> Response {
         &[("", f64::from(u8::from(st.running && mode_running)))],
     );
     metric(
+        "motorlab_storage_samples_lost_total",
+        "counter",
+        "Sample rows that could not be recorded (disk full, write errors).",
+        &[("", d.recorder.samples_lost() as f64)],
+    );
+    metric(
+        "motorlab_storage_write_errors_total",
+        "counter",
+        "Writes to the database that failed.",
+        &[("", d.recorder.write_errors() as f64)],
+    );
+    metric(
+        "motorlab_storage_writable",
+        "gauge",
+        "1 while the database takes writes, 0 while they fail.",
+        &[("", f64::from(u8::from(d.recorder.failing().is_none())))],
+    );
+    metric(
         "motorlab_loop_period_seconds",
         "gauge",
         "The loop period.",
@@ -498,13 +516,69 @@ fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
     a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
 }
 
+/// Held from an experiment's id to its place in the queue: the run order is the id
+/// order (FIFO) however many requests arrive together. Shared by the daemons of a
+/// process (tests run several): admitting one takes a millisecond.
+static ADMISSION: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+
+/// Records a new experiment and queues it: 507 while the store cannot write (or
+/// when this write finds it full). Its id and its place in the queue.
+pub(crate) async fn admit(
+    d: &Daemon,
+    new: NewExperiment,
+    schedule: Schedule,
+) -> ApiResult<(i64, usize)> {
+    let _order = ADMISSION.lock().await;
+    let id = create(d, new).await?;
+    let position = d.enqueue(Queued { id, schedule });
+    Ok((id, position))
+}
+
+async fn create(d: &Daemon, new: NewExperiment) -> ApiResult<i64> {
+    if let Some(refusal) = storage_refusal(d) {
+        return Err(refusal);
+    }
+    let recorder = d.recorder.clone();
+    tokio::task::spawn_blocking(move || recorder.create(new))
+        .await
+        .map_err(ApiError::internal)?
+        .map_err(|e| match e {
+            CreateError::Full(message) => {
+                ApiError::new(StatusCode::INSUFFICIENT_STORAGE, "storage_full", message)
+            }
+            other => ApiError::internal(other),
+        })
+}
+
+/// 507 while the store cannot write: a new experiment could not be recorded.
+fn storage_refusal(d: &Daemon) -> Option<ApiError> {
+    d.recorder.failing().map(|_| {
+        ApiError::new(
+            StatusCode::INSUFFICIENT_STORAGE,
+            "storage_full",
+            d.recorder.full_message(),
+        )
+    })
+}
+
+/// `GET /api/health`: 200 `ok`; 503 `stopped` (the loop) or `degraded` (the loop
+/// runs, but nothing can be recorded: a monitor must notice, so not a 200).
 async fn health(State(d): State<Arc<Daemon>>) -> Response {
     let stop = d.live().loop_stop.clone();
-    match stop {
-        None => axum::Json(json!({"status": "ok"})).into_response(),
-        Some(reason) => (
+    match (stop, d.recorder.failing()) {
+        (None, None) => axum::Json(json!({"status": "ok"})).into_response(),
+        (Some(reason), _) => (
             StatusCode::SERVICE_UNAVAILABLE,
             axum::Json(json!({"status": "stopped", "reason": reason})),
+        )
+            .into_response(),
+        (None, Some(why)) => (
+            StatusCode::SERVICE_UNAVAILABLE,
+            axum::Json(json!({
+                "status": "degraded",
+                "reason": format!("storage {} cannot be written: {why}", d.store.path().display()),
+                "samples_lost": d.recorder.samples_lost(),
+            })),
         )
             .into_response(),
     }
@@ -520,6 +594,7 @@ async fn status(State(d): State<Arc<Daemon>>) -> axum::Json<Value> {
             .ok()
             .flatten()
     };
+    let failing = d.recorder.failing();
     let live = d.live();
     let current = live
         .current
@@ -560,6 +635,14 @@ async fn status(State(d): State<Arc<Daemon>>) -> axum::Json<Value> {
         "last_alarm_raised_tick": live.last_raise_tick,
         "recorder": {"backlog_rows": d.recorder.backlog_rows(),
             "backlog_peak_rows": d.recorder.backlog_peak_rows()},
+        "storage": {
+            "path": d.store.path(),
+            "writable": failing.is_none(),
+            "error": failing,
+            "samples_lost": d.recorder.samples_lost(),
+            "write_errors": d.recorder.write_errors(),
+            "pending_changes": d.recorder.pending_changes(),
+        },
         "ws_clients": d.ws_clients.load(Ordering::Relaxed),
         "webhooks": {
             "queue_depth": queue_depth,
@@ -836,14 +919,12 @@ async fn post_experiment(State(d): State<Arc<Daemon>>, body: Bytes) -> ApiResult
     }
     let (name, schedule, schedule_json) = schedule_of(&d, &body)?;
     let provenance = crate::daemon::provenance(&d, &schedule_json);
-    let recorder = d.recorder.clone();
     let new = NewExperiment {
         name,
         schedule: schedule_json,
         provenance,
     };
-    let id = blocking(move || recorder.create(new)).await?;
-    d.enqueue(Queued { id, schedule });
+    let (id, _) = admit(&d, new, schedule).await?;
     let row = {
         let d = Arc::clone(&d);
         blocking(move || d.store.get(id).map_err(|e| e.to_string())).await?
@@ -904,6 +985,32 @@ async fn row(d: &Arc<Daemon>, id: i64) -> ApiResult<ExperimentRow> {
         .ok_or_else(|| ApiError::not_found(format!("no experiment {id}")).field("id"))
 }
 
+/// The answer to a stop or delete that found the experiment neither queued (nor
+/// running): its state *now*, read after the recorder has written what the request
+/// that won a race did (it may have been stopped, or deleted, meanwhile).
+async fn lost_race(d: &Arc<Daemon>, id: i64, code: &'static str, what: &str) -> ApiError {
+    let recorder = d.recorder.clone();
+    let _ = tokio::task::spawn_blocking(move || recorder.flush(std::time::Duration::from_secs(5)))
+        .await;
+    match row(d, id).await {
+        Err(e) if e.status == StatusCode::NOT_FOUND => {
+            ApiError::not_found(format!("no experiment {id}: it was deleted meanwhile")).field("id")
+        }
+        Err(e) => e,
+        Ok(r) => {
+            let state = experiment_json(d, &r)["state"]
+                .as_str()
+                .unwrap_or(r.state.as_str())
+                .to_string();
+            ApiError::new(
+                StatusCode::CONFLICT,
+                code,
+                format!("experiment {id} is already {state}: it {what}"),
+            )
+        }
+    }
+}
+
 pub(crate) fn id_of(raw: &str) -> ApiResult<i64> {
     crate::strict::id(raw)
 }
@@ -946,16 +1053,9 @@ async fn stop_experiment(
     Path(id): Path<String>,
 ) -> ApiResult<axum::Json<Value>> {
     let id = id_of(&id)?;
-    let r = row(&d, id).await?;
+    row(&d, id).await?;
     if !d.stop_experiment(id) {
-        return Err(ApiError::new(
-            StatusCode::CONFLICT,
-            "not_running",
-            format!(
-                "experiment {id} is {}, neither queued nor running",
-                r.state.as_str()
-            ),
-        ));
+        return Err(lost_race(&d, id, "not_running", "cannot be stopped").await);
     }
     Ok(axum::Json(json!({"id": id, "stopping": true})))
 }
@@ -965,18 +1065,15 @@ async fn delete_experiment(
     Path(id): Path<String>,
 ) -> ApiResult<Response> {
     let id = id_of(&id)?;
-    let r = row(&d, id).await?;
+    row(&d, id).await?;
     if !d.dequeue(id) {
-        return Err(ApiError::new(
-            StatusCode::CONFLICT,
+        return Err(lost_race(
+            &d,
+            id,
             "not_queued",
-            format!(
-                "experiment {id} is {}: only a queued experiment can be deleted (stop a running one)",
-                experiment_json(&d, &r)["state"]
-                    .as_str()
-                    .unwrap_or("unknown")
-            ),
-        ));
+            "cannot be deleted: only a queued experiment can be (stop a running one)",
+        )
+        .await);
     }
     // The 204 only once the row is gone: the recorder deletes it on its own thread,
     // and a GET right after the 204 still found it (schemathesis: use after free).

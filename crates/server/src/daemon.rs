@@ -45,6 +45,9 @@ const HUB_NAP: Duration = Duration::from_millis(2);
 /// most one ring of samples ([`LoopConfig::sample_capacity`]) before it checks
 /// again, so the backlog never exceeds this plus the ring's capacity.
 pub const ACCELERATED_BACKLOG_ROWS: u64 = 20_000;
+/// How long the end of an experiment waits for the recorder's count of its
+/// samples.
+const TALLY_TIMEOUT: Duration = Duration::from_secs(10);
 /// How long a real motor may take to come to rest before an experiment fails.
 pub const REST_TIMEOUT: Duration = Duration::from_secs(30);
 
@@ -230,6 +233,9 @@ pub(crate) enum Lifecycle {
 /// Why the daemon could not start.
 #[derive(Debug, thiserror::Error)]
 pub enum StartError {
+    /// Another daemon holds the storage directory or the card.
+    #[error(transparent)]
+    Lock(#[from] crate::lock::LockError),
     /// The storage.
     #[error(transparent)]
     Store(#[from] crate::store::StoreError),
@@ -284,20 +290,25 @@ pub struct Started {
     pub manager: tokio::task::JoinHandle<()>,
     /// The webhook deliverer task.
     pub deliverer: tokio::task::JoinHandle<()>,
+    /// The storage and card locks, held until the daemon has stopped.
+    pub locks: crate::lock::Locks,
 }
 
 impl Daemon {
     /// Opens the store and the card, starts the loop thread, the hub and the manager.
     /// Must be called inside a tokio runtime.
     pub fn start(setup: Setup, storage_dir: &std::path::Path) -> Result<Started, StartError> {
-        let opened = Store::open(storage_dir)?;
+        // First of all: nothing may touch the database (not even marking a running
+        // experiment interrupted) while another daemon owns it.
+        let locks = crate::lock::Locks::acquire(storage_dir, &setup.card)?;
+        let opened = Store::open_limited(storage_dir, setup.config.storage.max_bytes)?;
         let outbox = Arc::new(crate::webhook::Outbox::open(
             opened.store.path(),
             &setup.config.webhooks,
         )?);
-        for id in &opened.interrupted {
-            tracing::warn!("experiment {id} was interrupted by the daemon's last stop");
-        }
+        // What a dead daemon left open gets its end events now (before any new one).
+        crate::closing::close_alarms(&outbox, opened.store.path(), now_unix_ms());
+        crate::closing::close_experiments(&outbox, &opened.closed);
         let card = Card::open(&setup.card)?;
         for line in card.self_check() {
             tracing::info!("self-check: {line}");
@@ -387,6 +398,7 @@ impl Daemon {
             shutdown,
             manager,
             deliverer,
+            locks,
         })
     }
 
@@ -430,12 +442,7 @@ impl Daemon {
         if let Some(p) = live.queue.iter().position(|q| q.id == id) {
             live.queue.remove(p);
             drop(live);
-            self.recorder.ended(
-                id,
-                ExperimentState::Stopped,
-                Some("stopped before it ran".to_string()),
-            );
-            self.experiment_frame(id, ExperimentState::Stopped);
+            self.end_unrun(id, ExperimentState::Stopped, "stopped before it ran", None);
             return true;
         }
         match live.current.as_mut() {
@@ -484,6 +491,76 @@ impl Daemon {
     ) {
         let mut t = lock(&self.threads);
         (t.loop_thread.take(), t.hub.take())
+    }
+
+    /// Ends an experiment that never ran: recorded, its frame, its one end event.
+    fn end_unrun(&self, id: i64, state: ExperimentState, message: &str, closed_by: Option<&str>) {
+        self.recorder.ended(id, state, Some(message.to_string()));
+        self.experiment_frame(id, state);
+        let data = crate::closing::experiment_end(id, state, Some(message), None, closed_by);
+        let outbox = Arc::clone(&self.outbox);
+        let enqueue = move || {
+            if let Err(e) = outbox.enqueue("experiment.finished", data) {
+                tracing::error!("experiment {id}'s end could not be queued for its webhooks: {e}");
+            }
+        };
+        // Off the async workers when there are some (a commit takes milliseconds).
+        match tokio::runtime::Handle::try_current() {
+            Ok(rt) => drop(rt.spawn_blocking(enqueue)),
+            Err(_) => enqueue(),
+        }
+    }
+
+    /// Shutdown: the queued experiments will never run (`not_run`, each with its
+    /// frame and end event). Call after [`Daemon::begin_stopping`].
+    pub fn close_queue(&self) {
+        let queued: Vec<i64> = self.live().queue.drain(..).map(|q| q.id).collect();
+        for id in queued {
+            self.end_unrun(
+                id,
+                ExperimentState::NotRun,
+                crate::store::NOT_RUN_MESSAGE,
+                Some("shutdown"),
+            );
+        }
+    }
+
+    /// Shutdown, once the loop and the hub have stopped: each alarm still raised
+    /// is closed (frame and `alarm.cleared`, `"closed_by": "shutdown"`), then the
+    /// streams end: every WebSocket client gets what was sent before this, then a
+    /// close (1001).
+    pub fn close_alarms_and_streams(&self) {
+        let raised: Vec<(usize, (u64, Option<i64>))> = {
+            let mut live = self.live();
+            (0..2)
+                .filter_map(|slot| live.raised_at[slot].take().map(|r| (slot, r)))
+                .collect()
+        };
+        for (slot, (tick, experiment)) in raised {
+            let kind = if slot == 0 {
+                "residual"
+            } else {
+                "measurement_invalid"
+            };
+            self.close_alarm(kind, tick, experiment, "shutdown");
+        }
+        // The end of the stream: an empty frame, the last one (see ws.rs).
+        self.broadcast(String::new(), None);
+    }
+
+    /// Closes the alarm of `kind` raised at loop tick `tick` that no clearing will
+    /// end: its frame and its `alarm.cleared`, saying who closed it.
+    fn close_alarm(&self, kind: &str, tick: u64, experiment: Option<i64>, closed_by: &str) {
+        let raised = json!({"kind": kind, "tick": tick, "experiment_id": experiment});
+        let data = crate::closing::alarm_closing(&raised, closed_by, now_unix_ms());
+        let mut frame = data.clone();
+        if let Some(o) = frame.as_object_mut() {
+            o.insert("type".to_string(), Value::from("alarm"));
+        }
+        self.broadcast(frame.to_string(), None);
+        if let Err(e) = self.outbox.enqueue("alarm.cleared", data) {
+            tracing::error!("an alarm's closing could not be queued for its webhooks: {e}");
+        }
     }
 
     /// Whether the hub has finished (the loop stopped and everything was handed on).
@@ -808,13 +885,16 @@ fn handle_event(d: &Daemon, e: motorlab_rt::Event) -> bool {
         } => {
             let experiment = experiment.map(|id| id as i64);
             let slot = usize::from(alarm == AlarmKind::MeasurementInvalid);
-            let (t_s, raised) = {
+            let (t_s, raised, superseded) = {
                 let mut live = d.live();
+                let mut superseded = None;
                 let raised = match transition {
                     Transition::Raised(_) => {
                         live.alarms_raised += 1;
                         live.last_raise_tick = Some(e.loop_tick);
-                        live.raised_at[slot] = Some((e.loop_tick, experiment));
+                        // A raise never cleared (the detector restarted: a new band,
+                        // an experiment's start) is closed before the new one.
+                        superseded = live.raised_at[slot].replace((e.loop_tick, experiment));
                         None
                     }
                     // An alarm raised in an experiment may clear after it ended.
@@ -824,7 +904,7 @@ fn handle_event(d: &Daemon, e: motorlab_rt::Event) -> bool {
                     Some(_) => t_s,
                     None => e.loop_tick.saturating_sub(live.monitor_origin) as f64 * d.period_s,
                 };
-                (t_s, raised)
+                (t_s, raised, superseded)
             };
             let (state, side) = match transition {
                 Transition::Raised(side) => ("raised", side),
@@ -834,6 +914,9 @@ fn handle_event(d: &Daemon, e: motorlab_rt::Event) -> bool {
                 AlarmKind::Residual => "residual",
                 AlarmKind::MeasurementInvalid => "measurement_invalid",
             };
+            if let Some((tick, experiment)) = superseded {
+                d.close_alarm(kind, tick, experiment, "reset");
+            }
             let frame = json!({
                 "type": "alarm",
                 "state": state,
@@ -925,15 +1008,15 @@ async fn manager(
             let loop_dead = live.loop_stop.clone();
             if let Some(reason) = loop_dead {
                 // Nothing can run any more: fail what waits.
-                let failed: Vec<i64> = live.queue.drain(..).map(|q| q.id).collect();
+                let never: Vec<i64> = live.queue.drain(..).map(|q| q.id).collect();
                 drop(live);
-                for id in failed {
-                    d.recorder.ended(
+                for id in never {
+                    d.end_unrun(
                         id,
-                        ExperimentState::Failed,
-                        Some(format!("not run: the loop stopped ({reason})")),
+                        ExperimentState::NotRun,
+                        &format!("never ran: the loop stopped ({reason})"),
+                        None,
                     );
-                    d.experiment_frame(id, ExperimentState::Failed);
                 }
                 None
             } else if d.stopping.load(Ordering::Acquire) {
@@ -975,8 +1058,44 @@ async fn run_experiment(d: &Daemon, q: Queued, lifecycle: &mut mpsc::UnboundedRe
     };
     d.experiment_frame(id, ExperimentState::Running);
     let outcome = drive(d, &q, lifecycle).await;
+    // Every row the hub handed over has been tried once the writer answers: an
+    // experiment with a hole is never finished, nor scored as if whole.
+    let missing = {
+        let recorder = d.recorder.clone();
+        tokio::task::spawn_blocking(move || recorder.tally(id, TALLY_TIMEOUT))
+            .await
+            .ok()
+            .flatten()
+    };
+    let hole = match missing {
+        Some((handed, lost)) if lost > 0 => Some(format!(
+            "{lost} of {handed} samples could not be recorded ({})",
+            d.recorder
+                .failing()
+                .unwrap_or_else(|| "a write to the database failed".to_string())
+        )),
+        Some(_) => None,
+        None => {
+            tracing::warn!(
+                "experiment {id}: the recorder did not confirm its samples within {} s",
+                TALLY_TIMEOUT.as_secs()
+            );
+            None
+        }
+    };
     let mut pending_score: Option<Value> = None;
     let (state, message) = match outcome {
+        _ if hole.is_some() => {
+            let why = match outcome {
+                Outcome::Finished(_) => None,
+                Outcome::Stopped(m) | Outcome::Failed(m) => Some(m),
+            };
+            let hole = hole.unwrap_or_default();
+            (
+                ExperimentState::Failed,
+                Some(why.map_or(hole.clone(), |w| format!("{hole}; {w}"))),
+            )
+        }
         Outcome::Finished(ticks) => {
             let scoring = {
                 let live = d.live();
@@ -1012,7 +1131,7 @@ async fn run_experiment(d: &Daemon, q: Queued, lifecycle: &mut mpsc::UnboundedRe
     d.recorder.ended(id, state, message.clone());
     // Every outcome is an end for the webhooks; only a finished run has a score.
     let data =
-        json!({"id": id, "state": state.as_str(), "message": message, "score": pending_score});
+        crate::closing::experiment_end(id, state, message.as_deref(), pending_score.as_ref(), None);
     let outbox = Arc::clone(&d.outbox);
     match tokio::task::spawn_blocking(move || outbox.enqueue("experiment.finished", data)).await {
         Ok(Ok(_)) => {}

@@ -14,8 +14,10 @@
 pub mod access;
 pub mod api;
 pub mod calibration;
+pub mod closing;
 pub mod daemon;
 pub mod dashboard;
+pub mod lock;
 pub mod model;
 pub mod openapi;
 pub mod rearm;
@@ -162,11 +164,14 @@ pub async fn start(setup: Setup, opts: RunOptions) -> Result<Server, ServeError>
 }
 
 impl Server {
-    /// Stops everything in order: no new experiment; the running one stopped (and
-    /// marked so); the loop to 0 V; the recorder flushed; connections closed.
+    /// Stops everything in order: no new experiment; the queued ones `not_run`; the
+    /// running one stopped (and marked so); the loop to 0 V; the alarms still
+    /// raised closed; the WebSocket streams ended after those frames; the recorder
+    /// flushed; connections closed; the storage and card locks released.
     pub async fn shutdown(self) -> Result<(), String> {
         let d = &self.daemon;
         d.begin_stopping();
+        d.close_queue();
         let running = d.live().current.as_ref().map(|c| c.id);
         if let Some(id) = running {
             d.stop_experiment(id);
@@ -191,6 +196,7 @@ impl Server {
             shutdown,
             manager,
             deliverer,
+            locks,
             ..
         } = self.started;
         let exit = tokio::task::spawn_blocking(move || {
@@ -203,6 +209,26 @@ impl Server {
         })
         .await
         .map_err(|e| format!("joining the loop thread: {e}"))?;
+        d.close_alarms_and_streams();
+        // Bounded waits: the clients get their last frames and the close, the
+        // receivers the end events (what is left is delivered at the next start).
+        let since = Instant::now();
+        while d.ws_clients.load(std::sync::atomic::Ordering::Relaxed) > 0
+            && since.elapsed() < Duration::from_secs(3)
+        {
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        let since = Instant::now();
+        while since.elapsed() < Duration::from_secs(2) {
+            let outbox = Arc::clone(&d.outbox);
+            let pending = tokio::task::spawn_blocking(move || outbox.pending().unwrap_or(0))
+                .await
+                .unwrap_or(0);
+            if pending == 0 {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
         let _ = shutdown.send(true);
         let _ = manager.await;
         let _ = deliverer.await;
@@ -214,6 +240,8 @@ impl Server {
         };
         let _ = self.stop_http.send(());
         let _ = tokio::time::timeout(Duration::from_secs(5), self.http).await;
+        // Last: another daemon may take the storage and the card from here on.
+        drop(locks);
         if let Some(e) = exit.and_then(|x| x.safe_state) {
             return Err(format!("driving the output to 0 V failed: {e}"));
         }
