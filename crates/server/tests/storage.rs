@@ -585,3 +585,59 @@ fn an_end_that_cannot_be_written_lands_once_the_disk_has_room() {
     }
     an_end_that_cannot_be_written_lands_when_space_returns(Filler::Tmpfs);
 }
+
+// ------------------------------------------------------- finding 4: the card
+
+/// A daemon whose card's device node another process holds (`flock(1)` here,
+/// exactly the lock a running daemon takes) is refused before it writes anything:
+/// the message names the card's node and the holder's PID, and the storage
+/// directory gets no database. A regular file stands in for `/dev/comedi0`: the
+/// lock is taken before libcomedi opens the node, and `flock` works the same on both.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_card_held_by_another_process_is_refused_before_anything_is_written() {
+    use std::io::BufRead;
+
+    let dir = tempfile::tempdir().unwrap();
+    let node = dir.path().join("comedi0");
+    std::fs::write(&node, b"").unwrap();
+    let mut holder = std::process::Command::new("flock")
+        .arg("--exclusive")
+        .arg(&node)
+        .args(["-c", "echo locked; cat"])
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .expect("flock(1) from util-linux");
+    // The holder says so once the lock is its own.
+    let mut line = String::new();
+    std::io::BufReader::new(holder.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    assert_eq!(line.trim(), "locked");
+
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/pci6229.toml");
+    let text = std::fs::read_to_string(&path)
+        .unwrap()
+        .replace("\"/dev/comedi0\"", &format!("{node:?}"))
+        .replace("priority = 80", "")
+        .replace("lock_memory = true", "lock_memory = false");
+    let setup = motorlab_config::parse(&text, &path).unwrap();
+    let storage = dir.path().join("storage");
+    std::fs::create_dir(&storage).unwrap();
+    let refused = start_on(setup, &storage).await;
+    let _ = holder.kill();
+    let _ = holder.wait();
+    let message = match refused {
+        Ok(_) => panic!("a daemon started on a card another process holds"),
+        Err(e) => e.to_string(),
+    };
+    assert!(
+        message.contains(&format!("card {} is in use", node.display()))
+            && message.contains(&format!("PID {}", holder.id())),
+        "{message}"
+    );
+    assert!(
+        !storage.join("motorlab.sqlite3").exists(),
+        "the refused daemon created its database"
+    );
+}
