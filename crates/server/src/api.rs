@@ -432,6 +432,18 @@ async fn metrics(State(d): State<Arc<Daemon>>) -> Response {
         "Webhook attempts that will be retried.",
         &[("", stats.retried as f64)],
     );
+    metric(
+        "motorlab_webhook_events_unwritten",
+        "gauge",
+        "Webhook events waiting in memory for the storage to take writes again.",
+        &[("", stats.unwritten as f64)],
+    );
+    metric(
+        "motorlab_webhook_events_lost_total",
+        "counter",
+        "Webhook events lost: too many waiting for the storage, or still waiting at a stop.",
+        &[("", stats.lost as f64)],
+    );
     if let Some(p) = pending {
         metric(
             "motorlab_webhook_pending",

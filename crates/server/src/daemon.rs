@@ -306,6 +306,9 @@ impl Daemon {
             opened.store.path(),
             &setup.config.webhooks,
         )?);
+        if let Some(max) = setup.config.storage.max_bytes {
+            outbox.limit_bytes(max)?;
+        }
         // What a dead daemon left open gets its end events now (before any new one).
         crate::closing::close_alarms(&outbox, opened.store.path(), now_unix_ms());
         crate::closing::close_experiments(&outbox, &opened.closed);

@@ -31,6 +31,16 @@
 //! Pending deliveries survive a restart: a new [`Outbox::open`] plus
 //! [`run_deliverer`] picks them up at their scheduled time. An attempt the process
 //! was making when it was killed is made again.
+//!
+//! # When the disk is full
+//! An event the outbox tables cannot take (a full disk, `[storage] max_bytes`) is
+//! not dropped: it waits in memory, in order, and the deliverer writes it (then
+//! sends it) as soon as the database takes writes again; events that come meanwhile
+//! queue behind it, so the log keeps them in the order they happened, each with the
+//! time it happened as its `timestamp`. The wait is counted
+//! ([`OutboxStats::unwritten`]) and bounded by [`MAX_UNWRITTEN`] events; only a
+//! backlog beyond that, or one still unwritten when the daemon stops, is lost, and
+//! then counted ([`OutboxStats::lost`]) and logged.
 
 use std::collections::{HashMap, HashSet};
 use std::fmt::Write as _;
@@ -69,6 +79,11 @@ const MAX_IN_FLIGHT: usize = 16;
 /// How long the worker sleeps with nothing scheduled before looking again (a safety
 /// net only: enqueue and retry wake it at once).
 const IDLE_RECHECK: Duration = Duration::from_secs(60);
+/// Events kept in memory while the outbox tables cannot be written (a full disk):
+/// a day of alarms on a flapping bench is far less; past it the oldest are lost.
+pub const MAX_UNWRITTEN: usize = 10_000;
+/// How often the worker tries to write the events kept in memory.
+const UNWRITTEN_RETRY: Duration = Duration::from_secs(1);
 /// On shutdown, in-flight attempts get this long to finish and record their result;
 /// any still running are dropped and simply made again after the restart.
 const SHUTDOWN_GRACE: Duration = Duration::from_secs(1);
@@ -128,6 +143,17 @@ pub enum WebhookError {
     /// A blocking database task of the worker did not complete.
     #[error("webhook worker task: {0}")]
     Task(String),
+    /// The event could not be written yet: it waits in memory and is written (and
+    /// sent) once the database takes writes again.
+    #[error(
+        "webhook outbox: the event waits in memory ({waiting} waiting) until the storage takes writes again: {reason}"
+    )]
+    Deferred {
+        /// Events now waiting, this one included.
+        waiting: usize,
+        /// Why the database refused it.
+        reason: String,
+    },
 }
 
 fn db(what: impl Into<String>) -> impl FnOnce(rusqlite::Error) -> WebhookError {
@@ -217,6 +243,11 @@ pub struct OutboxStats {
     pub attempts: u64,
     /// Endpoints disabled by a 410.
     pub disabled_endpoints: u64,
+    /// Events waiting in memory for the database to take writes again.
+    pub unwritten: u64,
+    /// Events lost: more than [`MAX_UNWRITTEN`] waiting, or still waiting at the
+    /// daemon's stop.
+    pub lost: u64,
 }
 
 #[derive(Default)]
@@ -226,6 +257,15 @@ struct Counters {
     retried: AtomicU64,
     attempts: AtomicU64,
     disabled_endpoints: AtomicU64,
+    unwritten: AtomicU64,
+    lost: AtomicU64,
+}
+
+/// An event the outbox tables could not take yet, with the time it happened.
+struct Unwritten {
+    event_type: String,
+    at_ms: i64,
+    data: serde_json::Value,
 }
 
 /// A configured endpoint, with its decoded signing key.
@@ -247,6 +287,8 @@ pub struct Outbox {
     client: reqwest::Client,
     wake: Notify,
     counters: Counters,
+    /// Events the tables could not take yet, oldest first (see the module docs).
+    unwritten: Mutex<std::collections::VecDeque<Unwritten>>,
 }
 
 const SCHEMA: &str = "
@@ -396,6 +438,7 @@ impl Outbox {
             client,
             wake: Notify::new(),
             counters: Counters::default(),
+            unwritten: Mutex::new(std::collections::VecDeque::new()),
         })
     }
 
@@ -406,6 +449,24 @@ impl Outbox {
         self.conn.lock().unwrap_or_else(|p| p.into_inner())
     }
 
+    /// Limits the database file as the recorder's `[storage] max_bytes` does
+    /// (SQLite's `max_page_count` holds per connection): past it the outbox's
+    /// writes fail as on a full disk, and events wait in memory (see the module
+    /// docs). Called again with a larger size, it lifts the limit.
+    pub fn limit_bytes(&self, max_bytes: u64) -> Result<(), WebhookError> {
+        let conn = self.conn();
+        let page: i64 = conn
+            .pragma_query_value(None, "page_size", |r| r.get(0))
+            .map_err(db("reading the page size"))?;
+        let pages = (max_bytes / page.max(512) as u64).max(1);
+        conn.pragma_update(
+            None,
+            "max_page_count",
+            i64::try_from(pages).unwrap_or(i64::MAX),
+        )
+        .map_err(db("setting [storage] max_bytes"))
+    }
+
     fn endpoint(&self, id: i64) -> Option<&Endpoint> {
         self.endpoints.iter().find(|e| e.id == id)
     }
@@ -414,7 +475,12 @@ impl Outbox {
     /// before this returns) and wakes the deliverer. The body is
     /// `{"type": event_type, "timestamp": <now, RFC 3339 UTC>, "data": data}`.
     /// Returns the delivery ids (those for a disabled endpoint are recorded as
-    /// `disabled` and not sent); empty if no endpoint subscribes to the event.
+    /// `disabled` and not sent); empty if no endpoint subscribes to the event, or
+    /// if it was written behind earlier events that had been waiting.
+    ///
+    /// When the database cannot take it (a full disk), the event waits in memory
+    /// behind any others waiting, the deliverer writes it once the database takes
+    /// writes again, and this answers [`WebhookError::Deferred`] saying so.
     pub fn enqueue(
         &self,
         event_type: &str,
@@ -423,26 +489,110 @@ impl Outbox {
         if !WEBHOOK_EVENTS.contains(&event_type) {
             return Err(WebhookError::UnknownEvent(event_type.to_string()));
         }
+        if !self
+            .endpoints
+            .iter()
+            .any(|e| e.events.iter().any(|ev| ev == event_type))
+        {
+            return Ok(Vec::new());
+        }
+        let event = Unwritten {
+            event_type: event_type.to_string(),
+            at_ms: now_ms(),
+            data,
+        };
+        let mut waiting = self.waiting();
+        let reason = if waiting.is_empty() {
+            match self.write(&event) {
+                Ok(ids) => return Ok(ids),
+                Err(e @ WebhookError::Db { .. }) => {
+                    waiting.push_back(event);
+                    e.to_string()
+                }
+                Err(e) => return Err(e),
+            }
+        } else {
+            // Behind the ones before it: the log keeps the order they happened in.
+            waiting.push_back(event);
+            match self.write_waiting(&mut waiting) {
+                None => return Ok(Vec::new()),
+                Some(reason) => reason,
+            }
+        };
+        while waiting.len() > MAX_UNWRITTEN {
+            waiting.pop_front();
+            self.counters.lost.fetch_add(1, Ordering::Relaxed);
+            tracing::error!(
+                "webhook outbox: more than {MAX_UNWRITTEN} events wait for the storage; the oldest is lost"
+            );
+        }
+        self.counters
+            .unwritten
+            .store(waiting.len() as u64, Ordering::Relaxed);
+        // The deliverer, maybe asleep for a minute, now looks every second.
+        self.wake.notify_one();
+        Err(WebhookError::Deferred {
+            waiting: waiting.len(),
+            reason,
+        })
+    }
+
+    fn waiting(&self) -> MutexGuard<'_, std::collections::VecDeque<Unwritten>> {
+        // Plain data: a panic elsewhere cannot leave it half-changed.
+        self.unwritten.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Writes the waiting events in order until one fails: `None` when all are
+    /// written, else why the database refused.
+    fn write_waiting(&self, waiting: &mut std::collections::VecDeque<Unwritten>) -> Option<String> {
+        let mut refused = None;
+        while let Some(event) = waiting.front() {
+            match self.write(event) {
+                Ok(_) => {
+                    waiting.pop_front();
+                }
+                Err(e) => {
+                    refused = Some(e.to_string());
+                    break;
+                }
+            }
+        }
+        self.counters
+            .unwritten
+            .store(waiting.len() as u64, Ordering::Relaxed);
+        refused
+    }
+
+    /// Writes the events waiting in memory (see [`Outbox::enqueue`]); returns how
+    /// many still wait. The deliverer calls it while some do.
+    pub fn write_unwritten(&self) -> usize {
+        let mut waiting = self.waiting();
+        if !waiting.is_empty() && self.write_waiting(&mut waiting).is_none() {
+            info!("webhook outbox: the events that waited for the storage are written");
+        }
+        waiting.len()
+    }
+
+    /// One event's rows, one per subscribed endpoint, in one transaction.
+    fn write(&self, event: &Unwritten) -> Result<Vec<i64>, WebhookError> {
+        let event_type = event.event_type.as_str();
         let subscribed: Vec<&Endpoint> = self
             .endpoints
             .iter()
             .filter(|e| e.events.iter().any(|ev| ev == event_type))
             .collect();
-        if subscribed.is_empty() {
-            return Ok(Vec::new());
-        }
-        let now = now_ms();
+        let now = event.at_ms;
         #[derive(Serialize)]
         struct Payload<'a> {
             #[serde(rename = "type")]
             type_: &'a str,
             timestamp: String,
-            data: serde_json::Value,
+            data: &'a serde_json::Value,
         }
         let body = serde_json::to_string(&Payload {
             type_: event_type,
             timestamp: rfc3339_utc(now),
-            data,
+            data: &event.data,
         })?;
         // One message id per event, shared by its endpoints: each endpoint is a
         // separate receiver, and the id is what each one dedupes on.
@@ -581,6 +731,8 @@ impl Outbox {
             retried: c.retried.load(Ordering::Relaxed),
             attempts: c.attempts.load(Ordering::Relaxed),
             disabled_endpoints: c.disabled_endpoints.load(Ordering::Relaxed),
+            unwritten: c.unwritten.load(Ordering::Relaxed),
+            lost: c.lost.load(Ordering::Relaxed),
         }
     }
 
@@ -864,7 +1016,16 @@ pub async fn run_deliverer(outbox: Arc<Outbox>, mut shutdown: watch::Receiver<bo
             finish(done, &mut running, &mut in_flight);
         }
 
-        let wait = match schedule(&outbox, &mut tasks, &mut running, &mut in_flight).await {
+        // Events that waited for the storage are written first, in order.
+        let waiting = if outbox.stats().unwritten > 0 {
+            let o = Arc::clone(&outbox);
+            tokio::task::spawn_blocking(move || o.write_unwritten())
+                .await
+                .unwrap_or(1)
+        } else {
+            0
+        };
+        let mut wait = match schedule(&outbox, &mut tasks, &mut running, &mut in_flight).await {
             Ok(wait) => wait,
             Err(e) => {
                 warn!("webhook deliverer: {e}");
@@ -873,6 +1034,9 @@ pub async fn run_deliverer(outbox: Arc<Outbox>, mut shutdown: watch::Receiver<bo
                 Some(Duration::from_secs(1))
             }
         };
+        if waiting > 0 {
+            wait = Some(wait.map_or(UNWRITTEN_RETRY, |w| w.min(UNWRITTEN_RETRY)));
+        }
         let sleep = tokio::time::sleep(wait.unwrap_or(IDLE_RECHECK));
         tokio::select! {
             _ = outbox.wake.notified() => {}
@@ -900,6 +1064,21 @@ pub async fn run_deliverer(outbox: Arc<Outbox>, mut shutdown: watch::Receiver<bo
         );
         tasks.abort_all();
         while tasks.join_next().await.is_some() {}
+    }
+    // A last try for the events that waited for the storage; what still cannot be
+    // written is lost, and said so.
+    let o = Arc::clone(&outbox);
+    let left = tokio::task::spawn_blocking(move || o.write_unwritten())
+        .await
+        .unwrap_or(0);
+    if left > 0 {
+        outbox
+            .counters
+            .lost
+            .fetch_add(left as u64, Ordering::Relaxed);
+        tracing::error!(
+            "webhook deliverer: {left} events could not be written to the outbox before the stop (the storage is full): they are lost"
+        );
     }
     info!("webhook deliverer stopped");
 }

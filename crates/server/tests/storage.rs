@@ -269,7 +269,14 @@ async fn full_store_is_loud_and_recovers(filler: Filler) {
     }
     let _unmount = Unmount(dir.clone(), matches!(filler, Filler::Tmpfs));
 
-    let server = start_on(common::setup(&extra), &dir).await.unwrap();
+    // The run's end event comes while the store is full: it must still arrive.
+    let receiver = Receiver::start().await;
+    let server = start_on(
+        common::setup(&format!("{extra}\n{}", receiver.config())),
+        &dir,
+    )
+    .await
+    .unwrap();
     let api = Api::of(&server);
     let db = server.daemon.store.path().to_path_buf();
     match filler {
@@ -362,6 +369,17 @@ async fn full_store_is_loud_and_recovers(filler: Filler) {
         m,
         "recorded + lost = all: {e}"
     );
+    // Its end event, queued while the outbox could not be written, waited in memory
+    // and was sent once space returned: once.
+    let since = Instant::now();
+    while receiver.ends_of(id) < 1 {
+        assert!(
+            since.elapsed() < WAIT,
+            "the end event of the run with the hole never reached its webhook: {}",
+            api.get("/api/status").await.1["webhooks"]
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
 
     // A new run records whole.
     let (status, e) = api
@@ -382,7 +400,10 @@ async fn full_store_is_loud_and_recovers(filler: Filler) {
     );
     let st = api.get("/api/status").await.1;
     assert_eq!(st["storage"]["writable"], true, "{st}");
+    assert_eq!(st["webhooks"]["stats"]["unwritten"], 0, "{st}");
+    assert_eq!(st["webhooks"]["stats"]["lost"], 0, "{st}");
     server.shutdown().await.unwrap();
+    assert_eq!(receiver.ends_of(id), 1, "one end event per experiment");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

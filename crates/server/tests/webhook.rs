@@ -717,3 +717,74 @@ async fn pending_deliveries_survive_a_restart_while_the_receiver_is_down() {
     assert_eq!(run.outbox.pending().expect("pending"), 0);
     run.stop().await;
 }
+
+/// A full disk does not lose an alarm: events the outbox tables cannot take wait in
+/// memory, in order, are counted, and are written and delivered, each once and in
+/// the order they happened, as soon as the database takes writes again.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn events_wait_for_a_full_disk_and_are_delivered_in_order_when_it_has_room() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let receiver = Receiver::start(Vec::new()).await;
+    let db_path = dir.path().join("m.db");
+    let run = Running::start(&db_path, &[endpoint(&receiver.url(), ALL)]);
+    // The file may not grow: the next delivery row does not fit (SQLITE_FULL, the
+    // error a full disk gives).
+    let size = std::fs::metadata(&db_path).expect("db").len();
+    run.outbox.limit_bytes(size.max(4096)).expect("limit");
+    let big = "x".repeat(64 * 1024);
+    let mut deferred = 0;
+    for n in 0..3 {
+        match run
+            .outbox
+            .enqueue("alarm.raised", json!({"n": n, "pad": big}))
+        {
+            Err(WebhookError::Deferred { waiting, reason }) => {
+                deferred += 1;
+                assert_eq!(waiting, n + 1, "{reason}");
+                assert!(reason.contains("full"), "{reason}");
+            }
+            other => panic!("event {n} was not deferred: {other:?}"),
+        }
+    }
+    assert_eq!(deferred, 3);
+    assert_eq!(run.outbox.stats().unwritten, 3);
+    assert!(
+        receiver.received().is_empty(),
+        "nothing sent before it is durable"
+    );
+
+    // Space returns: the deliverer writes them (its retry is 1 s) and sends them.
+    run.outbox.limit_bytes(1 << 30).expect("lift the limit");
+    let got = wait_received(&receiver, 3).await;
+    assert!(got.iter().all(verifies));
+    let mut sent: Vec<i64> = got
+        .iter()
+        .map(|r| {
+            let body: serde_json::Value = serde_json::from_slice(&r.body).expect("JSON");
+            body["data"]["n"].as_i64().expect("n")
+        })
+        .collect();
+    sent.sort_unstable();
+    assert_eq!(sent, vec![0, 1, 2], "each one once");
+    // Written in the order they happened (deliveries run concurrently, so arrival
+    // order is the receiver's to restore, from the log's order or the timestamps).
+    let log = run.outbox.deliveries(10, 0).expect("log");
+    let mut written: Vec<(i64, i64)> = log.iter().map(|d| (d.id, d.created_ms)).collect();
+    written.sort_unstable();
+    assert_eq!(written.len(), 3);
+    assert!(
+        written.windows(2).all(|w| w[0].1 <= w[1].1),
+        "delivery rows in event order: {written:?}"
+    );
+    let stats = run.outbox.stats();
+    assert_eq!((stats.unwritten, stats.lost), (0, 0));
+    // A new event goes straight to disk again.
+    only_id(
+        run.outbox
+            .enqueue("alarm.cleared", json!({"n": 3}))
+            .expect("enqueue"),
+    );
+    wait_received(&receiver, 4).await;
+    run.stop().await;
+    assert_eq!(receiver.received().len(), 4, "each once");
+}
