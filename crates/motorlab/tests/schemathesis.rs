@@ -112,31 +112,10 @@ fn tail(text: &str, lines: usize) -> String {
     all[all.len().saturating_sub(lines)..].join("\n")
 }
 
-#[test]
-fn schemathesis_finds_nothing_against_the_live_daemon() {
-    require_schemathesis();
-    let dir = tempfile::tempdir().unwrap();
-    let mut daemon = start(dir.path());
-    let report = dir.path().join("report");
-    let mut run = schemathesis()
-        .arg("--config-file")
-        .arg(repo("crates/motorlab/tests/schemathesis.toml"))
-        .arg("run")
-        .arg(format!("{}/api/openapi.json", daemon.base))
-        .args(["--header", &format!("Authorization: Bearer {TOKEN}")])
-        .args(["--checks", "all"])
-        .args(["--max-examples", "30"])
-        .args(["--max-time", &BUDGET_S.to_string()])
-        .args(["--seed", "20260501"])
-        // No example database: every run starts from the seed alone.
-        .args(["--generation-database", "none"])
-        .args(["--workers", "1"])
-        .args(["--request-timeout", "10"])
-        // A slow answer is a finding too (the daemon answers in milliseconds).
-        .args(["--max-response-time", "5"])
-        .args(["--no-color", "--report", "junit", "--report-dir"])
-        .arg(&report)
-        .current_dir(dir.path())
+/// Runs schemathesis to its end (killed after [`HARD_LIMIT`]): its exit status, or
+/// None when it was killed, and what it printed.
+fn finish(mut cmd: Command) -> (Option<std::process::ExitStatus>, String, String) {
+    let mut run = cmd
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -166,7 +145,35 @@ fn schemathesis_finds_nothing_against_the_live_daemon() {
         }
         std::thread::sleep(Duration::from_millis(200));
     };
-    let (out, err) = (out.join().unwrap(), err.join().unwrap());
+    (status, out.join().unwrap(), err.join().unwrap())
+}
+
+#[test]
+fn schemathesis_finds_nothing_against_the_live_daemon() {
+    require_schemathesis();
+    let dir = tempfile::tempdir().unwrap();
+    let mut daemon = start(dir.path());
+    let report = dir.path().join("report");
+    let mut run = schemathesis();
+    run.arg("--config-file")
+        .arg(repo("crates/motorlab/tests/schemathesis.toml"))
+        .arg("run")
+        .arg(format!("{}/api/openapi.json", daemon.base))
+        .args(["--header", &format!("Authorization: Bearer {TOKEN}")])
+        .args(["--checks", "all"])
+        .args(["--max-examples", "30"])
+        .args(["--max-time", &BUDGET_S.to_string()])
+        .args(["--seed", "20260501"])
+        // No example database: every run starts from the seed alone.
+        .args(["--generation-database", "none"])
+        .args(["--workers", "1"])
+        .args(["--request-timeout", "10"])
+        // A slow answer is a finding too (the daemon answers in milliseconds).
+        .args(["--max-response-time", "5"])
+        .args(["--no-color", "--report", "junit", "--report-dir"])
+        .arg(&report)
+        .current_dir(dir.path());
+    let (status, out, err) = finish(run);
 
     // The daemon survived all of it: still healthy, no panic in its log, and it
     // stops cleanly.
@@ -217,4 +224,159 @@ fn schemathesis_finds_nothing_against_the_live_daemon() {
     );
     // What it ran, for the log of a passing run.
     println!("{}", tail(&out, 30));
+}
+
+/// Experiments the daemon has recorded (`total` of `GET /api/experiments`).
+fn experiments_total(base: &str) -> u64 {
+    use std::io::Write;
+    let addr = base.strip_prefix("http://").unwrap();
+    let mut s = std::net::TcpStream::connect(addr).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+    write!(
+        s,
+        "GET /api/experiments HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+    )
+    .unwrap();
+    let mut out = String::new();
+    let _ = s.read_to_string(&mut out);
+    let body = out.split_once("\r\n\r\n").map(|(_, b)| b).unwrap_or("");
+    let v: serde_json::Value = serde_json::from_str(body).unwrap_or_else(|e| panic!("{e}: {out}"));
+    v["total"].as_u64().unwrap()
+}
+
+/// The access rules (issue 12) under schemathesis: every operation of the API,
+/// generated from its own document with valid data and the token, sent once as a
+/// rebound DNS name would (`Host: evil.example`: 421 everywhere) and once as a page
+/// of another origin would (`Origin: http://evil.example`, `Sec-Fetch-Site:
+/// cross-site`: 403 for every change). The custom check is
+/// `tests/schemathesis_foreign.py`; the answers must also match the document, and
+/// afterwards the daemon has recorded no experiment and is healthy.
+#[test]
+fn schemathesis_as_a_foreign_page_changes_nothing() {
+    require_schemathesis();
+    let dir = tempfile::tempdir().unwrap();
+    let mut daemon = start(dir.path());
+    // The document from a file: a foreign Host could not even fetch it.
+    let doc = dir.path().join("openapi.json");
+    {
+        use std::io::Write;
+        let addr = daemon.base.strip_prefix("http://").unwrap().to_string();
+        let mut s = std::net::TcpStream::connect(&addr).unwrap();
+        s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+        write!(
+            s,
+            "GET /api/openapi.json HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+        )
+        .unwrap();
+        let mut out = String::new();
+        let _ = s.read_to_string(&mut out);
+        let body = out.split_once("\r\n\r\n").map(|(_, b)| b).unwrap();
+        std::fs::write(&doc, body).unwrap();
+    }
+    let port = daemon.base.rsplit(':').next().unwrap().to_string();
+    // Every operation the document names, and how many of them change something.
+    let document: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&doc).unwrap()).unwrap();
+    let methods: Vec<String> = document["paths"]
+        .as_object()
+        .unwrap()
+        .values()
+        .flat_map(|item| item.as_object().unwrap().keys().cloned())
+        .filter(|m| ["get", "post", "put", "patch", "delete"].contains(&m.as_str()))
+        .collect();
+    let all_operations = methods.len();
+    let changes = methods.iter().filter(|m| m.as_str() != "get").count();
+    assert!(changes >= 8, "{methods:?}");
+    let before = experiments_total(&daemon.base);
+    const REBOUND: &str = "a rebound name";
+    let runs: [(&str, Vec<String>); 2] = [
+        (REBOUND, vec![format!("Host: evil.example:{port}")]),
+        (
+            "a page of another origin",
+            vec![
+                "Origin: http://evil.example".to_string(),
+                "Sec-Fetch-Site: cross-site".to_string(),
+            ],
+        ),
+    ];
+    for (n, (as_what, headers)) in runs.into_iter().enumerate() {
+        let log = dir.path().join(format!("judged-{n}.txt"));
+        let mut run = schemathesis();
+        run.arg("run")
+            .arg(&doc)
+            .args(["--url", &daemon.base])
+            .args(["--header", &format!("Authorization: Bearer {TOKEN}")]);
+        for h in &headers {
+            run.args(["--header", h]);
+        }
+        run.args([
+            "--checks",
+            "not_a_server_error,status_code_conformance,content_type_conformance,response_schema_conformance,foreign_requests_are_refused",
+        ])
+        // Valid data only: the refusal must not be the data's.
+        .args(["--mode", "positive"])
+        .args(["--max-examples", "10"])
+        .args(["--max-time", "30"])
+        .args(["--seed", "20261219"])
+        .args(["--generation-database", "none"])
+        .args(["--workers", "1"])
+        .args(["--request-timeout", "10"])
+        .arg("--no-color")
+        .env("SCHEMATHESIS_HOOKS", "schemathesis_foreign")
+        .env("PYTHONPATH", repo("crates/motorlab/tests"))
+        .env("MOTORLAB_FOREIGN_LOG", &log)
+        .current_dir(dir.path());
+        let (status, out, err) = finish(run);
+        let report = format!("{out}\n{err}");
+        let Some(status) = status else {
+            panic!(
+                "schemathesis as {as_what} did not finish:\n{}",
+                tail(&report, 80)
+            );
+        };
+        assert!(
+            status.success(),
+            "schemathesis as {as_what} found failures ({status}):\n{report}"
+        );
+        // What the check judged: every operation, each answer the refusal.
+        let judged = std::fs::read_to_string(&log).unwrap_or_default();
+        let mut operations = std::collections::BTreeSet::new();
+        for line in judged.lines() {
+            let mut f = line.split(' ');
+            let (method, path, status) = (f.next().unwrap(), f.next().unwrap(), f.next().unwrap());
+            let change = ["POST", "PUT", "PATCH", "DELETE"].contains(&method);
+            match as_what {
+                REBOUND => assert_eq!(status, "421", "{line}"),
+                _ if change => assert_eq!(status, "403", "{line}"),
+                _ => {}
+            }
+            if as_what == REBOUND || change {
+                operations.insert(format!("{method} {path}"));
+            }
+        }
+        let expected = if as_what == REBOUND {
+            all_operations
+        } else {
+            changes
+        };
+        assert!(
+            operations.len() >= expected,
+            "the check judged only {} operations as {as_what} ({operations:?}):\n{}",
+            operations.len(),
+            tail(&out, 40)
+        );
+        println!(
+            "as {as_what}: {} requests judged over {} operations",
+            judged.lines().count(),
+            operations.len()
+        );
+    }
+    assert_eq!(
+        experiments_total(&daemon.base),
+        before,
+        "a foreign request recorded an experiment"
+    );
+    assert_eq!(get_status(&daemon.base, "/api/health"), 200);
+    let _ = daemon.child.kill();
+    let _ = daemon.child.wait();
 }
