@@ -387,7 +387,12 @@ async fn a_websocket_client_follows_the_loop_across_a_rearm() {
             }
         }
     }
-    let mut before = until(&mut ws, |f| f["type"] == "stopped").await;
+    // The trip comes within ticks of the start: the client may connect before it
+    // (a `stopped` frame) or after it (a `hello` saying so).
+    let mut before = until(&mut ws, |f| {
+        f["type"] == "stopped" || (f["type"] == "hello" && f["mode"] == "stopped")
+    })
+    .await;
     let (status, r) = d.rearm(None).await;
     assert_eq!(status, 200, "{r}");
     // The old loop's last samples may follow its `stopped` frame; the new loop's
