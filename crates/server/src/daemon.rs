@@ -254,6 +254,22 @@ pub(crate) fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     m.lock().unwrap_or_else(PoisonError::into_inner)
 }
 
+/// The real-time loop on `engine`, on its own thread, with its control side; the
+/// real-time settings it could not apply are logged (start-up and re-arm alike).
+pub(crate) fn spawn_loop(
+    engine: motorlab_rt::Engine<Card>,
+    config: LoopConfig,
+) -> Result<(motorlab_rt::Running<Card>, motorlab_rt::Control), String> {
+    let (lp, control) = RtLoop::new(engine, config, MonotonicClock).map_err(|e| e.to_string())?;
+    let running = lp
+        .spawn()
+        .map_err(|e| format!("starting its thread: {e}"))?;
+    for w in running.realtime.warnings() {
+        tracing::warn!("{w}");
+    }
+    Ok((running, control))
+}
+
 /// The loop settings of a configuration for the daemon.
 pub fn loop_config(setup: &Setup) -> LoopConfig {
     let l = &setup.config.loop_;
@@ -329,14 +345,7 @@ impl Daemon {
         );
         let config = loop_config(&setup);
         let autostart_v = config.voltage_v;
-        let (lp, control) = RtLoop::new(engine, config, MonotonicClock)
-            .map_err(|e| StartError::Loop(e.to_string()))?;
-        let loop_thread = lp
-            .spawn()
-            .map_err(|e| StartError::Loop(format!("starting its thread: {e}")))?;
-        for w in loop_thread.realtime.warnings() {
-            tracing::warn!("{w}");
-        }
+        let (loop_thread, control) = spawn_loop(engine, config).map_err(StartError::Loop)?;
         let Control {
             commands,
             samples,

@@ -18,11 +18,11 @@ use axum::extract::State;
 use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 use motorlab_daq::{Card, DaqError};
-use motorlab_rt::{Control, Engine, LoopConfig, MonotonicClock, RtLoop};
+use motorlab_rt::{Control, Engine, LoopConfig};
 use serde_json::json;
 
 use crate::api::ApiError;
-use crate::daemon::{Daemon, Mode, Threads, lock, loop_config, spawn_hub};
+use crate::daemon::{Daemon, Mode, Threads, lock, loop_config, spawn_hub, spawn_loop};
 
 /// How long a re-arm waits for the hub to hand on the stopped loop's last samples
 /// and events (it takes a few milliseconds).
@@ -136,14 +136,7 @@ pub fn rearm(d: &Arc<Daemon>) -> Result<Rearmed, RearmError> {
         first_loop_tick,
         ..loop_config(&d.setup)
     };
-    let (lp, control) =
-        RtLoop::new(engine, config, MonotonicClock).map_err(|e| RearmError::Loop(e.to_string()))?;
-    let running = lp
-        .spawn()
-        .map_err(|e| RearmError::Loop(format!("starting its thread: {e}")))?;
-    for w in running.realtime.warnings() {
-        tracing::warn!("{w}");
-    }
+    let (running, control) = spawn_loop(engine, config).map_err(RearmError::Loop)?;
     let Control {
         commands,
         samples,
