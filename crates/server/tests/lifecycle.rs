@@ -8,7 +8,6 @@
 //! Every wait polls a condition with a bounded deadline.
 
 use std::path::Path;
-use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use futures_util::StreamExt;
@@ -18,24 +17,10 @@ mod common;
 
 const WAIT: Duration = Duration::from_secs(120);
 
-fn paced(extra: &str) -> motorlab_config::Setup {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/default.toml");
-    let text = std::fs::read_to_string(&path).unwrap();
-    motorlab_config::parse(&format!("{text}\n{extra}"), &path).unwrap()
-}
+use common::{Receiver, paced};
 
 async fn start_on(setup: motorlab_config::Setup, dir: &Path) -> motorlab_server::Server {
-    let _ = tracing_subscriber::fmt().with_test_writer().try_init();
-    motorlab_server::start(
-        setup,
-        motorlab_server::RunOptions {
-            listen: Some("127.0.0.1:0".parse().unwrap()),
-            storage_dir: Some(dir.to_path_buf()),
-            web_dir: None,
-        },
-    )
-    .await
-    .unwrap()
+    common::start_on(setup, dir).await.unwrap()
 }
 
 #[derive(Clone)]
@@ -94,78 +79,6 @@ impl Api {
             |e| !matches!(e["state"].as_str(), Some("queued" | "running")),
         )
         .await
-    }
-}
-
-// ------------------------------------------------------------ webhook receiver
-
-struct Receiver {
-    url: String,
-    bodies: Arc<Mutex<Vec<Value>>>,
-    task: tokio::task::JoinHandle<()>,
-}
-
-impl Receiver {
-    async fn start() -> Receiver {
-        let bodies = Arc::new(Mutex::new(Vec::new()));
-        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-        let addr = listener.local_addr().unwrap();
-        let kept = Arc::clone(&bodies);
-        let app = axum::Router::new().route(
-            "/hook",
-            axum::routing::post(move |body: axum::body::Bytes| {
-                let kept = Arc::clone(&kept);
-                async move {
-                    if let Ok(v) = serde_json::from_slice::<Value>(&body) {
-                        kept.lock().unwrap().push(v);
-                    }
-                    axum::http::StatusCode::NO_CONTENT
-                }
-            }),
-        );
-        let task = tokio::spawn(async move {
-            let _ = axum::serve(listener, app).await;
-        });
-        Receiver {
-            url: format!("http://{addr}/hook"),
-            bodies,
-            task,
-        }
-    }
-
-    fn config(&self) -> String {
-        format!(
-            "[[webhooks]]\nurl = \"{}\"\nsecret = \"whsec_MfKQ9r8GKYqrTwjUPD8ILPZIo2LaLaSw\"\nevents = [\"alarm.raised\", \"alarm.cleared\", \"experiment.finished\"]\n",
-            self.url
-        )
-    }
-
-    fn of_type(&self, kind: &str) -> Vec<Value> {
-        self.bodies
-            .lock()
-            .unwrap()
-            .iter()
-            .filter(|b| b["type"] == kind)
-            .map(|b| b["data"].clone())
-            .collect()
-    }
-
-    async fn wait_for(&self, what: &str, done: impl Fn(&Receiver) -> bool) {
-        let since = Instant::now();
-        while !done(self) {
-            assert!(
-                since.elapsed() < WAIT,
-                "timed out waiting for {what}: {:?}",
-                self.bodies.lock().unwrap()
-            );
-            tokio::time::sleep(Duration::from_millis(20)).await;
-        }
-    }
-}
-
-impl Drop for Receiver {
-    fn drop(&mut self) {
-        self.task.abort();
     }
 }
 
@@ -363,12 +276,16 @@ async fn a_shutdown_closes_every_experiment_and_alarm_it_leaves_open() {
     }
     let ids = [running, queued[0], queued[1]];
     receiver
-        .wait_for("an end per experiment and a clearing per raise", |r| {
-            let ends = r.of_type("experiment.finished");
-            ids.iter()
-                .all(|id| ends.iter().filter(|e| e["id"] == *id).count() == 1)
-                && r.of_type("alarm.raised").len() == r.of_type("alarm.cleared").len()
-        })
+        .wait_for(
+            "an end per experiment and a clearing per raise",
+            WAIT,
+            |r: &Receiver| {
+                let ends = r.of_type("experiment.finished");
+                ids.iter()
+                    .all(|id| ends.iter().filter(|e| e["id"] == *id).count() == 1)
+                    && r.of_type("alarm.raised").len() == r.of_type("alarm.cleared").len()
+            },
+        )
         .await;
     let ends = receiver.of_type("experiment.finished");
     assert_eq!(ends.len(), 3, "{ends:?}");

@@ -7,7 +7,6 @@
 //! Every wait polls a condition with a bounded deadline.
 
 use std::path::Path;
-use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
@@ -17,28 +16,7 @@ mod common;
 /// A failure bound, not a pace.
 const WAIT: Duration = Duration::from_secs(120);
 
-/// The default configuration as shipped (paced: experiments take their time).
-fn paced(extra: &str) -> motorlab_config::Setup {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/default.toml");
-    let text = std::fs::read_to_string(&path).unwrap();
-    motorlab_config::parse(&format!("{text}\n{extra}"), &path).unwrap()
-}
-
-async fn start_on(
-    setup: motorlab_config::Setup,
-    dir: &Path,
-) -> Result<motorlab_server::Server, motorlab_server::ServeError> {
-    let _ = tracing_subscriber::fmt().with_test_writer().try_init();
-    motorlab_server::start(
-        setup,
-        motorlab_server::RunOptions {
-            listen: Some("127.0.0.1:0".parse().unwrap()),
-            storage_dir: Some(dir.to_path_buf()),
-            web_dir: None,
-        },
-    )
-    .await
-}
+use common::{Receiver, paced, start_on};
 
 struct Api {
     base: String,
@@ -110,67 +88,6 @@ impl Api {
             |_, e| states.contains(&e["state"].as_str().unwrap_or("")),
         )
         .await
-    }
-}
-
-// ------------------------------------------------------------ webhook receiver
-
-/// Records the body of every POST to `/hook`.
-struct Receiver {
-    url: String,
-    bodies: Arc<Mutex<Vec<Value>>>,
-    task: tokio::task::JoinHandle<()>,
-}
-
-impl Receiver {
-    async fn start() -> Receiver {
-        let bodies = Arc::new(Mutex::new(Vec::new()));
-        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-        let addr = listener.local_addr().unwrap();
-        let kept = Arc::clone(&bodies);
-        let app = axum::Router::new().route(
-            "/hook",
-            axum::routing::post(move |body: axum::body::Bytes| {
-                let kept = Arc::clone(&kept);
-                async move {
-                    if let Ok(v) = serde_json::from_slice::<Value>(&body) {
-                        kept.lock().unwrap().push(v);
-                    }
-                    axum::http::StatusCode::NO_CONTENT
-                }
-            }),
-        );
-        let task = tokio::spawn(async move {
-            let _ = axum::serve(listener, app).await;
-        });
-        Receiver {
-            url: format!("http://{addr}/hook"),
-            bodies,
-            task,
-        }
-    }
-
-    /// The events of type `kind` received for experiment `id`.
-    fn ends_of(&self, id: i64) -> usize {
-        self.bodies
-            .lock()
-            .unwrap()
-            .iter()
-            .filter(|b| b["type"] == "experiment.finished" && b["data"]["id"] == id)
-            .count()
-    }
-
-    fn config(&self) -> String {
-        format!(
-            "[[webhooks]]\nurl = \"{}\"\nsecret = \"whsec_MfKQ9r8GKYqrTwjUPD8ILPZIo2LaLaSw\"\nevents = [\"experiment.finished\"]\n",
-            self.url
-        )
-    }
-}
-
-impl Drop for Receiver {
-    fn drop(&mut self) {
-        self.task.abort();
     }
 }
 

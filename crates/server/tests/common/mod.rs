@@ -1,9 +1,14 @@
 //! What the daemon's integration tests share: the default configuration with
-//! experiments accelerated, and a daemon on it on an ephemeral port of 127.0.0.1,
-//! recording in a fresh directory. Each test file adds the requests it needs.
+//! experiments accelerated (or paced, as shipped), a daemon on it on an ephemeral
+//! port of 127.0.0.1, recording in a fresh directory, and a webhook receiver. Each
+//! test file adds the requests it needs.
 #![allow(dead_code)]
 
 use std::path::Path;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
 
 /// The default configuration with experiments accelerated (the simulated card's
 /// experiments run as fast as the daemon records them).
@@ -48,5 +53,113 @@ pub async fn daemon_with(setup: motorlab_config::Setup) -> Daemon {
         server,
         http: reqwest::Client::new(),
         dir,
+    }
+}
+
+/// The default configuration as shipped (paced: experiments take their time).
+pub fn paced(extra: &str) -> motorlab_config::Setup {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/default.toml");
+    let text = std::fs::read_to_string(&path).unwrap();
+    motorlab_config::parse(&format!("{text}\n{extra}"), &path).unwrap()
+}
+
+/// A daemon on `setup`, on an ephemeral port, recording in `dir` (which the test
+/// keeps, to start another daemon on it).
+pub async fn start_on(
+    setup: motorlab_config::Setup,
+    dir: &Path,
+) -> Result<motorlab_server::Server, motorlab_server::ServeError> {
+    let _ = tracing_subscriber::fmt().with_test_writer().try_init();
+    motorlab_server::start(
+        setup,
+        motorlab_server::RunOptions {
+            listen: Some("127.0.0.1:0".parse().unwrap()),
+            storage_dir: Some(dir.to_path_buf()),
+            web_dir: None,
+        },
+    )
+    .await
+}
+
+/// A webhook receiver on 127.0.0.1 that records the body of every POST to `/hook`
+/// and answers 204.
+pub struct Receiver {
+    pub url: String,
+    bodies: Arc<Mutex<Vec<Value>>>,
+    task: tokio::task::JoinHandle<()>,
+}
+
+impl Receiver {
+    pub async fn start() -> Receiver {
+        let bodies = Arc::new(Mutex::new(Vec::new()));
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let addr = listener.local_addr().unwrap();
+        let kept = Arc::clone(&bodies);
+        let app = axum::Router::new().route(
+            "/hook",
+            axum::routing::post(move |body: axum::body::Bytes| {
+                let kept = Arc::clone(&kept);
+                async move {
+                    if let Ok(v) = serde_json::from_slice::<Value>(&body) {
+                        kept.lock().unwrap().push(v);
+                    }
+                    axum::http::StatusCode::NO_CONTENT
+                }
+            }),
+        );
+        let task = tokio::spawn(async move {
+            let _ = axum::serve(listener, app).await;
+        });
+        Receiver {
+            url: format!("http://{addr}/hook"),
+            bodies,
+            task,
+        }
+    }
+
+    /// The `[[webhooks]]` entry that sends every event here.
+    pub fn config(&self) -> String {
+        format!(
+            "[[webhooks]]\nurl = \"{}\"\nsecret = \"whsec_MfKQ9r8GKYqrTwjUPD8ILPZIo2LaLaSw\"\nevents = [\"alarm.raised\", \"alarm.cleared\", \"experiment.finished\"]\n",
+            self.url
+        )
+    }
+
+    /// The `data` of every event of type `kind` received so far.
+    pub fn of_type(&self, kind: &str) -> Vec<Value> {
+        self.bodies
+            .lock()
+            .unwrap()
+            .iter()
+            .filter(|b| b["type"] == kind)
+            .map(|b| b["data"].clone())
+            .collect()
+    }
+
+    /// The `experiment.finished` events received for experiment `id`.
+    pub fn ends_of(&self, id: i64) -> usize {
+        self.of_type("experiment.finished")
+            .iter()
+            .filter(|d| d["id"] == id)
+            .count()
+    }
+
+    /// Waits until `done` holds (at most `limit`, a failure bound).
+    pub async fn wait_for(&self, what: &str, limit: Duration, done: impl Fn(&Receiver) -> bool) {
+        let since = Instant::now();
+        while !done(self) {
+            assert!(
+                since.elapsed() < limit,
+                "timed out waiting for {what}: {:?}",
+                self.bodies.lock().unwrap()
+            );
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    }
+}
+
+impl Drop for Receiver {
+    fn drop(&mut self) {
+        self.task.abort();
     }
 }
