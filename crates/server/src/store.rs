@@ -134,6 +134,13 @@ fn migrate(conn: &Connection, path: &Path) -> Result<(), StoreError> {
          ) WITHOUT ROWID;
          -- The recorder's probe of a failing store (always empty).
          CREATE TABLE IF NOT EXISTS storage_probe (x BLOB);
+         -- The last experiment id ever given: SQLite would give a deleted last
+         -- row's id again, and an id names one experiment for good (links,
+         -- webhooks, logs). One row, seeded from what is there.
+         CREATE TABLE IF NOT EXISTS experiment_ids (last INTEGER NOT NULL);
+         INSERT INTO experiment_ids (last)
+             SELECT IFNULL(MAX(id), 0) FROM experiments
+             WHERE NOT EXISTS (SELECT 1 FROM experiment_ids);
          PRAGMA user_version = 1;",
     )
     .map_err(err(path, "creating the schema"))
@@ -821,19 +828,31 @@ impl Writer {
     }
 
     fn create(&self, new: &NewExperiment) -> Result<i64, StoreError> {
-        let r = self
-            .conn
-            .execute(
-                "INSERT INTO experiments (name, state, schedule, provenance, created_ms)
-                 VALUES (?1, 'queued', ?2, ?3, ?4)",
+        // A fresh id, above every id ever given (also one deleted since), and the
+        // row, in one transaction.
+        let r = (|| -> rusqlite::Result<i64> {
+            let tx = self.conn.unchecked_transaction()?;
+            let id: i64 = tx.query_row(
+                "UPDATE experiment_ids
+                 SET last = MAX(last, (SELECT IFNULL(MAX(id), 0) FROM experiments)) + 1
+                 RETURNING last",
+                [],
+                |r| r.get(0),
+            )?;
+            tx.execute(
+                "INSERT INTO experiments (id, name, state, schedule, provenance, created_ms)
+                 VALUES (?1, ?2, 'queued', ?3, ?4, ?5)",
                 params![
+                    id,
                     new.name,
                     new.schedule.to_string(),
                     new.provenance.to_string(),
                     now_ms()
                 ],
-            )
-            .map(|_| self.conn.last_insert_rowid());
+            )?;
+            tx.commit()?;
+            Ok(id)
+        })();
         // A success does not clear a failure: a row fits where a batch may not;
         // only the probe says the store takes writes again.
         if let Err(e) = &r {

@@ -223,6 +223,75 @@ async fn a_deleted_experiment_is_gone_at_once() {
     d.server.shutdown().await.unwrap();
 }
 
+// schemathesis ST301 (after issue 12): an experiment id deleted while it was the
+// last one was given again to the next experiment (SQLite reuses the largest
+// rowid), so `GET /api/experiments/{id}/samples` answered 200 after the 204 of its
+// DELETE: it read someone else's experiment. An id now names one experiment for
+// good, across restarts too.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_deleted_experiments_id_is_never_given_again() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = common::start_on(common::setup(""), dir.path())
+        .await
+        .unwrap();
+    let d = Daemon {
+        base: format!("http://{}", server.addr),
+        server,
+        http: reqwest::Client::new(),
+        dir: tempfile::tempdir().unwrap(),
+    };
+    // One that runs for a day, so that the next ones wait in the queue.
+    let (status, running) = d
+        .json("POST", "/api/experiments", Some(r#"{"duration_s": 86400}"#))
+        .await;
+    assert_eq!(status, 201, "{running}");
+    let running = running["id"].as_i64().unwrap();
+    d.wait_state(running, &["running"]).await;
+    let mut given = vec![running];
+    for _ in 0..3 {
+        let (status, e) = d
+            .json("POST", "/api/experiments", Some(r#"{"duration_s": 1}"#))
+            .await;
+        assert_eq!(status, 201, "{e}");
+        let id = e["id"].as_i64().unwrap();
+        assert!(!given.contains(&id), "id {id} given twice: {given:?}");
+        given.push(id);
+        let (status, _, body) = d
+            .call("DELETE", &format!("/api/experiments/{id}"), None)
+            .await;
+        assert_eq!(status, 204, "{body}");
+        let (status, _, body) = d
+            .call("GET", &format!("/api/experiments/{id}/samples"), None)
+            .await;
+        assert_eq!(status, 404, "{body}");
+    }
+    d.json("POST", &format!("/api/experiments/{running}/stop"), None)
+        .await;
+    d.wait_state(running, &["stopped"]).await;
+    d.server.shutdown().await.unwrap();
+    // After a restart too: the deleted last id stays taken.
+    let server = common::start_on(common::setup(""), dir.path())
+        .await
+        .unwrap();
+    let base = format!("http://{}", server.addr);
+    let e: Value = reqwest::Client::new()
+        .post(format!("{base}/api/experiments"))
+        .header("content-type", "application/json")
+        .body(r#"{"duration_s": 1}"#)
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let id = e["id"].as_i64().unwrap();
+    assert!(
+        id > *given.iter().max().unwrap(),
+        "id {id} after the restart; given before: {given:?}"
+    );
+    server.shutdown().await.unwrap();
+}
+
 // schemathesis ST204: `TRACE /` answered 200 with the dashboard's page; every
 // method was served the page. Now 405 in the API's error shape, with `Allow`.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
