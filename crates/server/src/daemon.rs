@@ -326,7 +326,7 @@ impl Daemon {
             outbox.limit_bytes(max)?;
         }
         // What a dead daemon left open gets its end events now (before any new one).
-        crate::closing::close_alarms(&outbox, opened.store.path(), now_unix_ms());
+        crate::closing::close_alarms(&outbox, opened.store.path(), crate::clock::now_ms_f64());
         crate::closing::close_experiments(&outbox, &opened.closed);
         let card = Card::open(&setup.card)?;
         for line in card.self_check() {
@@ -564,7 +564,7 @@ impl Daemon {
     /// end: its frame and its `alarm.cleared`, saying who closed it.
     fn close_alarm(&self, kind: &str, tick: u64, experiment: Option<i64>, closed_by: &str) {
         let raised = json!({"kind": kind, "tick": tick, "experiment_id": experiment});
-        let data = crate::closing::alarm_closing(&raised, closed_by, now_unix_ms());
+        let data = crate::closing::alarm_closing(&raised, closed_by, crate::clock::now_ms_f64());
         let mut frame = data.clone();
         if let Some(o) = frame.as_object_mut() {
             o.insert("type".to_string(), Value::from("alarm"));
@@ -657,14 +657,14 @@ impl Daemon {
                     || b.loop_tick + 1 != s.loop_tick
                     || batch.len() >= FRAME_MAX_SAMPLES
             }) {
-                frames.push(samples_frame(&batch, now_unix_ms()));
+                frames.push(samples_frame(&batch, crate::clock::now_ms_f64()));
                 batch.clear();
             }
             batch.push(s);
             last = Some(s.loop_tick);
         }
         if !batch.is_empty() {
-            frames.push(samples_frame(&batch, now_unix_ms()));
+            frames.push(samples_frame(&batch, crate::clock::now_ms_f64()));
         }
         (frames, last)
     }
@@ -683,12 +683,6 @@ impl Daemon {
         })
         .to_string()
     }
-}
-
-fn now_unix_ms() -> f64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0.0, |d| d.as_secs_f64() * 1000.0)
 }
 
 fn samples_frame(batch: &[WireSample], unix_ms: f64) -> String {
@@ -840,7 +834,7 @@ fn drain_samples(
         }
         if batch.samples.is_empty() {
             batch.first_seen = Instant::now();
-            batch.first_unix_ms = now_unix_ms();
+            batch.first_unix_ms = crate::clock::now_ms_f64();
         }
         batch.samples.push(w);
     }
@@ -939,7 +933,7 @@ fn handle_event(d: &Daemon, e: motorlab_rt::Event) -> bool {
                 "side": side.map(Side::as_str),
                 "residual": residual,
                 "experiment_id": experiment,
-                "unix_ms": now_unix_ms(),
+                "unix_ms": crate::clock::now_ms_f64(),
                 "raised_tick": raised.map(|r| r.0),
                 "raised_experiment_id": raised.and_then(|r| r.1),
             });

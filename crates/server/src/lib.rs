@@ -14,6 +14,7 @@
 pub mod access;
 pub mod api;
 pub mod calibration;
+pub mod clock;
 pub mod closing;
 pub mod daemon;
 pub mod dashboard;
@@ -251,15 +252,4 @@ impl Server {
         tracing::info!("stopped; output at 0 V");
         Ok(())
     }
-}
-
-/// Runs the daemon until `shutdown` completes (the binary passes SIGINT/SIGTERM).
-pub async fn run(
-    setup: Setup,
-    opts: RunOptions,
-    shutdown: impl std::future::Future<Output = ()>,
-) -> Result<(), String> {
-    let server = start(setup, opts).await.map_err(|e| e.to_string())?;
-    shutdown.await;
-    server.shutdown().await
 }
