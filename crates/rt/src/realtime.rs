@@ -558,8 +558,9 @@ impl<D: Daq> Running<D> {
     }
 }
 
+/// The experiment the loop is running: its id, its ticks so far, its voltage.
 #[derive(Debug, Clone, Copy)]
-struct Running_ {
+struct ActiveExperiment {
     id: u64,
     ticks: u64,
     voltage_v: f64,
@@ -589,7 +590,7 @@ pub struct RtLoop<D: Daq, C: Clock> {
     ticks_run: u64,
     consecutive_missed: u64,
     voltage_v: f64,
-    experiment: Option<Running_>,
+    experiment: Option<ActiveExperiment>,
     stopped: Option<(StopReason, Option<DaqError>)>,
 }
 
@@ -1054,7 +1055,7 @@ impl<D: Daq, C: Clock> RtLoop<D, C> {
             self.status.freed_on_rt();
             return;
         }
-        self.experiment = Some(Running_ {
+        self.experiment = Some(ActiveExperiment {
             id,
             ticks,
             voltage_v,
