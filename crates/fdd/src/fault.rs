@@ -463,6 +463,59 @@ struct TickWindow {
     start_tick: u64,
     end_tick: u64,
     effect: Effect,
+    origin: WindowOrigin,
+}
+
+/// Where a window of a [`FaultInjector`] comes from in its schedule: the index in
+/// `faults`, and for an intermittent fault the pulse's index.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct WindowOrigin {
+    /// The fault's index in the schedule's `faults`.
+    pub fault: usize,
+    /// The pulse's index, for an intermittent fault.
+    pub pulse: Option<usize>,
+}
+
+/// One actuator window as the injector runs it (see
+/// [`FaultInjector::actuator_windows`]).
+#[derive(Debug, Clone, Copy)]
+pub struct ActuatorWindow<'a> {
+    window: &'a TickWindow,
+    period_s: f64,
+}
+
+impl ActuatorWindow<'_> {
+    /// The first tick it is active.
+    pub fn start_tick(&self) -> u64 {
+        self.window.start_tick
+    }
+
+    /// The first tick it is no longer active (`u64::MAX`: until the run's end).
+    pub fn end_tick(&self) -> u64 {
+        self.window.end_tick
+    }
+
+    /// Which fault (and pulse) of the schedule it is.
+    pub fn origin(&self) -> WindowOrigin {
+        self.window.origin
+    }
+
+    /// What it adds to the command at tick `k` (V), exactly as the loop adds it;
+    /// `None` when it is not active then or is a disconnect (0 V, nothing added).
+    pub fn offset_at(&self, k: u64) -> Option<f64> {
+        let w = self.window;
+        if k < w.start_tick || k >= w.end_tick {
+            return None;
+        }
+        match w.effect {
+            Effect::Offset(m) => Some(m),
+            Effect::Ramp {
+                slope_per_s,
+                start_s,
+            } => Some(slope_per_s * (k as f64 * self.period_s - start_s)),
+            Effect::Disconnect => None,
+        }
+    }
 }
 
 /// A schedule compiled into tick windows at one period.
@@ -487,7 +540,11 @@ impl FaultInjector {
         };
         let tick = |t: f64| first_tick_at_or_after(t, period_s);
         let end_tick = |e: Option<f64>| e.map_or(u64::MAX, tick);
-        for fault in faults {
+        for (i, fault) in faults.iter().enumerate() {
+            let origin = WindowOrigin {
+                fault: i,
+                pulse: None,
+            };
             let list = match fault.target() {
                 Target::Sensor => &mut out.sensor,
                 Target::Actuator => &mut out.actuator,
@@ -502,6 +559,7 @@ impl FaultInjector {
                     start_tick: tick(*start_s),
                     end_tick: end_tick(*end_s),
                     effect: Effect::Offset(*magnitude),
+                    origin,
                 }),
                 Fault::Incipient {
                     start_s,
@@ -515,12 +573,17 @@ impl FaultInjector {
                         slope_per_s: *slope_per_s,
                         start_s: *start_s,
                     },
+                    origin,
                 }),
                 Fault::Intermittent { pulses, .. } => {
-                    list.extend(pulses.iter().map(|p| TickWindow {
+                    list.extend(pulses.iter().enumerate().map(|(j, p)| TickWindow {
                         start_tick: tick(p.start_s),
                         end_tick: tick(p.start_s + p.duration_s),
                         effect: Effect::Offset(p.magnitude),
+                        origin: WindowOrigin {
+                            fault: i,
+                            pulse: Some(j),
+                        },
                     }))
                 }
                 Fault::Disconnect {
@@ -531,6 +594,7 @@ impl FaultInjector {
                     start_tick: tick(*start_s),
                     end_tick: tick(start_s + duration_s),
                     effect: Effect::Disconnect,
+                    origin,
                 }),
             }
         }
@@ -551,6 +615,16 @@ impl FaultInjector {
             actuator_offset,
             actuator_disconnected,
         }
+    }
+
+    /// The actuator windows, in schedule order: what [`FaultInjector::truth`] adds
+    /// to the command, one window at a time (the output check names its culprit
+    /// from them).
+    pub fn actuator_windows(&self) -> impl Iterator<Item = ActuatorWindow<'_>> {
+        self.actuator.iter().map(|window| ActuatorWindow {
+            window,
+            period_s: self.period_s,
+        })
     }
 
     /// Whether any fault is scheduled at all (a fault-free run skips the scan).

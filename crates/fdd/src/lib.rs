@@ -39,7 +39,10 @@ pub use design::MotorDesign;
 pub use detector::{Detector, PeriodMismatch, TickOutput};
 pub use discretize::{DiscreteModel, zoh};
 pub use error::DesignError;
-pub use fault::{Fault, FaultInjector, FaultTruth, Pulse, Schedule, ScheduleError, Target, Window};
+pub use fault::{
+    ActuatorWindow, Fault, FaultInjector, FaultTruth, Pulse, Schedule, ScheduleError, Target,
+    Window, WindowOrigin,
+};
 pub use motor::{ContinuousModel, MotorParams};
 pub use nalgebra::Complex;
 pub use observer::{

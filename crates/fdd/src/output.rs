@@ -16,8 +16,7 @@
 
 use std::fmt;
 
-use crate::fault::{Fault, FaultInjector, Schedule, Target};
-use crate::first_tick_at_or_after;
+use crate::fault::{Fault, FaultInjector, Schedule, WindowOrigin};
 
 /// The voltages an experiment may command: the card's output range, narrowed to
 /// `±max_abs_v` when `[loop] max_voltage_v` is set. Both edges are allowed.
@@ -109,98 +108,20 @@ pub struct OutputError {
     pub detail: String,
 }
 
-/// One actuator fault window, named for the error.
-struct Named {
-    field: String,
-    value: f64,
-    start_tick: u64,
-    end_tick: u64,
-    effect: Effect,
-}
-
-#[derive(Clone, Copy)]
-enum Effect {
-    Offset(f64),
-    Ramp { slope_per_s: f64, start_s: f64 },
-    Disconnect,
-}
-
-impl Named {
-    /// This window's contribution at tick `k` (V), as the injector computes it.
-    fn offset_at(&self, k: u64, period_s: f64) -> Option<f64> {
-        if k < self.start_tick || k >= self.end_tick {
-            return None;
+/// The schedule key and value a window comes from, for the error.
+fn named(faults: &[Fault], origin: WindowOrigin) -> (String, f64) {
+    let i = origin.fault;
+    match (&faults[i], origin.pulse) {
+        (Fault::Abrupt { magnitude, .. }, _) => (format!("faults[{i}].magnitude"), *magnitude),
+        (Fault::Incipient { slope_per_s, .. }, _) => {
+            (format!("faults[{i}].slope_per_s"), *slope_per_s)
         }
-        match self.effect {
-            Effect::Offset(m) => Some(m),
-            Effect::Ramp {
-                slope_per_s,
-                start_s,
-            } => Some(slope_per_s * (k as f64 * period_s - start_s)),
-            Effect::Disconnect => None,
-        }
+        (Fault::Intermittent { pulses, .. }, Some(j)) => (
+            format!("faults[{i}].pulses[{j}].magnitude"),
+            pulses[j].magnitude,
+        ),
+        (fault, _) => (format!("faults[{i}].start_s"), fault.start_s()),
     }
-}
-
-fn actuator_windows(faults: &[Fault], period_s: f64) -> Vec<Named> {
-    let tick = |t: f64| first_tick_at_or_after(t, period_s);
-    let end_tick = |e: Option<f64>| e.map_or(u64::MAX, tick);
-    let mut out = Vec::new();
-    for (i, fault) in faults.iter().enumerate() {
-        if fault.target() != Target::Actuator {
-            continue;
-        }
-        match fault {
-            Fault::Abrupt {
-                start_s,
-                end_s,
-                magnitude,
-                ..
-            } => out.push(Named {
-                field: format!("faults[{i}].magnitude"),
-                value: *magnitude,
-                start_tick: tick(*start_s),
-                end_tick: end_tick(*end_s),
-                effect: Effect::Offset(*magnitude),
-            }),
-            Fault::Incipient {
-                start_s,
-                end_s,
-                slope_per_s,
-                ..
-            } => out.push(Named {
-                field: format!("faults[{i}].slope_per_s"),
-                value: *slope_per_s,
-                start_tick: tick(*start_s),
-                end_tick: end_tick(*end_s),
-                effect: Effect::Ramp {
-                    slope_per_s: *slope_per_s,
-                    start_s: *start_s,
-                },
-            }),
-            Fault::Intermittent { pulses, .. } => {
-                out.extend(pulses.iter().enumerate().map(|(j, p)| Named {
-                    field: format!("faults[{i}].pulses[{j}].magnitude"),
-                    value: p.magnitude,
-                    start_tick: tick(p.start_s),
-                    end_tick: tick(p.start_s + p.duration_s),
-                    effect: Effect::Offset(p.magnitude),
-                }))
-            }
-            Fault::Disconnect {
-                start_s,
-                duration_s,
-                ..
-            } => out.push(Named {
-                field: format!("faults[{i}].start_s"),
-                value: *start_s,
-                start_tick: tick(*start_s),
-                end_tick: tick(start_s + duration_s),
-                effect: Effect::Disconnect,
-            }),
-        }
-    }
-    out
 }
 
 /// Checks every voltage a (validated, see [`Schedule::validate`]) schedule commands
@@ -227,11 +148,10 @@ pub fn check_output(
     }
     let ticks = schedule.ticks(period_s);
     let injector = FaultInjector::new(&schedule.faults, period_s);
-    let windows = actuator_windows(&schedule.faults, period_s);
     // Every tick where the set of active windows changes, and the run's ends.
     let mut edges: Vec<u64> = vec![0, ticks];
-    for w in &windows {
-        edges.extend([w.start_tick.min(ticks), w.end_tick.min(ticks)]);
+    for w in injector.actuator_windows() {
+        edges.extend([w.start_tick().min(ticks), w.end_tick().min(ticks)]);
     }
     edges.sort_unstable();
     edges.dedup();
@@ -265,7 +185,7 @@ pub fn check_output(
                     k
                 };
                 let (u, t_s) = (command(k), k as f64 * period_s);
-                return Err(blame(&windows, k, period_s, u0, u, t_s, limits));
+                return Err(blame(&schedule.faults, &injector, k, u0, u, t_s, limits));
             }
             let t_s = k as f64 * period_s;
             if u < range.min_v {
@@ -282,18 +202,18 @@ pub fn check_output(
 /// The error for command `u` at tick `k`: the active fault contributing most in the
 /// direction of the edge crossed.
 fn blame(
-    windows: &[Named],
+    faults: &[Fault],
+    injector: &FaultInjector,
     k: u64,
-    period_s: f64,
     u0: f64,
     u: f64,
     t_s: f64,
     limits: OutputLimits,
 ) -> OutputError {
     let sign = if u > limits.max_v() { 1.0 } else { -1.0 };
-    let active: Vec<(&Named, f64)> = windows
-        .iter()
-        .filter_map(|w| w.offset_at(k, period_s).map(|o| (w, o)))
+    let active: Vec<((String, f64), f64)> = injector
+        .actuator_windows()
+        .filter_map(|w| w.offset_at(k).map(|o| (named(faults, w.origin()), o)))
         .collect();
     let culprit = active
         .iter()
@@ -301,13 +221,13 @@ fn blame(
         .max_by(|a, b| (a.1 * sign).total_cmp(&(b.1 * sign)));
     let faults = active
         .iter()
-        .map(|(w, o)| format!("{} {o:+} V", w.field))
+        .map(|((field, _), o)| format!("{field} {o:+} V"))
         .collect::<Vec<_>>()
         .join(", ");
     OutputError {
         // Non-finite arithmetic with nothing to blame: the experiment's voltage.
-        field: culprit.map_or_else(|| "voltage_v".to_string(), |(w, _)| w.field.clone()),
-        value: culprit.map_or(u0, |(w, _)| w.value),
+        field: culprit.map_or_else(|| "voltage_v".to_string(), |((field, _), _)| field.clone()),
+        value: culprit.map_or(u0, |((_, value), _)| *value),
         voltage_v: u,
         t_s,
         limits,
