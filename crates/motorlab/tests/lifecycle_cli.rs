@@ -53,37 +53,14 @@ fn stop(mut p: Proc) {
     let _ = p.child.wait();
 }
 
-/// HTTP/1.0 on loopback: the whole answer, delimited by the close.
+/// HTTP/1.0 on loopback: the answer's JSON (null when it is none).
 fn http(base: &str, method: &str, path: &str, body: &str) -> (u16, Value) {
-    let addr = base.strip_prefix("http://").unwrap();
-    let mut s = std::net::TcpStream::connect(addr).unwrap();
-    s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
-    write!(
-        s,
-        "{method} {path} HTTP/1.0\r\nHost: {addr}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
-        body.len()
-    )
-    .unwrap();
-    let mut out = String::new();
-    s.read_to_string(&mut out).unwrap();
-    let status = out[9..12].parse().unwrap();
-    let body = out.split_once("\r\n\r\n").map_or("", |(_, b)| b);
-    (status, serde_json::from_str(body).unwrap_or(Value::Null))
+    let (status, text) = util::http_as(base, None, method, path, body);
+    (status, serde_json::from_str(&text).unwrap_or(Value::Null))
 }
 
 fn http_text(base: &str, path: &str) -> String {
-    let addr = base.strip_prefix("http://").unwrap();
-    let mut s = std::net::TcpStream::connect(addr).unwrap();
-    s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
-    write!(
-        s,
-        "GET {path} HTTP/1.0\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
-    )
-    .unwrap();
-    let mut out = String::new();
-    s.read_to_string(&mut out).unwrap();
-    out.split_once("\r\n\r\n")
-        .map_or(String::new(), |(_, b)| b.to_string())
+    util::http_as(base, None, "GET", path, "").1
 }
 
 fn wait_for(what: &str, mut f: impl FnMut() -> bool) {
@@ -104,8 +81,8 @@ fn experiment(base: &str, id: i64) -> Value {
     http(base, "GET", &format!("/api/experiments/{id}"), "").1
 }
 
-/// A webhook receiver on a thread: every POST body, answered 204 (for at most
-/// [`WAIT`] times three: the thread ends by itself).
+/// A webhook receiver on a thread: every POST body, answered 204 (the thread
+/// blocks in accept and ends with the test process).
 struct Receiver {
     url: String,
     bodies: Arc<Mutex<Vec<Value>>>,
@@ -114,18 +91,12 @@ struct Receiver {
 impl Receiver {
     fn start() -> Receiver {
         let listener = TcpListener::bind("127.0.0.1:0").unwrap();
-        listener.set_nonblocking(true).unwrap();
         let url = format!("http://{}/hook", listener.local_addr().unwrap());
         let bodies = Arc::new(Mutex::new(Vec::new()));
         let kept = Arc::clone(&bodies);
         std::thread::spawn(move || {
-            let until = Instant::now() + WAIT * 3;
-            while Instant::now() < until {
-                let Ok((stream, _)) = listener.accept() else {
-                    std::thread::sleep(Duration::from_millis(5));
-                    continue;
-                };
-                let _ = stream.set_nonblocking(false);
+            for stream in listener.incoming() {
+                let Ok(stream) = stream else { continue };
                 let _ = stream.set_read_timeout(Some(Duration::from_secs(5)));
                 let mut reader = BufReader::new(stream);
                 let mut length = 0usize;

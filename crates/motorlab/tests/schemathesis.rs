@@ -228,19 +228,9 @@ fn schemathesis_finds_nothing_against_the_live_daemon() {
 
 /// Experiments the daemon has recorded (`total` of `GET /api/experiments`).
 fn experiments_total(base: &str) -> u64 {
-    use std::io::Write;
-    let addr = base.strip_prefix("http://").unwrap();
-    let mut s = std::net::TcpStream::connect(addr).unwrap();
-    s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
-    write!(
-        s,
-        "GET /api/experiments HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
-    )
-    .unwrap();
-    let mut out = String::new();
-    let _ = s.read_to_string(&mut out);
-    let body = out.split_once("\r\n\r\n").map(|(_, b)| b).unwrap_or("");
-    let v: serde_json::Value = serde_json::from_str(body).unwrap_or_else(|e| panic!("{e}: {out}"));
+    let (_, body) = util::http_as(base, None, "GET", "/api/experiments", "");
+    let v: serde_json::Value =
+        serde_json::from_str(&body).unwrap_or_else(|e| panic!("{e}: {body}"));
     v["total"].as_u64().unwrap()
 }
 
@@ -258,21 +248,9 @@ fn schemathesis_as_a_foreign_page_changes_nothing() {
     let mut daemon = start(dir.path());
     // The document from a file: a foreign Host could not even fetch it.
     let doc = dir.path().join("openapi.json");
-    {
-        use std::io::Write;
-        let addr = daemon.base.strip_prefix("http://").unwrap().to_string();
-        let mut s = std::net::TcpStream::connect(&addr).unwrap();
-        s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
-        write!(
-            s,
-            "GET /api/openapi.json HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
-        )
-        .unwrap();
-        let mut out = String::new();
-        let _ = s.read_to_string(&mut out);
-        let body = out.split_once("\r\n\r\n").map(|(_, b)| b).unwrap();
-        std::fs::write(&doc, body).unwrap();
-    }
+    let (status, body) = util::http_as(&daemon.base, None, "GET", "/api/openapi.json", "");
+    assert_eq!(status, 200, "{body}");
+    std::fs::write(&doc, body).unwrap();
     let port = daemon.base.rsplit(':').next().unwrap().to_string();
     // Every operation the document names, and how many of them change something.
     let document: serde_json::Value =

@@ -6,7 +6,6 @@
 
 mod util;
 
-use std::io::{Read, Write};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -19,25 +18,8 @@ fn get(base: &str, path: &str) -> (u16, String) {
     request(base, "GET", path, "")
 }
 
-/// A minimal HTTP/1.0 client (answers come whole, delimited by the close).
 fn request(base: &str, method: &str, path: &str, body: &str) -> (u16, String) {
-    let addr = base.strip_prefix("http://").unwrap();
-    let mut s = std::net::TcpStream::connect(addr).unwrap();
-    s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
-    write!(
-        s,
-        "{method} {path} HTTP/1.0\r\nHost: {addr}\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}",
-        body.len()
-    )
-    .unwrap();
-    let mut out = String::new();
-    s.read_to_string(&mut out).unwrap();
-    let status = out[9..12].parse().unwrap();
-    let body = out
-        .split_once("\r\n\r\n")
-        .map_or("", |(_, b)| b)
-        .to_string();
-    (status, body)
+    util::http_as(base, None, method, path, body)
 }
 
 /// The daemon, killed if the test fails before stopping it.
