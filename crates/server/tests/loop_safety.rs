@@ -9,7 +9,7 @@
 //!
 //! Real daemons on 127.0.0.1, real SQLite files; every wait is bounded.
 
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use futures_util::StreamExt;
 use serde_json::{Value, json};
@@ -20,47 +20,6 @@ mod common;
 use common::Daemon;
 
 impl Daemon {
-    async fn send(&self, method: &str, path: &str, body: Option<Value>) -> (u16, Value) {
-        let m = reqwest::Method::from_bytes(method.as_bytes()).unwrap();
-        let mut req = self.http.request(m, format!("{}{path}", self.base));
-        if let Some(b) = body {
-            req = req
-                .header("content-type", "application/json")
-                .body(b.to_string());
-        }
-        let r = req.send().await.unwrap();
-        let status = r.status().as_u16();
-        (status, r.json().await.unwrap_or(Value::Null))
-    }
-
-    /// `GET path` until `done` holds for its status and answer (≤ 60 s, a failure
-    /// bound).
-    async fn wait_for(&self, path: &str, done: impl Fn(u16, &Value) -> bool) -> Value {
-        let since = Instant::now();
-        loop {
-            let (status, v) = self.send("GET", path, None).await;
-            if done(status, &v) {
-                return v;
-            }
-            assert!(
-                since.elapsed() < Duration::from_secs(60),
-                "{path} never got there: {status} {v}"
-            );
-            tokio::time::sleep(Duration::from_millis(20)).await;
-        }
-    }
-
-    /// Queues `schedule` and waits for its end; the final experiment.
-    async fn run(&self, schedule: Value) -> Value {
-        let (status, e) = self.send("POST", "/api/experiments", Some(schedule)).await;
-        assert_eq!(status, 201, "{e}");
-        let id = e["id"].as_i64().unwrap();
-        self.wait_for(&format!("/api/experiments/{id}"), |_, e| {
-            !["queued", "running"].contains(&e["state"].as_str().unwrap_or(""))
-        })
-        .await
-    }
-
     async fn health(&self) -> (u16, Value) {
         self.send("GET", "/api/health", None).await
     }
@@ -234,7 +193,7 @@ fn tripping(extra: &str) -> motorlab_config::Setup {
 
 impl Daemon {
     async fn wait_tripped(&self) -> Value {
-        self.wait_for("/api/health", |status, _| status == 503)
+        self.wait_status("/api/health", |status, _| status == 503)
             .await
     }
 
@@ -292,7 +251,7 @@ async fn a_tripped_loop_is_rearmed_on_request_and_runs_experiments_again() {
     assert_eq!((status, &h["status"]), (200, &json!("ok")), "{h}");
     // Idle at 0 V: the monitoring voltage that tripped it is not applied again.
     let st = d
-        .wait_for("/api/status", |_, st| {
+        .wait_status("/api/status", |_, st| {
             st["loop"]["ticks"].as_u64() > Some(20)
         })
         .await;

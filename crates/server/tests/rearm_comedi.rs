@@ -6,14 +6,16 @@
 //! and an experiment finishes. A card read that stalls trips the deadman, which
 //! stays latched until the re-arm too.
 
+mod common;
+
 use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use comedi_emu::{Board, EmulatedDevice, Fault, Plant};
 use motorlab_daq::{AnalogInput, AnalogOutput, Daq, SimCard};
-use serde_json::{Value, json};
+use serde_json::json;
 
 /// The simulated motor and a 1 V per rad/s tachogenerator, on AO0 and AI0; the
 /// next read stalls for the milliseconds in `stall_ms` (a hung card transfer).
@@ -71,89 +73,16 @@ fn bench() -> (EmulatedDevice, Arc<AtomicU64>) {
     (dev, stall)
 }
 
-struct Lab {
-    server: motorlab_server::Server,
-    base: String,
-    http: reqwest::Client,
-    _dir: tempfile::TempDir,
-}
-
-impl Lab {
-    async fn start(setup: motorlab_config::Setup) -> Lab {
-        let _ = tracing_subscriber::fmt().with_test_writer().try_init();
-        let dir = tempfile::tempdir().unwrap();
-        let server = motorlab_server::start(
-            setup,
-            motorlab_server::RunOptions {
-                listen: Some("127.0.0.1:0".parse().unwrap()),
-                storage_dir: Some(dir.path().to_path_buf()),
-                web_dir: None,
-            },
-        )
-        .await
-        .unwrap();
-        Lab {
-            base: format!("http://{}", server.addr),
-            server,
-            http: reqwest::Client::builder()
-                .timeout(Duration::from_secs(60))
-                .build()
-                .unwrap(),
-            _dir: dir,
-        }
-    }
-
-    /// Queues `schedule`, waits for its end: the final experiment.
-    async fn run(&self, schedule: Value) -> Value {
-        let (status, e) = self.send("POST", "/api/experiments", Some(schedule)).await;
-        assert_eq!(status, 201, "{e}");
-        let id = e["id"].as_i64().unwrap();
-        self.wait_for(&format!("/api/experiments/{id}"), |_, e| {
-            !["queued", "running"].contains(&e["state"].as_str().unwrap_or(""))
-        })
-        .await
-    }
-
-    async fn send(&self, method: &str, path: &str, body: Option<Value>) -> (u16, Value) {
-        let m = reqwest::Method::from_bytes(method.as_bytes()).unwrap();
-        let mut req = self.http.request(m, format!("{}{path}", self.base));
-        if let Some(b) = body {
-            req = req
-                .header("content-type", "application/json")
-                .body(b.to_string());
-        }
-        let r = req.send().await.unwrap();
-        let status = r.status().as_u16();
-        (status, r.json().await.unwrap_or(Value::Null))
-    }
-
-    /// `GET path` until `done` holds (≤ 60 s, a failure bound).
-    async fn wait_for(&self, path: &str, done: impl Fn(u16, &Value) -> bool) -> Value {
-        let since = Instant::now();
-        loop {
-            let (status, v) = self.send("GET", path, None).await;
-            if done(status, &v) {
-                return v;
-            }
-            assert!(
-                since.elapsed() < Duration::from_secs(60),
-                "{path} never got there: {status} {v}"
-            );
-            tokio::time::sleep(Duration::from_millis(20)).await;
-        }
-    }
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_card_that_failed_is_rearmed_once_its_self_check_passes() {
     let (dev, _) = bench();
-    let lab = Lab::start(setup(&dev, 2000)).await;
+    let lab = common::daemon_with(setup(&dev, 2000)).await;
     let (status, _) = lab.send("GET", "/api/health", None).await;
     assert_eq!(status, 200);
 
     // The card goes away mid-run: the loop stops.
     dev.inject(Fault::Gone);
-    let h = lab.wait_for("/api/health", |s, _| s == 503).await;
+    let h = lab.wait_status("/api/health", |s, _| s == 503).await;
     assert!(h["reason"].as_str().unwrap().contains("card error"), "{h}");
 
     // Still gone: the self-check fails, one clear message, the loop stays stopped.
@@ -204,13 +133,13 @@ async fn a_card_that_failed_is_rearmed_once_its_self_check_passes() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_deadman_trip_stays_latched_until_it_is_rearmed() {
     let (dev, stall) = bench();
-    let lab = Lab::start(setup(&dev, 100)).await;
-    lab.wait_for("/api/status", |_, st| {
+    let lab = common::daemon_with(setup(&dev, 100)).await;
+    lab.wait_status("/api/status", |_, st| {
         st["loop"]["ticks"].as_u64() > Some(10)
     })
     .await;
     stall.store(1500, Ordering::SeqCst);
-    let h = lab.wait_for("/api/health", |s, _| s == 503).await;
+    let h = lab.wait_status("/api/health", |s, _| s == 503).await;
     assert!(h["reason"].as_str().unwrap().contains("deadman"), "{h}");
     let (status, err) = lab
         .send("POST", "/api/experiments", Some(json!({"duration_s": 1})))

@@ -29,6 +29,51 @@ pub struct Daemon {
     pub dir: tempfile::TempDir,
 }
 
+impl Daemon {
+    /// One request (`body` sent as JSON): the status and the answer's JSON (null
+    /// when it is none).
+    pub async fn send(&self, method: &str, path: &str, body: Option<Value>) -> (u16, Value) {
+        let m = reqwest::Method::from_bytes(method.as_bytes()).unwrap();
+        let mut req = self.http.request(m, format!("{}{path}", self.base));
+        if let Some(b) = body {
+            req = req
+                .header("content-type", "application/json")
+                .body(b.to_string());
+        }
+        let r = req.send().await.unwrap();
+        let status = r.status().as_u16();
+        (status, r.json().await.unwrap_or(Value::Null))
+    }
+
+    /// `GET path` until `done` holds for its status and answer (≤ 60 s, a failure
+    /// bound).
+    pub async fn wait_status(&self, path: &str, done: impl Fn(u16, &Value) -> bool) -> Value {
+        let since = Instant::now();
+        loop {
+            let (status, v) = self.send("GET", path, None).await;
+            if done(status, &v) {
+                return v;
+            }
+            assert!(
+                since.elapsed() < Duration::from_secs(60),
+                "{path} never got there: {status} {v}"
+            );
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    }
+
+    /// Queues `schedule` and waits for its end; the final experiment.
+    pub async fn run(&self, schedule: Value) -> Value {
+        let (status, e) = self.send("POST", "/api/experiments", Some(schedule)).await;
+        assert_eq!(status, 201, "{e}");
+        let id = e["id"].as_i64().unwrap();
+        self.wait_status(&format!("/api/experiments/{id}"), |_, e| {
+            !["queued", "running"].contains(&e["state"].as_str().unwrap_or(""))
+        })
+        .await
+    }
+}
+
 pub async fn daemon(extra: &str) -> Daemon {
     daemon_with(setup(extra)).await
 }
