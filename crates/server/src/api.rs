@@ -528,11 +528,6 @@ fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
     a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
 }
 
-/// Held from an experiment's id to its place in the queue: the run order is the id
-/// order (FIFO) however many requests arrive together. Shared by the daemons of a
-/// process (tests run several): admitting one takes a millisecond.
-static ADMISSION: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
-
 /// Records a new experiment and queues it: 507 while the store cannot write (or
 /// when this write finds it full). Its id and its place in the queue.
 pub(crate) async fn admit(
@@ -540,7 +535,7 @@ pub(crate) async fn admit(
     new: NewExperiment,
     schedule: Schedule,
 ) -> ApiResult<(i64, usize)> {
-    let _order = ADMISSION.lock().await;
+    let _order = d.admission.lock().await;
     let id = create(d, new).await?;
     let position = d.enqueue(Queued { id, schedule });
     Ok((id, position))

@@ -153,6 +153,9 @@ pub struct Daemon {
     pub status: StatusCell,
     /// Read access to the recording.
     pub store: Store,
+    /// Held from a new experiment's id to its place in the queue, so that the run
+    /// order is the id order (FIFO) however many requests arrive together.
+    pub admission: tokio::sync::Mutex<()>,
     /// The recorder.
     pub recorder: Recorder,
     /// Mutable state.
@@ -361,6 +364,7 @@ impl Daemon {
             self_check,
             status: StatusCell::new(status),
             store: opened.store,
+            admission: tokio::sync::Mutex::new(()),
             recorder: opened.recorder,
             live: Mutex::new(Live {
                 mode: if autostart_v != 0.0 {
