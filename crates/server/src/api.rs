@@ -687,7 +687,7 @@ async fn retry_delivery(
     State(d): State<Arc<Daemon>>,
     Path(id): Path<String>,
 ) -> ApiResult<axum::Json<Value>> {
-    let id = id_of(&id)?;
+    let id = crate::strict::id(&id)?;
     let outbox = Arc::clone(&d.outbox);
     let result = tokio::task::spawn_blocking(move || outbox.retry(id))
         .await
@@ -1018,15 +1018,11 @@ async fn lost_race(d: &Arc<Daemon>, id: i64, code: &'static str, what: &str) -> 
     }
 }
 
-pub(crate) fn id_of(raw: &str) -> ApiResult<i64> {
-    crate::strict::id(raw)
-}
-
 async fn get_experiment(
     State(d): State<Arc<Daemon>>,
     Path(id): Path<String>,
 ) -> ApiResult<axum::Json<Value>> {
-    let id = id_of(&id)?;
+    let id = crate::strict::id(&id)?;
     let r = row(&d, id).await?;
     Ok(axum::Json(experiment_json(&d, &r)))
 }
@@ -1037,7 +1033,7 @@ async fn get_provenance(
     State(d): State<Arc<Daemon>>,
     Path(id): Path<String>,
 ) -> ApiResult<axum::Json<Value>> {
-    let id = id_of(&id)?;
+    let id = crate::strict::id(&id)?;
     let d2 = Arc::clone(&d);
     blocking(move || d2.store.provenance(id).map_err(|e| e.to_string()))
         .await?
@@ -1059,7 +1055,7 @@ async fn stop_experiment(
     State(d): State<Arc<Daemon>>,
     Path(id): Path<String>,
 ) -> ApiResult<axum::Json<Value>> {
-    let id = id_of(&id)?;
+    let id = crate::strict::id(&id)?;
     row(&d, id).await?;
     if !d.stop_experiment(id) {
         return Err(lost_race(&d, id, "not_running", "cannot be stopped").await);
@@ -1071,7 +1067,7 @@ async fn delete_experiment(
     State(d): State<Arc<Daemon>>,
     Path(id): Path<String>,
 ) -> ApiResult<Response> {
-    let id = id_of(&id)?;
+    let id = crate::strict::id(&id)?;
     row(&d, id).await?;
     if !d.dequeue(id) {
         return Err(lost_race(
@@ -1105,7 +1101,7 @@ async fn get_samples(
     Path(id): Path<String>,
     q: Result<Query<SamplesQuery>, axum::extract::rejection::QueryRejection>,
 ) -> ApiResult<Response> {
-    let id = id_of(&id)?;
+    let id = crate::strict::id(&id)?;
     let Query(q) = q.map_err(|e| crate::strict::query_error(&e))?;
     let format = q.format.as_deref().unwrap_or("json");
     if format != "json" && format != "csv" {

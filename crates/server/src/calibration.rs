@@ -15,7 +15,7 @@ use motorlab_fdd::{AlarmConfig, Band, Schedule};
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
-use crate::api::{ApiError, blocking, id_of, parse_body};
+use crate::api::{ApiError, blocking, parse_body};
 use crate::daemon::Daemon;
 use crate::model::ExperimentState;
 use crate::store::NewExperiment;
@@ -248,7 +248,7 @@ pub async fn get(
     State(d): State<Arc<Daemon>>,
     Path(id): Path<String>,
 ) -> Result<axum::Json<Value>, ApiError> {
-    let id = id_of(&id)? as u64;
+    let id = crate::strict::id(&id)? as u64;
     Ok(axum::Json(view(&d, id).await?))
 }
 
@@ -257,7 +257,7 @@ pub async fn apply(
     State(d): State<Arc<Daemon>>,
     Path(id): Path<String>,
 ) -> Result<axum::Json<Value>, ApiError> {
-    let id = id_of(&id)? as u64;
+    let id = crate::strict::id(&id)? as u64;
     let v = view(&d, id).await?;
     let Some(p) = v["proposal"].as_object() else {
         return Err(ApiError::new(
