@@ -111,6 +111,20 @@ pub enum AlarmConfigError {
     },
 }
 
+impl AlarmConfigError {
+    /// The setting at fault, as the configuration and the REST API name it (an
+    /// empty band is blamed on `lower`, the one its message names first).
+    pub fn field(&self) -> &'static str {
+        match self {
+            Self::NotFinite { name, .. }
+            | Self::ZeroCount { name }
+            | Self::TooLarge { name, .. } => name,
+            Self::EmptyBand { .. } => "lower",
+            Self::ArmAfter(_) => "arm_after_s",
+        }
+    }
+}
+
 impl AlarmConfig {
     /// Checks the settings.
     pub fn validate(&self) -> Result<(), AlarmConfigError> {

@@ -249,3 +249,97 @@ fn validate_rejects_bad_settings() {
     );
     assert!(e.to_string().starts_with("lower"));
 }
+
+/// The REST API names the setting at fault from `field()`: it is the key a user
+/// edits, and the one the message names first.
+#[test]
+fn every_settings_error_names_its_field() {
+    let ok = AlarmConfig {
+        band: Band {
+            lower: -0.15,
+            upper: -0.06,
+        },
+        raise_after: 1,
+        clear_after: 1,
+        arm_after_s: 0.0,
+    };
+    assert!(ok.validate().is_ok());
+    let cases = [
+        (
+            AlarmConfig {
+                band: Band {
+                    lower: f64::NAN,
+                    upper: 1.0,
+                },
+                ..ok
+            },
+            "lower",
+        ),
+        (
+            AlarmConfig {
+                band: Band {
+                    lower: -1.0,
+                    upper: f64::INFINITY,
+                },
+                ..ok
+            },
+            "upper",
+        ),
+        (
+            AlarmConfig {
+                band: Band {
+                    lower: 1.0,
+                    upper: 1.0,
+                },
+                ..ok
+            },
+            "lower",
+        ),
+        (
+            AlarmConfig {
+                band: Band {
+                    lower: -1.0,
+                    upper: 1e12,
+                },
+                ..ok
+            },
+            "upper",
+        ),
+        (
+            AlarmConfig {
+                raise_after: 0,
+                ..ok
+            },
+            "raise_after",
+        ),
+        (
+            AlarmConfig {
+                clear_after: 0,
+                ..ok
+            },
+            "clear_after",
+        ),
+        (
+            AlarmConfig {
+                clear_after: u32::MAX,
+                ..ok
+            },
+            "clear_after",
+        ),
+        (
+            AlarmConfig {
+                arm_after_s: -1.0,
+                ..ok
+            },
+            "arm_after_s",
+        ),
+    ];
+    for (config, field) in cases {
+        let e = config.validate().expect_err("an invalid setting");
+        assert_eq!(e.field(), field, "{e}");
+        assert!(
+            e.to_string().starts_with(field),
+            "{e} does not start with {field}"
+        );
+    }
+}
