@@ -3,31 +3,32 @@
 //! The real-time loop of `motorlab-rt` on its own thread, and around it, on tokio:
 //! a hub that drains the loop's rings and fans samples and events out to WebSocket
 //! clients and the recorder (SQLite); an experiment queue; and an axum REST API
-//! ([`api::app`]). Nothing here ever makes the loop wait.
+//! ([`http::app`]). Nothing here ever makes the loop wait.
 //!
 //! [`start`] brings it all up and returns a [`Server`] whose
 //! [`Server::shutdown`] stops an experiment in progress (marked stopped), drives
 //! the output to 0 V, flushes the recorder and closes every connection.
+//!
+//! # Layout
+//! Dependencies point one way, downwards (`tests/layering.rs` checks it):
+//! - [`http`]: the edge. The router and its layers, one module per resource, the
+//!   one error type ([`http::error::ApiError`], a leaf), and the state only HTTP
+//!   needs (calibrations) as a router substate.
+//! - [`daemon`]: the core. Shared state, the hub thread, the experiment manager,
+//!   the stream's frames, start-up and re-arm. It knows no HTTP.
+//! - [`store`] (the SQLite recording), [`webhook`] (outbox, deliverer, signing),
+//!   [`model`], [`lock`], [`clock`], [`report`]: below the core.
 
 #![forbid(unsafe_code)]
 
-pub mod access;
-pub mod api;
-pub mod calibration;
 pub mod clock;
-pub mod closing;
 pub mod daemon;
-pub mod dashboard;
+pub mod http;
 pub mod lock;
 pub mod model;
-pub mod openapi;
-pub mod rearm;
 pub mod report;
-mod serve;
 pub mod store;
-pub mod strict;
 pub mod webhook;
-pub mod ws;
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -82,13 +83,7 @@ pub struct Server {
     stop_http: tokio::sync::oneshot::Sender<()>,
 }
 
-/// The kernel's send buffer for each connection (`SO_SNDBUF`; Linux doubles it).
-/// Left to itself Linux grows it to `net.ipv4.tcp_wmem`'s maximum (4 MiB by
-/// default) per client: a WebSocket client that falls behind would then hide behind
-/// megabytes of stream already handed to the kernel, its pings queued after them,
-/// instead of showing in the daemon's own accounting (gap frames, a lag
-/// disconnection). 128 KiB still keeps a download on a LAN near wire speed.
-pub const SEND_BUFFER_BYTES: usize = 128 * 1024;
+pub use http::serve::SEND_BUFFER_BYTES;
 
 /// The token guard on the address the daemon will really listen on (the file's
 /// `listen` or `--listen`) with the token it really has (the file's or, put there
@@ -148,12 +143,13 @@ pub async fn start(setup: Setup, opts: RunOptions) -> Result<Server, ServeError>
     let daemon = Arc::clone(&started.daemon);
     // Outermost: a request from the wrong Host or origin, or a change that is not
     // JSON, is refused before any other layer or handler sees it.
-    let access = Arc::new(access::Access::new(addr, &daemon.setup.config.server));
-    let app = api::app(Arc::clone(&daemon), opts.web_dir)
-        .layer(axum::middleware::from_fn_with_state(access, access::check));
+    let access = Arc::new(http::access::Access::new(addr, &daemon.setup.config.server));
+    let app = http::app(Arc::clone(&daemon), opts.web_dir).layer(
+        axum::middleware::from_fn_with_state(access, http::access::check),
+    );
     let (stop_http, stopped) = tokio::sync::oneshot::channel::<()>();
     let max_connections = daemon.setup.config.server.max_connections;
-    let http = tokio::spawn(serve::serve(listener, app, max_connections, stopped));
+    let http = tokio::spawn(http::serve::serve(listener, app, max_connections, stopped));
     tracing::info!("listening on http://{addr}");
     Ok(Server {
         addr,
@@ -186,7 +182,7 @@ impl Server {
         let threads = {
             let d = Arc::clone(d);
             tokio::task::spawn_blocking(move || {
-                let _one_at_a_time = crate::daemon::lock(&d.rearming);
+                let _one_at_a_time = crate::daemon::state::lock(&d.rearming);
                 let _ = d.command(Command::Shutdown);
                 d.take_threads()
             })

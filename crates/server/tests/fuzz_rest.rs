@@ -417,14 +417,14 @@ fn post_experiments_answers_every_body_and_changes_nothing_on_4xx() {
                         motorlab_fdd::check_output(&s, 6.0, 0.005, LIMITS).is_ok(),
                         "{what}: queued a schedule commanding outside the card's range"
                     );
-                    prop_assert!(s.duration_s <= motorlab_server::api::MAX_DURATION_S);
+                    prop_assert!(s.duration_s <= motorlab_server::http::MAX_DURATION_S);
                 }
                 _ => {
                     prop_assert_eq!(f.total(), before, "{}: {} created one", what, r.status);
                     let e = r.json();
                     if !auth {
                         prop_assert_eq!(r.status, 401, "{}", what);
-                    } else if body.len() > motorlab_server::api::MAX_BODY {
+                    } else if body.len() > motorlab_server::http::MAX_BODY {
                         prop_assert_eq!(r.status, 413, "{}", what);
                     } else if !is_json {
                         prop_assert_eq!(r.status, 400, "{}: {}", what, e);
@@ -575,7 +575,7 @@ fn put_residual_answers_every_body_and_keeps_the_band_on_4xx() {
                     r.status
                 );
                 let (is_json, is_object) = json_kind(&body);
-                if body.len() <= motorlab_server::api::MAX_BODY && is_json && is_object {
+                if body.len() <= motorlab_server::http::MAX_BODY && is_json && is_object {
                     prop_assert_eq!(r.status, 422, "{}", what);
                     prop_assert!(
                         r.json()["field"].is_string(),

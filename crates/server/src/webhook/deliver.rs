@@ -2,37 +2,23 @@
 //! is classified, and when to try again. The policy itself is stated once, in the
 //! `webhook` module's docs.
 
-use super::*;
+use std::collections::{HashMap, HashSet};
+use std::fmt::Write as _;
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant, SystemTime};
 
-/// A pending delivery the worker may attempt.
-#[derive(Debug, Clone)]
-pub(super) struct Job {
-    pub(super) id: i64,
-    pub(super) msg_id: String,
-    pub(super) endpoint_id: i64,
-    pub(super) body: String,
-    pub(super) attempts: u32,
-    pub(super) created_ms: i64,
-    pub(super) due_ms: i64,
-}
+use motorlab_config::redact;
+use tokio::sync::watch;
+use tokio::task::JoinSet;
+use tracing::{debug, info, warn};
 
-/// What one attempt came to.
-#[derive(Debug, Clone)]
-pub(super) enum Outcome {
-    Delivered {
-        status: u16,
-    },
-    Retry {
-        status: Option<u16>,
-        error: String,
-        retry_after: Option<Duration>,
-    },
-    Failed {
-        status: Option<u16>,
-        error: String,
-    },
-    Gone,
-}
+use super::delivery::*;
+use super::error::*;
+use super::outbox::*;
+use super::policy::*;
+use super::sign::*;
+use crate::clock::now_ms;
 
 /// Runs `f` on the outbox on tokio's blocking pool: SQLite calls (fsync, or a wait
 /// for the recorder's write lock) must not stall the async workers that also serve
@@ -345,40 +331,4 @@ pub(super) async fn classify(
             error,
         }
     }
-}
-
-/// The delay before the attempt that follows attempt number `attempts` (1-based):
-/// 1 s doubling per attempt, capped at 10 min, times a random factor in
-/// [0.75, 1.25).
-pub(super) fn backoff(attempts: u32) -> Duration {
-    let exp = attempts.saturating_sub(1).min(30);
-    let base = (BACKOFF_BASE_MS * f64::from(1u32 << exp)).min(BACKOFF_CAP_MS);
-    let jitter: f64 = rand::rng().random_range(0.75..1.25);
-    Duration::from_millis((base * jitter) as u64)
-}
-
-/// A `Retry-After` value: delta-seconds, or an HTTP-date (relative to `now`).
-pub(super) fn parse_retry_after(value: &str, now: SystemTime) -> Option<Duration> {
-    let value = value.trim();
-    if let Ok(s) = value.parse::<u64>() {
-        return Some(Duration::from_secs(s));
-    }
-    let when = httpdate::parse_http_date(value).ok()?;
-    Some(when.duration_since(now).unwrap_or(Duration::ZERO))
-}
-
-/// An error and its causes ("error sending request: connection refused").
-pub(super) fn error_chain(e: &dyn std::error::Error) -> String {
-    let mut s = e.to_string();
-    let mut source = e.source();
-    while let Some(cause) = source {
-        let text = cause.to_string();
-        if !s.contains(&text) {
-            let _ = write!(s, ": {text}");
-        }
-        source = cause.source();
-    }
-    // reqwest and hyper print the URL they failed on, user info and query too; this
-    // text is stored, served (`last_error`) and logged.
-    redact::text(&s)
 }

@@ -2,7 +2,23 @@
 //! endpoints, and the events waiting in memory while the database cannot take them.
 //! Every row is on disk before `enqueue` returns.
 
-use super::*;
+use std::path::Path;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Mutex, MutexGuard};
+use std::time::Duration;
+
+use motorlab_config::{WEBHOOK_EVENTS, WebhookSection, redact};
+use rusqlite::{Connection, OptionalExtension, params};
+use serde::Serialize;
+use tokio::sync::Notify;
+use tracing::{info, warn};
+
+use super::delivery::*;
+use super::error::*;
+use super::policy::*;
+use crate::clock::now_ms;
+
+use super::sign::*;
 
 #[derive(Default)]
 pub(super) struct Counters {

@@ -33,7 +33,8 @@ pub async fn serve(uri: Uri) -> Response {
     let path = uri.path().trim_start_matches('/');
     let path = if path.is_empty() { "index.html" } else { path };
     let Some(file) = DASHBOARD.get_file(path) else {
-        return crate::api::ApiError::not_found(format!("no such page: /{path}")).into_response();
+        return crate::http::error::ApiError::not_found(format!("no such page: /{path}"))
+            .into_response();
     };
     // Vite names assets by their content hash: they never change under one name.
     let cache = if path.starts_with("assets/") {

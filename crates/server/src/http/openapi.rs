@@ -55,7 +55,7 @@ fn fault(kind: &str, required: &[&str], properties: Value) -> Value {
 pub fn document(version: &str, limits: Limits) -> Value {
     use motorlab_fdd::limits as L;
     let any = json!({"type": "object"});
-    let max_duration = crate::api::MAX_DURATION_S;
+    let max_duration = super::limits::MAX_DURATION_S;
     // A fault starts inside the run: before `duration_s`, which the schema cannot
     // relate to; the daemon answers 422 naming the field.
     let start = json!({"type": "number", "minimum": 0, "exclusiveMaximum": max_duration});
@@ -278,7 +278,7 @@ pub fn document(version: &str, limits: Limits) -> Value {
                 "parameters": [id_param()],
                 "responses": merge(json!({"200": ok_json("applied", any.clone())}),
                     mutating_errors(&[("400", "not an id"), ("404", "no such calibration"), ("409", "no proposal yet"), ("422", "the proposal is not a usable band"), ("503", "the loop has stopped")]))}},
-            "/api/webhooks/deliveries": {"get": {"summary": "The webhook delivery log, newest first", "parameters": page_params(crate::api::MAX_DELIVERIES_LIMIT, 50), "responses": {
+            "/api/webhooks/deliveries": {"get": {"summary": "The webhook delivery log, newest first", "parameters": page_params(super::limits::MAX_DELIVERIES_LIMIT, 50), "responses": {
                 "200": ok_json("a page", any.clone()), "400": error_response("a malformed query"),
                 "422": error_response("a limit out of range")
             }}},
@@ -296,7 +296,7 @@ pub fn document(version: &str, limits: Limits) -> Value {
         }
     });
     // Every path, the dashboard's too, refuses a Host that is not the daemon's
-    // (crate::access: DNS rebinding).
+    // (crate::http::access: DNS rebinding).
     if let Some(paths) = doc["paths"].as_object_mut() {
         for ops in paths.values_mut().filter_map(Value::as_object_mut) {
             for op in ops.values_mut() {

@@ -16,7 +16,7 @@
 //!
 //! The key decision: HTTP/1.1 only (no h2c). Browsers never speak cleartext
 //! HTTP/2, and every bound above is then one well-understood hyper setting.
-//! Each accepted socket gets the small send buffer of [`crate::SEND_BUFFER_BYTES`];
+//! Each accepted socket gets the small send buffer of [`SEND_BUFFER_BYTES`];
 //! shutdown stops accepting and lets requests in flight finish.
 
 use std::io;
@@ -31,6 +31,14 @@ use hyper_util::service::TowerToHyperService;
 use tokio::io::{AsyncRead, AsyncWrite, AsyncWriteExt, ReadBuf};
 use tokio::net::{TcpListener, TcpStream};
 use tokio::sync::{OwnedSemaphorePermit, Semaphore, watch};
+
+/// The kernel's send buffer for each connection (`SO_SNDBUF`; Linux doubles it).
+/// Left to itself Linux grows it to `net.ipv4.tcp_wmem`'s maximum (4 MiB by
+/// default) per client: a WebSocket client that falls behind would then hide behind
+/// megabytes of stream already handed to the kernel, its pings queued after them,
+/// instead of showing in the daemon's own accounting (gap frames, a lag
+/// disconnection). 128 KiB still keeps a download on a LAN near wire speed.
+pub const SEND_BUFFER_BYTES: usize = 128 * 1024;
 
 /// How long a client may take to send a request's headers, and how long a
 /// kept-alive connection may stay silent.
@@ -113,7 +121,7 @@ pub(crate) async fn serve(
             }
         };
         // Best effort: without it a connection only buffers more.
-        let _ = socket2::SockRef::from(&tcp).set_send_buffer_size(crate::SEND_BUFFER_BYTES);
+        let _ = socket2::SockRef::from(&tcp).set_send_buffer_size(SEND_BUFFER_BYTES);
         let Ok(permit) = Arc::clone(&permits).try_acquire_owned() else {
             let log = Arc::clone(&last_refusal_log);
             tasks.spawn(refuse(tcp, peer, max_connections, log));

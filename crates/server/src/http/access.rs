@@ -40,7 +40,7 @@ use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
 use motorlab_config::ServerSection;
 
-use crate::api::ApiError;
+use crate::http::error::ApiError;
 
 /// The media type every request body must have.
 pub const JSON: &str = "application/json";

@@ -11,7 +11,7 @@
 //!
 //! The stream is read-only: a client's own messages (and frames) are limited to
 //! [`MAX_CLIENT_MESSAGE_BYTES`], and more closes it with 1009. Which pages may open
-//! it (`Host`, `Origin`) is judged before the upgrade, by [`crate::access`].
+//! it (`Host`, `Origin`) is judged before the upgrade, by [`crate::http::access`].
 //!
 //! The lag window is counted in frames, not seconds: the frame rate is about 30 per
 //! second live and far more in an accelerated run, and a client is too slow by how
@@ -30,11 +30,12 @@ use serde::Deserialize;
 use serde_json::json;
 use tokio::sync::broadcast::error::RecvError;
 
+use super::error::ApiError;
 use crate::daemon::{Daemon, Frame};
 
 const SEND_TIMEOUT: Duration = Duration::from_secs(5);
 const LAGS_ALLOWED: usize = 3;
-/// The stretch of the stream, in frames, within which more than [`LAGS_ALLOWED`]
+/// The stretch of the stream, in frames, within which more than `LAGS_ALLOWED` (3)
 /// gaps disconnect a client: four times the frames kept for it (about 35 s live). A
 /// client that fell behind once (a burst, a busy moment) gets a gap and goes on
 /// from the oldest frame kept; one that stays slower than the stream lags again at
@@ -63,15 +64,12 @@ pub async fn upgrade(
     query: Result<Query<WsQuery>, axum::extract::rejection::QueryRejection>,
     ws: WebSocketUpgrade,
 ) -> Response {
-    // The page's origin (and the Host) were judged before: crate::access.
+    // The page's origin (and the Host) were judged before: crate::http::access.
     let since = match query {
         Ok(Query(q)) => q.since_tick,
         Err(e) => {
-            return (
-                StatusCode::BAD_REQUEST,
-                axum::Json(json!({"error": "invalid_query", "message": e.body_text(),
-                    "field": "since_tick"})),
-            )
+            return ApiError::new(StatusCode::BAD_REQUEST, "invalid_query", e.body_text())
+                .field("since_tick")
                 .into_response();
         }
     };

@@ -3,9 +3,12 @@
 //! with a margin. Applying the proposal is a separate, explicit request.
 //!
 //! Calibrations live in memory (a restart forgets them; their experiments and
-//! samples are recorded like any other).
+//! samples are recorded like any other), in [`Calibrations`]: a substate of the
+//! router's state, since only this HTTP resource knows them; the daemon's core runs
+//! their experiments like any other and knows nothing of calibrations.
 
-use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 
 use axum::body::Bytes;
 use axum::extract::{Path, State};
@@ -15,7 +18,8 @@ use motorlab_fdd::{AlarmConfig, Band, Schedule};
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
-use crate::api::{ApiError, blocking, parse_body};
+use super::body::{blocking, parse_body};
+use super::error::ApiError;
 use crate::daemon::Daemon;
 use crate::model::ExperimentState;
 use crate::store::NewExperiment;
@@ -48,6 +52,34 @@ pub struct Calibration {
     applied: bool,
 }
 
+/// The calibrations of this run, and the next id: the router's substate.
+#[derive(Debug)]
+pub struct Calibrations {
+    list: Mutex<Vec<Calibration>>,
+    next_id: AtomicU64,
+}
+
+impl Default for Calibrations {
+    fn default() -> Self {
+        Self {
+            list: Mutex::new(Vec::new()),
+            next_id: AtomicU64::new(1),
+        }
+    }
+}
+
+impl Calibrations {
+    /// The lock on the list (held briefly; never across an await).
+    fn list(&self) -> MutexGuard<'_, Vec<Calibration>> {
+        self.list.lock().unwrap_or_else(PoisonError::into_inner)
+    }
+
+    /// A fresh calibration id.
+    fn next_id(&self) -> u64 {
+        self.next_id.fetch_add(1, Ordering::Relaxed)
+    }
+}
+
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct Request {
@@ -67,7 +99,11 @@ fn invalid(field: &str, message: String) -> ApiError {
 }
 
 /// `POST /api/calibrations`.
-pub async fn create(State(d): State<Arc<Daemon>>, body: Bytes) -> Result<Response, ApiError> {
+pub async fn create(
+    State(d): State<Arc<Daemon>>,
+    State(cals): State<Arc<Calibrations>>,
+    body: Bytes,
+) -> Result<Response, ApiError> {
     let r: Request = if body.is_empty() {
         Request {
             runs: None,
@@ -114,7 +150,7 @@ pub async fn create(State(d): State<Arc<Daemon>>, body: Bytes) -> Result<Respons
             "the real-time loop has stopped",
         ));
     }
-    let cal_id = d.next_calibration_id();
+    let cal_id = cals.next_id();
     let schedule = Schedule {
         duration_s,
         voltage_v: None,
@@ -128,10 +164,10 @@ pub async fn create(State(d): State<Arc<Daemon>>, body: Bytes) -> Result<Respons
             schedule: schedule_json.clone(),
             provenance: crate::daemon::provenance(&d, &schedule_json),
         };
-        let (id, _) = crate::api::admit(&d, new, schedule.clone()).await?;
+        let (id, _) = super::experiments::admit(&d, new, schedule.clone()).await?;
         experiments.push(id);
     }
-    d.calibrations().push(Calibration {
+    cals.list().push(Calibration {
         id: cal_id,
         experiments,
         settle_s,
@@ -139,7 +175,7 @@ pub async fn create(State(d): State<Arc<Daemon>>, body: Bytes) -> Result<Respons
         result: None,
         applied: false,
     });
-    let v = view(&d, cal_id).await?;
+    let v = view(&d, &cals, cal_id).await?;
     let mut response = (StatusCode::CREATED, axum::Json(v)).into_response();
     if let Ok(loc) = HeaderValue::from_str(&format!("/api/calibrations/{cal_id}")) {
         response.headers_mut().insert(header::LOCATION, loc);
@@ -148,9 +184,9 @@ pub async fn create(State(d): State<Arc<Daemon>>, body: Bytes) -> Result<Respons
 }
 
 /// The calibration's JSON, computing its proposal once every run has ended.
-async fn view(d: &Arc<Daemon>, id: u64) -> Result<Value, ApiError> {
-    let cal = d
-        .calibrations()
+async fn view(d: &Arc<Daemon>, cals: &Calibrations, id: u64) -> Result<Value, ApiError> {
+    let cal = cals
+        .list()
         .iter()
         .find(|c| c.id == id)
         .cloned()
@@ -162,7 +198,7 @@ async fn view(d: &Arc<Daemon>, id: u64) -> Result<Value, ApiError> {
         let outcome = blocking(move || Ok(evaluate(&d2, &ids, settle_s, margin))).await?;
         if let Some(result) = outcome {
             cal.result = Some(result.clone());
-            if let Some(c) = d.calibrations().iter_mut().find(|c| c.id == id) {
+            if let Some(c) = cals.list().iter_mut().find(|c| c.id == id) {
                 c.result = Some(result);
             }
         }
@@ -246,19 +282,21 @@ fn evaluate(
 /// `GET /api/calibrations/{id}`.
 pub async fn get(
     State(d): State<Arc<Daemon>>,
+    State(cals): State<Arc<Calibrations>>,
     Path(id): Path<String>,
 ) -> Result<axum::Json<Value>, ApiError> {
-    let id = crate::strict::id(&id)? as u64;
-    Ok(axum::Json(view(&d, id).await?))
+    let id = crate::http::strict::id(&id)? as u64;
+    Ok(axum::Json(view(&d, &cals, id).await?))
 }
 
 /// `POST /api/calibrations/{id}/apply`: the proposal becomes the band, live.
 pub async fn apply(
     State(d): State<Arc<Daemon>>,
+    State(cals): State<Arc<Calibrations>>,
     Path(id): Path<String>,
 ) -> Result<axum::Json<Value>, ApiError> {
-    let id = crate::strict::id(&id)? as u64;
-    let v = view(&d, id).await?;
+    let id = crate::http::strict::id(&id)? as u64;
+    let v = view(&d, &cals, id).await?;
     let Some(p) = v["proposal"].as_object() else {
         return Err(ApiError::new(
             StatusCode::CONFLICT,
@@ -282,7 +320,7 @@ pub async fn apply(
         .map_err(|e| ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid", e.to_string()))?;
     d.set_alarm(alarm)
         .map_err(|e| ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "loop_stopped", e))?;
-    if let Some(c) = d.calibrations().iter_mut().find(|c| c.id == id) {
+    if let Some(c) = cals.list().iter_mut().find(|c| c.id == id) {
         c.applied = true;
     }
     Ok(axum::Json(

@@ -12,7 +12,7 @@ use axum::extract::rejection::QueryRejection;
 use axum::http::StatusCode;
 use serde::de::{DeserializeSeed, Deserializer, IgnoredAny, MapAccess, SeqAccess, Visitor};
 
-use crate::api::ApiError;
+use crate::http::error::ApiError;
 
 /// A path id: decimal digits only, no sign, no leading zero (except `0` itself),
 /// within `i64`.

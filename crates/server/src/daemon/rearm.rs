@@ -1,5 +1,5 @@
-//! `POST /api/loop/start`: re-arms a stopped real-time loop without restarting the
-//! daemon.
+//! Re-arming a stopped real-time loop without restarting the daemon (asked for by
+//! `POST /api/loop/start`, [`crate::http::rearm`]).
 //!
 //! Key decision: a re-armed loop is a new loop, built as at start-up. The stopped
 //! loop's thread is joined and its card dropped (a Comedi card's outputs are left at
@@ -14,15 +14,12 @@
 use std::sync::{Arc, TryLockError};
 use std::time::{Duration, Instant};
 
-use axum::extract::State;
-use axum::http::StatusCode;
-use axum::response::{IntoResponse, Response};
 use motorlab_daq::{Card, DaqError};
 use motorlab_rt::{Control, Engine, LoopConfig};
-use serde_json::json;
 
-use crate::api::ApiError;
-use crate::daemon::{Daemon, Mode, Threads, lock, loop_config, spawn_hub, spawn_loop};
+use super::hub::spawn_hub;
+use super::start::{loop_config, spawn_loop};
+use super::state::{Daemon, Mode, Threads, lock};
 
 /// How long a re-arm waits for the hub to hand on the stopped loop's last samples
 /// and events (it takes a few milliseconds).
@@ -49,20 +46,6 @@ pub enum RearmError {
     /// The loop could not be set up or its threads started.
     #[error("the real-time loop could not start: {0}; it stays stopped")]
     Loop(String),
-}
-
-impl RearmError {
-    /// The HTTP status and error code it is answered with.
-    pub fn status(&self) -> (StatusCode, &'static str) {
-        match self {
-            Self::AlreadyRunning => (StatusCode::CONFLICT, "already_running"),
-            Self::InProgress => (StatusCode::CONFLICT, "rearm_in_progress"),
-            Self::ShuttingDown => (StatusCode::SERVICE_UNAVAILABLE, "shutting_down"),
-            Self::Settling => (StatusCode::SERVICE_UNAVAILABLE, "loop_settling"),
-            Self::Card(_) => (StatusCode::SERVICE_UNAVAILABLE, "card_failed"),
-            Self::Loop(_) => (StatusCode::SERVICE_UNAVAILABLE, "loop_failed"),
-        }
-    }
 }
 
 /// What a successful re-arm reports.
@@ -189,27 +172,4 @@ pub fn rearm(d: &Arc<Daemon>) -> Result<Rearmed, RearmError> {
         self_check,
         warnings,
     })
-}
-
-/// `POST /api/loop/start`: 200 with the self-check once the new loop runs; 409
-/// when it already runs (or another re-arm is under way); 503 naming the problem
-/// when the card fails its self-check (the loop stays stopped).
-pub async fn start(State(d): State<Arc<Daemon>>) -> Response {
-    let d2 = Arc::clone(&d);
-    match tokio::task::spawn_blocking(move || rearm(&d2)).await {
-        Ok(Ok(r)) => axum::Json(json!({
-            "status": "running",
-            "mode": "idle",
-            "output_v": 0.0,
-            "was_stopped": r.was_stopped,
-            "self_check": r.self_check,
-            "warnings": r.warnings,
-        }))
-        .into_response(),
-        Ok(Err(e)) => {
-            let (status, code) = e.status();
-            ApiError::new(status, code, e.to_string()).into_response()
-        }
-        Err(e) => ApiError::internal(e).into_response(),
-    }
 }

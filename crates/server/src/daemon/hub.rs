@@ -1,0 +1,330 @@
+//! The hub: the thread that drains the real-time loop's rings.
+//!
+//! Key decision: a plain thread, not a tokio task, so that no amount of web traffic
+//! delays it. Every 2 ms it empties the loop's rings, keeps the last seconds of
+//! samples for new WebSocket clients, batches samples into frames, hands an
+//! experiment's samples to the recorder, and turns the loop's events into alarm
+//! frames and experiment transitions. It never waits on a client; it waits on the
+//! recorder only for an accelerated (`pace = "free"`) loop, which then waits too.
+
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
+
+use motorlab_fdd::{AlarmKind, Side, Transition};
+use motorlab_rt::{EventKind, Sample, StopReason};
+use serde_json::json;
+
+use crate::model::SampleRow;
+
+use super::state::{Daemon, Lifecycle, Mode};
+use super::stream::{FRAME_EVERY, FRAME_MAX_SAMPLES, WireSample, samples_frame};
+
+const HUB_NAP: Duration = Duration::from_millis(2);
+/// With `pace = "free"`, the hub waits while the recorder has more rows than this
+/// to commit (about 5 MB, 100 s of samples at 200 Hz). A hub pass hands over at
+/// most one ring of samples ([`motorlab_rt::LoopConfig::sample_capacity`]) before it checks
+/// again, so the backlog never exceeds this plus the ring's capacity.
+pub const ACCELERATED_BACKLOG_ROWS: u64 = 20_000;
+
+/// The hub's pending WebSocket batch.
+struct Batch {
+    samples: Vec<WireSample>,
+    first_seen: Instant,
+    first_unix_ms: f64,
+}
+
+/// Starts the hub thread on a loop's rings.
+pub(crate) fn spawn_hub(
+    d: &Arc<Daemon>,
+    samples: rtrb::Consumer<Sample>,
+    events: rtrb::Consumer<motorlab_rt::Event>,
+) -> std::io::Result<std::thread::JoinHandle<()>> {
+    let d = Arc::clone(d);
+    std::thread::Builder::new()
+        .name("motorlab-hub".to_string())
+        .spawn(move || hub(d, samples, events))
+}
+
+fn hub(
+    d: Arc<Daemon>,
+    mut samples: rtrb::Consumer<Sample>,
+    mut events: rtrb::Consumer<motorlab_rt::Event>,
+) {
+    let mut batch = Batch {
+        samples: Vec::with_capacity(FRAME_MAX_SAMPLES),
+        first_seen: Instant::now(),
+        first_unix_ms: 0.0,
+    };
+    let mut loop_stopped = false;
+    loop {
+        // A pass takes what the rings hold now and no more: an accelerated loop
+        // refills its ring as fast as the hub empties it, and an unbounded drain
+        // would hand the recorder any number of rows between two backlog checks.
+        // The events are counted first: every sample pushed before one of them is
+        // then among the samples counted, so an experiment's last samples are
+        // recorded before it is finished.
+        let events_now = events.slots();
+        let samples_now = samples.slots();
+        drain_samples(&d, &mut samples, &mut batch, samples_now);
+        for _ in 0..events_now {
+            let Ok(e) = events.pop() else { break };
+            if handle_event(&d, e) {
+                loop_stopped = true;
+            }
+        }
+        if !batch.samples.is_empty() && (batch.first_seen.elapsed() >= FRAME_EVERY || loop_stopped)
+        {
+            flush_batch(&d, &mut batch);
+        }
+        flush_rows(&d);
+        // The loop records why it stopped before it publishes the event; should the
+        // event have been dropped (a full ring), the status still says so, and the
+        // hub must not wait for it forever.
+        if !loop_stopped
+            && events.is_empty()
+            && samples.is_empty()
+            && let Some(reason) = d.status.stop_reason()
+            && !d.status.snapshot().running
+        {
+            std::thread::sleep(HUB_NAP);
+            if events.is_empty() {
+                handle_event(
+                    &d,
+                    motorlab_rt::Event {
+                        loop_tick: d.status.snapshot().loop_tick,
+                        kind: EventKind::Stopped {
+                            reason,
+                            safe_state: None,
+                        },
+                    },
+                );
+                loop_stopped = true;
+            }
+        }
+        if loop_stopped && samples.is_empty() && events.is_empty() {
+            d.hub_done.store(true, Ordering::Release);
+            d.work.notify_one();
+            return;
+        }
+        std::thread::sleep(HUB_NAP);
+    }
+}
+
+/// Takes at most `count` samples from the loop's ring.
+fn drain_samples(
+    d: &Daemon,
+    samples: &mut rtrb::Consumer<Sample>,
+    batch: &mut Batch,
+    count: usize,
+) {
+    let period_s = d.period_s;
+    let mut live = d.live();
+    for _ in 0..count {
+        let Ok(s) = samples.pop() else { break };
+        let experiment = s.experiment.map(|id| id as i64);
+        let t_s = match experiment {
+            Some(_) => s.out.t_s,
+            None => s.loop_tick.saturating_sub(live.monitor_origin) as f64 * period_s,
+        };
+        if let Some(c) = live.current.as_mut()
+            && Some(c.id) == experiment
+        {
+            c.episodes.record(&s.out);
+            c.rows.push(SampleRow::from_sample(&s));
+        }
+        let w = WireSample {
+            loop_tick: s.loop_tick,
+            experiment,
+            t_s,
+            u_v: s.out.u_applied,
+            y: s.out.y,
+            y_hat: s.out.y_hat,
+            r: s.out.r,
+            alarm: s.out.alarm(),
+        };
+        if live.recent.len() >= live.recent_cap {
+            live.recent.pop_front();
+        }
+        live.recent.push_back(w);
+        // A frame's ticks are consecutive (a client numbers them from first_tick): a
+        // missed period, another experiment, or a full frame starts a new one.
+        if batch.samples.last().is_some_and(|b| {
+            b.experiment != experiment
+                || b.loop_tick + 1 != w.loop_tick
+                || batch.samples.len() >= FRAME_MAX_SAMPLES
+        }) {
+            drop(live);
+            flush_batch(d, batch);
+            live = d.live();
+        }
+        if batch.samples.is_empty() {
+            batch.first_seen = Instant::now();
+            batch.first_unix_ms = crate::clock::now_ms_f64();
+        }
+        batch.samples.push(w);
+    }
+}
+
+fn flush_batch(d: &Daemon, batch: &mut Batch) {
+    if let (Some(first), Some(last)) = (batch.samples.first(), batch.samples.last()) {
+        let ticks = (first.loop_tick, last.loop_tick);
+        d.last_broadcast_tick
+            .store(last.loop_tick, Ordering::Release);
+        d.broadcast(
+            samples_frame(&batch.samples, batch.first_unix_ms),
+            Some(ticks),
+        );
+    }
+    batch.samples.clear();
+}
+
+fn flush_rows(d: &Daemon) {
+    let rows = {
+        let mut live = d.live();
+        match live.current.as_mut() {
+            Some(c) if !c.rows.is_empty() => Some((c.id, std::mem::take(&mut c.rows))),
+            _ => None,
+        }
+    };
+    if let Some((id, rows)) = rows {
+        d.recorder.samples(id, rows);
+    }
+    // An accelerated loop produces samples as fast as it can; without this the
+    // recorder's queue would hold gigabytes. Waiting here fills the loop's ring, and
+    // an accelerated loop then waits too (it never drops). At the real pace the hub
+    // never waits on the disk: the backlog shows in the status instead.
+    if d.setup.config.loop_.pace == motorlab_config::PaceSetting::Free {
+        let since = Instant::now();
+        while d.recorder.backlog_rows() > ACCELERATED_BACKLOG_ROWS
+            && since.elapsed() < Duration::from_secs(10)
+        {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+}
+
+/// Handles one loop event; true when the loop has stopped.
+fn handle_event(d: &Daemon, e: motorlab_rt::Event) -> bool {
+    match e.kind {
+        EventKind::Alarm {
+            alarm,
+            transition,
+            experiment,
+            tick,
+            t_s,
+            residual,
+        } => {
+            let experiment = experiment.map(|id| id as i64);
+            let slot = usize::from(alarm == AlarmKind::MeasurementInvalid);
+            let (t_s, raised, superseded) = {
+                let mut live = d.live();
+                let mut superseded = None;
+                let raised = match transition {
+                    Transition::Raised(_) => {
+                        live.alarms_raised += 1;
+                        live.last_raise_tick = Some(e.loop_tick);
+                        // A raise never cleared (the detector restarted: a new band,
+                        // an experiment's start) is closed before the new one.
+                        superseded = live.raised_at[slot].replace((e.loop_tick, experiment));
+                        None
+                    }
+                    // An alarm raised in an experiment may clear after it ended.
+                    Transition::Cleared => live.raised_at[slot].take(),
+                };
+                let t_s = match experiment {
+                    Some(_) => t_s,
+                    None => e.loop_tick.saturating_sub(live.monitor_origin) as f64 * d.period_s,
+                };
+                (t_s, raised, superseded)
+            };
+            let (state, side) = match transition {
+                Transition::Raised(side) => ("raised", side),
+                Transition::Cleared => ("cleared", None),
+            };
+            let kind = match alarm {
+                AlarmKind::Residual => "residual",
+                AlarmKind::MeasurementInvalid => "measurement_invalid",
+            };
+            if let Some((tick, experiment)) = superseded {
+                d.close_alarm(kind, tick, experiment, "reset");
+            }
+            let frame = json!({
+                "type": "alarm",
+                "state": state,
+                "kind": kind,
+                "tick": e.loop_tick,
+                "experiment_tick": experiment.map(|_| tick),
+                "t_s": t_s,
+                "side": side.map(Side::as_str),
+                "residual": residual,
+                "experiment_id": experiment,
+                "unix_ms": crate::clock::now_ms_f64(),
+                "raised_tick": raised.map(|r| r.0),
+                "raised_experiment_id": raised.and_then(|r| r.1),
+            });
+            d.broadcast(frame.to_string(), None);
+            let event = if state == "raised" {
+                "alarm.raised"
+            } else {
+                "alarm.cleared"
+            };
+            let mut data = frame;
+            if let Some(o) = data.as_object_mut() {
+                o.remove("type");
+            }
+            // Durable before the hub goes on: the outbox commits it (a few ms).
+            if let Err(e) = d.outbox.enqueue(event, data) {
+                tracing::error!("an alarm could not be queued for its webhooks: {e}");
+            }
+            false
+        }
+        EventKind::ExperimentStarted { id } => {
+            let _ = d.lifecycle.send(Lifecycle::Started(id as i64));
+            false
+        }
+        EventKind::ExperimentFinished { id, ticks } => {
+            flush_rows(d);
+            let _ = d.lifecycle.send(Lifecycle::Finished(id as i64, ticks));
+            false
+        }
+        EventKind::ExperimentStopped { id, ticks } => {
+            flush_rows(d);
+            let _ = d.lifecycle.send(Lifecycle::Stopped(id as i64, ticks));
+            false
+        }
+        EventKind::Rejected(r) => {
+            let id = match &r {
+                motorlab_rt::Rejection::Busy { id, .. }
+                | motorlab_rt::Rejection::Period { id, .. }
+                | motorlab_rt::Rejection::Output { id, .. } => Some(*id as i64),
+                motorlab_rt::Rejection::Voltage { .. } => None,
+            };
+            tracing::warn!("the loop refused a command: {r}");
+            if let Some(id) = id {
+                let _ = d.lifecycle.send(Lifecycle::Rejected(id, r.to_string()));
+            }
+            false
+        }
+        EventKind::Stopped { reason, safe_state } => {
+            let mut text = reason.to_string();
+            if let Some(e) = safe_state {
+                text.push_str(&format!("; DRIVING THE OUTPUT TO 0 V FAILED: {e}"));
+            }
+            if reason.is_fault() || matches!(reason, StopReason::ControlGone) {
+                tracing::error!("the real-time loop stopped: {text}");
+            } else {
+                tracing::info!("the real-time loop stopped: {text}");
+            }
+            flush_rows(d);
+            {
+                let mut live = d.live();
+                live.mode = Mode::Stopped;
+                live.loop_stop = Some(text.clone());
+            }
+            d.broadcast(json!({"type": "stopped", "reason": text}).to_string(), None);
+            let _ = d.lifecycle.send(Lifecycle::LoopStopped(text));
+            true
+        }
+    }
+}

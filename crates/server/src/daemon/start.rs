@@ -1,0 +1,206 @@
+//! Bringing the daemon up: the store and its locks, the card and its self-check,
+//! the loop thread, the hub and the manager.
+//!
+//! Key decision: nothing touches the database before the storage lock is held, and
+//! what a dead daemon left open (experiments, alarms) gets its end events before any
+//! new one, so a restart never leaves an episode half-recorded.
+
+use std::collections::VecDeque;
+use std::sync::atomic::AtomicBool;
+use std::sync::{Arc, Mutex};
+
+use motorlab_config::Setup;
+use motorlab_daq::{Card, Daq};
+use motorlab_rt::{Control, Engine, LoopConfig, MonotonicClock, Pace, RealtimeOptions, RtLoop};
+use tokio::sync::{Notify, broadcast, mpsc, watch};
+
+use crate::store::Store;
+
+use super::hub::spawn_hub;
+use super::manager::manager;
+use super::state::{Daemon, Live, Mode, StatusCell, Threads, lock};
+use super::stream::{BACKFILL_S, FRAME_BUFFER};
+
+/// Why the daemon could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum StartError {
+    /// Another daemon holds the storage directory or the card.
+    #[error(transparent)]
+    Lock(#[from] crate::lock::LockError),
+    /// The storage.
+    #[error(transparent)]
+    Store(#[from] crate::store::StoreError),
+    /// The webhook outbox.
+    #[error(transparent)]
+    Webhook(#[from] crate::webhook::WebhookError),
+    /// The card.
+    #[error(transparent)]
+    Card(#[from] motorlab_daq::DaqError),
+    /// The loop.
+    #[error("the real-time loop: {0}")]
+    Loop(String),
+}
+
+/// The real-time loop on `engine`, on its own thread, with its control side; the
+/// real-time settings it could not apply are logged (start-up and re-arm alike).
+pub(crate) fn spawn_loop(
+    engine: motorlab_rt::Engine<Card>,
+    config: LoopConfig,
+) -> Result<(motorlab_rt::Running<Card>, motorlab_rt::Control), String> {
+    let (lp, control) = RtLoop::new(engine, config, MonotonicClock).map_err(|e| e.to_string())?;
+    let running = lp
+        .spawn()
+        .map_err(|e| format!("starting its thread: {e}"))?;
+    for w in running.realtime.warnings() {
+        tracing::warn!("{w}");
+    }
+    Ok((running, control))
+}
+
+/// The loop settings of a configuration for the daemon.
+pub fn loop_config(setup: &Setup) -> LoopConfig {
+    let l = &setup.config.loop_;
+    LoopConfig {
+        pace: match l.pace {
+            motorlab_config::PaceSetting::Periodic => Pace::Periodic,
+            motorlab_config::PaceSetting::Free => Pace::Accelerated,
+        },
+        realtime: RealtimeOptions {
+            priority: l.priority,
+            lock_memory: l.lock_memory,
+            cpu: l.cpu,
+        },
+        deadman_misses: l.deadman_misses,
+        max_speed_rad_s: l.max_speed_rad_s.unwrap_or(f64::INFINITY),
+        voltage_v: if setup.config.monitor.autostart {
+            l.voltage_v
+        } else {
+            0.0
+        },
+        ..LoopConfig::default()
+    }
+}
+
+/// The parts [`Daemon::start`] hands back: the shared state and its tasks (the
+/// loop and hub threads are the daemon's: [`Daemon::take_threads`]).
+#[derive(Debug)]
+pub struct Started {
+    /// Shared state.
+    pub daemon: Arc<Daemon>,
+    /// Set to true to stop the manager.
+    pub shutdown: watch::Sender<bool>,
+    /// The manager task.
+    pub manager: tokio::task::JoinHandle<()>,
+    /// The webhook deliverer task.
+    pub deliverer: tokio::task::JoinHandle<()>,
+    /// The storage and card locks, held until the daemon has stopped.
+    pub locks: crate::lock::Locks,
+}
+
+impl Daemon {
+    /// Opens the store and the card, starts the loop thread, the hub and the manager.
+    /// Must be called inside a tokio runtime.
+    pub fn start(setup: Setup, storage_dir: &std::path::Path) -> Result<Started, StartError> {
+        // First of all: nothing may touch the database (not even marking a running
+        // experiment interrupted) while another daemon owns it.
+        let locks = crate::lock::Locks::acquire(storage_dir, &setup.card)?;
+        let opened = Store::open_limited(storage_dir, setup.config.storage.max_bytes)?;
+        let outbox = Arc::new(crate::webhook::Outbox::open(
+            opened.store.path(),
+            &setup.config.webhooks,
+        )?);
+        if let Some(max) = setup.config.storage.max_bytes {
+            outbox.limit_bytes(max)?;
+        }
+        // What a dead daemon left open gets its end events now (before any new one).
+        crate::daemon::closing::close_alarms(
+            &outbox,
+            opened.store.path(),
+            crate::clock::now_ms_f64(),
+        );
+        crate::daemon::closing::close_experiments(&outbox, &opened.closed);
+        let card = Card::open(&setup.card)?;
+        for line in card.self_check() {
+            tracing::info!("self-check: {line}");
+        }
+        for w in card.warnings() {
+            tracing::warn!("{w}");
+        }
+        let card_info = card.info();
+        let self_check = card.self_check();
+        let engine = Engine::new(
+            card,
+            motorlab_fdd::Detector::new(&setup.design.observer, setup.alarm),
+            setup.card.channels(),
+            setup.card.tach_v_per_rad_s(),
+        );
+        let config = loop_config(&setup);
+        let autostart_v = config.voltage_v;
+        let (loop_thread, control) = spawn_loop(engine, config).map_err(StartError::Loop)?;
+        let Control {
+            commands,
+            samples,
+            events,
+            status,
+        } = control;
+        let period_s = setup.design.period_s();
+        let (frames, _) = broadcast::channel(FRAME_BUFFER);
+        let (lifecycle_tx, lifecycle_rx) = mpsc::unbounded_channel();
+        let daemon = Arc::new(Daemon {
+            period_s,
+            card: card_info,
+            self_check,
+            status: StatusCell::new(status),
+            store: opened.store,
+            admission: tokio::sync::Mutex::new(()),
+            recorder: opened.recorder,
+            live: Mutex::new(Live {
+                mode: if autostart_v != 0.0 {
+                    Mode::Monitoring
+                } else {
+                    Mode::Idle
+                },
+                alarm: setup.alarm,
+                monitor_voltage_v: autostart_v,
+                current: None,
+                queue: VecDeque::new(),
+                alarms_raised: 0,
+                last_raise_tick: None,
+                loop_stop: None,
+                monitor_origin: 0,
+                raised_at: [None, None],
+                recent: VecDeque::new(),
+                recent_cap: (BACKFILL_S / period_s).ceil() as usize,
+            }),
+            frames,
+            version: env!("CARGO_PKG_VERSION"),
+            ws_clients: std::sync::atomic::AtomicUsize::new(0),
+            outbox: Arc::clone(&outbox),
+            commands: Mutex::new(commands),
+            work: Notify::new(),
+            lifecycle: lifecycle_tx,
+            hub_done: AtomicBool::new(false),
+            threads: Mutex::new(Threads::default()),
+            rearming: Mutex::new(()),
+            stopping: AtomicBool::new(false),
+            last_broadcast_tick: std::sync::atomic::AtomicU64::new(u64::MAX),
+            setup,
+        });
+        let hub = spawn_hub(&daemon, samples, events)
+            .map_err(|e| StartError::Loop(format!("starting the hub thread: {e}")))?;
+        *lock(&daemon.threads) = Threads {
+            loop_thread: Some(loop_thread),
+            hub: Some(hub),
+        };
+        let (shutdown, shutdown_rx) = watch::channel(false);
+        let deliverer = tokio::spawn(crate::webhook::run_deliverer(outbox, shutdown_rx.clone()));
+        let manager = tokio::spawn(manager(Arc::clone(&daemon), lifecycle_rx, shutdown_rx));
+        Ok(Started {
+            daemon,
+            shutdown,
+            manager,
+            deliverer,
+            locks,
+        })
+    }
+}

@@ -1,0 +1,461 @@
+//! The daemon's shared state: what it is doing, the loop in service, the queue, and
+//! the stream's fan-out.
+//!
+//! Key decision: one short-held lock ([`Live`]) over the state that changes
+//! together, taken by the hub, the manager and the handlers alike and never held
+//! across an await or a blocking call; what the real-time loop must hear goes to it
+//! as a [`Command`] through its ring, so no lock here is ever on the loop's path.
+
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
+
+use motorlab_config::Setup;
+use motorlab_daq::{Card, CardInfo};
+use motorlab_fdd::{AlarmConfig, EpisodeLog, Schedule};
+use motorlab_rt::{Command, CommandSender, LoopStatus, StopReason};
+use serde_json::{Value, json};
+use tokio::sync::{Notify, broadcast, mpsc};
+
+use crate::model::{ExperimentState, SampleRow};
+use crate::store::{Recorder, Store};
+
+use super::stream::{BACKFILL_S, FRAME_MAX_SAMPLES, Frame, WireSample, samples_frame};
+
+/// What the daemon is doing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    /// The loop runs at 0 V, watching.
+    Idle,
+    /// The loop applies the monitoring voltage and watches the residual.
+    Monitoring,
+    /// An experiment runs (or its motor is coming to rest).
+    Experiment,
+    /// The loop has stopped (a fault, or shutdown); the output is at 0 V until the
+    /// loop is re-armed (`POST /api/loop/start`).
+    Stopped,
+}
+
+/// A queued experiment.
+#[derive(Debug, Clone)]
+pub struct Queued {
+    /// Its identifier.
+    pub id: i64,
+    /// Its schedule.
+    pub schedule: Schedule,
+}
+
+/// The experiment in progress.
+#[derive(Debug)]
+pub struct Current {
+    /// Its identifier.
+    pub id: i64,
+    /// `true` once its schedule started (before: the motor is coming to rest).
+    pub started: bool,
+    /// A stop was asked for.
+    pub stop_requested: bool,
+    pub(super) episodes: EpisodeLog,
+    pub(super) rows: Vec<SampleRow>,
+}
+
+/// The daemon's mutable state, behind one short-held lock.
+#[derive(Debug)]
+pub struct Live {
+    /// What it is doing.
+    pub mode: Mode,
+    /// The alarm settings in force.
+    pub alarm: AlarmConfig,
+    /// The voltage outside experiments.
+    pub monitor_voltage_v: f64,
+    /// The experiment in progress.
+    pub current: Option<Current>,
+    /// Experiments waiting, in order.
+    pub queue: VecDeque<Queued>,
+    /// Alarms raised since start-up.
+    pub alarms_raised: u64,
+    /// The loop tick of the last raise counted in `alarms_raised`: a client adding
+    /// the raises it saw live knows which ones the count already holds.
+    pub last_raise_tick: Option<u64>,
+    /// Why the loop stopped, once it has.
+    pub loop_stop: Option<String>,
+    pub(crate) monitor_origin: u64,
+    /// Where each alarm (residual, invalid) was last raised: loop tick and
+    /// experiment, so that its clearing names the raise it ends.
+    pub(super) raised_at: [Option<(u64, Option<i64>)>; 2],
+    pub(super) recent: VecDeque<WireSample>,
+    pub(super) recent_cap: usize,
+}
+
+/// The running daemon's shared state.
+#[derive(Debug)]
+pub struct Daemon {
+    /// The configuration.
+    pub setup: Setup,
+    /// Loop period (s).
+    pub period_s: f64,
+    /// What the card says about itself.
+    pub card: CardInfo,
+    /// The card's start-up self-check.
+    pub self_check: Vec<String>,
+    /// The live status of the loop in service (a re-armed loop has its own).
+    pub status: StatusCell,
+    /// Read access to the recording.
+    pub store: Store,
+    /// Held from a new experiment's id to its place in the queue, so that the run
+    /// order is the id order (FIFO) however many requests arrive together.
+    pub admission: tokio::sync::Mutex<()>,
+    /// The recorder.
+    pub recorder: Recorder,
+    /// Mutable state.
+    pub live: Mutex<Live>,
+    /// WebSocket fan-out.
+    pub frames: broadcast::Sender<Frame>,
+    /// The software version.
+    pub version: &'static str,
+    /// WebSocket clients connected now.
+    pub ws_clients: std::sync::atomic::AtomicUsize,
+    /// The webhook outbox (in the same database).
+    pub outbox: Arc<crate::webhook::Outbox>,
+    pub(crate) commands: Mutex<CommandSender>,
+    pub(crate) work: Notify,
+    pub(crate) lifecycle: mpsc::UnboundedSender<Lifecycle>,
+    pub(crate) hub_done: AtomicBool,
+    /// The loop thread and the hub thread in service: joined at shutdown, or when a
+    /// stopped loop is re-armed ([`crate::daemon::rearm`]).
+    pub(crate) threads: Mutex<Threads>,
+    /// Held while a re-arm runs, and by shutdown: one at a time.
+    pub(crate) rearming: Mutex<()>,
+    pub(super) stopping: AtomicBool,
+    /// The last loop tick sent in a samples frame: a new client's backfill ends
+    /// there, and the live frames it receives begin after it.
+    pub(super) last_broadcast_tick: std::sync::atomic::AtomicU64,
+}
+
+/// The live status of the loop in service. A re-armed loop is a new loop with a
+/// status of its own (its stop reason is set once), so the daemon's reference to it
+/// is replaced then; readers take the current one for each read.
+#[derive(Debug)]
+pub struct StatusCell(Mutex<Arc<LoopStatus>>);
+
+impl StatusCell {
+    pub(crate) fn new(status: Arc<LoopStatus>) -> Self {
+        Self(Mutex::new(status))
+    }
+
+    /// The status of the loop in service.
+    pub fn current(&self) -> Arc<LoopStatus> {
+        Arc::clone(&lock(&self.0))
+    }
+
+    /// A copy of it now.
+    pub fn snapshot(&self) -> motorlab_rt::StatusSnapshot {
+        self.current().snapshot()
+    }
+
+    /// Why the loop in service stopped, once it has.
+    pub fn stop_reason(&self) -> Option<StopReason> {
+        self.current().stop_reason().cloned()
+    }
+
+    pub(crate) fn replace(&self, status: Arc<LoopStatus>) {
+        *lock(&self.0) = status;
+    }
+}
+
+/// The threads of the loop in service.
+#[derive(Debug, Default)]
+pub(crate) struct Threads {
+    pub(crate) loop_thread: Option<motorlab_rt::Running<Card>>,
+    pub(crate) hub: Option<std::thread::JoinHandle<()>>,
+}
+
+/// A loop event that concerns the manager.
+#[derive(Debug)]
+pub(crate) enum Lifecycle {
+    Started(i64),
+    Finished(i64, u64),
+    Stopped(i64, u64),
+    Rejected(i64, String),
+    LoopStopped(String),
+}
+
+pub(crate) fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(PoisonError::into_inner)
+}
+
+impl Daemon {
+    /// Sends a command to the loop.
+    pub fn command(&self, c: Command) -> Result<(), String> {
+        lock(&self.commands).send(c).map_err(|e| e.to_string())
+    }
+
+    /// The lock on the mutable state.
+    pub fn live(&self) -> MutexGuard<'_, Live> {
+        lock(&self.live)
+    }
+
+    /// Queues an experiment the store has recorded; its position (0: next to run).
+    pub fn enqueue(&self, q: Queued) -> usize {
+        let position = {
+            let mut live = self.live();
+            live.queue.push_back(q);
+            live.queue.len() - 1 + usize::from(live.current.is_some())
+        };
+        self.work.notify_one();
+        position
+    }
+
+    /// The experiment's place: `Some(0)` while it runs, `Some(n)` queued n-th, None
+    /// when it is neither.
+    pub fn position(&self, id: i64) -> Option<usize> {
+        let live = self.live();
+        if live.current.as_ref().is_some_and(|c| c.id == id) {
+            return Some(0);
+        }
+        live.queue
+            .iter()
+            .position(|q| q.id == id)
+            .map(|p| p + usize::from(live.current.is_some()))
+    }
+
+    /// Asks the experiment to stop. Ok(true) if it was queued or running.
+    pub fn stop_experiment(&self, id: i64) -> bool {
+        let mut live = self.live();
+        if let Some(p) = live.queue.iter().position(|q| q.id == id) {
+            live.queue.remove(p);
+            drop(live);
+            self.end_unrun(id, ExperimentState::Stopped, "stopped before it ran", None);
+            return true;
+        }
+        match live.current.as_mut() {
+            Some(c) if c.id == id => {
+                c.stop_requested = true;
+                let started = c.started;
+                drop(live);
+                if started {
+                    let _ = self.command(Command::StopExperiment);
+                }
+                self.work.notify_one();
+                true
+            }
+            _ => false,
+        }
+    }
+
+    /// Removes a queued experiment. Ok(true) if it was queued.
+    pub fn dequeue(&self, id: i64) -> bool {
+        let mut live = self.live();
+        match live.queue.iter().position(|q| q.id == id) {
+            Some(p) => {
+                live.queue.remove(p);
+                drop(live);
+                self.recorder.delete(id);
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// New alarm settings, live.
+    pub fn set_alarm(&self, alarm: AlarmConfig) -> Result<(), String> {
+        self.command(Command::SetAlarm(alarm))?;
+        self.live().alarm = alarm;
+        Ok(())
+    }
+
+    /// The loop and hub threads in service, for shutdown to join (none after a
+    /// re-arm that failed).
+    pub fn take_threads(
+        &self,
+    ) -> (
+        Option<motorlab_rt::Running<Card>>,
+        Option<std::thread::JoinHandle<()>>,
+    ) {
+        let mut t = lock(&self.threads);
+        (t.loop_thread.take(), t.hub.take())
+    }
+
+    /// Ends an experiment that never ran: recorded, its frame, its one end event.
+    pub(super) fn end_unrun(
+        &self,
+        id: i64,
+        state: ExperimentState,
+        message: &str,
+        closed_by: Option<&str>,
+    ) {
+        self.recorder.ended(id, state, Some(message.to_string()));
+        self.experiment_frame(id, state);
+        let data =
+            crate::daemon::closing::experiment_end(id, state, Some(message), None, closed_by);
+        let outbox = Arc::clone(&self.outbox);
+        let enqueue = move || {
+            if let Err(e) = outbox.enqueue("experiment.finished", data) {
+                tracing::error!("experiment {id}'s end could not be queued for its webhooks: {e}");
+            }
+        };
+        // Off the async workers when there are some (a commit takes milliseconds).
+        match tokio::runtime::Handle::try_current() {
+            Ok(rt) => drop(rt.spawn_blocking(enqueue)),
+            Err(_) => enqueue(),
+        }
+    }
+
+    /// Shutdown: the queued experiments will never run (`not_run`, each with its
+    /// frame and end event). Call after [`Daemon::begin_stopping`].
+    pub fn close_queue(&self) {
+        let queued: Vec<i64> = self.live().queue.drain(..).map(|q| q.id).collect();
+        for id in queued {
+            self.end_unrun(
+                id,
+                ExperimentState::NotRun,
+                crate::store::NOT_RUN_MESSAGE,
+                Some("shutdown"),
+            );
+        }
+    }
+
+    /// Shutdown, once the loop and the hub have stopped: each alarm still raised
+    /// is closed (frame and `alarm.cleared`, `"closed_by": "shutdown"`), then the
+    /// streams end: every WebSocket client gets what was sent before this, then a
+    /// close (1001).
+    pub fn close_alarms_and_streams(&self) {
+        let raised: Vec<(usize, (u64, Option<i64>))> = {
+            let mut live = self.live();
+            (0..2)
+                .filter_map(|slot| live.raised_at[slot].take().map(|r| (slot, r)))
+                .collect()
+        };
+        for (slot, (tick, experiment)) in raised {
+            let kind = if slot == 0 {
+                "residual"
+            } else {
+                "measurement_invalid"
+            };
+            self.close_alarm(kind, tick, experiment, "shutdown");
+        }
+        // The end of the stream: an empty frame, the last one (see ws.rs).
+        self.broadcast(String::new(), None);
+    }
+
+    /// Closes the alarm of `kind` raised at loop tick `tick` that no clearing will
+    /// end: its frame and its `alarm.cleared`, saying who closed it.
+    pub(super) fn close_alarm(
+        &self,
+        kind: &str,
+        tick: u64,
+        experiment: Option<i64>,
+        closed_by: &str,
+    ) {
+        let raised = json!({"kind": kind, "tick": tick, "experiment_id": experiment});
+        let data =
+            crate::daemon::closing::alarm_closing(&raised, closed_by, crate::clock::now_ms_f64());
+        let mut frame = data.clone();
+        if let Some(o) = frame.as_object_mut() {
+            o.insert("type".to_string(), Value::from("alarm"));
+        }
+        self.broadcast(frame.to_string(), None);
+        if let Err(e) = self.outbox.enqueue("alarm.cleared", data) {
+            tracing::error!("an alarm's closing could not be queued for its webhooks: {e}");
+        }
+    }
+
+    /// Whether the hub has finished (the loop stopped and everything was handed on).
+    pub fn hub_done(&self) -> bool {
+        self.hub_done.load(Ordering::Acquire)
+    }
+
+    /// Whether the daemon is shutting down.
+    pub fn is_stopping(&self) -> bool {
+        self.stopping.load(Ordering::Acquire)
+    }
+
+    /// Marks the daemon as stopping: no new experiment starts.
+    pub fn begin_stopping(&self) {
+        self.stopping.store(true, Ordering::Release);
+        self.work.notify_one();
+    }
+
+    pub(super) fn broadcast(&self, text: String, ticks: Option<(u64, u64)>) {
+        // No receivers is not an error: nobody is watching.
+        let _ = self.frames.send(Frame {
+            text: text.into(),
+            ticks,
+        });
+    }
+
+    pub(super) fn experiment_frame(&self, id: i64, state: ExperimentState) {
+        self.broadcast(
+            json!({"type": "experiment", "id": id, "state": state.as_str()}).to_string(),
+            None,
+        );
+    }
+
+    /// The backfill a new client gets: samples frames from `since_tick` (or the last
+    /// [`BACKFILL_S`] seconds), and a gap frame when `since_tick` is older than what
+    /// is kept. Returns the frames and the last loop tick they cover.
+    pub fn backfill(&self, since_tick: Option<u64>) -> (Vec<String>, Option<u64>) {
+        let live = self.live();
+        // Samples after the last frame sent are still in the hub's batch: they reach
+        // this client in that frame, so the backfill stops before them.
+        let sent = self.last_broadcast_tick.load(Ordering::Acquire);
+        if sent == u64::MAX {
+            return (Vec::new(), None);
+        }
+        let oldest = live.recent.front().map(|s| s.loop_tick);
+        let mut frames = Vec::new();
+        let from = match (since_tick, oldest) {
+            (Some(since), Some(oldest)) if since < oldest => {
+                frames.push(
+                    json!({"type": "gap", "from_tick": since, "to_tick": oldest - 1,
+                           "missed": oldest - since, "reason": "older than the backfill kept"})
+                    .to_string(),
+                );
+                oldest
+            }
+            (Some(since), _) => since,
+            (None, _) => 0,
+        };
+        // Copy under the lock, serialize after it: the hub waits on this lock.
+        let kept: Vec<WireSample> = live
+            .recent
+            .iter()
+            .filter(|s| s.loop_tick >= from && s.loop_tick <= sent)
+            .copied()
+            .collect();
+        drop(live);
+        let mut batch: Vec<WireSample> = Vec::new();
+        let mut last = None;
+        for s in kept {
+            if batch.last().is_some_and(|b| {
+                b.experiment != s.experiment
+                    || b.loop_tick + 1 != s.loop_tick
+                    || batch.len() >= FRAME_MAX_SAMPLES
+            }) {
+                frames.push(samples_frame(&batch, crate::clock::now_ms_f64()));
+                batch.clear();
+            }
+            batch.push(s);
+            last = Some(s.loop_tick);
+        }
+        if !batch.is_empty() {
+            frames.push(samples_frame(&batch, crate::clock::now_ms_f64()));
+        }
+        (frames, last)
+    }
+
+    /// The `hello` frame.
+    pub fn hello(&self) -> String {
+        let live = self.live();
+        json!({
+            "type": "hello",
+            "version": self.version,
+            "period_s": self.period_s,
+            "band": {"lower": live.alarm.band.lower, "upper": live.alarm.band.upper},
+            "mode": live.mode,
+            "experiment_id": live.current.as_ref().map(|c| c.id),
+            "backfill_s": BACKFILL_S,
+        })
+        .to_string()
+    }
+}

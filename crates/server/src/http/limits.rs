@@ -1,0 +1,17 @@
+//! The HTTP edge's bounds on what a request may ask for.
+//!
+//! Key decision: a leaf, like [`super::error`]: the router, the handlers and the
+//! OpenAPI document read the same numbers from here, so the document cannot promise
+//! one bound while a handler enforces another.
+
+/// Largest request body accepted (bytes).
+pub const MAX_BODY: usize = 64 * 1024;
+/// Longest experiment accepted (s): one day. Without a bound a huge `duration_s`
+/// (schemathesis sent 4e306) overflowed the manager's deadline arithmetic, killed it,
+/// and left that experiment running and recording forever with the queue stalled.
+/// [`motorlab_fdd::Schedule::validate`] enforces it ([`motorlab_fdd::limits`]).
+pub const MAX_DURATION_S: f64 = motorlab_fdd::limits::MAX_DURATION_S;
+/// Largest `limit` of the webhook delivery log.
+pub const MAX_DELIVERIES_LIMIT: u32 = 500;
+/// How long a request may take before it is answered 408.
+pub const REQUEST_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(30);

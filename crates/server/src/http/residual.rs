@@ -1,0 +1,64 @@
+//! `GET /api/scenarios`, `GET/PUT /api/residual`: the paper's scenarios and the
+//! residual's alarm settings.
+//!
+//! Key decision: new settings reach the loop as one command and are the daemon's
+//! only once the loop has taken it.
+
+use std::sync::Arc;
+
+use axum::body::Bytes;
+use axum::extract::State;
+use axum::http::StatusCode;
+use motorlab_fdd::{AlarmConfig, Band, Scenario};
+use serde::Deserialize;
+use serde_json::{Value, json};
+
+use super::body::parse_body;
+use super::error::{ApiError, ApiResult};
+use crate::daemon::Daemon;
+
+pub(super) async fn scenarios() -> axum::Json<Value> {
+    axum::Json(json!(
+        Scenario::ALL
+            .iter()
+            .map(|s| json!({"name": s.name(), "schedule": s.schedule()}))
+            .collect::<Vec<_>>()
+    ))
+}
+
+pub(super) async fn get_residual(State(d): State<Arc<Daemon>>) -> axum::Json<Value> {
+    axum::Json(crate::report::alarm_json(&d.live().alarm))
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ResidualBody {
+    lower: f64,
+    upper: f64,
+    raise_after: Option<u32>,
+    clear_after: Option<u32>,
+    arm_after_s: Option<f64>,
+}
+
+pub(super) async fn put_residual(
+    State(d): State<Arc<Daemon>>,
+    body: Bytes,
+) -> ApiResult<axum::Json<Value>> {
+    let b: ResidualBody = parse_body(&body)?;
+    let old = d.live().alarm;
+    let alarm = AlarmConfig {
+        band: Band {
+            lower: b.lower,
+            upper: b.upper,
+        },
+        raise_after: b.raise_after.unwrap_or(old.raise_after),
+        clear_after: b.clear_after.unwrap_or(old.clear_after),
+        arm_after_s: b.arm_after_s.unwrap_or(old.arm_after_s),
+    };
+    alarm.validate().map_err(|e| {
+        ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid", e.to_string()).field(e.field())
+    })?;
+    d.set_alarm(alarm)
+        .map_err(|e| ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "loop_stopped", e))?;
+    Ok(axum::Json(crate::report::alarm_json(&alarm)))
+}
