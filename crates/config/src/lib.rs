@@ -24,6 +24,7 @@
 #![forbid(unsafe_code)]
 
 pub mod redact;
+pub mod secret;
 
 use std::path::{Path, PathBuf};
 
@@ -623,25 +624,8 @@ fn validate_daemon(c: &Config) -> Result<(), String> {
                 redact::url(&w.url)
             ));
         }
-        let Some(b64) = w.secret.strip_prefix("whsec_") else {
-            return Err(format!(
-                "{key}.secret: must start with \"whsec_\" (Standard Webhooks)"
-            ));
-        };
-        use base64::Engine as _;
-        match base64::engine::general_purpose::STANDARD.decode(b64) {
-            Ok(key) if key.len() >= 16 => {}
-            Ok(bytes) => {
-                return Err(format!(
-                    "{key}.secret: the key after \"whsec_\" is {} bytes; use at least 16 (24 to 64 is usual)",
-                    bytes.len()
-                ));
-            }
-            Err(e) => {
-                return Err(format!(
-                    "{key}.secret: the part after \"whsec_\" is not base64 ({e})"
-                ));
-            }
+        if let Err(e) = secret::webhook_key(&w.secret) {
+            return Err(format!("{key}.secret: {e}"));
         }
         if c.webhooks[..i].iter().any(|o| o.url == w.url) {
             return Err(format!(

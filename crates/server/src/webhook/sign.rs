@@ -11,17 +11,11 @@ use super::error::*;
 
 pub(super) type HmacSha256 = Hmac<Sha256>;
 
-/// The key of a `whsec_…` secret (the prefix is optional, as in the reference
-/// implementations).
+/// The key of a `whsec_…` secret: the configuration's own decoder
+/// ([`motorlab_config::secret::webhook_key`]), so the key that signs is the one the
+/// configuration accepted.
 pub(super) fn decode_secret(secret: &str) -> Result<Vec<u8>, WebhookError> {
-    let b64 = secret.strip_prefix("whsec_").unwrap_or(secret);
-    let key = STANDARD_PAD_INDIFFERENT.decode(b64).map_err(|e| {
-        WebhookError::Secret(format!("the part after \"whsec_\" is not base64: {e}"))
-    })?;
-    if key.is_empty() {
-        return Err(WebhookError::Secret("the key is empty".to_string()));
-    }
-    Ok(key)
+    motorlab_config::secret::webhook_key(secret).map_err(|e| WebhookError::Secret(e.to_string()))
 }
 
 pub(super) fn mac(
