@@ -66,9 +66,50 @@ pub enum ServeError {
         /// Why.
         source: std::io::Error,
     },
-    /// A setting that cannot work.
-    #[error("{0}")]
-    Config(String),
+    /// A token shorter than the minimum.
+    #[error("server.token (or MOTORLAB_TOKEN): must be at least {min_chars} characters")]
+    ShortToken {
+        /// The minimum ([`motorlab_config::MIN_TOKEN_CHARS`]).
+        min_chars: usize,
+    },
+    /// An address beyond this machine without a token.
+    #[error(
+        "listening on {listen} (beyond this machine) needs a token: set MOTORLAB_TOKEN or server.token (at least {min_chars} characters), or listen on 127.0.0.1"
+    )]
+    NeedsToken {
+        /// The address asked for.
+        listen: SocketAddr,
+        /// The token's minimum length.
+        min_chars: usize,
+    },
+    /// `[server] listen` is not an address.
+    #[error("server.listen = {0:?}: not an address")]
+    BadListen(String),
+    /// `--web-dir` has no built dashboard.
+    #[error(
+        "--web-dir {}: no index.html there; build the dashboard first: cd web && npm ci && npm run build (needs Node.js)",
+        .0.display()
+    )]
+    NoDashboard(PathBuf),
+}
+
+/// What went wrong while the daemon stopped (it has stopped all the same).
+#[derive(Debug, thiserror::Error)]
+pub enum ShutdownError {
+    /// A blocking step of the shutdown panicked or was cancelled.
+    #[error("{what}: {source}")]
+    Task {
+        /// The step.
+        what: &'static str,
+        /// Why.
+        source: tokio::task::JoinError,
+    },
+    /// The card did not take 0 V.
+    #[error("driving the output to 0 V failed: {0}")]
+    SafeState(motorlab_daq::DaqError),
+    /// The recorder's last write is not confirmed.
+    #[error("the recorder did not confirm its last write")]
+    Unflushed,
 }
 
 /// A running daemon.
@@ -92,15 +133,14 @@ pub use http::serve::SEND_BUFFER_BYTES;
 fn guard_listen(listen: SocketAddr, token: Option<&str>) -> Result<(), ServeError> {
     match token {
         Some(t) if t.chars().count() < motorlab_config::MIN_TOKEN_CHARS => {
-            Err(ServeError::Config(format!(
-                "server.token (or MOTORLAB_TOKEN): must be at least {} characters",
-                motorlab_config::MIN_TOKEN_CHARS
-            )))
+            Err(ServeError::ShortToken {
+                min_chars: motorlab_config::MIN_TOKEN_CHARS,
+            })
         }
-        None if !listen.ip().is_loopback() => Err(ServeError::Config(format!(
-            "listening on {listen} (beyond this machine) needs a token: set MOTORLAB_TOKEN or server.token (at least {} characters), or listen on 127.0.0.1",
-            motorlab_config::MIN_TOKEN_CHARS
-        ))),
+        None if !listen.ip().is_loopback() => Err(ServeError::NeedsToken {
+            listen,
+            min_chars: motorlab_config::MIN_TOKEN_CHARS,
+        }),
         _ => Ok(()),
     }
 }
@@ -110,12 +150,12 @@ fn guard_listen(listen: SocketAddr, token: Option<&str>) -> Result<(), ServeErro
 pub async fn start(setup: Setup, opts: RunOptions) -> Result<Server, ServeError> {
     let listen: SocketAddr = match opts.listen {
         Some(a) => a,
-        None => setup.config.server.listen.parse().map_err(|_| {
-            ServeError::Config(format!(
-                "server.listen = {:?}: not an address",
-                setup.config.server.listen
-            ))
-        })?,
+        None => setup
+            .config
+            .server
+            .listen
+            .parse()
+            .map_err(|_| ServeError::BadListen(setup.config.server.listen.clone()))?,
     };
     guard_listen(listen, setup.config.server.token.as_deref())?;
     let storage = opts
@@ -124,10 +164,7 @@ pub async fn start(setup: Setup, opts: RunOptions) -> Result<Server, ServeError>
     if let Some(dir) = &opts.web_dir
         && !dir.join("index.html").is_file()
     {
-        return Err(ServeError::Config(format!(
-            "--web-dir {}: no index.html there; build the dashboard first: cd web && npm ci && npm run build (needs Node.js)",
-            dir.display()
-        )));
+        return Err(ServeError::NoDashboard(dir.clone()));
     }
     let listener = tokio::net::TcpListener::bind(listen)
         .await
@@ -165,7 +202,7 @@ impl Server {
     /// running one stopped (and marked so); the loop to 0 V; the alarms still
     /// raised closed; the WebSocket streams ended after those frames; the recorder
     /// flushed; connections closed; the storage and card locks released.
-    pub async fn shutdown(self) -> Result<(), String> {
+    pub async fn shutdown(self) -> Result<(), ShutdownError> {
         let d = &self.daemon;
         d.begin_stopping();
         d.close_queue();
@@ -187,7 +224,10 @@ impl Server {
                 d.take_threads()
             })
             .await
-            .map_err(|e| format!("stopping the loop: {e}"))?
+            .map_err(|source| ShutdownError::Task {
+                what: "stopping the loop",
+                source,
+            })?
         };
         let Started {
             shutdown,
@@ -205,7 +245,10 @@ impl Server {
             exit
         })
         .await
-        .map_err(|e| format!("joining the loop thread: {e}"))?;
+        .map_err(|source| ShutdownError::Task {
+            what: "joining the loop thread",
+            source,
+        })?;
         d.close_alarms_and_streams();
         // Bounded waits: the clients get their last frames and the close, the
         // receivers the end events (what is left is delivered at the next start).
@@ -240,10 +283,10 @@ impl Server {
         // Last: another daemon may take the storage and the card from here on.
         drop(locks);
         if let Some(e) = exit.and_then(|x| x.safe_state) {
-            return Err(format!("driving the output to 0 V failed: {e}"));
+            return Err(ShutdownError::SafeState(e));
         }
         if !flushed {
-            return Err("the recorder did not confirm its last write".to_string());
+            return Err(ShutdownError::Unflushed);
         }
         tracing::info!("stopped; output at 0 V");
         Ok(())

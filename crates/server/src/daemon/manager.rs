@@ -219,7 +219,7 @@ async fn drive(
     // From rest: 0 V first. The simulated card restarts its motor at rest when the
     // experiment starts, so only a real motor has to be waited for.
     if let Err(e) = d.command(Command::SetVoltage(0.0)) {
-        return Outcome::Failed(e);
+        return Outcome::Failed(e.to_string());
     }
     if d.card.kind != "sim" {
         let rest = rest_speed_rad_s(d);
@@ -247,7 +247,7 @@ async fn drive(
         return Outcome::Stopped("stopped before its schedule started".to_string());
     }
     if let Err(e) = d.command(Command::StartExperiment(start)) {
-        return Outcome::Failed(e);
+        return Outcome::Failed(e.to_string());
     }
     // Generous: the schedule's own time, plus slack for a loaded machine. Clamped
     // (the API admits at most a day) so that no duration can overflow the deadline.

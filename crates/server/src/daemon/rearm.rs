@@ -18,7 +18,7 @@ use motorlab_daq::{Card, DaqError};
 use motorlab_rt::{Control, Engine, LoopConfig};
 
 use super::hub::spawn_hub;
-use super::start::{loop_config, spawn_loop};
+use super::start::{LoopStartError, loop_config, spawn_loop};
 use super::state::{Daemon, Mode, Threads, lock};
 
 /// How long a re-arm waits for the hub to hand on the stopped loop's last samples
@@ -45,7 +45,7 @@ pub enum RearmError {
     Card(DaqError),
     /// The loop could not be set up or its threads started.
     #[error("the real-time loop could not start: {0}; it stays stopped")]
-    Loop(String),
+    Loop(#[from] LoopStartError),
 }
 
 /// What a successful re-arm reports.
@@ -119,7 +119,7 @@ pub fn rearm(d: &Arc<Daemon>) -> Result<Rearmed, RearmError> {
         first_loop_tick,
         ..loop_config(&d.setup)
     };
-    let (running, control) = spawn_loop(engine, config).map_err(RearmError::Loop)?;
+    let (running, control) = spawn_loop(engine, config)?;
     let Control {
         commands,
         samples,
@@ -149,14 +149,14 @@ pub fn rearm(d: &Arc<Daemon>) -> Result<Rearmed, RearmError> {
         Ok(h) => h,
         Err(e) => {
             // No hub, no loop: stop the new one in the safe state, and stay stopped.
-            let why = format!("the re-armed loop's hub thread did not start: {e}");
+            let why = LoopStartError::Hub(e);
             let _ = d.command(motorlab_rt::Command::Shutdown);
             drop(running.join());
             d.hub_done.store(true, std::sync::atomic::Ordering::Release);
             {
                 let mut live = d.live();
                 live.mode = Mode::Stopped;
-                live.loop_stop = Some(format!("{why}; output set to 0 V"));
+                live.loop_stop = Some(format!("the re-armed loop: {why}; output set to 0 V"));
             }
             return Err(RearmError::Loop(why));
         }

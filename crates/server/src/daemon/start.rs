@@ -38,7 +38,21 @@ pub enum StartError {
     Card(#[from] motorlab_daq::DaqError),
     /// The loop.
     #[error("the real-time loop: {0}")]
-    Loop(String),
+    Loop(#[from] LoopStartError),
+}
+
+/// Why a loop (at start-up or at a re-arm) could not be started.
+#[derive(Debug, thiserror::Error)]
+pub enum LoopStartError {
+    /// The loop refused its settings.
+    #[error(transparent)]
+    Setup(#[from] motorlab_rt::SetupError),
+    /// Its thread did not start.
+    #[error("starting its thread: {0}")]
+    Thread(std::io::Error),
+    /// The hub's thread did not start.
+    #[error("starting the hub thread: {0}")]
+    Hub(std::io::Error),
 }
 
 /// The real-time loop on `engine`, on its own thread, with its control side; the
@@ -46,11 +60,9 @@ pub enum StartError {
 pub(crate) fn spawn_loop(
     engine: motorlab_rt::Engine<Card>,
     config: LoopConfig,
-) -> Result<(motorlab_rt::Running<Card>, motorlab_rt::Control), String> {
-    let (lp, control) = RtLoop::new(engine, config, MonotonicClock).map_err(|e| e.to_string())?;
-    let running = lp
-        .spawn()
-        .map_err(|e| format!("starting its thread: {e}"))?;
+) -> Result<(motorlab_rt::Running<Card>, motorlab_rt::Control), LoopStartError> {
+    let (lp, control) = RtLoop::new(engine, config, MonotonicClock)?;
+    let running = lp.spawn().map_err(LoopStartError::Thread)?;
     for w in running.realtime.warnings() {
         tracing::warn!("{w}");
     }
@@ -136,7 +148,7 @@ impl Daemon {
         );
         let config = loop_config(&setup);
         let autostart_v = config.voltage_v;
-        let (loop_thread, control) = spawn_loop(engine, config).map_err(StartError::Loop)?;
+        let (loop_thread, control) = spawn_loop(engine, config)?;
         let Control {
             commands,
             samples,
@@ -186,8 +198,7 @@ impl Daemon {
             last_broadcast_tick: std::sync::atomic::AtomicU64::new(u64::MAX),
             setup,
         });
-        let hub = spawn_hub(&daemon, samples, events)
-            .map_err(|e| StartError::Loop(format!("starting the hub thread: {e}")))?;
+        let hub = spawn_hub(&daemon, samples, events).map_err(LoopStartError::Hub)?;
         *lock(&daemon.threads) = Threads {
             loop_thread: Some(loop_thread),
             hub: Some(hub),

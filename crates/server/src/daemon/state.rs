@@ -13,7 +13,7 @@ use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 use motorlab_config::Setup;
 use motorlab_daq::{Card, CardInfo};
 use motorlab_fdd::{AlarmConfig, EpisodeLog, Schedule};
-use motorlab_rt::{Command, CommandSender, LoopStatus, StopReason};
+use motorlab_rt::{Command, CommandSender, LoopStatus, SendError, StopReason};
 use serde_json::{Value, json};
 use tokio::sync::{Notify, broadcast, mpsc};
 
@@ -186,8 +186,8 @@ pub(crate) fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
 
 impl Daemon {
     /// Sends a command to the loop.
-    pub fn command(&self, c: Command) -> Result<(), String> {
-        lock(&self.commands).send(c).map_err(|e| e.to_string())
+    pub fn command(&self, c: Command) -> Result<(), SendError> {
+        lock(&self.commands).send(c)
     }
 
     /// The lock on the mutable state.
@@ -258,7 +258,7 @@ impl Daemon {
     }
 
     /// New alarm settings, live.
-    pub fn set_alarm(&self, alarm: AlarmConfig) -> Result<(), String> {
+    pub fn set_alarm(&self, alarm: AlarmConfig) -> Result<(), SendError> {
         self.command(Command::SetAlarm(alarm))?;
         self.live().alarm = alarm;
         Ok(())

@@ -94,8 +94,8 @@ fn field_in(message: &str) -> Option<String> {
 
 /// Runs blocking work (the store, the outbox) off the async workers; its error is a
 /// 500 with the detail in the log.
-pub(crate) async fn blocking<T: Send + 'static>(
-    f: impl FnOnce() -> Result<T, String> + Send + 'static,
+pub(crate) async fn blocking<T: Send + 'static, E: std::fmt::Display + Send + 'static>(
+    f: impl FnOnce() -> Result<T, E> + Send + 'static,
 ) -> ApiResult<T> {
     tokio::task::spawn_blocking(f)
         .await

@@ -195,7 +195,10 @@ async fn view(d: &Arc<Daemon>, cals: &Calibrations, id: u64) -> Result<Value, Ap
     if cal.result.is_none() {
         let d2 = Arc::clone(d);
         let (ids, settle_s, margin) = (cal.experiments.clone(), cal.settle_s, cal.margin);
-        let outcome = blocking(move || Ok(evaluate(&d2, &ids, settle_s, margin))).await?;
+        let outcome = blocking(move || {
+            Ok::<_, std::convert::Infallible>(evaluate(&d2, &ids, settle_s, margin))
+        })
+        .await?;
         if let Some(result) = outcome {
             cal.result = Some(result.clone());
             if let Some(c) = cals.list().iter_mut().find(|c| c.id == id) {
@@ -318,8 +321,13 @@ pub async fn apply(
     alarm
         .validate()
         .map_err(|e| ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid", e.to_string()))?;
-    d.set_alarm(alarm)
-        .map_err(|e| ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "loop_stopped", e))?;
+    d.set_alarm(alarm).map_err(|e| {
+        ApiError::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "loop_stopped",
+            e.to_string(),
+        )
+    })?;
     if let Some(c) = cals.list().iter_mut().find(|c| c.id == id) {
         c.applied = true;
     }

@@ -32,8 +32,7 @@ pub(super) async fn list_deliveries(
     }
     let offset = page.offset.unwrap_or(0);
     let outbox = Arc::clone(&d.outbox);
-    let items =
-        blocking(move || outbox.deliveries(limit, offset).map_err(|e| e.to_string())).await?;
+    let items = blocking(move || outbox.deliveries(limit, offset)).await?;
     Ok(axum::Json(
         json!({"items": items, "limit": limit, "offset": offset}),
     ))

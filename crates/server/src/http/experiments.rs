@@ -155,7 +155,7 @@ pub(super) async fn post_experiment(
     let (id, _) = admit(&d, new, schedule).await?;
     let row = {
         let d = Arc::clone(&d);
-        blocking(move || d.store.get(id).map_err(|e| e.to_string())).await?
+        blocking(move || d.store.get(id)).await?
     }
     .ok_or_else(|| ApiError::internal("a new experiment vanished"))?;
     let body = experiment_json(&d, &row);
@@ -184,9 +184,9 @@ pub(super) async fn list_experiments(
     let rows = {
         let d = Arc::clone(&d);
         blocking(move || {
-            let rows = d.store.list(limit, offset).map_err(|e| e.to_string())?;
-            let total = d.store.count().map_err(|e| e.to_string())?;
-            Ok((rows, total))
+            let rows = d.store.list(limit, offset)?;
+            let total = d.store.count()?;
+            Ok::<_, crate::store::StoreError>((rows, total))
         })
         .await?
     };
@@ -201,7 +201,7 @@ pub(super) async fn list_experiments(
 
 pub(super) async fn row(d: &Arc<Daemon>, id: i64) -> ApiResult<ExperimentRow> {
     let d2 = Arc::clone(d);
-    blocking(move || d2.store.get(id).map_err(|e| e.to_string()))
+    blocking(move || d2.store.get(id))
         .await?
         .ok_or_else(|| ApiError::not_found(format!("no experiment {id}")).field("id"))
 }
@@ -249,7 +249,7 @@ pub(super) async fn get_provenance(
 ) -> ApiResult<axum::Json<Value>> {
     let id = crate::http::strict::id(&id)?;
     let d2 = Arc::clone(&d);
-    blocking(move || d2.store.provenance(id).map_err(|e| e.to_string()))
+    blocking(move || d2.store.provenance(id))
         .await?
         .map(|mut p| {
             // A record written before webhook URLs were serialized redacted.
@@ -295,7 +295,10 @@ pub(super) async fn delete_experiment(
     // The 204 only once the row is gone: the recorder deletes it on its own thread,
     // and a GET right after the 204 still found it (schemathesis: use after free).
     let recorder = d.recorder.clone();
-    let gone = blocking(move || Ok(recorder.flush(std::time::Duration::from_secs(10)))).await?;
+    let gone = blocking(move || {
+        Ok::<_, std::convert::Infallible>(recorder.flush(std::time::Duration::from_secs(10)))
+    })
+    .await?;
     if !gone {
         return Err(ApiError::internal(format!(
             "experiment {id}: the recorder did not confirm its deletion"

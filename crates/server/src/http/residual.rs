@@ -58,7 +58,12 @@ pub(super) async fn put_residual(
     alarm.validate().map_err(|e| {
         ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid", e.to_string()).field(e.field())
     })?;
-    d.set_alarm(alarm)
-        .map_err(|e| ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "loop_stopped", e))?;
+    d.set_alarm(alarm).map_err(|e| {
+        ApiError::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "loop_stopped",
+            e.to_string(),
+        )
+    })?;
     Ok(axum::Json(crate::report::alarm_json(&alarm)))
 }
