@@ -63,6 +63,51 @@ const TIMER_NANOSEC: u32 = 5;
 /// The longest instruction list accepted (more: ENOMEM).
 const MAX_INSNS: u32 = 1 << 20;
 
+/// An empty instruction, to fill a [`Scratch`] of them.
+const NO_INSN: comedi_insn = comedi_insn {
+    insn: 0,
+    n: 0,
+    data: ptr::null_mut(),
+    subdev: 0,
+    chanspec: 0,
+    unused: [0; 3],
+};
+
+/// Elements a [`Scratch`] holds on the stack: the kernel's smallest sample buffer.
+const SMALL_SCRATCH: usize = MIN_SAMPLES as usize;
+
+/// The scratch buffer of an instruction (the kernel's `kmalloc`'d one): on the stack
+/// when small, as for every single-sample read and write and for the short lists of
+/// `comedi_data_read_delayed`, so that the emulated ioctl takes no more of the
+/// process's heap than the real one does (none), and the no-allocation tests of the
+/// code above it measure that code alone. Larger requests go to the heap.
+struct Scratch<T> {
+    zero: T,
+    small: [T; SMALL_SCRATCH],
+    large: Vec<T>,
+}
+
+impl<T: Copy> Scratch<T> {
+    /// An empty buffer whose elements start as `zero`.
+    fn new(zero: T) -> Self {
+        Self {
+            zero,
+            small: [zero; SMALL_SCRATCH],
+            large: Vec::new(),
+        }
+    }
+
+    /// `n` elements, all `zero`.
+    fn take(&mut self, n: usize) -> &mut [T] {
+        if n <= SMALL_SCRATCH {
+            &mut self.small[..n]
+        } else {
+            self.large = vec![self.zero; n];
+            &mut self.large
+        }
+    }
+}
+
 /// Registered device paths → devices.
 static DEVICES: Mutex<BTreeMap<String, Arc<Shared>>> = Mutex::new(BTreeMap::new());
 /// Open emulated descriptors → devices.
@@ -427,9 +472,10 @@ unsafe fn emulated_ioctl(dev: &Shared, fd: c_int, req: u32, arg: *mut c_void) ->
             let raw = unsafe { read_user(arg.cast::<comedi_insn>())? };
             let mut insn = head(&raw);
             insn.n = insn.n.min(MAX_SAMPLES);
-            let mut data = vec![0u32; insn.n.max(MIN_SAMPLES) as usize];
+            let mut scratch = Scratch::new(0u32);
+            let data = scratch.take(insn.n.max(MIN_SAMPLES) as usize);
             // SAFETY: raw.data holds raw.n samples (the ioctl's contract), ≥ insn.n.
-            unsafe { run_insn(&mut st, dev, fd, &insn, raw.data, &mut data)? };
+            unsafe { run_insn(&mut st, dev, fd, &insn, raw.data, data)? };
             Ok(insn.n as c_int)
         }
         COMEDI_INSNLIST => {
@@ -440,27 +486,19 @@ unsafe fn emulated_ioctl(dev: &Shared, fd: c_int, req: u32, arg: *mut c_void) ->
             if list.n_insns > MAX_INSNS {
                 return Err(libc::ENOMEM);
             }
-            let mut insns = vec![
-                comedi_insn {
-                    insn: 0,
-                    n: 0,
-                    data: ptr::null_mut(),
-                    subdev: 0,
-                    chanspec: 0,
-                    unused: [0; 3],
-                };
-                list.n_insns as usize
-            ];
+            let mut scratch = Scratch::new(NO_INSN);
+            let insns = scratch.take(list.n_insns as usize);
             // SAFETY: list.insns holds n_insns instructions (the ioctl's contract).
-            unsafe { read_user_slice(list.insns, &mut insns)? };
+            unsafe { read_user_slice(list.insns, insns)? };
             if insns.iter().any(|i| i.n > MAX_SAMPLES) {
                 return Err(libc::EINVAL);
             }
             let max_n = insns.iter().map(|i| i.n).fold(MIN_SAMPLES, u32::max);
-            let mut data = vec![0u32; max_n as usize];
-            for raw in &insns {
+            let mut samples = Scratch::new(0u32);
+            let data = samples.take(max_n as usize);
+            for raw in insns.iter() {
                 // SAFETY: each raw.data holds raw.n samples (the ioctl's contract).
-                unsafe { run_insn(&mut st, dev, fd, &head(raw), raw.data, &mut data)? };
+                unsafe { run_insn(&mut st, dev, fd, &head(raw), raw.data, data)? };
             }
             Ok(insns.len() as c_int)
         }
