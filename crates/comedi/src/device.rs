@@ -4,10 +4,11 @@ use std::ffi::{CStr, CString};
 use std::os::unix::ffi::{OsStrExt, OsStringExt};
 use std::path::{Path, PathBuf};
 use std::ptr::NonNull;
+use std::sync::Arc;
 
 use comedi_sys as sys;
 
-use crate::error::{Error, Result, last_error};
+use crate::error::{Context, Error, Result, last_error, last_transfer_error};
 use crate::{Aref, Direction, Polynomial, Range, SubdeviceFlags, SubdeviceType, Unit};
 
 /// An open device; closed on drop (`comedi_close`).
@@ -28,7 +29,8 @@ use crate::{Aref, Direction, Polynomial, Range, SubdeviceFlags, SubdeviceType, U
 #[derive(Debug)]
 pub struct Device {
     ptr: NonNull<sys::comedi_t>,
-    path: PathBuf,
+    /// Shared with the errors of failed sample transfers, which then need not copy it.
+    path: Arc<Path>,
 }
 
 // SAFETY: a comedi_t is a heap block plus a file descriptor, with no thread-local
@@ -43,7 +45,7 @@ impl Device {
     /// A path with a NUL byte is an [`Error`] (function `comedi_open`, `EINVAL`), not a
     /// panic.
     pub fn open(path: impl AsRef<Path>) -> Result<Device> {
-        let path = path.as_ref().to_path_buf();
+        let path: Arc<Path> = Arc::from(path.as_ref());
         let c_path = path_to_cstring(&path, "comedi_open")?;
         // SAFETY: c_path is a valid NUL-terminated string that outlives the call.
         let ptr = unsafe { sys::comedi_open(c_path.as_ptr()) };
@@ -205,7 +207,7 @@ impl Device {
         })
     }
 
-    /// Reads one sample (`comedi_data_read`). No allocation unless it fails.
+    /// Reads one sample (`comedi_data_read`). No allocation, even when it fails.
     pub fn data_read(&self, subdevice: u32, channel: u32, range: u32, aref: Aref) -> Result<u32> {
         let mut data: sys::lsampl_t = 0;
         // SAFETY: self.ptr is a live handle; `data` is a valid out-pointer for one
@@ -214,9 +216,10 @@ impl Device {
             sys::comedi_data_read(self.raw(), subdevice, channel, range, aref.raw(), &mut data)
         };
         if ret < 0 {
-            return Err(last_error("comedi_data_read", || {
-                self.ctx_io(subdevice, channel, range, aref)
-            }));
+            return Err(last_transfer_error(
+                "comedi_data_read",
+                self.ctx_io(subdevice, channel, range, aref, None),
+            ));
         }
         Ok(data)
     }
@@ -246,16 +249,17 @@ impl Device {
         };
         // Success is 3 (instructions executed), not 1: only negative is failure.
         if ret < 0 {
-            return Err(last_error("comedi_data_read_delayed", || {
-                self.ctx_io(subdevice, channel, range, aref)
-            }));
+            return Err(last_transfer_error(
+                "comedi_data_read_delayed",
+                self.ctx_io(subdevice, channel, range, aref, None),
+            ));
         }
         Ok(data)
     }
 
     /// Writes one sample (`comedi_data_write`). The kernel rejects `raw > maxdata`
     /// (`EINVAL`); [`OutputConverter`](crate::OutputConverter) clamps first. No
-    /// allocation unless it fails.
+    /// allocation, even when it fails.
     pub fn data_write(
         &self,
         subdevice: u32,
@@ -269,12 +273,10 @@ impl Device {
             sys::comedi_data_write(self.raw(), subdevice, channel, range, aref.raw(), raw)
         };
         if ret < 0 {
-            return Err(last_error("comedi_data_write", || {
-                format!(
-                    "{}, raw {raw}",
-                    self.ctx_io(subdevice, channel, range, aref)
-                )
-            }));
+            return Err(last_transfer_error(
+                "comedi_data_write",
+                self.ctx_io(subdevice, channel, range, aref, Some(raw)),
+            ));
         }
         Ok(())
     }
@@ -412,11 +414,24 @@ impl Device {
         )
     }
 
-    fn ctx_io(&self, subdevice: u32, channel: u32, range: u32, aref: Aref) -> String {
-        format!(
-            "{}, subdevice {subdevice}, channel {channel}, range {range}, aref {aref}",
-            self.path.display()
-        )
+    /// A sample transfer's context: fields, and a reference to the path, so that a
+    /// failed transfer (a real-time loop's error path) allocates nothing.
+    fn ctx_io(
+        &self,
+        subdevice: u32,
+        channel: u32,
+        range: u32,
+        aref: Aref,
+        raw: Option<u32>,
+    ) -> Context {
+        Context::Sample {
+            path: Arc::clone(&self.path),
+            subdevice,
+            channel,
+            range,
+            aref,
+            raw,
+        }
     }
 }
 

@@ -2,9 +2,16 @@
 //!
 //! Every failing call is turned into an [`Error`] by [`last_error`], which reads
 //! `comedi_errno()` right after the call, on the same thread (libcomedi keeps it in a
-//! thread-local variable), before anything else can overwrite it. The context string
-//! (device path, subdevice, channel, range) is built only on failure, so a successful
-//! call allocates nothing.
+//! thread-local variable), before anything else can overwrite it.
+//!
+//! **A failed sample transfer allocates nothing either.** `comedi_data_read`,
+//! `comedi_data_read_delayed` and `comedi_data_write` are what a real-time loop calls
+//! every tick, and their failure is the loop's error path: their error keeps its
+//! context as fields (the device's shared path, subdevice, channel, range, aref, raw)
+//! and its text as the errno, both turned into words only when displayed
+//! (`comedi_strerror` is asked then). Every other call (opening, queries, ranges,
+//! converters, calibration files: start-up work) builds its context string on failure
+//! and copies `comedi_strerror`'s text at once; a successful call allocates nothing.
 //!
 //! Some libcomedi functions fail without setting any errno (`comedi_get_range` for a
 //! range index past the table, `comedi_get_softcal_converter`, the calibration parser):
@@ -13,8 +20,13 @@
 //! would have used (`EINVAL` for a bad argument, `ENOENT`, `EISDIR`, …) and a message
 //! that says what was wrong.
 
+use std::borrow::Cow;
 use std::ffi::CStr;
 use std::fmt;
+use std::path::Path;
+use std::sync::Arc;
+
+use crate::Aref;
 
 /// An error of a libcomedi call: which C function, on what, `comedi_errno()` and
 /// `comedi_strerror()` text.
@@ -24,9 +36,63 @@ use std::fmt;
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Error {
     function: &'static str,
-    context: String,
+    context: Context,
     errno: i32,
-    message: String,
+    message: Message,
+}
+
+/// What a failed call was about.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub(crate) enum Context {
+    /// Words built on failure (start-up calls).
+    Text(String),
+    /// A sample transfer, as fields: nothing is built until it is displayed.
+    Sample {
+        /// The device's path, shared with the [`Device`](crate::Device): cloning it
+        /// counts a reference, it does not allocate.
+        path: Arc<Path>,
+        subdevice: u32,
+        channel: u32,
+        range: u32,
+        aref: Aref,
+        /// The raw value written, for a write.
+        raw: Option<u32>,
+    },
+}
+
+impl fmt::Display for Context {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Context::Text(text) => f.write_str(text),
+            Context::Sample {
+                path,
+                subdevice,
+                channel,
+                range,
+                aref,
+                raw,
+            } => {
+                write!(
+                    f,
+                    "{}, subdevice {subdevice}, channel {channel}, range {range}, aref {aref}",
+                    path.display()
+                )?;
+                match raw {
+                    Some(raw) => write!(f, ", raw {raw}"),
+                    None => Ok(()),
+                }
+            }
+        }
+    }
+}
+
+/// Why a call failed, in words.
+#[derive(Debug, Clone, PartialEq, Eq)]
+enum Message {
+    /// `comedi_strerror(errno)`, asked when displayed.
+    Strerror,
+    /// Text copied or written at the failure.
+    Text(String),
 }
 
 impl Error {
@@ -45,15 +111,23 @@ impl Error {
     }
 
     /// `comedi_strerror(errno)`, or the wrapper's own description where libcomedi
-    /// gives none.
-    pub fn message(&self) -> &str {
-        &self.message
+    /// gives none. Borrowed, except for a failed sample transfer, whose text is only
+    /// looked up now (see the module docs).
+    pub fn message(&self) -> Cow<'_, str> {
+        match &self.message {
+            Message::Strerror => Cow::Owned(strerror(self.errno)),
+            Message::Text(text) => Cow::Borrowed(text),
+        }
     }
 
     /// What the call was about: the device or file path and the subdevice, channel and
-    /// range involved, e.g. `"/dev/comedi0, subdevice 0, channel 3"`.
-    pub fn context(&self) -> &str {
-        &self.context
+    /// range involved, e.g. `"/dev/comedi0, subdevice 0, channel 3"`. Borrowed, except
+    /// for a failed sample transfer, whose context is written out now.
+    pub fn context(&self) -> Cow<'_, str> {
+        match &self.context {
+            Context::Text(text) => Cow::Borrowed(text),
+            sample => Cow::Owned(sample.to_string()),
+        }
     }
 
     /// An error the wrapper detected itself, before or instead of trusting
@@ -66,9 +140,9 @@ impl Error {
     ) -> Error {
         Error {
             function,
-            context: context.into(),
+            context: Context::Text(context.into()),
             errno,
-            message: message.into(),
+            message: Message::Text(message.into()),
         }
     }
 
@@ -95,7 +169,10 @@ impl fmt::Display for Error {
         write!(
             f,
             "{}({}): {} (errno {})",
-            self.function, self.context, self.message, self.errno
+            self.function,
+            self.context,
+            self.message(),
+            self.errno
         )
     }
 }
@@ -107,12 +184,27 @@ pub type Result<T> = std::result::Result<T, Error>;
 
 /// The error of the libcomedi call that just failed on this thread: reads
 /// `comedi_errno()` first, then builds the context (only now: no allocation on
-/// success paths).
+/// success paths) and copies `comedi_strerror`'s text.
 pub(crate) fn last_error(function: &'static str, context: impl FnOnce() -> String) -> Error {
+    let errno = comedi_errno();
+    Error::wrapper(function, context(), errno, strerror(errno))
+}
+
+/// [`last_error`] for a sample transfer: the context stays fields and the text stays
+/// the errno, so the failure allocates nothing (see the module docs).
+pub(crate) fn last_transfer_error(function: &'static str, context: Context) -> Error {
+    Error {
+        function,
+        context,
+        errno: comedi_errno(),
+        message: Message::Strerror,
+    }
+}
+
+fn comedi_errno() -> i32 {
     // SAFETY: comedi_errno takes no arguments and only reads libcomedi's thread-local
     // error variable.
-    let errno = unsafe { comedi_sys::comedi_errno() };
-    Error::wrapper(function, context(), errno, strerror(errno))
+    unsafe { comedi_sys::comedi_errno() }
 }
 
 /// `comedi_strerror(errno)` as an owned string.
