@@ -13,18 +13,131 @@
 //! conversions are polynomials cached at start and evaluated in Rust (no allocation).
 //! A raw reading at either end of the ADC's scale is `Saturated`, never a number.
 //! Dropping the card writes 0 V.
+//!
+//! Errors come in two sorts. Those of opening and checking the card are words
+//! ([`Detail::Text`]): start-up may allocate. Those of a tick (reading, writing,
+//! driving the output to 0 V) are a [`ComediFailure`]: the channel, the volts, the
+//! range, libcomedi's own allocation-free [`comedi::Error`] of a failed transfer, and
+//! the device path shared with the card, so the loop's error path allocates nothing.
+
+use std::fmt;
+use std::path::Path;
+use std::sync::Arc;
 
 use comedi::{
     Calibration, CalibrationSource, Device, InputConverter, OutputConverter, SubdeviceType,
 };
 
 use crate::card::{Aref, CalibrationChoice, ComediConfig};
-use crate::{AnalogInput, AnalogOutput, CardInfo, Daq, DaqError, ErrorKind, VoltRange};
+use crate::{AnalogInput, AnalogOutput, CardInfo, Daq, DaqError, Detail, ErrorKind, VoltRange};
+
+/// What failed on the Comedi card at a tick: the fields of its error.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ComediFailure {
+    /// The device's path (shared with the card: cloning it allocates nothing).
+    pub device: Arc<Path>,
+    /// What failed.
+    pub what: Failed,
+}
+
+/// What a tick's failure on the Comedi card was.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Failed {
+    /// An input other than the configured one was read or asked about.
+    UnconfiguredInput {
+        /// The channel asked for.
+        channel: u32,
+        /// `card.comedi.ai_channel`.
+        configured: u32,
+    },
+    /// An output other than the configured one was written or asked about.
+    UnconfiguredOutput {
+        /// The channel asked for.
+        channel: u32,
+        /// `card.comedi.ao_channel`.
+        configured: u32,
+    },
+    /// The raw input sample sat at an end of the ADC's scale.
+    Saturated {
+        /// The input channel.
+        channel: u32,
+        /// The raw sample.
+        sample: comedi::Saturated,
+        /// The channel's range.
+        range: VoltRange,
+    },
+    /// An output command outside the channel's range, or NaN: nothing was written.
+    OutOfRange {
+        /// The output channel.
+        channel: u32,
+        /// The command (V).
+        volts: f64,
+        /// The channel's range.
+        range: VoltRange,
+    },
+    /// libcomedi's read or write failed.
+    Transfer(comedi::Error),
+}
+
+impl ComediFailure {
+    fn kind(&self) -> ErrorKind {
+        match &self.what {
+            Failed::UnconfiguredInput { .. } | Failed::UnconfiguredOutput { .. } => {
+                ErrorKind::InvalidChannel
+            }
+            Failed::Saturated { .. } => ErrorKind::Saturated,
+            Failed::OutOfRange { .. } => ErrorKind::OutOfRange,
+            Failed::Transfer(e) => kind_of(e),
+        }
+    }
+}
+
+impl fmt::Display for ComediFailure {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "comedi card {}: ", self.device.display())?;
+        match &self.what {
+            Failed::UnconfiguredInput {
+                channel,
+                configured,
+            } => write!(
+                f,
+                "analog input {channel} is not configured (card.comedi.ai_channel = {configured})"
+            ),
+            Failed::UnconfiguredOutput {
+                channel,
+                configured,
+            } => write!(
+                f,
+                "analog output {channel} is not configured (card.comedi.ao_channel = {configured})"
+            ),
+            Failed::Saturated {
+                channel,
+                sample,
+                range,
+            } => write!(
+                f,
+                "analog input {channel}: {sample} (range [{}, {}] V)",
+                range.min_v, range.max_v
+            ),
+            Failed::OutOfRange {
+                channel,
+                volts,
+                range,
+            } => write!(
+                f,
+                "output {volts} V on analog output {channel} is outside {range}"
+            ),
+            Failed::Transfer(e) => e.fmt(f),
+        }
+    }
+}
 
 /// An open, checked Comedi card.
 #[derive(Debug)]
 pub struct ComediCard {
     device: Device,
+    /// The device's path, shared with every tick's error.
+    path: Arc<Path>,
     ai_subdevice: u32,
     ai_channel: u32,
     ai_range: u32,
@@ -62,8 +175,17 @@ fn kind_of(e: &comedi::Error) -> ErrorKind {
     }
 }
 
-fn card_error(device: &std::path::Path, e: &comedi::Error) -> DaqError {
-    DaqError::new(kind_of(e), format!("comedi card {}: {e}", device.display()))
+/// A start-up failure of libcomedi, in words (opening may allocate).
+fn card_error(device: &Path, e: &comedi::Error) -> DaqError {
+    open_error(device, e, "")
+}
+
+/// [`card_error`] followed by `hint`.
+fn open_error(device: &Path, e: &comedi::Error, hint: &str) -> DaqError {
+    DaqError::new(
+        kind_of(e),
+        format!("comedi card {}: {e}{hint}", device.display()),
+    )
 }
 
 /// The subdevice of `kind` to use: the configured one (checked to be of that type) or
@@ -183,16 +305,14 @@ impl ComediCard {
     pub fn open(cfg: &ComediConfig) -> Result<ComediCard, DaqError> {
         let path = &cfg.device;
         let dev = Device::open(path).map_err(|e| {
-            let mut err = card_error(path, &e);
-            if err.kind == ErrorKind::NotFound {
-                err.message.push_str(
-                    " (is the card installed and the ni_pcimio driver loaded? `ls /dev/comedi*`)",
-                );
+            let hint = if kind_of(&e) == ErrorKind::NotFound {
+                " (is the card installed and the ni_pcimio driver loaded? `ls /dev/comedi*`)"
             } else if e.errno() == libc::EACCES {
-                err.message
-                    .push_str(" (add the user to the device's group, usually `iocard`)");
-            }
-            err
+                " (add the user to the device's group, usually `iocard`)"
+            } else {
+                ""
+            };
+            open_error(path, &e, hint)
         })?;
         let board = dev
             .board_name()
@@ -307,6 +427,7 @@ impl ComediCard {
             format!("input: {}; output: {}", input.source(), output.source())
         };
         Ok(ComediCard {
+            path: Arc::from(dev.path()),
             info: CardInfo {
                 kind: "comedi",
                 board: board.to_string(),
@@ -345,28 +466,31 @@ impl ComediCard {
         self.output.to_raw(volts)
     }
 
+    /// The error of a tick's failure (see the module docs).
+    #[cold]
+    fn failure(&self, what: Failed) -> DaqError {
+        let failure = ComediFailure {
+            device: Arc::clone(&self.path),
+            what,
+        };
+        DaqError {
+            kind: failure.kind(),
+            detail: Detail::Comedi(failure),
+        }
+    }
+
     fn wrong_input(&self, channel: AnalogInput) -> DaqError {
-        DaqError::new(
-            ErrorKind::InvalidChannel,
-            format!(
-                "comedi card {}: analog input {} is not configured (card.comedi.ai_channel = {})",
-                self.device.path().display(),
-                channel.0,
-                self.ai_channel
-            ),
-        )
+        self.failure(Failed::UnconfiguredInput {
+            channel: channel.0,
+            configured: self.ai_channel,
+        })
     }
 
     fn wrong_output(&self, channel: AnalogOutput) -> DaqError {
-        DaqError::new(
-            ErrorKind::InvalidChannel,
-            format!(
-                "comedi card {}: analog output {} is not configured (card.comedi.ao_channel = {})",
-                self.device.path().display(),
-                channel.0,
-                self.ao_channel
-            ),
-        )
+        self.failure(Failed::UnconfiguredOutput {
+            channel: channel.0,
+            configured: self.ao_channel,
+        })
     }
 }
 
@@ -406,18 +530,13 @@ impl Daq for ComediCard {
                 self.ai_range,
                 self.ai_aref,
             )
-            .map_err(|e| card_error(self.device.path(), &e))?;
-        self.input.to_volts(raw).map_err(|s| {
-            DaqError::new(
-                ErrorKind::Saturated,
-                format!(
-                    "comedi card {}: analog input {}: {s} (range [{}, {}] V)",
-                    self.device.path().display(),
-                    self.ai_channel,
-                    self.input_range.min_v,
-                    self.input_range.max_v
-                ),
-            )
+            .map_err(|e| self.failure(Failed::Transfer(e)))?;
+        self.input.to_volts(raw).map_err(|sample| {
+            self.failure(Failed::Saturated {
+                channel: self.ai_channel,
+                sample,
+                range: self.input_range,
+            })
         })
     }
 
@@ -427,15 +546,11 @@ impl Daq for ComediCard {
             return Err(self.wrong_output(channel));
         }
         if !self.output_range.contains(volts) {
-            return Err(DaqError::new(
-                ErrorKind::OutOfRange,
-                format!(
-                    "comedi card {}: output {volts} V on analog output {} is outside {}",
-                    self.device.path().display(),
-                    self.ao_channel,
-                    self.output_range
-                ),
-            ));
+            return Err(self.failure(Failed::OutOfRange {
+                channel: self.ao_channel,
+                volts,
+                range: self.output_range,
+            }));
         }
         let raw = self.output.to_raw(volts);
         self.device
@@ -446,7 +561,7 @@ impl Daq for ComediCard {
                 comedi::Aref::Ground,
                 raw,
             )
-            .map_err(|e| card_error(self.device.path(), &e))
+            .map_err(|e| self.failure(Failed::Transfer(e)))
     }
 }
 

@@ -3,7 +3,8 @@
 //! The [`Daq`] trait is what the real-time loop sees of a DAQ card: analog channels
 //! and volts, never registers or raw counts; every method is fallible, and every error
 //! carries an [`ErrorKind`] that generic code can react to (a saturated input is a bad
-//! *measurement*, a vanished device is a dead *card*). Two cards implement it: the
+//! *measurement*, a vanished device is a dead *card*) and, as data, what failed: an
+//! error at a tick allocates nothing (see [`DaqError`]). Two cards implement it: the
 //! loopback [`SimCard`] here, and the Comedi card for the NI PCI-6229 (feature
 //! `comedi`), which is why ranges and conversions live behind the trait. [`Card`]
 //! is whichever of the two a configuration names.
@@ -13,12 +14,14 @@
 mod card;
 #[cfg(feature = "comedi")]
 pub mod comedi;
+mod error;
 mod sim;
 
 pub use card::{
     Aref, COMEDI_SUPPORT, CalibrationChoice, Card, CardSetup, ComediConfig, force_safe_state,
 };
-pub use sim::{SimCard, SimConfig};
+pub use error::{DaqError, Detail, ErrorKind};
+pub use sim::{SimCard, SimConfig, SimFailure};
 
 use std::fmt;
 
@@ -74,45 +77,6 @@ impl VoltRange {
 impl fmt::Display for VoltRange {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(f, "[{}, {}] V", self.min_v, self.max_v)
-    }
-}
-
-/// What kind of failure a card reported, for code that must decide what to do next.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ErrorKind {
-    /// No such channel on this card.
-    InvalidChannel,
-    /// An output command outside the channel's range, or NaN: nothing was written.
-    OutOfRange,
-    /// An input sat at the end of its range: the reading is not a measurement.
-    Saturated,
-    /// The device is absent or went away.
-    NotFound,
-    /// The device is in use by someone else.
-    Busy,
-    /// A transfer failed.
-    Io,
-    /// Anything else.
-    Other,
-}
-
-/// A card failure: its kind and a message that names what failed.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("{message}")]
-pub struct DaqError {
-    /// What kind of failure.
-    pub kind: ErrorKind,
-    /// What failed, in words.
-    pub message: String,
-}
-
-impl DaqError {
-    /// An error of `kind` with `message`.
-    pub fn new(kind: ErrorKind, message: impl Into<String>) -> Self {
-        Self {
-            kind,
-            message: message.into(),
-        }
     }
 }
 

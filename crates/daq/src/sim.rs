@@ -12,6 +12,10 @@
 //!   the plant advances over them too.
 //! - The plant's parameters may differ from the observer's model (model mismatch).
 //! - A disconnected sensor reads 0 V plus noise.
+//! - Its errors are [`SimFailure`]s: numbers and channels, worded only when displayed,
+//!   so that a saturated reading at every tick allocates nothing.
+
+use std::fmt;
 
 use motorlab_fdd::{DesignError, MotorParams, zoh};
 use nalgebra::{Matrix2, Vector2};
@@ -19,7 +23,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
-use crate::{AnalogInput, AnalogOutput, CardInfo, Daq, DaqError, ErrorKind, VoltRange};
+use crate::{AnalogInput, AnalogOutput, CardInfo, Daq, DaqError, Detail, ErrorKind, VoltRange};
 
 /// Full scale of the 16-bit converter: 65536 codes over ±10 V.
 const MAX_CODE: f64 = 65535.0;
@@ -115,13 +119,7 @@ impl SimCard {
         if INPUTS.contains(&channel) {
             Ok(())
         } else {
-            Err(DaqError::new(
-                ErrorKind::InvalidChannel,
-                format!(
-                    "simulated card: no analog input {} (it has input 0, the tachogenerator)",
-                    channel.0
-                ),
-            ))
+            Err(SimFailure::NoInput { channel: channel.0 }.error())
         }
     }
 
@@ -129,13 +127,7 @@ impl SimCard {
         if OUTPUTS.contains(&channel) {
             Ok(())
         } else {
-            Err(DaqError::new(
-                ErrorKind::InvalidChannel,
-                format!(
-                    "simulated card: no analog output {} (it has output 0, the motor)",
-                    channel.0
-                ),
-            ))
+            Err(SimFailure::NoOutput { channel: channel.0 }.error())
         }
     }
 }
@@ -188,11 +180,11 @@ impl Daq for SimCard {
                 .round()
                 .clamp(0.0, MAX_CODE);
             if code == 0.0 || code == MAX_CODE {
-                return Err(saturated(v));
+                return Err(SimFailure::Saturated { volts: v }.error());
             }
             v = range.min_v + code * (range.max_v - range.min_v) / MAX_CODE;
         } else if !(v > range.min_v && v < range.max_v) {
-            return Err(saturated(v));
+            return Err(SimFailure::Saturated { volts: v }.error());
         }
         Ok(v)
     }
@@ -219,23 +211,80 @@ impl Daq for SimCard {
         Self::check_output(channel)?;
         let range = VoltRange::BIPOLAR_10V;
         if !range.contains(volts) {
-            return Err(DaqError::new(
-                ErrorKind::OutOfRange,
-                format!(
-                    "simulated card: output {} V on analog output {} is outside {range}",
-                    volts, channel.0
-                ),
-            ));
+            return Err(SimFailure::OutOfRange {
+                channel: channel.0,
+                volts,
+            }
+            .error());
         }
         self.held_v = volts;
         Ok(())
     }
 }
 
-#[cold]
-fn saturated(v: f64) -> DaqError {
-    DaqError::new(
-        ErrorKind::Saturated,
-        format!("simulated card: analog input 0 saturated at {v:.3} V (range ±10 V)"),
-    )
+/// What failed on the simulated card: the fields of its error.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SimFailure {
+    /// An input other than 0 was read.
+    NoInput {
+        /// The channel asked for.
+        channel: u32,
+    },
+    /// An output other than 0 was written or asked about.
+    NoOutput {
+        /// The channel asked for.
+        channel: u32,
+    },
+    /// An output command outside ±10 V, or NaN.
+    OutOfRange {
+        /// The output channel.
+        channel: u32,
+        /// The command (V).
+        volts: f64,
+    },
+    /// The tachogenerator input at either end of ±10 V.
+    Saturated {
+        /// The voltage at the input (V), beyond the converter's last code.
+        volts: f64,
+    },
+}
+
+impl SimFailure {
+    /// The card's error for this failure: its kind and these fields.
+    #[cold]
+    fn error(self) -> DaqError {
+        let kind = match self {
+            SimFailure::NoInput { .. } | SimFailure::NoOutput { .. } => ErrorKind::InvalidChannel,
+            SimFailure::OutOfRange { .. } => ErrorKind::OutOfRange,
+            SimFailure::Saturated { .. } => ErrorKind::Saturated,
+        };
+        DaqError {
+            kind,
+            detail: Detail::Sim(self),
+        }
+    }
+}
+
+impl fmt::Display for SimFailure {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match *self {
+            SimFailure::NoInput { channel } => write!(
+                f,
+                "simulated card: no analog input {channel} (it has input 0, the tachogenerator)"
+            ),
+            SimFailure::NoOutput { channel } => write!(
+                f,
+                "simulated card: no analog output {channel} (it has output 0, the motor)"
+            ),
+            SimFailure::OutOfRange { channel, volts } => write!(
+                f,
+                "simulated card: output {volts} V on analog output {channel} is outside {}",
+                VoltRange::BIPOLAR_10V
+            ),
+            SimFailure::Saturated { volts } => write!(
+                f,
+                "simulated card: analog input 0 saturated at {volts:.3} V (range ±10 V)"
+            ),
+        }
+    }
 }

@@ -109,7 +109,32 @@ fn a_saturated_tachogenerator_is_not_a_number() {
     let mut card = open(&config(&dev)).unwrap();
     let e = card.read_volts(AnalogInput(0)).unwrap_err();
     assert_eq!(e.kind, ErrorKind::Saturated);
-    assert!(e.message.contains("saturated"), "{e}");
+    assert!(e.to_string().contains("saturated"), "{e}");
+    // Fields, worded as before.
+    assert_eq!(
+        e.to_string(),
+        format!(
+            "comedi card {}: analog input 0: input out of range: raw sample 65535 is at the \
+             high end of the ADC's scale (saturated) (range [-10, 10] V)",
+            dev.path()
+        )
+    );
+    let e = card.write_volts(AnalogOutput(0), 10.5).unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        format!(
+            "comedi card {}: output 10.5 V on analog output 0 is outside [-10, 10] V",
+            dev.path()
+        )
+    );
+    let e = card.read_volts(AnalogInput(2)).unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        format!(
+            "comedi card {}: analog input 2 is not configured (card.comedi.ai_channel = 0)",
+            dev.path()
+        )
+    );
 }
 
 #[test]
@@ -142,10 +167,10 @@ fn a_missing_device_is_one_clear_error() {
     let e = open(&cfg).unwrap_err();
     assert_eq!(e.kind, ErrorKind::NotFound);
     assert!(
-        e.message.contains("/dev/comedi-emu/never-registered"),
+        e.to_string().contains("/dev/comedi-emu/never-registered"),
         "{e}"
     );
-    assert!(e.message.contains("comedi_open"), "{e}");
+    assert!(e.to_string().contains("comedi_open"), "{e}");
 }
 
 #[test]
@@ -154,11 +179,11 @@ fn a_wrong_board_is_refused_without_touching_it() {
     leave_six_volts(&dev);
     let e = open(&config(&dev)).unwrap_err();
     assert!(
-        e.message.contains("\"pci-6221\"")
-            && e.message.contains("card.comedi.board = \"pci-6229\""),
+        e.to_string().contains("\"pci-6221\"")
+            && e.to_string().contains("card.comedi.board = \"pci-6229\""),
         "{e}"
     );
-    assert!(e.message.contains(dev.path()), "{e}");
+    assert!(e.to_string().contains(dev.path()), "{e}");
     // Not the board the configuration describes: nothing is written to it.
     assert_eq!(dev.ao_raw(0), Some(52428));
 }
@@ -188,11 +213,11 @@ fn channels_and_ranges_the_card_lacks_name_the_key_and_leave_zero_volts() {
         edit(&mut cfg);
         let e = open(&cfg).unwrap_err();
         assert!(
-            e.message.contains(&format!("card.comedi.{key}")),
+            e.to_string().contains(&format!("card.comedi.{key}")),
             "{key}: {e}"
         );
-        assert!(e.message.contains(detail), "{key}: {e}");
-        assert!(e.message.contains(dev.path()), "{key}: {e}");
+        assert!(e.to_string().contains(detail), "{key}: {e}");
+        assert!(e.to_string().contains(dev.path()), "{key}: {e}");
         assert_eq!(
             dev.ao_raw(0),
             Some(ZERO_RAW),
@@ -212,9 +237,12 @@ fn an_unreadable_calibration_file_names_the_file() {
         let mut cfg = config(&dev);
         cfg.calibration = CalibrationChoice::File(bad.clone());
         let e = open(&cfg).unwrap_err();
-        assert!(e.message.contains("card.comedi.calibration"), "{e}");
-        assert!(e.message.contains(&bad.display().to_string()), "{e}");
-        assert!(e.message.contains("comedi_parse_calibration_file"), "{e}");
+        assert!(e.to_string().contains("card.comedi.calibration"), "{e}");
+        assert!(e.to_string().contains(&bad.display().to_string()), "{e}");
+        assert!(
+            e.to_string().contains("comedi_parse_calibration_file"),
+            "{e}"
+        );
         assert_eq!(dev.ao_raw(0), Some(ZERO_RAW));
     }
 }
@@ -227,7 +255,7 @@ fn card_failures_mid_run_say_what_failed() {
     let e = card.read_volts(AnalogInput(0)).unwrap_err();
     assert_eq!(e.kind, ErrorKind::Io);
     assert!(
-        e.message.contains("comedi_data_read") && e.message.contains("errno 5"),
+        e.to_string().contains("comedi_data_read") && e.to_string().contains("errno 5"),
         "{e}"
     );
     card.read_volts(AnalogInput(0)).unwrap();
@@ -242,7 +270,7 @@ fn card_failures_mid_run_say_what_failed() {
     dev.inject(Fault::Gone);
     let e = card.write_volts(AnalogOutput(0), 1.0).unwrap_err();
     assert_eq!(e.kind, ErrorKind::NotFound, "{e}");
-    assert!(e.message.contains("comedi_data_write"), "{e}");
+    assert!(e.to_string().contains("comedi_data_write"), "{e}");
 }
 
 #[test]
@@ -266,5 +294,5 @@ fn safe_state_writes_zero_volts_to_every_output() {
     let mut cfg = config(&dev);
     cfg.device = PathBuf::from("/dev/comedi-emu/absent");
     let e = force_safe_state(&CardSetup::Comedi(cfg)).unwrap_err();
-    assert!(e.message.contains("/dev/comedi-emu/absent"), "{e}");
+    assert!(e.to_string().contains("/dev/comedi-emu/absent"), "{e}");
 }

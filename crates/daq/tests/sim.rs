@@ -138,7 +138,7 @@ fn out_of_range_and_nan_commands_are_errors() {
     for bad in [f64::NAN, 10.5, -11.0, f64::INFINITY] {
         let e = card.write_volts(MOTOR, bad).unwrap_err();
         assert_eq!(e.kind, ErrorKind::OutOfRange);
-        assert!(e.message.contains("outside"), "{}", e.message);
+        assert!(e.to_string().contains("outside"), "{e}");
         assert_eq!(card.output_v(), 6.0);
     }
     card.write_volts(MOTOR, 10.0).unwrap();
@@ -151,7 +151,7 @@ fn unknown_channels_are_errors() {
     let mut card = SimCard::new(config()).unwrap();
     let e = card.read_volts(AnalogInput(3)).unwrap_err();
     assert_eq!(e.kind, ErrorKind::InvalidChannel);
-    assert!(e.message.contains("input 3"));
+    assert!(e.to_string().contains("input 3"));
     let e = card.write_volts(AnalogOutput(1), 1.0).unwrap_err();
     assert_eq!(e.kind, ErrorKind::InvalidChannel);
     assert!(card.output_range(AnalogOutput(1)).is_err());
@@ -182,4 +182,40 @@ fn safe_state_is_zero_volts() {
     card.write_volts(MOTOR, 6.0).unwrap();
     card.safe_state().unwrap();
     assert_eq!(card.output_v(), 0.0);
+}
+
+// The errors are data (no words built at a tick), and say what they always said.
+#[test]
+fn errors_are_fields_worded_as_before() {
+    use motorlab_daq::{Detail, SimFailure};
+    let mut card = SimCard::new(config()).unwrap();
+    let e = card.read_volts(AnalogInput(3)).unwrap_err();
+    assert_eq!(e.detail, Detail::Sim(SimFailure::NoInput { channel: 3 }));
+    assert_eq!(
+        e.to_string(),
+        "simulated card: no analog input 3 (it has input 0, the tachogenerator)"
+    );
+    let e = card.write_volts(AnalogOutput(1), 1.0).unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "simulated card: no analog output 1 (it has output 0, the motor)"
+    );
+    let e = card.write_volts(MOTOR, 10.5).unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "simulated card: output 10.5 V on analog output 0 is outside [-10, 10] V"
+    );
+    let mut cfg = config();
+    cfg.tach_v_per_rad_s = 3.0;
+    let mut card = SimCard::new(cfg).unwrap();
+    card.write_volts(MOTOR, 6.0).unwrap();
+    let e = (0..2000).find_map(|_| card.read_volts(TACH).err()).unwrap();
+    let Detail::Sim(SimFailure::Saturated { volts }) = e.detail else {
+        panic!("{e:?}")
+    };
+    assert_eq!(
+        e.to_string(),
+        format!("simulated card: analog input 0 saturated at {volts:.3} V (range ±10 V)")
+    );
+    assert!(volts >= 10.0, "{volts}");
 }

@@ -191,6 +191,10 @@ impl<D: Daq> Engine<D> {
 /// Runs one experiment as fast as the CPU allows: validates the schedule, starts the
 /// detector from rest with its faults, runs every tick, hands each to `sink`, and
 /// ends at 0 V. `voltage_v` is used when the schedule has none.
+// A card failure carries two DaqErrors (the failure and the safe state's), each a
+// hundred-odd bytes of fields: boxing them would allocate on the failure path, which
+// the card's errors exist to avoid; moving them is cheap and happens once, at the end.
+#[allow(clippy::result_large_err)]
 pub fn run_unpaced<D: Daq>(
     engine: &mut Engine<D>,
     schedule: &Schedule,

@@ -224,7 +224,7 @@ fn a_read_error_leaves_zero_volts_on_the_pci6229() {
     };
     assert_eq!(*loop_tick, 20);
     assert!(
-        error.message.contains("comedi_data_read") && error.message.contains("errno 5"),
+        error.to_string().contains("comedi_data_read") && error.to_string().contains("errno 5"),
         "{error}"
     );
     assert_eq!(dev.ao_raw(0), Some(ZERO_RAW));
@@ -252,7 +252,7 @@ fn a_vanished_card_is_reported_with_the_failed_safe_state() {
         .unwrap();
     let safe_state = stopped.expect("the 0 V write failed and says so");
     assert!(
-        safe_state.message.contains("comedi_data_write"),
+        safe_state.to_string().contains("comedi_data_write"),
         "{safe_state}"
     );
     let exit = lp.into_exit();

@@ -238,7 +238,7 @@ fn a_card_error_stops_the_loop_at_zero_volts() {
     match &reason {
         StopReason::Card { loop_tick, error } => {
             assert_eq!(*loop_tick, 50);
-            assert!(error.message.contains("comedi_data_read"));
+            assert!(error.to_string().contains("comedi_data_read"));
         }
         other => panic!("{other:?}"),
     }
