@@ -355,7 +355,7 @@ pub struct ComediSection {
     /// Input range index (PCI-6229: 0 = ±10 V, 1 = ±5 V, 2 = ±1 V, 3 = ±0.2 V).
     pub ai_range: u32,
     /// Input reference: `"diff"`, `"ground"` (RSE), `"common"` (NRSE) or `"other"`.
-    pub ai_aref: ArefSetting,
+    pub ai_aref: Aref,
     /// Analog-output subdevice (default: the first one; 1 on the PCI-6229).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ao_subdevice: Option<u32>,
@@ -376,19 +376,9 @@ fn default_board() -> String {
     "pci-6229".to_string()
 }
 
-/// `[card.comedi] ai_aref`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum ArefSetting {
-    /// Differential.
-    Diff,
-    /// Referenced to ground (RSE).
-    Ground,
-    /// Referenced to AISENSE (NRSE).
-    Common,
-    /// Board-specific.
-    Other,
-}
+/// `[card.comedi] ai_aref`: the card's own [`Aref`], which deserializes from the
+/// same lowercase names.
+pub use motorlab_daq::Aref as ArefSetting;
 
 /// `[card.sim]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -820,12 +810,7 @@ fn comedi_setup(s: Option<&ComediSection>) -> Result<ComediConfig, String> {
         ai_subdevice: s.ai_subdevice,
         ai_channel: s.ai_channel,
         ai_range: s.ai_range,
-        ai_aref: match s.ai_aref {
-            ArefSetting::Diff => Aref::Diff,
-            ArefSetting::Ground => Aref::Ground,
-            ArefSetting::Common => Aref::Common,
-            ArefSetting::Other => Aref::Other,
-        },
+        ai_aref: s.ai_aref,
         ao_subdevice: s.ao_subdevice,
         ao_channel: s.ao_channel,
         ao_range: s.ao_range,

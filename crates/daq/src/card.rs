@@ -10,15 +10,23 @@ use std::path::PathBuf;
 use crate::{AnalogInput, AnalogOutput, CardInfo, Daq, DaqError, ErrorKind, SimCard, SimConfig};
 use crate::{Channels, VoltRange};
 
-/// Analog reference of an input, as Comedi names them.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+/// Analog reference of an input, as Comedi names them, and as `[card.comedi] ai_aref`
+/// spells them (`"diff"`, `"ground"`, `"common"`, `"other"`).
+///
+/// The one definition above the FFI: the configuration deserializes it, the Comedi
+/// card converts it to `comedi::Aref` at its boundary. That second, FFI-level type
+/// stays in the `comedi` crate, which knows the `AREF_*` values and must not depend
+/// on this one; this one must build without libcomedi (the `comedi` feature is
+/// optional).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Aref {
+    /// Differential: channel n against n + 8 on the PCI-6229.
+    Diff,
     /// Referenced to analog ground (RSE).
     Ground,
     /// Referenced to AISENSE (NRSE).
     Common,
-    /// Differential: channel n against n + 8 on the PCI-6229.
-    Diff,
     /// Board-specific.
     Other,
 }
