@@ -92,6 +92,11 @@ pub struct CardInfo {
 }
 
 /// A DAQ card as the loop sees it: analog inputs and outputs in volts.
+///
+/// The loop calls [`Daq::read_volts`], [`Daq::write_volts`] and [`Daq::safe_state`]
+/// on its real-time thread, so neither they nor the errors they return may allocate:
+/// an error there is fields (a [`Detail`] of the card's own) or fixed words
+/// ([`DaqError::fixed`]), never text formatted on the spot.
 pub trait Daq {
     /// Describes the card.
     fn info(&self) -> CardInfo;
