@@ -45,13 +45,17 @@
 //! # Layout
 //! This file states the policy and declares the parts; `policy.rs` holds its numbers,
 //! `error.rs` the error, `delivery.rs` the log's rows and an attempt's job and
-//! outcome, `outbox.rs` the tables and [`Outbox`], `deliver.rs` the worker
+//! outcome, `outbox.rs` the tables, the endpoints and [`Outbox::enqueue`], `log.rs`
+//! the delivery log's reads, `journal.rs` the worker's side of the tables (what is
+//! due, each attempt's record), `deliver.rs` the worker
 //! ([`run_deliverer`]), `sign.rs` the signatures ([`sign`], [`verify`]). Each part
 //! names what it takes from the others; none reaches back through this file.
 
 mod deliver;
 mod delivery;
 mod error;
+mod journal;
+mod log;
 mod outbox;
 mod policy;
 mod sign;
