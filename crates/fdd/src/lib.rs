@@ -14,7 +14,7 @@
 //!   schedule commands, checked against the card's range before it runs;
 //! - [`detector`]: one tick (fault → observer → residual → alarm), the code the
 //!   real-time loop and every offline run share;
-//! - [`score`]: detection delays and false alarms against a schedule.
+//! - [`score`](mod@score): detection delays and false alarms against a schedule.
 //!
 //! Key design decision: this crate is pure — no I/O, no threads, no clock — and the
 //! per-tick step allocates nothing, so the same code runs on the real-time thread, in
@@ -27,6 +27,7 @@ pub mod detector;
 pub mod discretize;
 pub mod error;
 pub mod fault;
+pub mod injector;
 pub mod limits;
 pub mod motor;
 pub mod observer;
@@ -39,10 +40,8 @@ pub use design::MotorDesign;
 pub use detector::{Detector, PeriodMismatch, TickOutput};
 pub use discretize::{DiscreteModel, zoh};
 pub use error::DesignError;
-pub use fault::{
-    ActuatorWindow, Fault, FaultInjector, FaultTruth, Pulse, Schedule, ScheduleError, Target,
-    Window, WindowOrigin,
-};
+pub use fault::{Fault, Pulse, Schedule, ScheduleError, Target, Window};
+pub use injector::{ActuatorWindow, FaultInjector, FaultTruth, WindowOrigin};
 pub use motor::{ContinuousModel, MotorParams};
 pub use nalgebra::Complex;
 pub use observer::{

@@ -16,7 +16,8 @@
 
 use std::fmt;
 
-use crate::fault::{Fault, FaultInjector, Schedule, WindowOrigin};
+use crate::fault::{Fault, Schedule};
+use crate::injector::{FaultInjector, WindowOrigin};
 
 /// The voltages an experiment may command: the card's output range, narrowed to
 /// `±max_abs_v` when `[loop] max_voltage_v` is set. Both edges are allowed.
