@@ -264,47 +264,15 @@ fn every_settings_error_names_its_field() {
         arm_after_s: 0.0,
     };
     assert!(ok.validate().is_ok());
+    let band = |lower, upper| AlarmConfig {
+        band: Band { lower, upper },
+        ..ok
+    };
     let cases = [
-        (
-            AlarmConfig {
-                band: Band {
-                    lower: f64::NAN,
-                    upper: 1.0,
-                },
-                ..ok
-            },
-            "lower",
-        ),
-        (
-            AlarmConfig {
-                band: Band {
-                    lower: -1.0,
-                    upper: f64::INFINITY,
-                },
-                ..ok
-            },
-            "upper",
-        ),
-        (
-            AlarmConfig {
-                band: Band {
-                    lower: 1.0,
-                    upper: 1.0,
-                },
-                ..ok
-            },
-            "lower",
-        ),
-        (
-            AlarmConfig {
-                band: Band {
-                    lower: -1.0,
-                    upper: 1e12,
-                },
-                ..ok
-            },
-            "upper",
-        ),
+        (band(f64::NAN, 1.0), "lower"),
+        (band(-1.0, f64::INFINITY), "upper"),
+        (band(1.0, 1.0), "lower"),
+        (band(-1.0, 1e12), "upper"),
         (
             AlarmConfig {
                 raise_after: 0,

@@ -4,6 +4,7 @@
 //! the recorder's and the outbox's counters), never from the loop itself, so a
 //! scrape costs the real-time thread nothing.
 
+use std::fmt::Write as _;
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
 
@@ -13,9 +14,31 @@ use axum::response::{IntoResponse, Response};
 
 use crate::daemon::Daemon;
 
+/// The text exposition format, one metric family at a time.
+#[derive(Default)]
+struct Exposition(String);
+
+impl Exposition {
+    /// A family with its samples: `(labels, value)`, the labels as written after the
+    /// name (`""`, `{quantile="0.5"}`, `_count`).
+    fn family(&mut self, name: &str, kind: &str, help: &str, samples: &[(&str, f64)]) {
+        let _ = writeln!(self.0, "# HELP {name} {help}\n# TYPE {name} {kind}");
+        for (labels, v) in samples {
+            let _ = writeln!(self.0, "{name}{labels} {v}");
+        }
+    }
+
+    fn gauge(&mut self, name: &str, help: &str, v: f64) {
+        self.family(name, "gauge", help, &[("", v)]);
+    }
+
+    fn counter(&mut self, name: &str, help: &str, v: f64) {
+        self.family(name, "counter", help, &[("", v)]);
+    }
+}
+
 /// `GET /metrics`: Prometheus text format.
 pub(super) async fn metrics(State(d): State<Arc<Daemon>>) -> Response {
-    use std::fmt::Write as _;
     let st = d.status.snapshot();
     let (alarms, queued, mode_running) = {
         let live = d.live();
@@ -33,168 +56,57 @@ pub(super) async fn metrics(State(d): State<Arc<Daemon>>) -> Response {
             .ok()
             .flatten()
     };
-    let mut out = String::new();
-    let mut metric = |name: &str, kind: &str, help: &str, samples: &[(&str, f64)]| {
-        let _ = writeln!(out, "# HELP {name} {help}\n# TYPE {name} {kind}");
-        for (labels, v) in samples {
-            let _ = writeln!(out, "{name}{labels} {v}");
-        }
-    };
+    let flag = |b: bool| f64::from(u8::from(b));
     let s = |ns: u64| ns as f64 / 1e9;
-    metric(
-        "motorlab_loop_running",
-        "gauge",
-        "1 while the real-time loop runs.",
-        &[("", f64::from(u8::from(st.running && mode_running)))],
-    );
-    metric(
-        "motorlab_storage_samples_lost_total",
-        "counter",
-        "Sample rows that could not be recorded (disk full, write errors).",
-        &[("", d.recorder.samples_lost() as f64)],
-    );
-    metric(
-        "motorlab_storage_write_errors_total",
-        "counter",
-        "Writes to the database that failed.",
-        &[("", d.recorder.write_errors() as f64)],
-    );
-    metric(
-        "motorlab_storage_writable",
-        "gauge",
-        "1 while the database takes writes, 0 while they fail.",
-        &[("", f64::from(u8::from(d.recorder.failing().is_none())))],
-    );
-    metric(
-        "motorlab_loop_period_seconds",
-        "gauge",
-        "The loop period.",
-        &[("", d.period_s)],
-    );
-    metric(
-        "motorlab_loop_ticks_total",
-        "counter",
-        "Loop ticks executed.",
-        &[("", st.ticks as f64)],
-    );
-    metric(
-        "motorlab_loop_overruns_total",
-        "counter",
-        "Ticks that woke a period or more late.",
-        &[("", st.late_ticks as f64)],
-    );
-    metric(
-        "motorlab_loop_missed_periods_total",
-        "counter",
-        "Sample instants skipped because the loop was late.",
-        &[("", st.missed_periods as f64)],
-    );
-    metric(
-        "motorlab_loop_sample_drops_total",
-        "counter",
-        "Samples dropped because their consumer was behind.",
-        &[("", st.sample_drops as f64)],
-    );
-    metric(
-        "motorlab_loop_event_drops_total",
-        "counter",
-        "Events dropped because their consumer was behind.",
-        &[("", st.event_drops as f64)],
-    );
-    metric(
-        "motorlab_loop_wakeup_latency_seconds",
-        "summary",
-        "How late after its deadline each tick started.",
-        &[
+    let rec = &d.recorder;
+    let mut m = Exposition::default();
+    #[rustfmt::skip]
+    {
+        m.gauge("motorlab_loop_running", "1 while the real-time loop runs.", flag(st.running && mode_running));
+        m.counter("motorlab_storage_samples_lost_total", "Sample rows that could not be recorded (disk full, write errors).", rec.samples_lost() as f64);
+        m.counter("motorlab_storage_write_errors_total", "Writes to the database that failed.", rec.write_errors() as f64);
+        m.gauge("motorlab_storage_writable", "1 while the database takes writes, 0 while they fail.", flag(rec.failing().is_none()));
+        m.gauge("motorlab_loop_period_seconds", "The loop period.", d.period_s);
+        m.counter("motorlab_loop_ticks_total", "Loop ticks executed.", st.ticks as f64);
+        m.counter("motorlab_loop_overruns_total", "Ticks that woke a period or more late.", st.late_ticks as f64);
+        m.counter("motorlab_loop_missed_periods_total", "Sample instants skipped because the loop was late.", st.missed_periods as f64);
+        m.counter("motorlab_loop_sample_drops_total", "Samples dropped because their consumer was behind.", st.sample_drops as f64);
+        m.counter("motorlab_loop_event_drops_total", "Events dropped because their consumer was behind.", st.event_drops as f64);
+        m.family("motorlab_loop_wakeup_latency_seconds", "summary", "How late after its deadline each tick started.", &[
             ("{quantile=\"0.5\"}", s(st.latency.p50_ns)),
             ("{quantile=\"0.99\"}", s(st.latency.p99_ns)),
             ("{quantile=\"0.999\"}", s(st.latency.p999_ns)),
             ("{quantile=\"1\"}", s(st.latency.max_ns)),
             ("_count", st.latency.count as f64),
-        ],
-    );
-    metric(
-        "motorlab_loop_compute_seconds",
-        "summary",
-        "Time from wake-up to the end of a tick, card I/O included.",
-        &[
+        ]);
+        m.family("motorlab_loop_compute_seconds", "summary", "Time from wake-up to the end of a tick, card I/O included.", &[
             ("{quantile=\"0.5\"}", s(st.compute.p50_ns)),
             ("{quantile=\"0.99\"}", s(st.compute.p99_ns)),
             ("{quantile=\"1\"}", s(st.compute.max_ns)),
             ("_count", st.compute.count as f64),
-        ],
-    );
-    metric(
-        "motorlab_output_volts",
-        "gauge",
-        "The voltage on the motor output.",
-        &[("", st.output_v)],
-    );
-    metric(
-        "motorlab_speed_rad_per_second",
-        "gauge",
-        "The measured speed.",
-        &[("", st.speed_rad_s)],
-    );
-    metric(
-        "motorlab_alarms_raised_total",
-        "counter",
-        "Alarms raised since start-up.",
-        &[("", alarms as f64)],
-    );
-    metric(
-        "motorlab_experiments_queued",
-        "gauge",
-        "Experiments waiting.",
-        &[("", queued as f64)],
-    );
-    metric(
-        "motorlab_ws_clients",
-        "gauge",
-        "WebSocket clients connected.",
-        &[("", d.ws_clients.load(Ordering::Relaxed) as f64)],
-    );
-    metric(
-        "motorlab_webhook_deliveries_total",
-        "counter",
-        "Webhook deliveries by outcome since start-up.",
-        &[
+        ]);
+        m.gauge("motorlab_output_volts", "The voltage on the motor output.", st.output_v);
+        m.gauge("motorlab_speed_rad_per_second", "The measured speed.", st.speed_rad_s);
+        m.counter("motorlab_alarms_raised_total", "Alarms raised since start-up.", alarms as f64);
+        m.gauge("motorlab_experiments_queued", "Experiments waiting.", queued as f64);
+        m.gauge("motorlab_ws_clients", "WebSocket clients connected.", d.ws_clients.load(Ordering::Relaxed) as f64);
+        m.family("motorlab_webhook_deliveries_total", "counter", "Webhook deliveries by outcome since start-up.", &[
             ("{outcome=\"delivered\"}", stats.delivered as f64),
             ("{outcome=\"failed\"}", stats.failed as f64),
-        ],
-    );
-    metric(
-        "motorlab_webhook_retries_total",
-        "counter",
-        "Webhook attempts that will be retried.",
-        &[("", stats.retried as f64)],
-    );
-    metric(
-        "motorlab_webhook_events_unwritten",
-        "gauge",
-        "Webhook events waiting in memory for the storage to take writes again.",
-        &[("", stats.unwritten as f64)],
-    );
-    metric(
-        "motorlab_webhook_events_lost_total",
-        "counter",
-        "Webhook events lost: too many waiting for the storage, or still waiting at a stop.",
-        &[("", stats.lost as f64)],
-    );
-    if let Some(p) = pending {
-        metric(
-            "motorlab_webhook_pending",
-            "gauge",
-            "Webhook deliveries waiting.",
-            &[("", p as f64)],
-        );
-    }
+        ]);
+        m.counter("motorlab_webhook_retries_total", "Webhook attempts that will be retried.", stats.retried as f64);
+        m.gauge("motorlab_webhook_events_unwritten", "Webhook events waiting in memory for the storage to take writes again.", stats.unwritten as f64);
+        m.counter("motorlab_webhook_events_lost_total", "Webhook events lost: too many waiting for the storage, or still waiting at a stop.", stats.lost as f64);
+        if let Some(p) = pending {
+            m.gauge("motorlab_webhook_pending", "Webhook deliveries waiting.", p as f64);
+        }
+    };
     (
         [(
             header::CONTENT_TYPE,
             "text/plain; version=0.0.4; charset=utf-8",
         )],
-        out,
+        m.0,
     )
         .into_response()
 }
