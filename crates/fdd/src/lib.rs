@@ -14,7 +14,8 @@
 //!   schedule commands, checked against the card's range before it runs;
 //! - [`detector`]: one tick (fault → observer → residual → alarm), the code the
 //!   real-time loop and every offline run share;
-//! - [`score`]: detection delays and false alarms against a schedule.
+//! - [`score`]: detection delays and false alarms against a schedule;
+//! - [`calibrate`]: the band proposed from fault-free runs' residuals.
 //!
 //! Key design decision: this crate is pure — no I/O, no threads, no clock — and the
 //! per-tick step allocates nothing, so the same code runs on the real-time thread, in
@@ -22,6 +23,7 @@
 
 #![forbid(unsafe_code)]
 
+pub mod calibrate;
 pub mod design;
 pub mod detector;
 pub mod discretize;
@@ -35,6 +37,7 @@ pub mod residual;
 pub mod scenario;
 pub mod score;
 
+pub use calibrate::{Calibrator, MIN_MARGIN_RAD_S, NoResidual, Proposal, propose};
 pub use design::MotorDesign;
 pub use detector::{Detector, PeriodMismatch, TickOutput};
 pub use discretize::{DiscreteModel, zoh};
