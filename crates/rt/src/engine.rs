@@ -1,10 +1,12 @@
 //! One tick on a card, and the offline driver.
+//!
+//! Key decision: the offline driver starts an experiment from what [`crate::prepare`]
+//! compiled, as the daemon does, so the two refuse the same schedules.
 
 use motorlab_daq::{Channels, Daq, DaqError, ErrorKind};
-use motorlab_fdd::{
-    Detector, FaultInjector, OutputLimits, PeriodMismatch, Schedule, ScheduleError, TickOutput,
-    check_output,
-};
+use motorlab_fdd::{Detector, PeriodMismatch, Schedule, ScheduleError, TickOutput};
+
+use crate::start::{Prepared, card_limits, prepare};
 
 /// A card and a detector, advanced one tick at a time.
 #[derive(Debug)]
@@ -43,14 +45,10 @@ pub enum RunError {
     /// The faults were compiled at another period than the detector's.
     #[error(transparent)]
     Period(#[from] PeriodMismatch),
-    /// The voltage is outside what the card can output.
-    #[error("schedule: voltage_v = {voltage_v}: outside the card's output range {range}")]
-    Voltage {
-        /// The requested voltage.
-        voltage_v: f64,
-        /// The card's range.
-        range: motorlab_daq::VoltRange,
-    },
+    /// The experiment's voltage is outside what the card can output (or what
+    /// `[loop] max_voltage_v` allows); the error names `voltage_v` and the limits.
+    #[error(transparent)]
+    Voltage(motorlab_fdd::OutputError),
     /// The schedule would command a voltage outside the card's output range (its
     /// voltage plus actuator faults) at some instant.
     #[error(transparent)]
@@ -188,18 +186,15 @@ impl<D: Daq> Engine<D> {
     }
 }
 
-/// Runs one experiment as fast as the CPU allows: validates the schedule, starts the
-/// detector from rest with its faults, runs every tick, hands each to `sink`, and
-/// ends at 0 V. `voltage_v` is used when the schedule has none.
+/// Runs one experiment as fast as the CPU allows: checks the schedule against the
+/// card's output range ([`prepare`]), then runs it ([`run_prepared`]).
+/// `voltage_v` is used when the schedule has none.
 pub fn run_unpaced<D: Daq>(
     engine: &mut Engine<D>,
     schedule: &Schedule,
     voltage_v: f64,
-    mut sink: impl FnMut(&TickOutput),
+    sink: impl FnMut(&TickOutput),
 ) -> Result<u64, RunError> {
-    let period_s = engine.detector.period_s();
-    schedule.validate(period_s)?;
-    let u = schedule.voltage_v.unwrap_or(voltage_v);
     let range = engine
         .card
         .output_range(engine.channels.motor)
@@ -208,28 +203,29 @@ pub fn run_unpaced<D: Daq>(
             error: e,
             safe_state: None,
         })?;
-    if !range.contains(u) {
-        return Err(RunError::Voltage {
-            voltage_v: u,
-            range,
-        });
-    }
-    // Every instant's command, actuator faults included: the card would refuse
-    // one outside its range mid-run.
-    check_output(
+    let prepared = prepare(
         schedule,
         voltage_v,
-        period_s,
-        OutputLimits {
-            card_min_v: range.min_v,
-            card_max_v: range.max_v,
-            max_abs_v: None,
-        },
+        engine.detector.period_s(),
+        card_limits(range, None),
     )?;
-    let ticks = schedule.ticks(period_s);
-    engine
-        .detector
-        .start(FaultInjector::new(&schedule.faults, period_s))?;
+    run_prepared(engine, prepared, sink)
+}
+
+/// Runs a prepared experiment as fast as the CPU allows: starts the detector from
+/// rest with its faults, runs every tick, hands each to `sink`, and ends at 0 V.
+pub fn run_prepared<D: Daq>(
+    engine: &mut Engine<D>,
+    prepared: Prepared,
+    mut sink: impl FnMut(&TickOutput),
+) -> Result<u64, RunError> {
+    let Prepared {
+        voltage_v: u,
+        ticks,
+        faults,
+        ..
+    } = prepared;
+    engine.detector.start(faults)?;
     for k in 0..ticks {
         match engine.run_one_iteration(u) {
             Ok(out) => sink(&out),

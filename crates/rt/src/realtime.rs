@@ -19,13 +19,14 @@ use std::{fmt, io, thread};
 use motorlab_daq::{Daq, DaqError, VoltRange};
 use motorlab_fdd::{
     AlarmConfig, AlarmKind, CommandRange, FaultInjector, OutputLimits, Schedule, ScheduleError,
-    TickOutput, Transition, check_output,
+    TickOutput, Transition,
 };
 use rtrb::{Consumer, Producer, RingBuffer};
 use serde::Serialize;
 
 use crate::clock::Clock;
 use crate::engine::{Engine, TickError};
+use crate::start::PrepareError;
 use crate::stats::LoopStatus;
 
 /// How the loop is paced.
@@ -142,29 +143,37 @@ pub struct ExperimentStart {
 
 impl ExperimentStart {
     /// Validates `schedule` at `period_s` and compiles it; `voltage_v` is used when
-    /// the schedule has none.
+    /// the schedule has none. Its command is only measured here, not bounded: the
+    /// loop compares it with the card's range it alone knows (a daemon checks the
+    /// configured limits first, with [`crate::prepare`] and
+    /// [`ExperimentStart::prepared`]).
     pub fn new(
         id: u64,
         schedule: &Schedule,
         period_s: f64,
         voltage_v: f64,
     ) -> Result<Self, ScheduleError> {
-        schedule.validate(period_s)?;
-        // Unbounded limits never fail: this only measures the extremes, which the
-        // loop compares with the card's range it alone knows.
-        let command = check_output(schedule, voltage_v, period_s, OutputLimits::UNBOUNDED)
-            .map_err(|e| ScheduleError {
+        // Unbounded limits refuse only non-finite arithmetic.
+        match crate::prepare(schedule, voltage_v, period_s, OutputLimits::UNBOUNDED) {
+            Ok(p) => Ok(Self::prepared(id, p)),
+            Err(PrepareError::Schedule(e)) => Err(e),
+            Err(PrepareError::Voltage(e) | PrepareError::Output(e)) => Err(ScheduleError {
                 key: e.field.clone(),
                 value: e.voltage_v.to_string(),
                 problem: e.to_string(),
-            })?;
-        Ok(Self {
+            }),
+        }
+    }
+
+    /// The experiment `id` from a schedule [`crate::prepare`] accepted.
+    pub fn prepared(id: u64, p: crate::Prepared) -> Self {
+        Self {
             id,
-            faults: FaultInjector::new(&schedule.faults, period_s),
-            ticks: schedule.ticks(period_s),
-            voltage_v: schedule.voltage_v.unwrap_or(voltage_v),
-            command,
-        })
+            faults: p.faults,
+            ticks: p.ticks,
+            voltage_v: p.voltage_v,
+            command: p.command,
+        }
     }
 }
 
