@@ -6,11 +6,10 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use anyhow::{Context, Result, bail};
-use motorlab_daq::{Card, Daq};
-use motorlab_fdd::Detector;
+use anyhow::{Context, Result, anyhow, bail};
+use motorlab_daq::Card;
 use motorlab_rt::{
-    Command, Engine, EventKind, HistogramSummary, LoopConfig, MonotonicClock, Pace, RtLoop,
+    Command, EventKind, HistogramSummary, LoopConfig, MonotonicClock, Pace, RtLoop, SetupError,
     StatusSnapshot, StopReason,
 };
 use serde_json::json;
@@ -56,25 +55,13 @@ pub fn loop_bench(args: &Args) -> Result<()> {
     let period_s = setup.design.period_s();
     let ticks = (args.seconds / period_s).round().max(1.0) as u64;
     let card = open_card(&setup)?;
-    let range = card.output_range(setup.card.channels().motor)?;
-    if !range.contains(args.voltage_v) {
-        bail!(
-            "--voltage {}: outside the card's output range {range}",
-            args.voltage_v
-        );
-    }
-    let engine = Engine::new(
-        card,
-        Detector::new(&setup.design.observer, setup.alarm),
-        setup.card.channels(),
-        setup.card.tach_v_per_rad_s(),
-    );
+    let engine = motorlab_run::engine(&setup, card, None);
     let mut config = LoopConfig {
         // The bench measures the real pace, whatever the configuration runs at.
         pace: Pace::Periodic,
         voltage_v: args.voltage_v,
         stop_after_ticks: Some(ticks),
-        ..motorlab_server::daemon::loop_config(&setup)
+        ..motorlab_run::loop_config(&setup)
     };
     if let Some(n) = args.deadman_misses {
         if n == 0 {
@@ -82,7 +69,14 @@ pub fn loop_bench(args: &Args) -> Result<()> {
         }
         config.deadman_misses = n;
     }
-    let (lp, mut control) = RtLoop::new(engine, config, MonotonicClock)?;
+    // The loop checks its voltage against the card's output range (the one check
+    // of a constant voltage); only the words are the command line's.
+    let (lp, mut control) = RtLoop::new(engine, config, MonotonicClock).map_err(|e| match e {
+        SetupError::Voltage { voltage_v, range } => {
+            anyhow!("--voltage {voltage_v}: outside the card's output range {range}")
+        }
+        e => e.into(),
+    })?;
 
     // Ctrl-C ends the run through the loop's own stop path (0 V), not by killing the
     // process with the output wherever it was.

@@ -6,7 +6,7 @@ use std::path::Path;
 use anyhow::Result;
 use motorlab_config::{CardSetup, Setup};
 use motorlab_fdd::{Complex, MotorDesign};
-use motorlab_server::report::{design_json, rows};
+use motorlab_run::report::{design_json, rows};
 
 fn fmt_matrix(name: &str, m: &[Vec<f64>], out: &mut String) {
     for (i, row) in m.iter().enumerate() {

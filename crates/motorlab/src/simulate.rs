@@ -1,5 +1,6 @@
 //! `motorlab simulate`: one experiment offline on the simulated card, through the same
-//! tick the real-time loop runs (`motorlab_rt::Engine::run_one_iteration`).
+//! start (`motorlab_rt::prepare`) and tick (`motorlab_rt::Engine::run_one_iteration`)
+//! the daemon's real-time loop runs.
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -7,9 +8,9 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use motorlab_config::{CardSetup, Setup};
-use motorlab_daq::SimCard;
-use motorlab_fdd::{AlarmEpisode, Detector, EpisodeLog, Scenario, Schedule, Score, score};
-use motorlab_rt::{Channels, Engine, run_unpaced};
+use motorlab_daq::{Daq, SimCard};
+use motorlab_fdd::{AlarmEpisode, EpisodeLog, Scenario, Schedule, Score, score};
+use motorlab_rt::{card_limits, prepare, run_prepared};
 use serde_json::{Value, json};
 
 /// The command's arguments.
@@ -48,20 +49,19 @@ pub fn simulate(
             setup.card.kind()
         );
     };
-    // The check the daemon makes: every instant's command within the card's range
+    let card = SimCard::new(sim.clone()).context("card.sim")?;
+    let mut engine = motorlab_run::engine(setup, card, None);
+    // The start the daemon makes: every instant's command within the card's range
     // and `[loop] max_voltage_v`.
-    schedule.validate(setup.design.period_s())?;
-    motorlab_fdd::check_output(
+    let range = engine.card().output_range(engine.channels().motor)?;
+    let prepared = prepare(
         schedule,
         setup.config.loop_.voltage_v,
         setup.design.period_s(),
-        setup.config.loop_.output_limits(),
+        card_limits(range, setup.config.loop_.max_voltage_v),
     )?;
-    let card = SimCard::new(sim.clone()).context("card.sim")?;
-    let detector = Detector::new(&setup.design.observer, setup.alarm);
-    let mut engine = Engine::new(card, detector, Channels::default(), sim.tach_v_per_rad_s);
     let mut log = EpisodeLog::new();
-    let ticks = run_unpaced(&mut engine, schedule, setup.config.loop_.voltage_v, |out| {
+    let ticks = run_prepared(&mut engine, prepared, |out| {
         log.record(out);
         on_tick(out);
     })?;
@@ -150,7 +150,7 @@ pub fn report_json(
     schedule: &Schedule,
     o: &Outcome,
 ) -> Value {
-    let mut v = motorlab_server::report::scoring_json(
+    let mut v = motorlab_run::report::scoring_json(
         period_s,
         o.ticks,
         voltage_v,
