@@ -52,19 +52,38 @@ impl From<PrepareError> for RunError {
     }
 }
 
-/// A schedule that can run, compiled at the loop's period.
+/// A schedule that can run, compiled at the loop's period. Only [`prepare`] makes
+/// one, so holding one means the checks passed.
 #[derive(Debug)]
 pub struct Prepared {
+    pub(crate) voltage_v: f64,
+    pub(crate) ticks: u64,
+    pub(crate) faults: FaultInjector,
+    pub(crate) command: CommandRange,
+}
+
+impl Prepared {
     /// The voltage applied during the experiment (V): the schedule's, else the
     /// default.
-    pub voltage_v: f64,
+    pub fn voltage_v(&self) -> f64 {
+        self.voltage_v
+    }
+
     /// Ticks to run (`t = 0 … duration_s`).
-    pub ticks: u64,
-    /// The faults, compiled at the period.
-    pub faults: FaultInjector,
+    pub fn ticks(&self) -> u64 {
+        self.ticks
+    }
+
     /// The lowest and highest voltage the experiment will command, actuator faults
     /// included.
-    pub command: CommandRange,
+    pub fn command(&self) -> CommandRange {
+        self.command
+    }
+
+    /// The faults, compiled at the period.
+    pub fn faults(&self) -> &FaultInjector {
+        &self.faults
+    }
 }
 
 /// The output limits of a card whose motor output spans `range`, narrowed to

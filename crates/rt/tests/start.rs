@@ -29,13 +29,13 @@ fn a_schedule_within_the_limits_is_compiled_with_its_voltage_and_ticks() {
         {"kind": "abrupt", "target": "actuator", "start_s": 0.5, "magnitude": -1.5}]}));
     let p = prepare(&s, 6.0, PERIOD_S, CARD).unwrap();
     // No voltage in the schedule: the default; 2 s at 5 ms is 400 ticks.
-    assert_eq!((p.voltage_v, p.ticks), (6.0, 400));
-    assert_eq!((p.command.min_v, p.command.min_t_s), (4.5, 0.5));
-    assert_eq!(p.command.max_v, 6.0);
-    assert_eq!(p.faults.period_s(), Some(PERIOD_S));
+    assert_eq!((p.voltage_v(), p.ticks()), (6.0, 400));
+    assert_eq!((p.command().min_v, p.command().min_t_s), (4.5, 0.5));
+    assert_eq!(p.command().max_v, 6.0);
+    assert_eq!(p.faults().period_s(), Some(PERIOD_S));
     // The schedule's own voltage wins over the default.
     let s = schedule(json!({"duration_s": 1, "voltage_v": -3, "faults": []}));
-    assert_eq!(prepare(&s, 6.0, PERIOD_S, CARD).unwrap().voltage_v, -3.0);
+    assert_eq!(prepare(&s, 6.0, PERIOD_S, CARD).unwrap().voltage_v(), -3.0);
 }
 
 #[test]
