@@ -1,6 +1,8 @@
 //! Threshold calibration, the paper's method: run N fault-free experiments, take the
 //! residual's extremes once each run has settled, and propose a band that holds them
-//! with a margin. Applying the proposal is a separate, explicit request.
+//! with a margin. Applying the proposal is a separate, explicit request. The maths
+//! is `motorlab_fdd::calibrate`'s; this module runs the experiments and serves the
+//! result.
 //!
 //! Calibrations live in memory (a restart forgets them; their experiments and
 //! samples are recorded like any other), in [`Calibrations`]: a substate of the
@@ -14,8 +16,8 @@ use axum::body::Bytes;
 use axum::extract::{Path, State};
 use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
-use motorlab_fdd::{AlarmConfig, Band, Schedule};
-use serde::{Deserialize, Serialize};
+use motorlab_fdd::{AlarmConfig, Band, Calibrator, Schedule};
+use serde::Deserialize;
 use serde_json::{Value, json};
 
 use super::body::{blocking, parse_body};
@@ -24,22 +26,8 @@ use crate::daemon::Daemon;
 use crate::model::ExperimentState;
 use crate::store::NewExperiment;
 
-/// A calibration's proposal.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Proposal {
-    /// Proposed lower threshold (rad/s).
-    pub lower: f64,
-    /// Proposed upper threshold (rad/s).
-    pub upper: f64,
-    /// The smallest residual seen after settling (rad/s).
-    pub residual_min: f64,
-    /// The largest.
-    pub residual_max: f64,
-    /// The margin added on each side (rad/s).
-    pub margin_rad_s: f64,
-    /// Residual samples the extremes come from.
-    pub samples: u64,
-}
+/// A calibration's proposal ([`motorlab_fdd::calibrate`] computes it).
+pub use motorlab_fdd::Proposal;
 
 /// One calibration.
 #[derive(Debug, Clone)]
@@ -248,35 +236,18 @@ fn evaluate(
         }
         rows.push(id);
     }
-    let (mut lo, mut hi, mut n) = (f64::INFINITY, f64::NEG_INFINITY, 0u64);
+    // One run's samples in memory at a time.
+    let mut calibrator = Calibrator::new(settle_s, margin);
     for id in rows {
         let samples = match d.store.samples(id) {
             Ok(s) => s,
             Err(e) => return Some(Err(e.to_string())),
         };
-        for s in samples
-            .iter()
-            .filter(|s| s.t_s >= settle_s && s.r.is_finite())
-        {
-            lo = lo.min(s.r);
-            hi = hi.max(s.r);
-            n += 1;
+        for s in &samples {
+            calibrator.add(s.t_s, s.r);
         }
     }
-    if n == 0 {
-        return Some(Err("no residual sample after settling".to_string()));
-    }
-    // A margin of a fraction of the range, but never less than a hundredth of a
-    // rad/s, so a noiseless simulation still gets a usable band.
-    let m = (margin * (hi - lo)).max(0.01);
-    Some(Ok(Proposal {
-        lower: lo - m,
-        upper: hi + m,
-        residual_min: lo,
-        residual_max: hi,
-        margin_rad_s: m,
-        samples: n,
-    }))
+    Some(calibrator.proposal().map_err(|e| e.to_string()))
 }
 
 /// `GET /api/calibrations/{id}`.
