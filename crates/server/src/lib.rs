@@ -17,7 +17,9 @@
 //! - [`daemon`]: the core. Shared state, the hub thread, the experiment manager,
 //!   the stream's frames, start-up and re-arm. It knows no HTTP.
 //! - [`store`] (the SQLite recording), [`webhook`] (outbox, deliverer, signing),
-//!   [`model`], [`lock`], [`clock`], [`report`]: below the core.
+//!   [`model`], [`lock`], [`clock`]: below the core. The JSON reports, the loop
+//!   settings and the engine's construction are `motorlab-run`'s, shared with the
+//!   command line.
 
 #![forbid(unsafe_code)]
 
@@ -26,7 +28,6 @@ pub mod daemon;
 pub mod http;
 pub mod lock;
 pub mod model;
-pub mod report;
 pub mod store;
 pub mod webhook;
 

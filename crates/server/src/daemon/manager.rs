@@ -137,7 +137,7 @@ async fn run_experiment(d: &Daemon, q: Queued, lifecycle: &mut mpsc::UnboundedRe
                     &episodes,
                     d.setup.config.scoring.settle_s,
                 );
-                crate::report::scoring_json(
+                motorlab_run::report::scoring_json(
                     d.period_s,
                     ticks,
                     q.schedule
@@ -207,13 +207,14 @@ async fn drive(
     lifecycle: &mut mpsc::UnboundedReceiver<Lifecycle>,
 ) -> Outcome {
     let id = q.id;
-    let start = match ExperimentStart::new(
-        id as u64,
+    // The start `motorlab simulate` makes, against the limits admission checked.
+    let start = match motorlab_rt::prepare(
         &q.schedule,
-        d.period_s,
         d.setup.config.loop_.voltage_v,
+        d.period_s,
+        d.setup.config.loop_.output_limits(),
     ) {
-        Ok(s) => s,
+        Ok(p) => ExperimentStart::prepared(id as u64, p),
         Err(e) => return Outcome::Failed(e.to_string()),
     };
     // From rest: 0 V first. The simulated card restarts its motor at rest when the
@@ -315,8 +316,8 @@ pub fn provenance(d: &Daemon, schedule: &Value) -> Value {
         "config_file": d.setup.source,
         "card": {"kind": d.card.kind, "board": d.card.board, "calibration": d.card.calibration},
         // A, B, C, Ad, Bd, L, poles and g, as `motorlab model --json` prints them.
-        "design": crate::report::design_json(&d.setup.design),
-        "thresholds": crate::report::alarm_json(&d.live().alarm),
+        "design": motorlab_run::report::design_json(&d.setup.design),
+        "thresholds": motorlab_run::report::alarm_json(&d.live().alarm),
         "schedule": schedule,
     })
 }

@@ -24,6 +24,6 @@ pub mod stream;
 
 pub use hub::ACCELERATED_BACKLOG_ROWS;
 pub use manager::{REST_TIMEOUT, provenance};
-pub use start::{StartError, Started, loop_config};
+pub use start::{StartError, Started};
 pub use state::{Current, Daemon, Live, Mode, Queued, StatusCell};
 pub use stream::{BACKFILL_S, FRAME_BUFFER, Frame};

@@ -15,10 +15,10 @@ use std::sync::{Arc, TryLockError};
 use std::time::{Duration, Instant};
 
 use motorlab_daq::{Card, DaqError};
-use motorlab_rt::{Control, Engine, LoopConfig};
+use motorlab_rt::{Control, LoopConfig};
 
 use super::hub::spawn_hub;
-use super::start::{loop_config, spawn_loop};
+use super::start::spawn_loop;
 use super::state::{Daemon, Mode, Threads, lock};
 
 /// How long a re-arm waits for the hub to hand on the stopped loop's last samples
@@ -104,12 +104,8 @@ pub fn rearm(d: &Arc<Daemon>) -> Result<Rearmed, RearmError> {
         tracing::warn!("{w}");
     }
     let alarm = d.live().alarm;
-    let engine = Engine::new(
-        card,
-        motorlab_fdd::Detector::new(&d.setup.design.observer, alarm),
-        d.setup.card.channels(),
-        d.setup.card.tach_v_per_rad_s(),
-    );
+    // The band in force, which a calibration may have changed since start-up.
+    let engine = motorlab_run::engine(&d.setup, card, Some(alarm));
     // Its ticks go on from the old loop's: samples, frames, the backfill and
     // `?since_tick` number them, and a client must not take new ones for old.
     let first_loop_tick = d.status.snapshot().loop_tick;
@@ -117,7 +113,7 @@ pub fn rearm(d: &Arc<Daemon>) -> Result<Rearmed, RearmError> {
         // Idle: the voltage it applied may be what tripped it.
         voltage_v: 0.0,
         first_loop_tick,
-        ..loop_config(&d.setup)
+        ..motorlab_run::loop_config(&d.setup)
     };
     let (running, control) = spawn_loop(engine, config).map_err(RearmError::Loop)?;
     let Control {

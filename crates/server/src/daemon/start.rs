@@ -11,7 +11,7 @@ use std::sync::{Arc, Mutex};
 
 use motorlab_config::Setup;
 use motorlab_daq::{Card, Daq};
-use motorlab_rt::{Control, Engine, LoopConfig, MonotonicClock, Pace, RealtimeOptions, RtLoop};
+use motorlab_rt::{Control, LoopConfig, MonotonicClock, RtLoop};
 use tokio::sync::{Notify, broadcast, mpsc, watch};
 
 use crate::store::Store;
@@ -55,30 +55,6 @@ pub(crate) fn spawn_loop(
         tracing::warn!("{w}");
     }
     Ok((running, control))
-}
-
-/// The loop settings of a configuration for the daemon.
-pub fn loop_config(setup: &Setup) -> LoopConfig {
-    let l = &setup.config.loop_;
-    LoopConfig {
-        pace: match l.pace {
-            motorlab_config::PaceSetting::Periodic => Pace::Periodic,
-            motorlab_config::PaceSetting::Free => Pace::Accelerated,
-        },
-        realtime: RealtimeOptions {
-            priority: l.priority,
-            lock_memory: l.lock_memory,
-            cpu: l.cpu,
-        },
-        deadman_misses: l.deadman_misses,
-        max_speed_rad_s: l.max_speed_rad_s.unwrap_or(f64::INFINITY),
-        voltage_v: if setup.config.monitor.autostart {
-            l.voltage_v
-        } else {
-            0.0
-        },
-        ..LoopConfig::default()
-    }
 }
 
 /// The parts [`Daemon::start`] hands back: the shared state and its tasks (the
@@ -128,13 +104,8 @@ impl Daemon {
         }
         let card_info = card.info();
         let self_check = card.self_check();
-        let engine = Engine::new(
-            card,
-            motorlab_fdd::Detector::new(&setup.design.observer, setup.alarm),
-            setup.card.channels(),
-            setup.card.tach_v_per_rad_s(),
-        );
-        let config = loop_config(&setup);
+        let engine = motorlab_run::engine(&setup, card, None);
+        let config = motorlab_run::loop_config(&setup);
         let autostart_v = config.voltage_v;
         let (loop_thread, control) = spawn_loop(engine, config).map_err(StartError::Loop)?;
         let Control {

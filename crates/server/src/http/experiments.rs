@@ -84,19 +84,19 @@ fn schedule_of(d: &Daemon, body: &[u8]) -> ApiResult<(Option<String>, Schedule, 
         }
     };
     let schedule: Schedule = from_value(v.clone())?;
-    schedule.validate(d.period_s).map_err(|e| {
-        ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid", e.to_string()).field(e.key)
-    })?;
-    // Every instant's command, actuator faults included, within the card's range and
-    // `[loop] max_voltage_v`: the card refuses a write outside it and the loop stops.
-    motorlab_fdd::check_output(
+    // The experiment's start, as the daemon will make it: valid at the period, every
+    // instant's command (actuator faults included) within the card's range and
+    // `[loop] max_voltage_v`, since the card refuses a write outside it and the loop
+    // stops.
+    motorlab_rt::prepare(
         &schedule,
         d.setup.config.loop_.voltage_v,
         d.period_s,
         d.setup.config.loop_.output_limits(),
     )
     .map_err(|e| {
-        ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid", e.to_string()).field(e.field)
+        let field = e.field().to_string();
+        ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid", e.to_string()).field(field)
     })?;
     Ok((name, schedule, v))
 }

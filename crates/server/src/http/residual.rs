@@ -27,7 +27,7 @@ pub(super) async fn scenarios() -> axum::Json<Value> {
 }
 
 pub(super) async fn get_residual(State(d): State<Arc<Daemon>>) -> axum::Json<Value> {
-    axum::Json(crate::report::alarm_json(&d.live().alarm))
+    axum::Json(motorlab_run::report::alarm_json(&d.live().alarm))
 }
 
 #[derive(Debug, Deserialize)]
@@ -60,5 +60,5 @@ pub(super) async fn put_residual(
     })?;
     d.set_alarm(alarm)
         .map_err(|e| ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "loop_stopped", e))?;
-    Ok(axum::Json(crate::report::alarm_json(&alarm)))
+    Ok(axum::Json(motorlab_run::report::alarm_json(&alarm)))
 }
