@@ -31,6 +31,8 @@ pub fn read_schedule(path: &Path) -> Result<Schedule> {
 
 /// What one run produced.
 pub struct Outcome {
+    /// The voltage applied: the schedule's, else `[loop] voltage_v`.
+    pub voltage_v: f64,
     pub ticks: u64,
     pub episodes: Vec<AlarmEpisode>,
     pub score: Score,
@@ -60,6 +62,7 @@ pub fn simulate(
         setup.design.period_s(),
         card_limits(range, setup.config.loop_.max_voltage_v),
     )?;
+    let voltage_v = prepared.voltage_v();
     let mut log = EpisodeLog::new();
     let ticks = run_prepared(&mut engine, prepared, |out| {
         log.record(out);
@@ -73,6 +76,7 @@ pub fn simulate(
         setup.config.scoring.settle_s,
     );
     Ok(Outcome {
+        voltage_v,
         ticks,
         episodes: log.episodes().to_vec(),
         score,
@@ -127,7 +131,7 @@ pub fn run(args: &Args) -> Result<()> {
         flushed.with_context(|| format!("{}: cannot write", path.display()))?;
     }
     let period_s = setup.design.period_s();
-    let voltage_v = schedule.voltage_v.unwrap_or(setup.config.loop_.voltage_v);
+    let voltage_v = outcome.voltage_v;
     if args.json {
         println!(
             "{}",
