@@ -189,6 +189,10 @@ impl<D: Daq> Engine<D> {
 /// Runs one experiment as fast as the CPU allows: checks the schedule against the
 /// card's output range ([`prepare`]), then runs it ([`run_prepared`]).
 /// `voltage_v` is used when the schedule has none.
+// A card failure carries two DaqErrors (the failure and the safe state's), each a
+// hundred-odd bytes of fields: boxing them would allocate on the failure path, which
+// the card's errors exist to avoid; moving them is cheap and happens once, at the end.
+#[allow(clippy::result_large_err)]
 pub fn run_unpaced<D: Daq>(
     engine: &mut Engine<D>,
     schedule: &Schedule,
@@ -214,6 +218,8 @@ pub fn run_unpaced<D: Daq>(
 
 /// Runs a prepared experiment as fast as the CPU allows: starts the detector from
 /// rest with its faults, runs every tick, hands each to `sink`, and ends at 0 V.
+// Not boxed, as for `run_unpaced`: the card's errors must not allocate.
+#[allow(clippy::result_large_err)]
 pub fn run_prepared<D: Daq>(
     engine: &mut Engine<D>,
     prepared: Prepared,
