@@ -27,7 +27,7 @@ pub(super) async fn scenarios() -> axum::Json<Value> {
 }
 
 pub(super) async fn get_residual(State(d): State<Arc<Daemon>>) -> axum::Json<Value> {
-    axum::Json(crate::report::alarm_json(&d.live().alarm))
+    axum::Json(motorlab_run::report::alarm_json(&d.live().alarm))
 }
 
 #[derive(Debug, Deserialize)]
@@ -65,5 +65,5 @@ pub(super) async fn put_residual(
             e.to_string(),
         )
     })?;
-    Ok(axum::Json(crate::report::alarm_json(&alarm)))
+    Ok(axum::Json(motorlab_run::report::alarm_json(&alarm)))
 }
