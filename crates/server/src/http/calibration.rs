@@ -289,16 +289,7 @@ pub async fn apply(
         band: Band { lower, upper },
         ..old
     };
-    alarm
-        .validate()
-        .map_err(|e| ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid", e.to_string()))?;
-    d.set_alarm(alarm).map_err(|e| {
-        ApiError::new(
-            StatusCode::SERVICE_UNAVAILABLE,
-            "loop_stopped",
-            e.to_string(),
-        )
-    })?;
+    super::residual::set(&d, alarm)?;
     if let Some(c) = cals.list().iter_mut().find(|c| c.id == id) {
         c.applied = true;
     }

@@ -55,6 +55,14 @@ pub(super) async fn put_residual(
         clear_after: b.clear_after.unwrap_or(old.clear_after),
         arm_after_s: b.arm_after_s.unwrap_or(old.arm_after_s),
     };
+    set(&d, alarm)?;
+    Ok(axum::Json(motorlab_run::report::alarm_json(&alarm)))
+}
+
+/// New alarm settings, checked (422 naming the setting) and made the loop's (503
+/// when the loop no longer takes commands): `PUT /api/residual` and a
+/// calibration's apply.
+pub(super) fn set(d: &Daemon, alarm: AlarmConfig) -> ApiResult<()> {
     alarm.validate().map_err(|e| {
         ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid", e.to_string()).field(e.field())
     })?;
@@ -64,6 +72,5 @@ pub(super) async fn put_residual(
             "loop_stopped",
             e.to_string(),
         )
-    })?;
-    Ok(axum::Json(motorlab_run::report::alarm_json(&alarm)))
+    })
 }
