@@ -20,19 +20,21 @@
 #![deny(unsafe_code)]
 
 pub mod clock;
+pub mod control;
 mod engine;
+pub mod messages;
 mod os;
 pub mod realtime;
+pub mod settings;
 pub mod start;
 pub mod stats;
 
 pub use clock::{Clock, ManualClock, ManualClockHandle, MonotonicClock};
+pub use control::{CommandSender, Control, LoopExit, Running, SendError};
 pub use engine::{Engine, RunError, TickError, run_prepared, run_unpaced};
+pub use messages::{Command, Event, EventKind, ExperimentStart, Rejection, Sample, StopReason};
 pub use motorlab_daq::Channels;
-pub use realtime::{
-    Command, CommandSender, Control, Event, EventKind, ExperimentStart, LoopConfig, LoopExit, Pace,
-    RealtimeOptions, RealtimeReport, Rejection, RtLoop, Running, Sample, SendError, Setting,
-    SetupError, StopReason,
-};
+pub use realtime::{RtLoop, SetupError};
+pub use settings::{LoopConfig, Pace, RealtimeOptions, RealtimeReport, Setting};
 pub use start::{PrepareError, Prepared, card_limits, prepare};
 pub use stats::{Histogram, HistogramSummary, LoopStatus, StatusSnapshot};

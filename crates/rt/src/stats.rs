@@ -8,7 +8,8 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use serde::Serialize;
 
-use crate::realtime::{RealtimeReport, StopReason};
+use crate::messages::StopReason;
+use crate::settings::RealtimeReport;
 
 /// Histogram bins of 1 µs; times from 2 ms up share the last bin (the exact maximum
 /// is kept apart).
