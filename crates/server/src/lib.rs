@@ -13,11 +13,13 @@
 
 pub mod access;
 pub mod api;
+pub mod asyncapi;
 pub mod calibration;
 pub mod clock;
 pub mod closing;
 pub mod daemon;
 pub mod dashboard;
+pub mod frames;
 pub mod lock;
 pub mod model;
 pub mod openapi;

@@ -1,0 +1,223 @@
+//! `GET /api/asyncapi.json`: the WebSocket stream (`/ws`) described in AsyncAPI
+//! 3.0, the counterpart of [`crate::openapi`] for the REST API.
+//!
+//! The key decision: **written out by hand next to the frame types it describes
+//! ([`crate::frames`]), every object closed (`additionalProperties: false`) and its
+//! fields required**, so that the document is a contract a test can hold the daemon
+//! to: `crates/server/tests/asyncapi.rs` has the official AsyncAPI parser check the
+//! document, then checks every frame a daemon sends, of every type, against the
+//! schema of its message; a frame with a field the document does not list fails
+//! it. Only fields some frames of a type lack (a gap's `missed_frames`, a
+//! closing's `closed_by`) are optional.
+
+use serde_json::{Value, json};
+
+/// A closed object: these properties, those of them required, nothing else.
+fn object<S: serde::Serialize>(required: &[S], properties: Value) -> Value {
+    json!({"type": "object", "required": required, "properties": properties,
+        "additionalProperties": false})
+}
+
+/// A frame's payload: its `type` and its fields, all of them required but
+/// `optional`.
+fn frame(kind: &str, optional: &[&str], fields: Value) -> Value {
+    let mut properties = json!({"type": {"const": kind}});
+    if let (Some(p), Some(f)) = (properties.as_object_mut(), fields.as_object()) {
+        p.extend(f.clone());
+    }
+    let required: Vec<String> = properties
+        .as_object()
+        .into_iter()
+        .flat_map(|p| p.keys())
+        .filter(|k| !optional.contains(&k.as_str()))
+        .cloned()
+        .collect();
+    object(&required, properties)
+}
+
+/// The message of a frame type, in `components.messages`.
+fn message(kind: &str, schema: &str, summary: &str) -> Value {
+    json!({
+        "name": kind,
+        "title": kind,
+        "summary": summary,
+        "contentType": "application/json",
+        "payload": {"$ref": format!("#/components/schemas/{schema}")}
+    })
+}
+
+/// The document.
+pub fn document(version: &str) -> Value {
+    let tick = json!({"type": "integer", "minimum": 0});
+    let tick_or_null = json!({"type": ["integer", "null"], "minimum": 0});
+    let id_or_null = json!({"type": ["integer", "null"], "minimum": 1});
+    let number = json!({"type": "number"});
+    let number_or_null = json!({"type": ["number", "null"]});
+    // NaN (an invalid measurement) is sent as null.
+    let column = json!({"type": "array", "items": {"type": ["number", "null"]}});
+
+    let hello = frame(
+        "hello",
+        &[],
+        json!({
+            "version": {"type": "string"},
+            "period_s": {"type": "number", "exclusiveMinimum": 0},
+            "band": object(&["lower", "upper"], json!({"lower": number, "upper": number})),
+            "mode": {"enum": ["idle", "monitoring", "experiment", "stopped"]},
+            "experiment_id": id_or_null,
+            "backfill_s": {"type": "number", "minimum": 0}
+        }),
+    );
+    let samples = frame(
+        "samples",
+        &[],
+        json!({
+            "experiment_id": id_or_null,
+            "first_tick": tick,
+            "unix_ms": number,
+            "t_s": column,
+            "u_v": column,
+            "y": column,
+            "y_hat": column,
+            "r": column,
+            "alarm": {"type": "array", "items": {"enum": [0, 1]}}
+        }),
+    );
+    let alarm = frame(
+        "alarm",
+        &["closed_by"],
+        json!({
+            "state": {"enum": ["raised", "cleared"]},
+            "kind": {"enum": ["residual", "measurement_invalid"]},
+            "tick": {"description": "The loop tick of the transition; null for a closing. For a raise, the tick of the first sample with its alarm flag.", "type": ["integer", "null"], "minimum": 0},
+            "experiment_tick": tick_or_null,
+            "t_s": number_or_null,
+            "side": {"description": "For a residual raise, the side of the band it left.", "enum": ["upper", "lower", null]},
+            "residual": number_or_null,
+            "experiment_id": id_or_null,
+            "unix_ms": number,
+            "raised_tick": {"description": "For a clearing, the loop tick of the raise it ends.", "type": ["integer", "null"], "minimum": 0},
+            "raised_experiment_id": id_or_null,
+            "raised_side": {"description": "For a clearing, the side of the raise it ends.", "enum": ["upper", "lower", null]},
+            "closed_by": {"description": "Only for an alarm that no clearing ended, closed by the daemon.", "enum": ["shutdown", "restart", "reset"]}
+        }),
+    );
+    let experiment = frame(
+        "experiment",
+        &[],
+        json!({
+            "id": {"type": "integer", "minimum": 1},
+            "state": {"enum": ["queued", "running", "finished", "stopped", "failed", "interrupted", "not_run"]}
+        }),
+    );
+    let gap = frame(
+        "gap",
+        &["missed_frames"],
+        json!({
+            "from_tick": tick,
+            "to_tick": tick,
+            "missed": tick,
+            "missed_frames": {"description": "Only when this client fell behind: the frames it lost.", "type": "integer", "minimum": 1},
+            "reason": {"enum": ["older than the backfill kept", "this client fell behind"]}
+        }),
+    );
+    let stopped = frame(
+        "stopped",
+        &[],
+        json!({
+            "reason": {"type": "string"},
+            "fault": {"description": "A fault (deadman, card, over-speed, panic), not an orderly stop.", "type": "boolean"},
+            "severity": {"enum": ["info", "error"]}
+        }),
+    );
+
+    let messages = [
+        (
+            "hello",
+            "Hello",
+            "The first frame: version, loop period, band, mode.",
+        ),
+        (
+            "samples",
+            "Samples",
+            "Consecutive loop ticks, a column per quantity (backfill, then live).",
+        ),
+        ("alarm", "Alarm", "An alarm raised or cleared."),
+        ("experiment", "Experiment", "An experiment changed state."),
+        ("gap", "Gap", "Ticks this client will not get."),
+        ("stopped", "Stopped", "The real-time loop stopped."),
+    ];
+    let refs: Vec<Value> = messages
+        .iter()
+        .map(|(k, _, _)| json!({"$ref": format!("#/channels/stream/messages/{k}")}))
+        .collect();
+    json!({
+        "asyncapi": "3.0.0",
+        "info": {
+            "title": "motorlab live stream",
+            "version": version,
+            "description": "The daemon's WebSocket /ws: JSON text frames, one message per frame, told apart by `type`. On connect a client gets hello, then a backfill (samples, with a gap first when ?since_tick asks for more than is kept), then live frames. Compatibility is additive: fields may be added, none is removed or renamed. The REST API is described in /api/openapi.json; the same Host and Origin rules apply."
+        },
+        "defaultContentType": "application/json",
+        "channels": {
+            "stream": {
+                "address": "/ws",
+                "title": "The live stream",
+                "messages": messages.iter().map(|(k, _, _)| {
+                    (k.to_string(), json!({"$ref": format!("#/components/messages/{k}")}))
+                }).collect::<serde_json::Map<String, Value>>(),
+                "bindings": {
+                    "ws": {
+                        "method": "GET",
+                        "query": object::<&str>(&[], json!({
+                            "since_tick": {"description": "Resume from this loop tick (what is still kept of it).", "type": "integer", "minimum": 0}
+                        }))
+                    }
+                }
+            }
+        },
+        "operations": {
+            "sendFrames": {
+                "action": "send",
+                "title": "The daemon streams frames",
+                "channel": {"$ref": "#/channels/stream"},
+                "messages": refs
+            }
+        },
+        "components": {
+            "messages": messages.iter().map(|(k, schema, summary)| {
+                (k.to_string(), message(k, schema, summary))
+            }).collect::<serde_json::Map<String, Value>>(),
+            "schemas": {
+                "Hello": hello,
+                "Samples": samples,
+                "Alarm": alarm,
+                "Experiment": experiment,
+                "Gap": gap,
+                "Stopped": stopped
+            }
+        }
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_message_for_every_frame_type() {
+        let doc = document("0");
+        let messages = doc["components"]["messages"].as_object().unwrap();
+        let mut documented: Vec<&str> = messages.keys().map(String::as_str).collect();
+        documented.sort_unstable();
+        let mut types = crate::frames::Frame::TYPES.to_vec();
+        types.sort_unstable();
+        assert_eq!(documented, types);
+        for (kind, m) in messages {
+            let schema = m["payload"]["$ref"].as_str().unwrap();
+            let schema = &doc.pointer(&schema[1..]).unwrap();
+            assert_eq!(schema["properties"]["type"]["const"], kind.as_str());
+            assert_eq!(schema["additionalProperties"], false);
+        }
+    }
+}
