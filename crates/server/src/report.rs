@@ -49,9 +49,12 @@ pub fn alarm_json(a: &AlarmConfig) -> Value {
     })
 }
 
-/// One alarm episode: start and end in seconds, the side, the kind.
+/// One alarm episode: start and end in seconds, the side, the kind, and the tick
+/// that raised it (the tick of its first flagged sample, so a client finds the
+/// episode by it instead of rounding a time).
 pub fn episode_json(e: &AlarmEpisode, period_s: f64) -> Value {
     json!({
+        "start_tick": e.start_tick,
         "start_s": e.start_tick as f64 * period_s,
         "end_s": e.end_tick.map(|t| t as f64 * period_s),
         "side": e.side.map(|s| s.as_str()),
