@@ -56,18 +56,6 @@ pub fn document(version: &str) -> Value {
     // NaN (an invalid measurement) is sent as null.
     let column = json!({"type": "array", "items": {"type": ["number", "null"]}});
 
-    let hello = frame(
-        "hello",
-        &[],
-        json!({
-            "version": {"type": "string"},
-            "period_s": {"type": "number", "exclusiveMinimum": 0},
-            "band": object(&["lower", "upper"], json!({"lower": number, "upper": number})),
-            "mode": {"enum": ["idle", "monitoring", "experiment", "stopped"]},
-            "experiment_id": id_or_null,
-            "backfill_s": {"type": "number", "minimum": 0}
-        }),
-    );
     let samples = frame(
         "samples",
         &[],
@@ -83,23 +71,48 @@ pub fn document(version: &str) -> Value {
             "alarm": {"type": "array", "items": {"enum": [0, 1]}}
         }),
     );
-    let alarm = frame(
-        "alarm",
-        &["closed_by"],
+    // The alarm frame's fields, also those of the raises in force in `hello`.
+    let alarm_fields = json!({
+        "state": {"enum": ["raised", "cleared"]},
+        "kind": {"enum": ["residual", "measurement_invalid"]},
+        "tick": {"description": "The loop tick of the transition; null for a closing. For a raise, the tick of the first sample with its alarm flag.", "type": ["integer", "null"], "minimum": 0},
+        "experiment_tick": tick_or_null,
+        "t_s": number_or_null,
+        "side": {"description": "For a residual raise, the side of the band it left.", "enum": ["upper", "lower", null]},
+        "residual": number_or_null,
+        "experiment_id": id_or_null,
+        "unix_ms": number,
+        "raised_tick": {"description": "For a clearing, the loop tick of the raise it ends.", "type": ["integer", "null"], "minimum": 0},
+        "raised_experiment_id": id_or_null,
+        "raised_side": {"description": "For a clearing, the side of the raise it ends.", "enum": ["upper", "lower", null]},
+        "closed_by": {"description": "Only for an alarm that no clearing ended, closed by the daemon.", "enum": ["shutdown", "restart", "reset"]}
+    });
+    let alarm = frame("alarm", &["closed_by"], alarm_fields.clone());
+    let raises = {
+        let required: Vec<String> = alarm_fields
+            .as_object()
+            .into_iter()
+            .flat_map(|p| p.keys())
+            .filter(|k| *k != "closed_by")
+            .cloned()
+            .collect();
+        object(&required, alarm_fields)
+    };
+    let hello = frame(
+        "hello",
+        &[],
         json!({
-            "state": {"enum": ["raised", "cleared"]},
-            "kind": {"enum": ["residual", "measurement_invalid"]},
-            "tick": {"description": "The loop tick of the transition; null for a closing. For a raise, the tick of the first sample with its alarm flag.", "type": ["integer", "null"], "minimum": 0},
-            "experiment_tick": tick_or_null,
-            "t_s": number_or_null,
-            "side": {"description": "For a residual raise, the side of the band it left.", "enum": ["upper", "lower", null]},
-            "residual": number_or_null,
+            "version": {"type": "string"},
+            "period_s": {"type": "number", "exclusiveMinimum": 0},
+            "band": object(&["lower", "upper"], json!({"lower": number, "upper": number})),
+            "mode": {"enum": ["idle", "monitoring", "experiment", "stopped"]},
             "experiment_id": id_or_null,
-            "unix_ms": number,
-            "raised_tick": {"description": "For a clearing, the loop tick of the raise it ends.", "type": ["integer", "null"], "minimum": 0},
-            "raised_experiment_id": id_or_null,
-            "raised_side": {"description": "For a clearing, the side of the raise it ends.", "enum": ["upper", "lower", null]},
-            "closed_by": {"description": "Only for an alarm that no clearing ended, closed by the daemon.", "enum": ["shutdown", "restart", "reset"]}
+            "backfill_s": {"type": "number", "minimum": 0},
+            "alarms": {
+                "description": "The alarms raised when the connection began: their raise frames, without the type (added).",
+                "type": "array",
+                "items": raises
+            }
         }),
     );
     let experiment = frame(

@@ -9,9 +9,10 @@
 //! ([`crate::asyncapi`]), which a test checks every frame the daemon sends against.
 //!
 //! Frames say what the daemon knows, so that no client has to guess it: an alarm's
-//! clearing carries the side of the raise it ends (`raised_side`), a raise's `tick`
-//! is the loop tick of the first sample that carries its alarm flag, and a loop stop
-//! says whether it is a fault and how severe it is (`fault`, `severity`).
+//! clearing carries the side of the raise it ends (`raised_side`), `hello` the
+//! raises still in force (`alarms`), a raise's `tick` is the loop tick of the first
+//! sample that carries its alarm flag, and a loop stop says whether it is a fault
+//! and how severe it is (`fault`, `severity`).
 //!
 //! [`encode`] goes through a [`serde_json::Value`], whose object keys are sorted:
 //! the text is byte for byte what the `json!` literals these types replaced wrote.
@@ -85,6 +86,9 @@ pub struct Hello {
     pub experiment_id: Option<i64>,
     /// How far back a client's backfill reaches (s).
     pub backfill_s: f64,
+    /// The alarms raised when the connection began, as their raise frames said
+    /// (added: a client that connects during an alarm knows it, and its side).
+    pub alarms: Vec<Alarm>,
 }
 
 /// The residual band of a `hello` (rad/s).
@@ -431,6 +435,7 @@ mod tests {
             mode: Mode::Idle,
             experiment_id: None,
             backfill_s: 10.0,
+            alarms: vec![raise()],
         });
         let stopped = Frame::Stopped(Stopped {
             reason: "shut down".into(),
