@@ -85,7 +85,15 @@ if (frames.length > 0) {
   const unknown = new Set();
   /** `value` with every read of a property recorded against `schema`. */
   const watched = (value, schema, path) => {
-    if (!value || typeof value !== 'object' || Array.isArray(value)) return value;
+    if (!value || typeof value !== 'object') return value;
+    if (Array.isArray(value)) {
+      return new Proxy(value, {
+        get(target, key, receiver) {
+          const v = Reflect.get(target, key, receiver);
+          return typeof key === 'string' && /^[0-9]+$/.test(key) ? watched(v, schema?.items, `${path}[]`) : v;
+        },
+      });
+    }
     return new Proxy(value, {
       get(target, key, receiver) {
         if (typeof key === 'string') {
