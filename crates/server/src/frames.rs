@@ -6,7 +6,7 @@
 //! given another meaning, and a `null` stays a `null` (a field absent from some
 //! frames of a type, such as a gap's `missed_frames`, stays absent there). What
 //! they carry is described, a schema per frame, in the AsyncAPI document
-//! ([`crate::asyncapi`]), which a test checks every frame the daemon sends against.
+//! ([`crate::http::asyncapi`]), which a test checks every frame the daemon sends against.
 //!
 //! Frames say what the daemon knows, so that no client has to guess it: an alarm's
 //! clearing carries the side of the raise it ends (`raised_side`), `hello` the
@@ -21,8 +21,7 @@ use motorlab_fdd::Side;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
-use crate::daemon::Mode;
-use crate::model::ExperimentState;
+use crate::model::{ExperimentState, Mode};
 
 /// One frame of the stream: its `type` and its fields.
 #[derive(Debug, Clone, PartialEq, Serialize)]

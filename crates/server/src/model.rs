@@ -1,7 +1,22 @@
 //! The records the daemon keeps: experiments and their per-tick samples, as the
-//! store writes them and the API returns them.
+//! store writes them and the API returns them, and the daemon's mode.
 
 use serde::{Deserialize, Serialize};
+
+/// What the daemon is doing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    /// The loop runs at 0 V, watching.
+    Idle,
+    /// The loop applies the monitoring voltage and watches the residual.
+    Monitoring,
+    /// An experiment runs (or its motor is coming to rest).
+    Experiment,
+    /// The loop has stopped (a fault, or shutdown); the output is at 0 V until the
+    /// loop is re-armed (`POST /api/loop/start`).
+    Stopped,
+}
 
 /// Where an experiment is in its life.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]

@@ -1,5 +1,5 @@
 //! `GET /api/asyncapi.json`: the WebSocket stream (`/ws`) described in AsyncAPI
-//! 3.0, the counterpart of [`crate::openapi`] for the REST API.
+//! 3.0, the counterpart of [`super::openapi`] for the REST API.
 //!
 //! The key decision: **written out by hand next to the frame types it describes
 //! ([`crate::frames`]), every object closed (`additionalProperties: false`) and its
