@@ -19,6 +19,7 @@ use std::path::Path;
 use rusqlite::{Connection, OpenFlags};
 use serde_json::{Value, json};
 
+use crate::frames::{Alarm, ClosedBy};
 use crate::model::ExperimentState;
 use crate::store::Closed;
 use crate::webhook::Outbox;
@@ -106,36 +107,25 @@ pub fn open_alarms(db: &Path) -> Vec<Value> {
     last.into_iter().filter_map(|(_, open)| open).collect()
 }
 
-/// The `alarm.cleared` data (and frame, with `"type": "alarm"`) that closes the
-/// alarm raised as `raised`: no residual and no tick of its own, the raise it ends,
-/// and who closed it.
-pub fn alarm_closing(raised: &Value, closed_by: &str, unix_ms: f64) -> Value {
-    json!({
-        "state": "cleared",
-        "kind": raised["kind"],
-        "tick": Value::Null,
-        "experiment_tick": Value::Null,
-        "t_s": Value::Null,
-        "side": Value::Null,
-        "residual": Value::Null,
-        "experiment_id": raised["experiment_id"],
-        "unix_ms": unix_ms,
-        "raised_tick": raised["tick"],
-        "raised_experiment_id": raised["experiment_id"],
-        "closed_by": closed_by,
-    })
-}
-
 /// Queues the closing of each alarm a dead daemon left raised.
 pub fn close_alarms(outbox: &Outbox, db: &Path, unix_ms: f64) {
     for raised in open_alarms(db) {
+        // The raise as this daemon's frames have always written it (an older
+        // daemon's lacks only fields added since, which are optional).
+        let Some(raise) = serde_json::from_value::<Alarm>(raised.clone())
+            .ok()
+            .and_then(|a| a.raise())
+        else {
+            tracing::error!("an alarm raise in the outbox cannot be read, not closed: {raised}");
+            continue;
+        };
         tracing::warn!(
             "the {} alarm raised at tick {} was still raised when the daemon last stopped: closed",
             raised["kind"],
-            raised["tick"]
+            raise.tick
         );
-        if let Err(e) = outbox.enqueue("alarm.cleared", alarm_closing(&raised, "restart", unix_ms))
-        {
+        let data = Alarm::closing(raise, ClosedBy::Restart, unix_ms).data();
+        if let Err(e) = outbox.enqueue("alarm.cleared", data) {
             tracing::error!("an alarm's closing could not be queued for its webhooks: {e}");
         }
     }

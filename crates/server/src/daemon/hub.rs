@@ -11,10 +11,10 @@ use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
-use motorlab_fdd::{AlarmKind, Side, Transition};
+use motorlab_fdd::{AlarmKind, Transition};
 use motorlab_rt::{EventKind, Sample, StopReason};
-use serde_json::json;
 
+use crate::frames;
 use crate::model::SampleRow;
 
 use super::state::{Daemon, Lifecycle, Mode};
@@ -217,62 +217,60 @@ fn handle_event(d: &Daemon, e: motorlab_rt::Event) -> bool {
         } => {
             let experiment = experiment.map(|id| id as i64);
             let slot = usize::from(alarm == AlarmKind::MeasurementInvalid);
-            let (t_s, raised, superseded) = {
+            let (state, side) = match transition {
+                Transition::Raised(side) => (frames::AlarmState::Raised, side),
+                Transition::Cleared => (frames::AlarmState::Cleared, None),
+            };
+            let (frame, superseded) = {
                 let mut live = d.live();
+                let t_s = match experiment {
+                    Some(_) => t_s,
+                    None => e.loop_tick.saturating_sub(live.monitor_origin) as f64 * d.period_s,
+                };
+                let mut frame = frames::Alarm {
+                    state,
+                    kind: alarm.into(),
+                    tick: Some(e.loop_tick),
+                    experiment_tick: experiment.map(|_| tick),
+                    t_s: Some(t_s),
+                    side,
+                    residual: Some(residual),
+                    experiment_id: experiment,
+                    unix_ms: crate::clock::now_ms_f64(),
+                    raised_tick: None,
+                    raised_experiment_id: None,
+                    raised_side: None,
+                    closed_by: None,
+                };
                 let mut superseded = None;
-                let raised = match transition {
+                match transition {
                     Transition::Raised(_) => {
                         live.alarms_raised += 1;
                         live.last_raise_tick = Some(e.loop_tick);
                         // A raise never cleared (the detector restarted: a new band,
                         // an experiment's start) is closed before the new one.
-                        superseded = live.raised_at[slot].replace((e.loop_tick, experiment));
-                        None
+                        superseded = live.raised_at[slot].replace(frame.clone());
                     }
                     // An alarm raised in an experiment may clear after it ended.
-                    Transition::Cleared => live.raised_at[slot].take(),
-                };
-                let t_s = match experiment {
-                    Some(_) => t_s,
-                    None => e.loop_tick.saturating_sub(live.monitor_origin) as f64 * d.period_s,
-                };
-                (t_s, raised, superseded)
+                    Transition::Cleared => {
+                        if let Some(raised) = live.raised_at[slot].take() {
+                            frame.raised_tick = raised.tick;
+                            frame.raised_experiment_id = raised.experiment_id;
+                            frame.raised_side = raised.side;
+                        }
+                    }
+                }
+                (frame, superseded)
             };
-            let (state, side) = match transition {
-                Transition::Raised(side) => ("raised", side),
-                Transition::Cleared => ("cleared", None),
-            };
-            let kind = match alarm {
-                AlarmKind::Residual => "residual",
-                AlarmKind::MeasurementInvalid => "measurement_invalid",
-            };
-            if let Some((tick, experiment)) = superseded {
-                d.close_alarm(kind, tick, experiment, "reset");
+            if let Some(raise) = superseded.and_then(|a| a.raise()) {
+                d.close_alarm(raise, frames::ClosedBy::Reset);
             }
-            let frame = json!({
-                "type": "alarm",
-                "state": state,
-                "kind": kind,
-                "tick": e.loop_tick,
-                "experiment_tick": experiment.map(|_| tick),
-                "t_s": t_s,
-                "side": side.map(Side::as_str),
-                "residual": residual,
-                "experiment_id": experiment,
-                "unix_ms": crate::clock::now_ms_f64(),
-                "raised_tick": raised.map(|r| r.0),
-                "raised_experiment_id": raised.and_then(|r| r.1),
-            });
-            d.broadcast(frame.to_string(), None);
-            let event = if state == "raised" {
-                "alarm.raised"
-            } else {
-                "alarm.cleared"
+            let data = frame.data();
+            let event = match frame.state {
+                frames::AlarmState::Raised => "alarm.raised",
+                frames::AlarmState::Cleared => "alarm.cleared",
             };
-            let mut data = frame;
-            if let Some(o) = data.as_object_mut() {
-                o.remove("type");
-            }
+            d.broadcast(frames::encode(&frames::Frame::Alarm(frame)), None);
             // Durable before the hub goes on: the outbox commits it (a few ms).
             if let Err(e) = d.outbox.enqueue(event, data) {
                 tracing::error!("an alarm could not be queued for its webhooks: {e}");
@@ -308,21 +306,32 @@ fn handle_event(d: &Daemon, e: motorlab_rt::Event) -> bool {
         }
         EventKind::Stopped { reason, safe_state } => {
             let mut text = reason.to_string();
-            if let Some(e) = safe_state {
+            if let Some(e) = &safe_state {
                 text.push_str(&format!("; DRIVING THE OUTPUT TO 0 V FAILED: {e}"));
             }
-            if reason.is_fault() || matches!(reason, StopReason::ControlGone) {
+            // An output that may still be driven is as bad as a fault.
+            let severity = if reason.is_fault()
+                || matches!(reason, StopReason::ControlGone)
+                || safe_state.is_some()
+            {
                 tracing::error!("the real-time loop stopped: {text}");
+                frames::Severity::Error
             } else {
                 tracing::info!("the real-time loop stopped: {text}");
-            }
+                frames::Severity::Info
+            };
             flush_rows(d);
             {
                 let mut live = d.live();
                 live.mode = Mode::Stopped;
                 live.loop_stop = Some(text.clone());
             }
-            d.broadcast(json!({"type": "stopped", "reason": text}).to_string(), None);
+            let stopped = frames::Stopped {
+                reason: text.clone(),
+                fault: reason.is_fault(),
+                severity,
+            };
+            d.broadcast(frames::encode(&frames::Frame::Stopped(stopped)), None);
             let _ = d.lifecycle.send(Lifecycle::LoopStopped(text));
             true
         }

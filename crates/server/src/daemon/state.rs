@@ -14,10 +14,10 @@ use motorlab_config::Setup;
 use motorlab_daq::{Card, CardInfo};
 use motorlab_fdd::{AlarmConfig, EpisodeLog, Schedule};
 use motorlab_rt::{Command, CommandSender, LoopStatus, StopReason};
-use serde_json::{Value, json};
 use tokio::sync::{Notify, broadcast, mpsc};
 
 // In the model (the frames carry it too); here where the daemon keeps it.
+use crate::frames;
 pub use crate::model::Mode;
 use crate::model::{ExperimentState, SampleRow};
 use crate::store::{Recorder, Store};
@@ -67,9 +67,9 @@ pub struct Live {
     /// Why the loop stopped, once it has.
     pub loop_stop: Option<String>,
     pub(crate) monitor_origin: u64,
-    /// Where each alarm (residual, invalid) was last raised: loop tick and
-    /// experiment, so that its clearing names the raise it ends.
-    pub(super) raised_at: [Option<(u64, Option<i64>)>; 2],
+    /// The raise frame of each alarm (residual, invalid) in force: its clearing
+    /// names the raise it ends, and `hello` tells a new client.
+    pub(super) raised_at: [Option<frames::Alarm>; 2],
     pub(super) recent: VecDeque<WireSample>,
     pub(super) recent_cap: usize,
 }
@@ -307,41 +307,26 @@ impl Daemon {
     /// streams end: every WebSocket client gets what was sent before this, then a
     /// close (1001).
     pub fn close_alarms_and_streams(&self) {
-        let raised: Vec<(usize, (u64, Option<i64>))> = {
+        let raised: Vec<frames::Raise> = {
             let mut live = self.live();
-            (0..2)
-                .filter_map(|slot| live.raised_at[slot].take().map(|r| (slot, r)))
+            live.raised_at
+                .iter_mut()
+                .filter_map(|slot| slot.take().and_then(|a| a.raise()))
                 .collect()
         };
-        for (slot, (tick, experiment)) in raised {
-            let kind = if slot == 0 {
-                "residual"
-            } else {
-                "measurement_invalid"
-            };
-            self.close_alarm(kind, tick, experiment, "shutdown");
+        for raise in raised {
+            self.close_alarm(raise, frames::ClosedBy::Shutdown);
         }
         // The end of the stream: an empty frame, the last one (see ws.rs).
         self.broadcast(String::new(), None);
     }
 
-    /// Closes the alarm of `kind` raised at loop tick `tick` that no clearing will
-    /// end: its frame and its `alarm.cleared`, saying who closed it.
-    pub(super) fn close_alarm(
-        &self,
-        kind: &str,
-        tick: u64,
-        experiment: Option<i64>,
-        closed_by: &str,
-    ) {
-        let raised = json!({"kind": kind, "tick": tick, "experiment_id": experiment});
-        let data =
-            crate::daemon::closing::alarm_closing(&raised, closed_by, crate::clock::now_ms_f64());
-        let mut frame = data.clone();
-        if let Some(o) = frame.as_object_mut() {
-            o.insert("type".to_string(), Value::from("alarm"));
-        }
-        self.broadcast(frame.to_string(), None);
+    /// Closes the alarm raised as `raise` that no clearing will end: its frame and
+    /// its `alarm.cleared`, saying who closed it.
+    pub(super) fn close_alarm(&self, raise: frames::Raise, closed_by: frames::ClosedBy) {
+        let closing = frames::Alarm::closing(raise, closed_by, crate::clock::now_ms_f64());
+        let data = closing.data();
+        self.broadcast(frames::encode(&frames::Frame::Alarm(closing)), None);
         if let Err(e) = self.outbox.enqueue("alarm.cleared", data) {
             tracing::error!("an alarm's closing could not be queued for its webhooks: {e}");
         }
@@ -372,10 +357,8 @@ impl Daemon {
     }
 
     pub(super) fn experiment_frame(&self, id: i64, state: ExperimentState) {
-        self.broadcast(
-            json!({"type": "experiment", "id": id, "state": state.as_str()}).to_string(),
-            None,
-        );
+        let frame = frames::Frame::Experiment(frames::Experiment { id, state });
+        self.broadcast(frames::encode(&frame), None);
     }
 
     /// The backfill a new client gets: samples frames from `since_tick` (or the last
@@ -393,11 +376,13 @@ impl Daemon {
         let mut frames = Vec::new();
         let from = match (since_tick, oldest) {
             (Some(since), Some(oldest)) if since < oldest => {
-                frames.push(
-                    json!({"type": "gap", "from_tick": since, "to_tick": oldest - 1,
-                           "missed": oldest - since, "reason": "older than the backfill kept"})
-                    .to_string(),
-                );
+                frames.push(frames::encode(&frames::Frame::Gap(frames::Gap {
+                    from_tick: since,
+                    to_tick: oldest - 1,
+                    missed: oldest - since,
+                    missed_frames: None,
+                    reason: frames::GapReason::OlderThanBackfill,
+                })));
                 oldest
             }
             (Some(since), _) => since,
@@ -434,15 +419,19 @@ impl Daemon {
     /// The `hello` frame.
     pub fn hello(&self) -> String {
         let live = self.live();
-        json!({
-            "type": "hello",
-            "version": self.version,
-            "period_s": self.period_s,
-            "band": {"lower": live.alarm.band.lower, "upper": live.alarm.band.upper},
-            "mode": live.mode,
-            "experiment_id": live.current.as_ref().map(|c| c.id),
-            "backfill_s": BACKFILL_S,
-        })
-        .to_string()
+        let hello = frames::Hello {
+            version: self.version,
+            period_s: self.period_s,
+            band: frames::BandLimits {
+                lower: live.alarm.band.lower,
+                upper: live.alarm.band.upper,
+            },
+            mode: live.mode,
+            experiment_id: live.current.as_ref().map(|c| c.id),
+            backfill_s: BACKFILL_S,
+            alarms: live.raised_at.iter().flatten().cloned().collect(),
+        };
+        drop(live);
+        frames::encode(&frames::Frame::Hello(hello))
     }
 }

@@ -9,7 +9,7 @@
 use std::sync::Arc;
 use std::time::Duration;
 
-use serde_json::json;
+use crate::frames;
 
 /// Seconds of samples kept for a new WebSocket client's backfill.
 pub const BACKFILL_S: f64 = 10.0;
@@ -43,17 +43,15 @@ pub(super) struct WireSample {
 }
 
 pub(super) fn samples_frame(batch: &[WireSample], unix_ms: f64) -> String {
-    json!({
-        "type": "samples",
-        "experiment_id": batch.first().and_then(|s| s.experiment),
-        "first_tick": batch.first().map_or(0, |s| s.loop_tick),
-        "unix_ms": unix_ms,
-        "t_s": batch.iter().map(|s| s.t_s).collect::<Vec<_>>(),
-        "u_v": batch.iter().map(|s| s.u_v).collect::<Vec<_>>(),
-        "y": batch.iter().map(|s| s.y).collect::<Vec<_>>(),
-        "y_hat": batch.iter().map(|s| s.y_hat).collect::<Vec<_>>(),
-        "r": batch.iter().map(|s| s.r).collect::<Vec<_>>(),
-        "alarm": batch.iter().map(|s| u8::from(s.alarm)).collect::<Vec<_>>(),
-    })
-    .to_string()
+    frames::encode(&frames::Frame::Samples(frames::Samples {
+        experiment_id: batch.first().and_then(|s| s.experiment),
+        first_tick: batch.first().map_or(0, |s| s.loop_tick),
+        unix_ms,
+        t_s: batch.iter().map(|s| s.t_s).collect(),
+        u_v: batch.iter().map(|s| s.u_v).collect(),
+        y: batch.iter().map(|s| s.y).collect(),
+        y_hat: batch.iter().map(|s| s.y_hat).collect(),
+        r: batch.iter().map(|s| s.r).collect(),
+        alarm: batch.iter().map(|s| u8::from(s.alarm)).collect(),
+    }))
 }

@@ -73,69 +73,77 @@ impl FromRef<AppState> for Arc<Calibrations> {
 /// Host, Origin and Content-Type rules ([`crate::http::access`]) need the bound address,
 /// so [`crate::start`] adds them around this router.
 pub fn app(d: Arc<Daemon>, web_dir: Option<std::path::PathBuf>) -> Router {
-    let api = Router::new()
-        .route("/api/health", get(status::health))
-        .route("/api/status", get(status::status))
-        .route("/api/scenarios", get(residual::scenarios))
-        .route(
-            "/api/residual",
-            get(residual::get_residual).put(residual::put_residual),
-        )
-        .route(
-            "/api/experiments",
-            get(experiments::list_experiments).post(experiments::post_experiment),
-        )
-        .route(
-            "/api/experiments/{id}",
-            get(experiments::get_experiment).delete(experiments::delete_experiment),
-        )
-        .route(
-            "/api/experiments/{id}/stop",
-            axum::routing::post(experiments::stop_experiment),
-        )
-        .route("/api/experiments/{id}/samples", get(samples::get_samples))
-        .route(
-            "/api/experiments/{id}/provenance",
-            get(experiments::get_provenance),
-        )
-        .route("/api/webhooks/deliveries", get(deliveries::list_deliveries))
-        .route("/api/loop/start", axum::routing::post(rearm::start))
-        // Unknown API paths are JSON errors, also when the dashboard's files are
-        // served for everything else.
-        .route(
-            "/api/{*rest}",
-            axum::routing::any(|| async { ApiError::not_found("no such endpoint") }),
-        )
-        .route(
-            "/api/webhooks/deliveries/{id}/retry",
-            axum::routing::post(deliveries::retry_delivery),
-        )
-        .route("/ws", get(ws::upgrade))
-        .route("/metrics", get(metrics::metrics))
-        .route(
-            "/api/openapi.json",
-            get(|State(d): State<Arc<Daemon>>| async move {
-                let limits = openapi::Limits {
-                    period_s: d.period_s,
-                    max_voltage_v: d
-                        .setup
-                        .config
-                        .loop_
-                        .max_voltage_v
-                        .unwrap_or(motorlab_config::OUTPUT_RANGE.max_v),
-                };
-                axum::Json(openapi::document(d.version, limits))
-            }),
-        )
-        .route(
-            "/api/calibrations",
-            axum::routing::post(calibration::create),
-        )
-        .route("/api/calibrations/{id}", get(calibration::get))
-        .route(
-            "/api/calibrations/{id}/apply",
-            axum::routing::post(calibration::apply),
-        );
+    let api =
+        Router::new()
+            .route("/api/health", get(status::health))
+            .route("/api/status", get(status::status))
+            .route("/api/scenarios", get(residual::scenarios))
+            .route(
+                "/api/residual",
+                get(residual::get_residual).put(residual::put_residual),
+            )
+            .route(
+                "/api/experiments",
+                get(experiments::list_experiments).post(experiments::post_experiment),
+            )
+            .route(
+                "/api/experiments/{id}",
+                get(experiments::get_experiment).delete(experiments::delete_experiment),
+            )
+            .route(
+                "/api/experiments/{id}/stop",
+                axum::routing::post(experiments::stop_experiment),
+            )
+            .route("/api/experiments/{id}/samples", get(samples::get_samples))
+            .route(
+                "/api/experiments/{id}/provenance",
+                get(experiments::get_provenance),
+            )
+            .route("/api/webhooks/deliveries", get(deliveries::list_deliveries))
+            .route("/api/loop/start", axum::routing::post(rearm::start))
+            // Unknown API paths are JSON errors, also when the dashboard's files are
+            // served for everything else.
+            .route(
+                "/api/{*rest}",
+                axum::routing::any(|| async { ApiError::not_found("no such endpoint") }),
+            )
+            .route(
+                "/api/webhooks/deliveries/{id}/retry",
+                axum::routing::post(deliveries::retry_delivery),
+            )
+            .route("/ws", get(ws::upgrade))
+            .route("/metrics", get(metrics::metrics))
+            .route(
+                "/api/openapi.json",
+                get(|State(d): State<Arc<Daemon>>| async move {
+                    let limits = openapi::Limits {
+                        period_s: d.period_s,
+                        max_voltage_v: d
+                            .setup
+                            .config
+                            .loop_
+                            .max_voltage_v
+                            .unwrap_or(motorlab_config::OUTPUT_RANGE.max_v),
+                    };
+                    axum::Json(openapi::document(d.version, limits))
+                }),
+            )
+            // The WebSocket's counterpart of openapi.json, as public.
+            .route(
+                "/api/asyncapi.json",
+                get(|State(d): State<Arc<Daemon>>| async move {
+                    axum::Json(asyncapi::document(d.version))
+                }),
+            )
+            .route(
+                "/api/calibrations",
+                axum::routing::post(calibration::create),
+            )
+            .route("/api/calibrations/{id}", get(calibration::get))
+            .route(
+                "/api/calibrations/{id}/apply",
+                axum::routing::post(calibration::apply),
+            );
     // A known path asked with a method it does not have: 405 in the API's shape
     // (axum still adds the `Allow` header).
     let api = api.method_not_allowed_fallback(|| async {

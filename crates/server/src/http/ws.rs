@@ -27,11 +27,12 @@ use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 use futures_util::{SinkExt, StreamExt};
 use serde::Deserialize;
-use serde_json::json;
 use tokio::sync::broadcast::error::RecvError;
 
 use super::error::ApiError;
 use crate::daemon::{Daemon, Frame};
+// As `wire`: `frames` here is this client's receiver.
+use crate::frames as wire;
 
 const SEND_TIMEOUT: Duration = Duration::from_secs(5);
 const LAGS_ALLOWED: usize = 3;
@@ -194,10 +195,14 @@ async fn client(d: Arc<Daemon>, socket: WebSocket, since: Option<u64>) {
             }
             if let Some(frames_missed) = lagged.take() {
                 let from = last_tick.map_or(first, |t| t + 1);
-                let gap = json!({"type": "gap", "from_tick": from, "to_tick": first.saturating_sub(1),
-                    "missed": first.saturating_sub(from), "missed_frames": frames_missed,
-                    "reason": "this client fell behind"});
-                ok = timed(tx.send(send(gap.to_string()))).await;
+                let gap = wire::Frame::Gap(wire::Gap {
+                    from_tick: from,
+                    to_tick: first.saturating_sub(1),
+                    missed: first.saturating_sub(from),
+                    missed_frames: Some(frames_missed),
+                    reason: wire::GapReason::FellBehind,
+                });
+                ok = timed(tx.send(send(wire::encode(&gap)))).await;
             }
             last_tick = Some(last);
         }
