@@ -68,8 +68,15 @@ const stream = new Stream({
   onHello: (f) => {
     if (f.band) thresholds.show(f.band);
     setText($('status-mode'), f.mode ?? '–');
-    // Alarm frames missed while disconnected: the samples' flags take over.
+    // The alarms raised when this connection began, as their raise frames said
+    // (frames missed while disconnected are not replayed).
     activeAlarms.clear();
+    for (const a of Array.isArray(f.alarms) ? f.alarms : []) {
+      if (a && a.state === 'raised' && (a.kind === 'residual' || a.kind === 'measurement_invalid')) {
+        activeAlarms.set(a.kind, a);
+        noteSide(a.tick, a.kind, a.side);
+      }
+    }
     updateBanner();
     if (Number.isFinite(f.experiment_id)) fetchSchedule(f.experiment_id);
   },
@@ -83,8 +90,9 @@ const stream = new Stream({
   onNewExperiment: (id) => fetchSchedule(id),
   onStopped: (f) => {
     const reason = typeof f.reason === 'string' ? f.reason : 'no reason given';
-    // A clean shutdown is news, not an error; anything else (deadman, card, trip) is.
-    notify(`the real-time loop stopped: ${reason}`, /^shut ?down/i.test(reason) ? 'info' : 'error');
+    // The daemon says how severe: an orderly stop is news, a fault (deadman, card,
+    // trip) or a lost control side is an error.
+    notify(`the real-time loop stopped: ${reason}`, f.severity === 'info' ? 'info' : 'error');
     refreshStatus();
   },
   onReset: () => {
@@ -132,16 +140,27 @@ function onAlarm(f) {
     liveRaises.push(Number.isFinite(f.tick) ? f.tick : Infinity);
     if (liveRaises.length > 200) liveRaises.shift();
     showCount();
-    if (Number.isFinite(f.tick)) {
-      raisedSides.set(f.tick, kind === 'measurement_invalid' ? 'invalid' : f.side ?? null);
-      if (raisedSides.size > 1000) raisedSides.delete(raisedSides.keys().next().value);
-    }
+    noteSide(f.tick, kind, f.side);
   } else {
     activeAlarms.delete(kind);
+    // A clearing names the raise it ends: a page that missed the raise (it
+    // connected during the episode) learns its side here.
+    if (!raisedSides.has(f.raised_tick)) noteSide(f.raised_tick, kind, f.raised_side);
   }
   logAlarm(f, kind);
   updateBanner();
   invalidate();
+}
+
+/**
+ * The side of the alarm episode that starts at loop tick `tick`: a raise frame's
+ * tick is that of the first sample carrying its flag, where the charts find the
+ * episode's start.
+ */
+function noteSide(tick, kind, side) {
+  if (!Number.isSafeInteger(tick)) return;
+  raisedSides.set(tick, kind === 'measurement_invalid' ? 'invalid' : side ?? null);
+  if (raisedSides.size > 1000) raisedSides.delete(raisedSides.keys().next().value);
 }
 
 function showCount() {
@@ -269,8 +288,12 @@ async function startReplay(e) {
   const end = (ring.lastTick() + 1) * periodS;
   const schedule = e.schedule || {};
   const sides = new Map();
+  // An episode by its raising tick (the recording's ticks are the experiment's);
+  // scores recorded before start_tick existed give start_s, a whole number of
+  // periods.
   for (const a of (e.score && e.score.alarms) || []) {
-    if (Number.isFinite(a.start_s)) sides.set(Math.round(a.start_s / periodS), a.kind === 'measurement_invalid' ? 'invalid' : a.side);
+    const tick = Number.isSafeInteger(a.start_tick) ? a.start_tick : Number.isFinite(a.start_s) ? Math.round(a.start_s / periodS) : null;
+    if (tick !== null) sides.set(tick, a.kind === 'measurement_invalid' ? 'invalid' : a.side);
   }
   replay = {
     id: e.id,
@@ -285,7 +308,7 @@ async function startReplay(e) {
       { x: 0, label: `▶ #${e.id}` },
       { x: end, label: `■ #${e.id}` },
     ],
-    sideAt: (tick) => sides.get(tick) ?? sides.get(tick - 1) ?? sides.get(tick + 1) ?? null,
+    sideAt: (tick) => sides.get(tick) ?? null,
     band: recordedBand,
     label: `Replay of #${e.id}${e.name ? ` (${e.name})` : ''}: ${samples.length} samples, ${end.toFixed(2)} s, ${e.state}. Live paused; ${
       recordedBand ? `band ${fmt(recordedBand.lower, 4)} … ${fmt(recordedBand.upper, 4)} rad/s as recorded when it was queued` : 'band shown is the current one'
@@ -352,7 +375,7 @@ function liveView() {
     band,
     faults,
     marks,
-    sideAt: (tick) => raisedSides.get(tick) ?? raisedSides.get(tick - 1) ?? raisedSides.get(tick + 1) ?? null,
+    sideAt: (tick) => raisedSides.get(tick) ?? null,
   };
 }
 
