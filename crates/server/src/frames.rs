@@ -10,9 +10,9 @@
 //!
 //! Frames say what the daemon knows, so that no client has to guess it: an alarm's
 //! clearing carries the side of the raise it ends (`raised_side`), `hello` the
-//! raises still in force (`alarms`), a raise's `tick` is the loop tick of the first
-//! sample that carries its alarm flag, and a loop stop says whether it is a fault
-//! and how severe it is (`fault`, `severity`).
+//! raises still in force (`alarms`), a raise's `tick` is the loop tick of the
+//! sample it was raised at (where the samples' `alarm` flag turns on), and a loop
+//! stop says whether it is a fault and how severe it is (`fault`, `severity`).
 //!
 //! [`encode`] goes through a [`serde_json::Value`], whose object keys are sorted:
 //! the text is byte for byte what the `json!` literals these types replaced wrote.
@@ -173,7 +173,8 @@ pub struct Alarm {
     /// Which alarm.
     pub kind: AlarmName,
     /// The loop tick of the transition, `null` for a closing. For a raise, the
-    /// tick of the first sample that carries its alarm flag.
+    /// tick of the sample it was raised at: the samples' `alarm` flag is set from
+    /// that tick on.
     pub tick: Option<u64>,
     /// The experiment's tick, `null` outside experiments and for a closing.
     pub experiment_tick: Option<u64>,

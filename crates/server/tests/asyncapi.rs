@@ -103,7 +103,8 @@ fn check(doc: &Value, frames: &[String]) -> String {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_asyncapi_document_is_served_and_valid() {
-    let d = common::daemon("").await;
+    // Public, as openapi.json is: a daemon with a token serves it without one.
+    let d = common::daemon("[server]\ntoken = \"a-very-long-lab-token\"").await;
     let (status, doc) = d.send("GET", "/api/asyncapi.json", None).await;
     assert_eq!(status, 200, "{doc}");
     assert_eq!(doc["asyncapi"], "3.0.0");

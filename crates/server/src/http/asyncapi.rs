@@ -75,7 +75,7 @@ pub fn document(version: &str) -> Value {
     let alarm_fields = json!({
         "state": {"enum": ["raised", "cleared"]},
         "kind": {"enum": ["residual", "measurement_invalid"]},
-        "tick": {"description": "The loop tick of the transition; null for a closing. For a raise, the tick of the first sample with its alarm flag.", "type": ["integer", "null"], "minimum": 0},
+        "tick": {"description": "The loop tick of the transition; null for a closing. For a raise, the tick of the sample it was raised at: the samples' alarm flag is set from that tick on.", "type": ["integer", "null"], "minimum": 0},
         "experiment_tick": tick_or_null,
         "t_s": number_or_null,
         "side": {"description": "For a residual raise, the side of the band it left.", "enum": ["upper", "lower", null]},
