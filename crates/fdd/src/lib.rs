@@ -14,7 +14,8 @@
 //!   schedule commands, checked against the card's range before it runs;
 //! - [`detector`]: one tick (fault → observer → residual → alarm), the code the
 //!   real-time loop and every offline run share;
-//! - [`score`]: detection delays and false alarms against a schedule.
+//! - [`score`](mod@score): detection delays and false alarms against a schedule;
+//! - [`calibrate`]: the band proposed from fault-free runs' residuals.
 //!
 //! Key design decision: this crate is pure — no I/O, no threads, no clock — and the
 //! per-tick step allocates nothing, so the same code runs on the real-time thread, in
@@ -22,11 +23,13 @@
 
 #![forbid(unsafe_code)]
 
+pub mod calibrate;
 pub mod design;
 pub mod detector;
 pub mod discretize;
 pub mod error;
 pub mod fault;
+pub mod injector;
 pub mod limits;
 pub mod motor;
 pub mod observer;
@@ -35,14 +38,13 @@ pub mod residual;
 pub mod scenario;
 pub mod score;
 
+pub use calibrate::{Calibrator, MIN_MARGIN_RAD_S, NoResidual, Proposal, propose};
 pub use design::MotorDesign;
 pub use detector::{Detector, PeriodMismatch, TickOutput};
 pub use discretize::{DiscreteModel, zoh};
 pub use error::DesignError;
-pub use fault::{
-    ActuatorWindow, Fault, FaultInjector, FaultTruth, Pulse, Schedule, ScheduleError, Target,
-    Window, WindowOrigin,
-};
+pub use fault::{Fault, Pulse, Schedule, ScheduleError, Target, Window};
+pub use injector::{ActuatorWindow, FaultInjector, FaultTruth, WindowOrigin};
 pub use motor::{ContinuousModel, MotorParams};
 pub use nalgebra::Complex;
 pub use observer::{

@@ -19,7 +19,9 @@
 //! - [`frames`]: the WebSocket frames' types and their one encoder, below the
 //!   core that sends them and the edge that describes them (`http::asyncapi`).
 //! - [`store`] (the SQLite recording), [`webhook`] (outbox, deliverer, signing),
-//!   [`model`], [`lock`], [`clock`], [`report`]: below the core.
+//!   [`model`], [`lock`], [`clock`]: below the core. The JSON reports, the loop
+//!   settings and the engine's construction are `motorlab-run`'s, shared with the
+//!   command line.
 
 #![forbid(unsafe_code)]
 
@@ -29,7 +31,6 @@ pub mod frames;
 pub mod http;
 pub mod lock;
 pub mod model;
-pub mod report;
 pub mod store;
 pub mod webhook;
 

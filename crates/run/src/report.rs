@@ -1,7 +1,9 @@
-//! The JSON the command line and the daemon share, one function each so they cannot
-//! drift: the design (`motorlab model --json`, and every experiment's provenance),
-//! the alarm settings (`/api/residual`, provenance), and the scoring of a run
-//! (`motorlab simulate --json`, an experiment's `score`).
+//! The JSON the command line and the daemon share.
+//!
+//! Key decision: one function each, so they cannot drift: the design (`motorlab
+//! model --json`, and every experiment's provenance), the alarm settings
+//! (`/api/residual`, provenance), and the scoring of a run (`motorlab simulate
+//! --json`, an experiment's `score`).
 
 use motorlab_fdd::{AlarmConfig, AlarmEpisode, Complex, MotorDesign, Schedule, Score};
 use nalgebra::{Dim, Matrix, RawStorage};
