@@ -16,6 +16,8 @@
 //!   needs (calibrations) as a router substate.
 //! - [`daemon`]: the core. Shared state, the hub thread, the experiment manager,
 //!   the stream's frames, start-up and re-arm. It knows no HTTP.
+//! - [`frames`]: the WebSocket frames' types and their one encoder, below the
+//!   core that sends them and the edge that describes them (`http::asyncapi`).
 //! - [`store`] (the SQLite recording), [`webhook`] (outbox, deliverer, signing),
 //!   [`model`], [`lock`], [`clock`]: below the core. The JSON reports, the loop
 //!   settings and the engine's construction are `motorlab-run`'s, shared with the
@@ -25,6 +27,7 @@
 
 pub mod clock;
 pub mod daemon;
+pub mod frames;
 pub mod http;
 pub mod lock;
 pub mod model;
