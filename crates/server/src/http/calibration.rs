@@ -18,8 +18,8 @@ use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use motorlab_fdd::{AlarmConfig, Band, Calibrator, Schedule};
 use serde::Deserialize;
-use serde_json::{Value, json};
 
+use super::answers::{Applied, CalibrationLinks, CalibrationView};
 use super::body::{blocking, parse_body};
 use super::error::ApiError;
 use crate::daemon::Daemon;
@@ -172,7 +172,7 @@ pub async fn create(
 }
 
 /// The calibration's JSON, computing its proposal once every run has ended.
-async fn view(d: &Arc<Daemon>, cals: &Calibrations, id: u64) -> Result<Value, ApiError> {
+async fn view(d: &Arc<Daemon>, cals: &Calibrations, id: u64) -> Result<CalibrationView, ApiError> {
     let cal = cals
         .list()
         .iter()
@@ -199,17 +199,19 @@ async fn view(d: &Arc<Daemon>, cals: &Calibrations, id: u64) -> Result<Value, Ap
         Some(Ok(p)) => ("finished", Some(*p), None),
         Some(Err(e)) => ("failed", None, Some(e.clone())),
     };
-    Ok(json!({
-        "id": cal.id,
-        "state": state,
-        "experiments": cal.experiments,
-        "settle_s": cal.settle_s,
-        "margin": cal.margin,
-        "proposal": proposal,
-        "error": error,
-        "applied": cal.applied,
-        "links": {"apply": format!("/api/calibrations/{}/apply", cal.id)},
-    }))
+    Ok(CalibrationView {
+        id: cal.id,
+        state,
+        experiments: cal.experiments,
+        settle_s: cal.settle_s,
+        margin: cal.margin,
+        proposal,
+        error,
+        applied: cal.applied,
+        links: CalibrationLinks {
+            apply: format!("/api/calibrations/{}/apply", cal.id),
+        },
+    })
 }
 
 /// None while runs are pending; the proposal (or why there is none) once all ended.
@@ -258,7 +260,7 @@ pub async fn get(
     State(d): State<Arc<Daemon>>,
     State(cals): State<Arc<Calibrations>>,
     Path(id): Path<String>,
-) -> Result<axum::Json<Value>, ApiError> {
+) -> Result<axum::Json<CalibrationView>, ApiError> {
     let id = crate::http::strict::id(&id)? as u64;
     Ok(axum::Json(view(&d, &cals, id).await?))
 }
@@ -268,22 +270,20 @@ pub async fn apply(
     State(d): State<Arc<Daemon>>,
     State(cals): State<Arc<Calibrations>>,
     Path(id): Path<String>,
-) -> Result<axum::Json<Value>, ApiError> {
+) -> Result<axum::Json<Applied>, ApiError> {
     let id = crate::http::strict::id(&id)? as u64;
     let v = view(&d, &cals, id).await?;
-    let Some(p) = v["proposal"].as_object() else {
+    let Some(p) = v.proposal else {
         return Err(ApiError::new(
             StatusCode::CONFLICT,
             "not_finished",
             format!(
                 "calibration {id} is {}: there is no proposal to apply",
-                v["state"].as_str().unwrap_or("?")
+                v.state
             ),
         ));
     };
-    let (Some(lower), Some(upper)) = (p["lower"].as_f64(), p["upper"].as_f64()) else {
-        return Err(ApiError::internal("a proposal without thresholds"));
-    };
+    let (lower, upper) = (p.lower, p.upper);
     let old = d.live().alarm;
     let alarm = AlarmConfig {
         band: Band { lower, upper },
@@ -293,7 +293,9 @@ pub async fn apply(
     if let Some(c) = cals.list().iter_mut().find(|c| c.id == id) {
         c.applied = true;
     }
-    Ok(axum::Json(
-        json!({"applied": true, "lower": lower, "upper": upper}),
-    ))
+    Ok(axum::Json(Applied {
+        applied: true,
+        lower,
+        upper,
+    }))
 }

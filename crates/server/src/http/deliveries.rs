@@ -7,8 +7,8 @@ use std::sync::Arc;
 
 use axum::extract::{Path, Query, State};
 use axum::http::StatusCode;
-use serde_json::{Value, json};
 
+use super::answers::{DeliveryPage, Retrying};
 use super::body::{Page, blocking};
 use super::error::{ApiError, ApiResult};
 use super::limits::MAX_DELIVERIES_LIMIT;
@@ -17,7 +17,7 @@ use crate::daemon::Daemon;
 pub(super) async fn list_deliveries(
     State(d): State<Arc<Daemon>>,
     page: Result<Query<Page>, axum::extract::rejection::QueryRejection>,
-) -> ApiResult<axum::Json<Value>> {
+) -> ApiResult<axum::Json<DeliveryPage>> {
     let Query(page) = page.map_err(|e| crate::http::strict::query_error(&e))?;
     // Refused like the experiments' limit, not clamped: the document promised
     // 1..=500 and limit=0 was answered as if it were 1.
@@ -33,22 +33,24 @@ pub(super) async fn list_deliveries(
     let offset = page.offset.unwrap_or(0);
     let outbox = Arc::clone(&d.outbox);
     let items = blocking(move || outbox.deliveries(limit, offset)).await?;
-    Ok(axum::Json(
-        json!({"items": items, "limit": limit, "offset": offset}),
-    ))
+    Ok(axum::Json(DeliveryPage {
+        items,
+        limit,
+        offset,
+    }))
 }
 
 pub(super) async fn retry_delivery(
     State(d): State<Arc<Daemon>>,
     Path(id): Path<String>,
-) -> ApiResult<axum::Json<Value>> {
+) -> ApiResult<axum::Json<Retrying>> {
     let id = crate::http::strict::id(&id)?;
     let outbox = Arc::clone(&d.outbox);
     let result = tokio::task::spawn_blocking(move || outbox.retry(id))
         .await
         .map_err(ApiError::internal)?;
     match result {
-        Ok(true) => Ok(axum::Json(json!({"id": id, "retrying": true}))),
+        Ok(true) => Ok(axum::Json(Retrying { id, retrying: true })),
         Ok(false) => Err(ApiError::not_found(format!("no delivery {id}")).field("id")),
         Err(
             e @ (crate::webhook::WebhookError::EndpointDisabled(_)

@@ -8,7 +8,7 @@
 
 use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
-use serde_json::json;
+use serde::Serialize;
 
 /// An API error: status, code, message, the field at fault.
 #[derive(Debug)]
@@ -58,13 +58,34 @@ impl ApiError {
     }
 }
 
+/// The error body, the one shape of every refusal.
+#[derive(Debug, Serialize)]
+struct Body<'a> {
+    error: &'static str,
+    message: &'a str,
+    field: Option<&'a str>,
+}
+
+impl ApiError {
+    fn body(&self) -> Body<'_> {
+        Body {
+            error: self.code,
+            message: &self.message,
+            field: self.field.as_deref(),
+        }
+    }
+
+    /// The error's JSON body as text, for an answer written below axum (the
+    /// connection limit's 503).
+    pub fn to_json(&self) -> String {
+        // A struct of strings always serializes.
+        serde_json::to_string(&self.body()).unwrap_or_default()
+    }
+}
+
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
-        (
-            self.status,
-            axum::Json(json!({"error": self.code, "message": self.message, "field": self.field})),
-        )
-            .into_response()
+        (self.status, axum::Json(self.body())).into_response()
     }
 }
 

@@ -12,8 +12,9 @@ use axum::extract::{Path, Query, State};
 use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use motorlab_fdd::Schedule;
-use serde_json::{Value, json};
+use serde_json::Value;
 
+use super::answers::{Experiment, ExperimentLinks, ExperimentPage, Stopping};
 use super::body::{Page, blocking, from_value, parse_body};
 use super::error::{ApiError, ApiResult};
 use crate::daemon::{Daemon, Queued};
@@ -103,7 +104,7 @@ fn schedule_of(d: &Daemon, body: &[u8]) -> ApiResult<(Option<String>, Schedule, 
 
 /// An experiment as the API shows it: the stored row, with the live state and queue
 /// position of one that is queued or running.
-fn experiment_json(d: &Daemon, row: &ExperimentRow) -> Value {
+fn experiment_json(d: &Daemon, row: &ExperimentRow) -> Experiment {
     let live = d.live();
     let (state, phase) = match live.current.as_ref() {
         Some(c) if c.id == row.id => (
@@ -114,24 +115,24 @@ fn experiment_json(d: &Daemon, row: &ExperimentRow) -> Value {
         _ => (row.state, None),
     };
     drop(live);
-    json!({
-        "id": row.id,
-        "name": row.name,
-        "state": state,
-        "phase": phase,
-        "position": d.position(row.id),
-        "schedule": row.schedule,
-        "created_ms": row.created_ms,
-        "started_ms": row.started_ms,
-        "ended_ms": row.ended_ms,
-        "message": row.message,
-        "score": row.score,
-        "samples": row.samples,
-        "links": {
-            "self": format!("/api/experiments/{}", row.id),
-            "samples": format!("/api/experiments/{}/samples", row.id),
+    Experiment {
+        id: row.id,
+        name: row.name.clone(),
+        state,
+        phase,
+        position: d.position(row.id),
+        schedule: row.schedule.clone(),
+        created_ms: row.created_ms,
+        started_ms: row.started_ms,
+        ended_ms: row.ended_ms,
+        message: row.message.clone(),
+        score: row.score.clone(),
+        samples: row.samples,
+        links: ExperimentLinks {
+            self_: format!("/api/experiments/{}", row.id),
+            samples: format!("/api/experiments/{}/samples", row.id),
         },
-    })
+    }
 }
 
 pub(super) async fn post_experiment(
@@ -169,7 +170,7 @@ pub(super) async fn post_experiment(
 pub(super) async fn list_experiments(
     State(d): State<Arc<Daemon>>,
     page: Result<Query<Page>, axum::extract::rejection::QueryRejection>,
-) -> ApiResult<axum::Json<Value>> {
+) -> ApiResult<axum::Json<ExperimentPage>> {
     let Query(page) = page.map_err(|e| crate::http::strict::query_error(&e))?;
     let limit = page.limit.unwrap_or(20);
     if !(1..=200).contains(&limit) {
@@ -191,12 +192,12 @@ pub(super) async fn list_experiments(
         .await?
     };
     let (rows, total) = rows;
-    Ok(axum::Json(json!({
-        "items": rows.iter().map(|r| experiment_json(&d, r)).collect::<Vec<_>>(),
-        "total": total,
-        "limit": limit,
-        "offset": offset,
-    })))
+    Ok(axum::Json(ExperimentPage {
+        items: rows.iter().map(|r| experiment_json(&d, r)).collect(),
+        total,
+        limit,
+        offset,
+    }))
 }
 
 pub(super) async fn row(d: &Arc<Daemon>, id: i64) -> ApiResult<ExperimentRow> {
@@ -219,10 +220,7 @@ async fn lost_race(d: &Arc<Daemon>, id: i64, code: &'static str, what: &str) -> 
         }
         Err(e) => e,
         Ok(r) => {
-            let state = experiment_json(d, &r)["state"]
-                .as_str()
-                .unwrap_or(r.state.as_str())
-                .to_string();
+            let state = experiment_json(d, &r).state.as_str();
             ApiError::new(
                 StatusCode::CONFLICT,
                 code,
@@ -235,7 +233,7 @@ async fn lost_race(d: &Arc<Daemon>, id: i64, code: &'static str, what: &str) -> 
 pub(super) async fn get_experiment(
     State(d): State<Arc<Daemon>>,
     Path(id): Path<String>,
-) -> ApiResult<axum::Json<Value>> {
+) -> ApiResult<axum::Json<Experiment>> {
     let id = crate::http::strict::id(&id)?;
     let r = row(&d, id).await?;
     Ok(axum::Json(experiment_json(&d, &r)))
@@ -268,13 +266,13 @@ pub(super) async fn get_provenance(
 pub(super) async fn stop_experiment(
     State(d): State<Arc<Daemon>>,
     Path(id): Path<String>,
-) -> ApiResult<axum::Json<Value>> {
+) -> ApiResult<axum::Json<Stopping>> {
     let id = crate::http::strict::id(&id)?;
     row(&d, id).await?;
     if !d.stop_experiment(id) {
         return Err(lost_race(&d, id, "not_running", "cannot be stopped").await);
     }
-    Ok(axum::Json(json!({"id": id, "stopping": true})))
+    Ok(axum::Json(Stopping { id, stopping: true }))
 }
 
 pub(super) async fn delete_experiment(

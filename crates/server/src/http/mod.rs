@@ -11,6 +11,7 @@
 //! state ([`AppState`], axum's `FromRef` substates), not in the core.
 
 pub mod access;
+pub mod answers;
 pub mod asyncapi;
 pub mod body;
 pub mod calibration;

@@ -10,11 +10,12 @@ use std::sync::Arc;
 use axum::extract::State;
 use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
-use serde_json::json;
 
+use super::answers::Rearmed;
 use super::error::ApiError;
 use crate::daemon::Daemon;
 use crate::daemon::rearm::RearmError;
+use crate::model::Mode;
 
 /// The HTTP status and error code a re-arm's refusal is answered with.
 fn status_of(e: &RearmError) -> (StatusCode, &'static str) {
@@ -34,14 +35,14 @@ fn status_of(e: &RearmError) -> (StatusCode, &'static str) {
 pub async fn start(State(d): State<Arc<Daemon>>) -> Response {
     let d2 = Arc::clone(&d);
     match tokio::task::spawn_blocking(move || crate::daemon::rearm::rearm(&d2)).await {
-        Ok(Ok(r)) => axum::Json(json!({
-            "status": "running",
-            "mode": "idle",
-            "output_v": 0.0,
-            "was_stopped": r.was_stopped,
-            "self_check": r.self_check,
-            "warnings": r.warnings,
-        }))
+        Ok(Ok(r)) => axum::Json(Rearmed {
+            status: "running",
+            mode: Mode::Idle,
+            output_v: 0.0,
+            was_stopped: r.was_stopped,
+            self_check: r.self_check,
+            warnings: r.warnings,
+        })
         .into_response(),
         Ok(Err(e)) => {
             let (status, code) = status_of(&e);

@@ -11,19 +11,23 @@ use axum::extract::State;
 use axum::http::StatusCode;
 use motorlab_fdd::{AlarmConfig, Band, Scenario};
 use serde::Deserialize;
-use serde_json::{Value, json};
+use serde_json::Value;
 
+use super::answers::ScenarioView;
 use super::body::parse_body;
 use super::error::{ApiError, ApiResult};
 use crate::daemon::Daemon;
 
-pub(super) async fn scenarios() -> axum::Json<Value> {
-    axum::Json(json!(
+pub(super) async fn scenarios() -> axum::Json<Vec<ScenarioView>> {
+    axum::Json(
         Scenario::ALL
             .iter()
-            .map(|s| json!({"name": s.name(), "schedule": s.schedule()}))
-            .collect::<Vec<_>>()
-    ))
+            .map(|s| ScenarioView {
+                name: s.name(),
+                schedule: s.schedule(),
+            })
+            .collect(),
+    )
 }
 
 pub(super) async fn get_residual(State(d): State<Arc<Daemon>>) -> axum::Json<Value> {

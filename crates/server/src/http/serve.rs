@@ -179,12 +179,12 @@ async fn refuse(
             );
         }
     }
-    let body = serde_json::json!({
-        "error": "too_many_connections",
-        "message": format!("the daemon serves at most {max} connections at once (server.max_connections); try again later"),
-        "field": null,
-    })
-    .to_string();
+    let body = super::error::ApiError::new(
+        axum::http::StatusCode::SERVICE_UNAVAILABLE,
+        "too_many_connections",
+        format!("the daemon serves at most {max} connections at once (server.max_connections); try again later"),
+    )
+    .to_json();
     let answer = format!(
         "HTTP/1.1 503 Service Unavailable\r\ncontent-type: application/json\r\ncontent-length: {}\r\nretry-after: 1\r\nconnection: close\r\n\r\n{body}",
         body.len()

@@ -10,8 +10,11 @@ use std::sync::atomic::Ordering;
 use axum::extract::State;
 use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
-use serde_json::{Value, json};
 
+use super::answers::{
+    CardStatus, CurrentExperiment, Health, LoopView, RecorderStatus, Status, StorageStatus,
+    WebhookStatus,
+};
 use crate::daemon::Daemon;
 
 /// `GET /api/health`: 200 `ok`; 503 `stopped` (the loop) or `degraded` (the loop
@@ -19,25 +22,27 @@ use crate::daemon::Daemon;
 pub(super) async fn health(State(d): State<Arc<Daemon>>) -> Response {
     let stop = d.live().loop_stop.clone();
     match (stop, d.recorder.failing()) {
-        (None, None) => axum::Json(json!({"status": "ok"})).into_response(),
+        (None, None) => axum::Json(Health::Ok).into_response(),
         (Some(reason), _) => (
             StatusCode::SERVICE_UNAVAILABLE,
-            axum::Json(json!({"status": "stopped", "reason": reason})),
+            axum::Json(Health::Stopped { reason }),
         )
             .into_response(),
         (None, Some(why)) => (
             StatusCode::SERVICE_UNAVAILABLE,
-            axum::Json(json!({
-                "status": "degraded",
-                "reason": format!("storage {} cannot be written: {why}", d.store.path().display()),
-                "samples_lost": d.recorder.samples_lost(),
-            })),
+            axum::Json(Health::Degraded {
+                reason: format!(
+                    "storage {} cannot be written: {why}",
+                    d.store.path().display()
+                ),
+                samples_lost: d.recorder.samples_lost(),
+            }),
         )
             .into_response(),
     }
 }
 
-pub(super) async fn status(State(d): State<Arc<Daemon>>) -> axum::Json<Value> {
+pub(super) async fn status(State(d): State<Arc<Daemon>>) -> Response {
     let st = d.status.snapshot();
     // The outbox query first, outside the state lock (the hub waits on that lock).
     let queue_depth = {
@@ -49,57 +54,60 @@ pub(super) async fn status(State(d): State<Arc<Daemon>>) -> axum::Json<Value> {
     };
     let failing = d.recorder.failing();
     let live = d.live();
-    let current = live
-        .current
-        .as_ref()
-        .map(|c| json!({"id": c.id, "phase": if c.started { "running" } else { "resting" }}));
+    let current = live.current.as_ref().map(|c| CurrentExperiment {
+        id: c.id,
+        phase: if c.started { "running" } else { "resting" },
+    });
     let us = |ns: u64| ns as f64 / 1000.0;
-    axum::Json(json!({
-        "version": d.version,
-        "mode": live.mode,
-        "card": {
-            "kind": d.card.kind,
-            "board": d.card.board,
-            "calibration": d.card.calibration,
-            "self_check": d.self_check,
+    axum::Json(Status {
+        version: d.version,
+        mode: live.mode,
+        card: CardStatus {
+            kind: d.card.kind,
+            board: &d.card.board,
+            calibration: &d.card.calibration,
+            self_check: &d.self_check,
         },
-        "loop": {
-            "period_s": d.period_s,
-            "running": st.running,
-            "realtime": st.realtime.as_ref().is_some_and(|r| r.is_realtime()),
-            "realtime_settings": st.realtime,
-            "ticks": st.ticks,
-            "loop_tick": st.loop_tick,
-            "latency_p99_us": us(st.latency.p99_ns),
-            "latency_max_us": us(st.latency.max_ns),
-            "compute_p99_us": us(st.compute.p99_ns),
-            "compute_max_us": us(st.compute.max_ns),
-            "overruns": st.late_ticks,
-            "missed_periods": st.missed_periods,
-            "sample_drops": st.sample_drops,
-            "event_drops": st.event_drops,
-            "output_v": st.output_v,
-            "speed_rad_s": st.speed_rad_s,
-            "stop": live.loop_stop,
+        loop_: LoopView {
+            period_s: d.period_s,
+            running: st.running,
+            realtime: st.realtime.as_ref().is_some_and(|r| r.is_realtime()),
+            realtime_settings: st.realtime.clone(),
+            ticks: st.ticks,
+            loop_tick: st.loop_tick,
+            latency_p99_us: us(st.latency.p99_ns),
+            latency_max_us: us(st.latency.max_ns),
+            compute_p99_us: us(st.compute.p99_ns),
+            compute_max_us: us(st.compute.max_ns),
+            overruns: st.late_ticks,
+            missed_periods: st.missed_periods,
+            sample_drops: st.sample_drops,
+            event_drops: st.event_drops,
+            output_v: st.output_v,
+            speed_rad_s: st.speed_rad_s,
+            stop: live.loop_stop.clone(),
         },
-        "experiment": current,
-        "queue": live.queue.iter().map(|q| q.id).collect::<Vec<_>>(),
-        "alarms_raised": live.alarms_raised,
-        "last_alarm_raised_tick": live.last_raise_tick,
-        "recorder": {"backlog_rows": d.recorder.backlog_rows(),
-            "backlog_peak_rows": d.recorder.backlog_peak_rows()},
-        "storage": {
-            "path": d.store.path(),
-            "writable": failing.is_none(),
-            "error": failing,
-            "samples_lost": d.recorder.samples_lost(),
-            "write_errors": d.recorder.write_errors(),
-            "pending_changes": d.recorder.pending_changes(),
+        experiment: current,
+        queue: live.queue.iter().map(|q| q.id).collect(),
+        alarms_raised: live.alarms_raised,
+        last_alarm_raised_tick: live.last_raise_tick,
+        recorder: RecorderStatus {
+            backlog_rows: d.recorder.backlog_rows(),
+            backlog_peak_rows: d.recorder.backlog_peak_rows(),
         },
-        "ws_clients": d.ws_clients.load(Ordering::Relaxed),
-        "webhooks": {
-            "queue_depth": queue_depth,
-            "stats": d.outbox.stats(),
+        storage: StorageStatus {
+            path: d.store.path(),
+            writable: failing.is_none(),
+            error: failing.clone(),
+            samples_lost: d.recorder.samples_lost(),
+            write_errors: d.recorder.write_errors(),
+            pending_changes: d.recorder.pending_changes(),
         },
-    }))
+        ws_clients: d.ws_clients.load(Ordering::Relaxed),
+        webhooks: WebhookStatus {
+            queue_depth,
+            stats: d.outbox.stats(),
+        },
+    })
+    .into_response()
 }
