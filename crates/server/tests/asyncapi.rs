@@ -17,7 +17,7 @@
 
 use std::collections::BTreeSet;
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use futures_util::StreamExt;
 use serde_json::{Value, json};
@@ -59,19 +59,15 @@ fn parsed(frames: &Frames) -> Vec<Value> {
 
 /// Until `done` holds for the frames received so far (≤ 60 s, a failure bound).
 async fn wait_frames(frames: &Frames, what: &str, done: impl Fn(&[Value]) -> bool) -> Vec<Value> {
-    let since = Instant::now();
-    loop {
+    common::poll(what, Duration::from_secs(60), async || {
         let got = parsed(frames);
         if done(&got) {
-            return got;
+            Ok(got)
+        } else {
+            Err(format!("{} frames", got.len()))
         }
-        assert!(
-            since.elapsed() < Duration::from_secs(60),
-            "never got {what}: {} frames",
-            got.len()
-        );
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
+    })
+    .await
 }
 
 /// Runs the contract script on `doc` and `frames`: its report, or a panic with it.

@@ -8,78 +8,17 @@
 //! Every wait polls a condition with a bounded deadline.
 
 use std::path::Path;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use futures_util::StreamExt;
 use serde_json::{Value, json};
 
 mod common;
 
-const WAIT: Duration = Duration::from_secs(120);
-
-use common::{Receiver, paced};
+use common::{Api, Receiver, WAIT, paced};
 
 async fn start_on(setup: motorlab_config::Setup, dir: &Path) -> motorlab_server::Server {
     common::start_on(setup, dir).await.unwrap()
-}
-
-#[derive(Clone)]
-struct Api {
-    base: String,
-    http: reqwest::Client,
-}
-
-impl Api {
-    fn of(server: &motorlab_server::Server) -> Api {
-        Api {
-            base: format!("http://{}", server.addr),
-            http: reqwest::Client::new(),
-        }
-    }
-
-    async fn call(&self, method: &str, path: &str, body: Option<&str>) -> (u16, Value) {
-        let m = reqwest::Method::from_bytes(method.as_bytes()).unwrap();
-        let mut req = self.http.request(m, format!("{}{path}", self.base));
-        if let Some(b) = body {
-            req = req
-                .header("content-type", "application/json")
-                .body(b.to_string());
-        }
-        let r = req.send().await.unwrap();
-        let status = r.status().as_u16();
-        (status, r.json().await.unwrap_or(Value::Null))
-    }
-
-    async fn get(&self, path: &str) -> Value {
-        self.call("GET", path, None).await.1
-    }
-
-    async fn post(&self, body: &str) -> i64 {
-        let (status, e) = self.call("POST", "/api/experiments", Some(body)).await;
-        assert_eq!(status, 201, "{e}");
-        e["id"].as_i64().unwrap()
-    }
-
-    async fn wait_for(&self, what: &str, path: &str, done: impl Fn(&Value) -> bool) -> Value {
-        let since = Instant::now();
-        loop {
-            let v = self.get(path).await;
-            if done(&v) {
-                return v;
-            }
-            assert!(since.elapsed() < WAIT, "timed out waiting for {what}: {v}");
-            tokio::time::sleep(Duration::from_millis(20)).await;
-        }
-    }
-
-    async fn wait_final(&self, id: i64) -> Value {
-        self.wait_for(
-            &format!("experiment {id} to end"),
-            &format!("/api/experiments/{id}"),
-            |e| !matches!(e["state"].as_str(), Some("queued" | "running")),
-        )
-        .await
-    }
 }
 
 // ---------------------------------------------------------------- FIFO
@@ -92,7 +31,10 @@ async fn concurrent_posts_run_in_id_order() {
         let posts: Vec<_> = (0..12)
             .map(|_| {
                 let api = api.clone();
-                tokio::spawn(async move { api.post(r#"{"duration_s": 0.2, "faults": []}"#).await })
+                tokio::spawn(async move {
+                    api.post_experiment(r#"{"duration_s": 0.2, "faults": []}"#)
+                        .await
+                })
             })
             .collect();
         let mut ids = Vec::new();
@@ -141,15 +83,19 @@ async fn a_stop_or_delete_that_loses_a_race_says_what_happened() {
     let server = start_on(paced(""), dir.path()).await;
     let api = Api::of(&server);
     // A long run ahead keeps each new one queued.
-    let blocker = api.post(r#"{"duration_s": 120, "faults": []}"#).await;
+    let blocker = api
+        .post_experiment(r#"{"duration_s": 120, "faults": []}"#)
+        .await;
     let mut losers = Vec::new();
     for _ in 0..25 {
-        let id = api.post(r#"{"duration_s": 1, "faults": []}"#).await;
+        let id = api
+            .post_experiment(r#"{"duration_s": 1, "faults": []}"#)
+            .await;
         let stop_path = format!("/api/experiments/{id}/stop");
         let delete_path = format!("/api/experiments/{id}");
         let (a, b) = (api.clone(), api.clone());
-        let stop = tokio::spawn(async move { a.call("POST", &stop_path, None).await });
-        let delete = tokio::spawn(async move { b.call("DELETE", &delete_path, None).await });
+        let stop = tokio::spawn(async move { a.send("POST", &stop_path, None).await });
+        let delete = tokio::spawn(async move { b.send("DELETE", &delete_path, None).await });
         let (stop, delete) = (stop.await.unwrap(), delete.await.unwrap());
         let winners = u8::from(stop.0 == 200) + u8::from(delete.0 == 204);
         assert_eq!(
@@ -173,7 +119,7 @@ async fn a_stop_or_delete_that_loses_a_race_says_what_happened() {
         losers.push(loser.0);
     }
     let (status, _) = api
-        .call("POST", &format!("/api/experiments/{blocker}/stop"), None)
+        .send("POST", &format!("/api/experiments/{blocker}/stop"), None)
         .await;
     assert_eq!(status, 200);
     server.shutdown().await.unwrap();
@@ -193,23 +139,30 @@ async fn a_shutdown_closes_every_experiment_and_alarm_it_leaves_open() {
     // A band the residual (near 0) stays below: an alarm raised that never clears
     // by itself.
     let (status, band) = api
-        .call(
+        .send(
             "PUT",
             "/api/residual",
             Some(r#"{"lower": 1.0, "upper": 2.0}"#),
         )
         .await;
     assert_eq!(status, 200, "{band}");
-    let running = api.post(r#"{"duration_s": 60, "faults": []}"#).await;
+    let running = api
+        .post_experiment(r#"{"duration_s": 60, "faults": []}"#)
+        .await;
     let queued = [
-        api.post(r#"{"duration_s": 1, "faults": []}"#).await,
-        api.post(r#"{"duration_s": 1, "faults": []}"#).await,
+        api.post_experiment(r#"{"duration_s": 1, "faults": []}"#)
+            .await,
+        api.post_experiment(r#"{"duration_s": 1, "faults": []}"#)
+            .await,
     ];
-    api.wait_for("the run", &format!("/api/experiments/{running}"), |e| {
-        e["phase"] == "running"
-    })
+    api.wait_for(
+        "the run",
+        &format!("/api/experiments/{running}"),
+        WAIT,
+        |_, e| e["phase"] == "running",
+    )
     .await;
-    api.wait_for("an alarm raised", "/api/status", |s| {
+    api.wait_for("an alarm raised", "/api/status", WAIT, |_, s| {
         s["alarms_raised"].as_u64() >= Some(1)
     })
     .await;
@@ -267,10 +220,10 @@ async fn a_shutdown_closes_every_experiment_and_alarm_it_leaves_open() {
     // the exit is delivered by the next start).
     let again = start_on(paced(&receiver.config()), dir.path()).await;
     let api = Api::of(&again);
-    let e = api.get(&format!("/api/experiments/{running}")).await;
+    let e = api.get(&format!("/api/experiments/{running}")).await.1;
     assert_eq!(e["state"], "stopped", "{e}");
     for id in queued {
-        let e = api.get(&format!("/api/experiments/{id}")).await;
+        let e = api.get(&format!("/api/experiments/{id}")).await.1;
         assert_eq!(e["state"], "not_run", "{e}");
         assert_eq!(e["message"], "never ran: the daemon stopped", "{e}");
     }

@@ -13,83 +13,7 @@ use serde_json::Value;
 
 mod common;
 
-/// A failure bound, not a pace.
-const WAIT: Duration = Duration::from_secs(120);
-
-use common::{Receiver, paced, start_on};
-
-struct Api {
-    base: String,
-    http: reqwest::Client,
-}
-
-impl Api {
-    fn of(server: &motorlab_server::Server) -> Api {
-        Api {
-            base: format!("http://{}", server.addr),
-            http: reqwest::Client::new(),
-        }
-    }
-
-    async fn get(&self, path: &str) -> (u16, Value) {
-        let r = self
-            .http
-            .get(format!("{}{path}", self.base))
-            .send()
-            .await
-            .unwrap();
-        let status = r.status().as_u16();
-        (status, r.json().await.unwrap_or(Value::Null))
-    }
-
-    async fn text(&self, path: &str) -> String {
-        let r = self
-            .http
-            .get(format!("{}{path}", self.base))
-            .send()
-            .await
-            .unwrap();
-        r.text().await.unwrap()
-    }
-
-    async fn post(&self, path: &str, body: &str) -> (u16, Value) {
-        let r = self
-            .http
-            .post(format!("{}{path}", self.base))
-            .header("content-type", "application/json")
-            .body(body.to_string())
-            .send()
-            .await
-            .unwrap();
-        let status = r.status().as_u16();
-        (status, r.json().await.unwrap_or(Value::Null))
-    }
-
-    /// Polls `path` until `done` holds.
-    async fn wait_for(&self, what: &str, path: &str, done: impl Fn(u16, &Value) -> bool) -> Value {
-        let since = Instant::now();
-        loop {
-            let (status, v) = self.get(path).await;
-            if done(status, &v) {
-                return v;
-            }
-            assert!(
-                since.elapsed() < WAIT,
-                "timed out waiting for {what}: {status} {v}"
-            );
-            tokio::time::sleep(Duration::from_millis(20)).await;
-        }
-    }
-
-    async fn wait_state(&self, id: i64, states: &[&str]) -> Value {
-        self.wait_for(
-            &format!("experiment {id} in {states:?}"),
-            &format!("/api/experiments/{id}"),
-            |_, e| states.contains(&e["state"].as_str().unwrap_or("")),
-        )
-        .await
-    }
-}
+use common::{Api, Receiver, WAIT, paced, start_on};
 
 // ---------------------------------------------------------------- finding 4
 
@@ -102,13 +26,20 @@ async fn a_second_daemon_on_the_same_storage_is_refused_and_the_first_runs_on() 
         .unwrap();
     let api = Api::of(&first);
     let (status, e) = api
-        .post("/api/experiments", r#"{"duration_s": 3, "faults": []}"#)
+        .send(
+            "POST",
+            "/api/experiments",
+            Some(r#"{"duration_s": 3, "faults": []}"#),
+        )
         .await;
     assert_eq!(status, 201, "{e}");
     let id = e["id"].as_i64().unwrap();
-    api.wait_for("the run", &format!("/api/experiments/{id}"), |_, e| {
-        e["phase"] == "running"
-    })
+    api.wait_for(
+        "the run",
+        &format!("/api/experiments/{id}"),
+        WAIT,
+        |_, e| e["phase"] == "running",
+    )
     .await;
 
     let second = start_on(paced(&receiver.config()), dir.path()).await;
@@ -131,11 +62,9 @@ async fn a_second_daemon_on_the_same_storage_is_refused_and_the_first_runs_on() 
         .wait_state(id, &["finished", "failed", "stopped", "interrupted"])
         .await;
     assert_eq!(e["state"], "finished", "{e}");
-    let since = Instant::now();
-    while receiver.ends_of(id) < 1 {
-        assert!(since.elapsed() < WAIT, "no webhook for the end");
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
+    receiver
+        .wait_for("the webhook of the end", WAIT, |r| r.ends_of(id) >= 1)
+        .await;
     first.shutdown().await.unwrap();
     assert_eq!(receiver.ends_of(id), 1, "one end event per experiment");
 
@@ -221,14 +150,21 @@ async fn full_store_is_loud_and_recovers(filler: Filler) {
 
     // A long accelerated run: far more rows than fit.
     let (status, e) = api
-        .post("/api/experiments", r#"{"duration_s": 300, "faults": []}"#)
+        .send(
+            "POST",
+            "/api/experiments",
+            Some(r#"{"duration_s": 300, "faults": []}"#),
+        )
         .await;
     assert_eq!(status, 201, "{e}");
     let id = e["id"].as_i64().unwrap();
     let st = api
-        .wait_for("samples lost and the run over", "/api/status", |_, s| {
-            s["storage"]["samples_lost"].as_u64() > Some(0) && s["experiment"].is_null()
-        })
+        .wait_for(
+            "samples lost and the run over",
+            "/api/status",
+            WAIT,
+            |_, s| s["storage"]["samples_lost"].as_u64() > Some(0) && s["experiment"].is_null(),
+        )
         .await;
     assert_eq!(st["storage"]["writable"], false, "{st}");
     let metrics = api.text("/metrics").await;
@@ -247,7 +183,11 @@ async fn full_store_is_loud_and_recovers(filler: Filler) {
         "{health}"
     );
     let (status, refused) = api
-        .post("/api/experiments", r#"{"duration_s": 1, "faults": []}"#)
+        .send(
+            "POST",
+            "/api/experiments",
+            Some(r#"{"duration_s": 1, "faults": []}"#),
+        )
         .await;
     assert_eq!(status, 507, "{refused}");
     let message = refused["message"].as_str().unwrap();
@@ -262,7 +202,7 @@ async fn full_store_is_loud_and_recovers(filler: Filler) {
         }
         Filler::Tmpfs => std::fs::remove_file(&ballast).unwrap(),
     }
-    api.wait_for("health ok again", "/api/health", |status, h| {
+    api.wait_for("health ok again", "/api/health", WAIT, |status, h| {
         status == 200 && h["status"] == "ok"
     })
     .await;
@@ -288,19 +228,21 @@ async fn full_store_is_loud_and_recovers(filler: Filler) {
     );
     // Its end event, queued while the outbox could not be written, waited in memory
     // and was sent once space returned: once.
-    let since = Instant::now();
-    while receiver.ends_of(id) < 1 {
-        assert!(
-            since.elapsed() < WAIT,
-            "the end event of the run with the hole never reached its webhook: {}",
-            api.get("/api/status").await.1["webhooks"]
-        );
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
+    receiver
+        .wait_for(
+            "the end event of the run with the hole at its webhook",
+            WAIT,
+            |r| r.ends_of(id) >= 1,
+        )
+        .await;
 
     // A new run records whole.
     let (status, e) = api
-        .post("/api/experiments", r#"{"duration_s": 2, "faults": []}"#)
+        .send(
+            "POST",
+            "/api/experiments",
+            Some(r#"{"duration_s": 2, "faults": []}"#),
+        )
         .await;
     assert_eq!(status, 201, "{e}");
     let id = e["id"].as_i64().unwrap();
@@ -361,7 +303,11 @@ async fn a_damaged_database_is_refused_and_left_untouched() {
     let server = start_on(common::setup(""), dir.path()).await.unwrap();
     let api = Api::of(&server);
     let (status, e) = api
-        .post("/api/experiments", r#"{"duration_s": 20, "faults": []}"#)
+        .send(
+            "POST",
+            "/api/experiments",
+            Some(r#"{"duration_s": 20, "faults": []}"#),
+        )
         .await;
     assert_eq!(status, 201, "{e}");
     let id = e["id"].as_i64().unwrap();

@@ -21,18 +21,48 @@ pub fn setup(extra: &str) -> motorlab_config::Setup {
     motorlab_config::parse(&format!("{text}\n{extra}"), &path).unwrap()
 }
 
-pub struct Daemon {
-    pub server: motorlab_server::Server,
-    pub base: String,
-    pub http: reqwest::Client,
-    /// The storage directory, removed with the daemon.
-    pub dir: tempfile::TempDir,
+/// How long a wait may take before the test fails: a failure bound, not a pace.
+pub const WAIT: Duration = Duration::from_secs(120);
+
+/// Polls `probe` until it gives `Ok`; fails after `limit` naming `what` and the
+/// last thing `probe` saw (its `Err`). The one poll loop of these tests: every wait
+/// is for a condition, and its interval (20 ms) is never what a test waits for.
+pub async fn poll<T>(
+    what: &str,
+    limit: Duration,
+    mut probe: impl AsyncFnMut() -> Result<T, String>,
+) -> T {
+    let since = Instant::now();
+    loop {
+        match probe().await {
+            Ok(t) => return t,
+            Err(seen) => assert!(
+                since.elapsed() < limit,
+                "timed out waiting for {what}: {seen}"
+            ),
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
 }
 
-impl Daemon {
+/// A client of one daemon's API.
+#[derive(Clone)]
+pub struct Api {
+    pub base: String,
+    pub http: reqwest::Client,
+}
+
+impl Api {
+    pub fn of(server: &motorlab_server::Server) -> Api {
+        Api {
+            base: format!("http://{}", server.addr),
+            http: reqwest::Client::new(),
+        }
+    }
+
     /// One request (`body` sent as JSON): the status and the answer's JSON (null
     /// when it is none).
-    pub async fn send(&self, method: &str, path: &str, body: Option<Value>) -> (u16, Value) {
+    pub async fn send(&self, method: &str, path: &str, body: Option<&str>) -> (u16, Value) {
         let m = reqwest::Method::from_bytes(method.as_bytes()).unwrap();
         let mut req = self.http.request(m, format!("{}{path}", self.base));
         if let Some(b) = body {
@@ -45,21 +75,100 @@ impl Daemon {
         (status, r.json().await.unwrap_or(Value::Null))
     }
 
+    pub async fn get(&self, path: &str) -> (u16, Value) {
+        self.send("GET", path, None).await
+    }
+
+    /// `GET path` as text.
+    pub async fn text(&self, path: &str) -> String {
+        let r = self
+            .http
+            .get(format!("{}{path}", self.base))
+            .send()
+            .await
+            .unwrap();
+        r.text().await.unwrap()
+    }
+
+    /// Queues an experiment (201 asserted); its id.
+    pub async fn post_experiment(&self, body: &str) -> i64 {
+        let (status, e) = self.send("POST", "/api/experiments", Some(body)).await;
+        assert_eq!(status, 201, "{e}");
+        e["id"].as_i64().unwrap()
+    }
+
+    /// `GET path` until `done` holds for its status and answer (at most `limit`).
+    pub async fn wait_for(
+        &self,
+        what: &str,
+        path: &str,
+        limit: Duration,
+        done: impl Fn(u16, &Value) -> bool,
+    ) -> Value {
+        poll(what, limit, async || {
+            let (status, v) = self.get(path).await;
+            if done(status, &v) {
+                Ok(v)
+            } else {
+                Err(format!("{status} {v}"))
+            }
+        })
+        .await
+    }
+
+    /// Waits until experiment `id` is in one of `states`.
+    pub async fn wait_state(&self, id: i64, states: &[&str]) -> Value {
+        self.wait_for(
+            &format!("experiment {id} in {states:?}"),
+            &format!("/api/experiments/{id}"),
+            WAIT,
+            |_, e| states.contains(&e["state"].as_str().unwrap_or("")),
+        )
+        .await
+    }
+
+    /// Waits until experiment `id` has ended, whichever way.
+    pub async fn wait_final(&self, id: i64) -> Value {
+        self.wait_for(
+            &format!("experiment {id} to end"),
+            &format!("/api/experiments/{id}"),
+            WAIT,
+            |_, e| !matches!(e["state"].as_str(), Some("queued" | "running")),
+        )
+        .await
+    }
+}
+
+pub struct Daemon {
+    pub server: motorlab_server::Server,
+    pub base: String,
+    pub http: reqwest::Client,
+    /// The storage directory, removed with the daemon.
+    pub dir: tempfile::TempDir,
+}
+
+impl Daemon {
+    /// This daemon's API.
+    pub fn api(&self) -> Api {
+        Api {
+            base: self.base.clone(),
+            http: self.http.clone(),
+        }
+    }
+
+    /// One request (`body` sent as JSON): the status and the answer's JSON.
+    pub async fn send(&self, method: &str, path: &str, body: Option<Value>) -> (u16, Value) {
+        let body = body.map(|b| b.to_string());
+        self.api().send(method, path, body.as_deref()).await
+    }
+
     /// `GET path` until `done` holds for its status and answer (≤ 60 s, a failure
     /// bound).
     pub async fn wait_status(&self, path: &str, done: impl Fn(u16, &Value) -> bool) -> Value {
-        let since = Instant::now();
-        loop {
-            let (status, v) = self.send("GET", path, None).await;
-            if done(status, &v) {
-                return v;
-            }
-            assert!(
-                since.elapsed() < Duration::from_secs(60),
-                "{path} never got there: {status} {v}"
-            );
-            tokio::time::sleep(Duration::from_millis(20)).await;
-        }
+        let what = format!("{path} to get there");
+        self.api()
+            .wait_for(&what, path, Duration::from_secs(60), done)
+            .await
     }
 
     /// Queues `schedule` and waits for its end; the final experiment.
@@ -191,15 +300,14 @@ impl Receiver {
 
     /// Waits until `done` holds (at most `limit`, a failure bound).
     pub async fn wait_for(&self, what: &str, limit: Duration, done: impl Fn(&Receiver) -> bool) {
-        let since = Instant::now();
-        while !done(self) {
-            assert!(
-                since.elapsed() < limit,
-                "timed out waiting for {what}: {:?}",
-                self.bodies.lock().unwrap()
-            );
-            tokio::time::sleep(Duration::from_millis(20)).await;
-        }
+        poll(what, limit, async || {
+            if done(self) {
+                Ok(())
+            } else {
+                Err(format!("{:?}", self.bodies.lock().unwrap()))
+            }
+        })
+        .await
     }
 }
 
