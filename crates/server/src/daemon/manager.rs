@@ -70,7 +70,12 @@ pub(super) async fn manager(
 }
 
 async fn run_experiment(d: &Daemon, q: Queued, lifecycle: &mut mpsc::UnboundedReceiver<Lifecycle>) {
-    let id = q.id;
+    let Queued {
+        id,
+        schedule,
+        prepared,
+    } = q;
+    let voltage_v = prepared.voltage_v();
     let monitor_v = {
         let mut live = d.live();
         live.mode = Mode::Experiment;
@@ -84,7 +89,7 @@ async fn run_experiment(d: &Daemon, q: Queued, lifecycle: &mut mpsc::UnboundedRe
         live.monitor_voltage_v
     };
     d.experiment_frame(id, ExperimentState::Running);
-    let outcome = drive(d, &q, lifecycle).await;
+    let outcome = drive(d, id, schedule.duration_s, prepared, lifecycle).await;
     // Every row the hub handed over has been tried once the writer answers: an
     // experiment with a hole is never finished, nor scored as if whole.
     let missing = {
@@ -132,20 +137,13 @@ async fn run_experiment(d: &Daemon, q: Queued, lifecycle: &mut mpsc::UnboundedRe
                     .map(|c| c.episodes.episodes().to_vec())
                     .unwrap_or_default();
                 let score = motorlab_fdd::score(
-                    &q.schedule,
+                    &schedule,
                     d.period_s,
                     &episodes,
                     d.setup.config.scoring.settle_s,
                 );
                 motorlab_run::report::scoring_json(
-                    d.period_s,
-                    ticks,
-                    q.schedule
-                        .voltage_v
-                        .unwrap_or(d.setup.config.loop_.voltage_v),
-                    &q.schedule,
-                    &episodes,
-                    &score,
+                    d.period_s, ticks, voltage_v, &schedule, &episodes, &score,
                 )
             };
             d.recorder.score(id, scoring.clone());
@@ -203,20 +201,13 @@ fn stop_requested(d: &Daemon) -> bool {
 
 async fn drive(
     d: &Daemon,
-    q: &Queued,
+    id: i64,
+    duration_s: f64,
+    prepared: motorlab_rt::Prepared,
     lifecycle: &mut mpsc::UnboundedReceiver<Lifecycle>,
 ) -> Outcome {
-    let id = q.id;
-    // The start `motorlab simulate` makes, against the limits admission checked.
-    let start = match motorlab_rt::prepare(
-        &q.schedule,
-        d.setup.config.loop_.voltage_v,
-        d.period_s,
-        d.setup.config.loop_.output_limits(),
-    ) {
-        Ok(p) => ExperimentStart::prepared(id as u64, p),
-        Err(e) => return Outcome::Failed(e.to_string()),
-    };
+    // The start admission prepared (`motorlab simulate` makes the same one).
+    let start = ExperimentStart::prepared(id as u64, prepared);
     // From rest: 0 V first. The simulated card restarts its motor at rest when the
     // experiment starts, so only a real motor has to be waited for.
     if let Err(e) = d.command(Command::SetVoltage(0.0)) {
@@ -252,8 +243,7 @@ async fn drive(
     }
     // Generous: the schedule's own time, plus slack for a loaded machine. Clamped
     // (the API admits at most a day) so that no duration can overflow the deadline.
-    let limit =
-        Duration::from_secs_f64((q.schedule.duration_s * 2.0 + 30.0).clamp(30.0, 3.0 * 86_400.0));
+    let limit = Duration::from_secs_f64((duration_s * 2.0 + 30.0).clamp(30.0, 3.0 * 86_400.0));
     let deadline = tokio::time::Instant::now() + limit;
     loop {
         let ev = tokio::select! {

@@ -25,12 +25,15 @@ use crate::store::{Recorder, Store};
 use super::stream::{BACKFILL_S, FRAME_MAX_SAMPLES, Frame, WireSample, samples_frame};
 
 /// A queued experiment.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct Queued {
     /// Its identifier.
     pub id: i64,
     /// Its schedule.
     pub schedule: Schedule,
+    /// Its start, made once at admission ([`motorlab_rt::prepare`]): the manager
+    /// sends it to the loop as it is, so a schedule is checked once.
+    pub prepared: motorlab_rt::Prepared,
 }
 
 /// The experiment in progress.

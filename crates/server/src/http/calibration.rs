@@ -152,7 +152,8 @@ pub async fn create(
             schedule: schedule_json.clone(),
             provenance: crate::daemon::provenance(&d, &schedule_json),
         };
-        let (id, _) = super::experiments::admit(&d, new, schedule.clone()).await?;
+        let prepared = super::experiments::prepare(&d, &schedule)?;
+        let (id, _) = super::experiments::admit(&d, new, schedule.clone(), prepared).await?;
         experiments.push(id);
     }
     cals.list().push(Calibration {

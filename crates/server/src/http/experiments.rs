@@ -12,6 +12,7 @@ use axum::extract::{Path, Query, State};
 use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use motorlab_fdd::Schedule;
+use motorlab_rt::Prepared;
 use serde_json::Value;
 
 use super::answers::{Experiment, ExperimentLinks, ExperimentPage, Stopping};
@@ -27,11 +28,33 @@ pub(crate) async fn admit(
     d: &Daemon,
     new: NewExperiment,
     schedule: Schedule,
+    prepared: Prepared,
 ) -> ApiResult<(i64, usize)> {
     let _order = d.admission.lock().await;
     let id = create(d, new).await?;
-    let position = d.enqueue(Queued { id, schedule });
+    let position = d.enqueue(Queued {
+        id,
+        schedule,
+        prepared,
+    });
     Ok((id, position))
+}
+
+/// The experiment's start, as the daemon will make it: valid at the period, every
+/// instant's command (actuator faults included) within the card's range and
+/// `[loop] max_voltage_v`, since the card refuses a write outside it and the loop
+/// stops. A refusal is a 422 naming the key to change.
+pub(crate) fn prepare(d: &Daemon, schedule: &Schedule) -> ApiResult<Prepared> {
+    motorlab_rt::prepare(
+        schedule,
+        d.setup.config.loop_.voltage_v,
+        d.period_s,
+        d.setup.config.loop_.output_limits(),
+    )
+    .map_err(|e| {
+        let field = e.field().to_string();
+        ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid", e.to_string()).field(field)
+    })
 }
 
 async fn create(d: &Daemon, new: NewExperiment) -> ApiResult<i64> {
@@ -61,9 +84,9 @@ fn storage_refusal(d: &Daemon) -> Option<ApiError> {
     })
 }
 
-/// The schedule of a request body, validated at the loop's period and against the
-/// card's output range; the body's `name`, if any.
-fn schedule_of(d: &Daemon, body: &[u8]) -> ApiResult<(Option<String>, Schedule, Value)> {
+/// The schedule of a request body and its start ([`prepare`]); the body's `name`,
+/// if any.
+fn schedule_of(d: &Daemon, body: &[u8]) -> ApiResult<(Option<String>, Schedule, Prepared, Value)> {
     let mut v: Value = parse_body(body)?;
     let Some(obj) = v.as_object_mut() else {
         return Err(ApiError::new(
@@ -85,21 +108,8 @@ fn schedule_of(d: &Daemon, body: &[u8]) -> ApiResult<(Option<String>, Schedule, 
         }
     };
     let schedule: Schedule = from_value(v.clone())?;
-    // The experiment's start, as the daemon will make it: valid at the period, every
-    // instant's command (actuator faults included) within the card's range and
-    // `[loop] max_voltage_v`, since the card refuses a write outside it and the loop
-    // stops.
-    motorlab_rt::prepare(
-        &schedule,
-        d.setup.config.loop_.voltage_v,
-        d.period_s,
-        d.setup.config.loop_.output_limits(),
-    )
-    .map_err(|e| {
-        let field = e.field().to_string();
-        ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid", e.to_string()).field(field)
-    })?;
-    Ok((name, schedule, v))
+    let prepared = prepare(d, &schedule)?;
+    Ok((name, schedule, prepared, v))
 }
 
 /// An experiment as the API shows it: the stored row, with the live state and queue
@@ -146,14 +156,14 @@ pub(super) async fn post_experiment(
             "the real-time loop has stopped; re-arm it with POST /api/loop/start (it runs the card's self-check again)",
         ));
     }
-    let (name, schedule, schedule_json) = schedule_of(&d, &body)?;
+    let (name, schedule, prepared, schedule_json) = schedule_of(&d, &body)?;
     let provenance = crate::daemon::provenance(&d, &schedule_json);
     let new = NewExperiment {
         name,
         schedule: schedule_json,
         provenance,
     };
-    let (id, _) = admit(&d, new, schedule).await?;
+    let (id, _) = admit(&d, new, schedule, prepared).await?;
     let row = {
         let d = Arc::clone(&d);
         blocking(move || d.store.get(id)).await?
