@@ -8,11 +8,7 @@
 //! is missing. Screenshots of each step are written to
 //! `target/tmp/dashboard-screenshots/`.
 
-mod util;
-
 use std::path::Path;
-
-use util::repo;
 
 fn chromium() -> String {
     if let Ok(path) = std::env::var("CHROMIUM") {
@@ -30,35 +26,33 @@ fn chromium() -> String {
         .to_string()
 }
 
+/// `node --test` of one of `web/e2e`'s files, driving this build's daemon in
+/// `browser`. The embedded dashboard is what is tested, not a developer's web/dist.
+fn node_test(file: &str, browser: &str) -> std::process::Command {
+    let mut c = motorlab_testkit::node::node();
+    c.args([
+        "--test",
+        "--test-reporter=spec",
+        "--test-timeout=120000",
+        file,
+    ])
+    .env("MOTORLAB_BIN", env!("CARGO_BIN_EXE_motorlab"))
+    .env("CHROMIUM", browser)
+    .env_remove("MOTORLAB_E2E_WEB_DIR");
+    c
+}
+
 #[test]
 fn dashboard_in_chromium() {
-    let web = repo("web");
     // Node.js, web/node_modules as the lockfile says, and a Node.js that
     // playwright-core accepts (its engines.node), or one line saying what is missing.
     motorlab_testkit::node::require_web_package("playwright-core", "the browser tests");
     let browser = chromium();
     let shots = Path::new(env!("CARGO_TARGET_TMPDIR")).join("dashboard-screenshots");
-    let out = motorlab_testkit::tools::command("node")
-        .args([
-            "--test",
-            "--test-reporter=spec",
-            "--test-timeout=120000",
-            "e2e/dashboard.test.mjs",
-        ])
-        .current_dir(&web)
-        .env("MOTORLAB_BIN", env!("CARGO_BIN_EXE_motorlab"))
-        .env("MOTORLAB_SCREENSHOTS", &shots)
-        .env("CHROMIUM", &browser)
-        // The embedded dashboard is what is tested, not a developer's web/dist.
-        .env_remove("MOTORLAB_E2E_WEB_DIR")
-        .output()
-        .expect("node runs");
-    let report = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
+    let report = motorlab_testkit::node::report(
+        node_test("e2e/dashboard.test.mjs", &browser).env("MOTORLAB_SCREENSHOTS", &shots),
+        "browser tests failed",
     );
-    assert!(out.status.success(), "browser tests failed:\n{report}");
     println!("{report}");
     println!("screenshots: {}", shots.display());
 }
@@ -68,30 +62,11 @@ fn dashboard_in_chromium() {
 // finding 3): `web/e2e/security.test.mjs`.
 #[test]
 fn forged_and_rebound_requests_in_chromium() {
-    let web = repo("web");
     motorlab_testkit::node::require_web_package("playwright-core", "the browser tests");
     let browser = chromium();
-    let out = motorlab_testkit::tools::command("node")
-        .args([
-            "--test",
-            "--test-reporter=spec",
-            "--test-timeout=120000",
-            "e2e/security.test.mjs",
-        ])
-        .current_dir(&web)
-        .env("MOTORLAB_BIN", env!("CARGO_BIN_EXE_motorlab"))
-        .env("CHROMIUM", &browser)
-        .env_remove("MOTORLAB_E2E_WEB_DIR")
-        .output()
-        .expect("node runs");
-    let report = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(
-        out.status.success(),
-        "browser security tests failed:\n{report}"
+    let report = motorlab_testkit::node::report(
+        &mut node_test("e2e/security.test.mjs", &browser),
+        "browser security tests failed",
     );
     println!("{report}");
 }

@@ -78,23 +78,13 @@ fn check(doc: &Value, frames: &[String]) -> String {
     std::fs::write(&doc_path, doc.to_string()).unwrap();
     let frames_path = dir.path().join("frames.jsonl");
     std::fs::write(&frames_path, frames.join("\n")).unwrap();
-    let out = motorlab_testkit::tools::command("node")
-        .arg("contract/asyncapi.mjs")
-        .arg(&doc_path)
-        .args((!frames.is_empty()).then_some(&frames_path))
-        .current_dir(motorlab_testkit::node::web_dir())
-        .output()
-        .expect("node runs");
-    let report = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(
-        out.status.success(),
-        "the WebSocket contract is broken:\n{report}"
-    );
-    report
+    motorlab_testkit::node::report(
+        motorlab_testkit::node::node()
+            .arg("contract/asyncapi.mjs")
+            .arg(&doc_path)
+            .args((!frames.is_empty()).then_some(&frames_path)),
+        "the WebSocket contract is broken",
+    )
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -25,6 +25,27 @@ pub fn web_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../web")
 }
 
+/// `node`, as [`crate::tools`] finds it, working in `web/`: the test adds its
+/// script, arguments and environment, then [`report`] runs it.
+pub fn node() -> std::process::Command {
+    let mut c = crate::tools::command("node");
+    c.current_dir(web_dir());
+    c
+}
+
+/// Runs `cmd` and returns what it printed (stdout, then stderr); panics with that,
+/// headed `failed`, when it exits unsuccessfully.
+pub fn report(cmd: &mut std::process::Command, failed: &str) -> String {
+    let out = cmd.output().expect("node runs");
+    let report = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "{failed}:\n{report}");
+    report
+}
+
 fn read_json(path: &Path) -> Value {
     let text =
         std::fs::read_to_string(path).unwrap_or_else(|e| panic!("reading {}: {e}", path.display()));
