@@ -14,11 +14,11 @@
 use std::sync::{Arc, TryLockError};
 use std::time::{Duration, Instant};
 
-use motorlab_daq::{Card, DaqError};
+use motorlab_daq::DaqError;
 use motorlab_rt::{Control, LoopConfig};
 
 use super::hub::spawn_hub;
-use super::start::{LoopStartError, spawn_loop};
+use super::start::{LoopStartError, open_card, spawn_loop};
 use super::state::{Daemon, Mode, Threads, lock};
 
 /// How long a re-arm waits for the hub to hand on the stopped loop's last samples
@@ -91,18 +91,11 @@ pub fn rearm(d: &Arc<Daemon>) -> Result<Rearmed, RearmError> {
     // which must be free before it is opened again.
     drop(old_loop.map(motorlab_rt::Running::join));
     tracing::warn!("re-arming the real-time loop on request (it had stopped: {was_stopped})");
-    let card = Card::open(&d.setup.card).map_err(|e| {
+    let (card, self_check) = open_card(&d.setup).map_err(|e| {
         tracing::error!("re-arm refused: the card's self-check failed: {e}");
         RearmError::Card(e)
     })?;
-    let self_check = card.self_check();
     let warnings = card.warnings();
-    for line in &self_check {
-        tracing::info!("self-check: {line}");
-    }
-    for w in &warnings {
-        tracing::warn!("{w}");
-    }
     let alarm = d.live().alarm;
     // The band in force, which a calibration may have changed since start-up.
     let engine = motorlab_run::engine(&d.setup, card, Some(alarm));

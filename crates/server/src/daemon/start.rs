@@ -55,6 +55,20 @@ pub enum LoopStartError {
     Hub(std::io::Error),
 }
 
+/// Opens the card, which runs its self-check, and logs what the check found: the
+/// card and its self-check lines (start-up and re-arm alike).
+pub(super) fn open_card(setup: &Setup) -> Result<(Card, Vec<String>), motorlab_daq::DaqError> {
+    let card = Card::open(&setup.card)?;
+    let self_check = card.self_check();
+    for line in &self_check {
+        tracing::info!("self-check: {line}");
+    }
+    for w in card.warnings() {
+        tracing::warn!("{w}");
+    }
+    Ok((card, self_check))
+}
+
 /// The real-time loop on `engine`, on its own thread, with its control side; the
 /// real-time settings it could not apply are logged (start-up and re-arm alike).
 pub(crate) fn spawn_loop(
@@ -107,15 +121,8 @@ impl Daemon {
             crate::clock::now_ms_f64(),
         );
         crate::daemon::closing::close_experiments(&outbox, &opened.closed);
-        let card = Card::open(&setup.card)?;
-        for line in card.self_check() {
-            tracing::info!("self-check: {line}");
-        }
-        for w in card.warnings() {
-            tracing::warn!("{w}");
-        }
+        let (card, self_check) = open_card(&setup)?;
         let card_info = card.info();
-        let self_check = card.self_check();
         let engine = motorlab_run::engine(&setup, card, None);
         let config = motorlab_run::loop_config(&setup);
         let autostart_v = config.voltage_v;
