@@ -14,8 +14,10 @@
 //! sample it was raised at (where the samples' `alarm` flag turns on), and a loop
 //! stop says whether it is a fault and how severe it is (`fault`, `severity`).
 //!
-//! [`encode`] goes through a [`serde_json::Value`], whose object keys are sorted:
-//! the text is byte for byte what the `json!` literals these types replaced wrote.
+//! [`encode`] writes a frame's text straight from its type, once for every client
+//! (the hub serializes a samples frame of up to 512 samples about 30 times a
+//! second, more in an accelerated run). The fields and their values are those of
+//! the `json!` literals these types replaced; only the order of the keys changed.
 
 use motorlab_fdd::Side;
 use serde::{Deserialize, Serialize};
@@ -61,7 +63,7 @@ impl Frame {
 
 /// The text of `frame`: the only place frames are serialized.
 pub fn encode(frame: &Frame) -> String {
-    to_value(frame).to_string()
+    serde_json::to_string(frame).expect("the frame types always serialize")
 }
 
 /// `value` as JSON. The frame types serialize infallibly (no maps with non-string
@@ -319,6 +321,11 @@ mod tests {
     use super::*;
     use serde_json::json;
 
+    /// A frame as a client reads it: the JSON value of its text.
+    fn json_of(f: &Frame) -> Value {
+        serde_json::from_str(&encode(f)).unwrap()
+    }
+
     fn raise() -> Alarm {
         Alarm {
             state: AlarmState::Raised,
@@ -337,8 +344,8 @@ mod tests {
         }
     }
 
-    // The text the `json!` literals wrote before the types: the same keys and
-    // values, the added ones aside, in the same (sorted) order.
+    // What the `json!` literals wrote before the types: the same keys and values,
+    // the added ones aside (a client reads a value; the keys' order is not one).
     #[test]
     fn frames_are_the_json_they_replaced() {
         let a = raise();
@@ -346,7 +353,7 @@ mod tests {
             "tick": 1200, "experiment_tick": 200, "t_s": 1.0, "side": "upper",
             "residual": 0.5, "experiment_id": 3, "unix_ms": 1.5e12, "raised_tick": null,
             "raised_experiment_id": null, "raised_side": null});
-        assert_eq!(encode(&Frame::Alarm(a.clone())), before.to_string());
+        assert_eq!(json_of(&Frame::Alarm(a.clone())), before);
         let mut data = before.clone();
         data.as_object_mut().unwrap().remove("type");
         assert_eq!(a.data(), data);
@@ -359,10 +366,9 @@ mod tests {
             reason: GapReason::OlderThanBackfill,
         };
         assert_eq!(
-            encode(&Frame::Gap(gap)),
+            json_of(&Frame::Gap(gap)),
             json!({"type": "gap", "from_tick": 5, "to_tick": 9, "missed": 5,
                 "reason": "older than the backfill kept"})
-            .to_string()
         );
         let behind = Gap {
             missed_frames: Some(7),
@@ -370,10 +376,9 @@ mod tests {
             ..gap
         };
         assert_eq!(
-            encode(&Frame::Gap(behind)),
+            json_of(&Frame::Gap(behind)),
             json!({"type": "gap", "from_tick": 5, "to_tick": 9, "missed": 5,
                 "missed_frames": 7, "reason": "this client fell behind"})
-            .to_string()
         );
 
         let e = Experiment {
@@ -381,8 +386,8 @@ mod tests {
             state: ExperimentState::NotRun,
         };
         assert_eq!(
-            encode(&Frame::Experiment(e)),
-            json!({"type": "experiment", "id": 4, "state": "not_run"}).to_string()
+            json_of(&Frame::Experiment(e)),
+            json!({"type": "experiment", "id": 4, "state": "not_run"})
         );
     }
 
