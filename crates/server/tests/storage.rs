@@ -272,27 +272,13 @@ async fn a_store_at_its_size_limit_is_loud_and_recovers_by_itself() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_full_disk_is_loud_and_recovers_by_itself() {
-    if !may_mount() {
+    if !motorlab_testkit::privileges::may_mount() {
         eprintln!(
             "skipped: mounting a tmpfs needs CAP_SYS_ADMIN (the size-limit test covers the same path)"
         );
         return;
     }
     full_store_is_loud_and_recovers(Filler::Tmpfs).await;
-}
-
-/// Whether this process may mount a tmpfs: `CAP_SYS_ADMIN` in its effective set
-/// (root in an unprivileged container has not).
-fn may_mount() -> bool {
-    const CAP_SYS_ADMIN: u32 = 21;
-    std::fs::read_to_string("/proc/self/status")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find_map(|l| l.strip_prefix("CapEff:"))
-                .and_then(|v| u64::from_str_radix(v.trim(), 16).ok())
-        })
-        .is_some_and(|caps| caps & (1 << CAP_SYS_ADMIN) != 0)
 }
 
 // ---------------------------------------------------------------- finding 6
@@ -461,7 +447,7 @@ fn an_end_that_cannot_be_written_lands_once_the_size_limit_allows() {
 
 #[test]
 fn an_end_that_cannot_be_written_lands_once_the_disk_has_room() {
-    if !may_mount() {
+    if !motorlab_testkit::privileges::may_mount() {
         eprintln!(
             "skipped: mounting a tmpfs needs CAP_SYS_ADMIN (the size-limit test covers the same path)"
         );

@@ -10,6 +10,8 @@
 const CAP_IPC_LOCK: u32 = 14;
 /// `CAP_SYS_NICE`: any real-time priority.
 const CAP_SYS_NICE: u32 = 23;
+/// `CAP_SYS_ADMIN`: mount a filesystem, among much else.
+const CAP_SYS_ADMIN: u32 = 21;
 
 /// Whether the process's effective capabilities hold `cap`.
 fn has_capability(cap: u32) -> bool {
@@ -38,6 +40,13 @@ fn soft_limit(name: &str) -> Option<Limit> {
         "unlimited" => Some(Limit::Unlimited),
         n => n.parse().ok().map(Limit::At),
     }
+}
+
+/// Whether this process may mount a filesystem (a tmpfs of a given size, to fill a
+/// disk for real): `CAP_SYS_ADMIN` in its effective set, which root in an
+/// unprivileged container lacks.
+pub fn may_mount() -> bool {
+    has_capability(CAP_SYS_ADMIN)
 }
 
 /// Whether `sched_setscheduler(SCHED_FIFO, priority)` must succeed: with
