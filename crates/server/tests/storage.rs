@@ -25,15 +25,9 @@ async fn a_second_daemon_on_the_same_storage_is_refused_and_the_first_runs_on() 
         .await
         .unwrap();
     let api = Api::of(&first);
-    let (status, e) = api
-        .send(
-            "POST",
-            "/api/experiments",
-            Some(r#"{"duration_s": 3, "faults": []}"#),
-        )
+    let id = api
+        .post_experiment(r#"{"duration_s": 3, "faults": []}"#)
         .await;
-    assert_eq!(status, 201, "{e}");
-    let id = e["id"].as_i64().unwrap();
     api.wait_for(
         "the run",
         &format!("/api/experiments/{id}"),
@@ -149,15 +143,9 @@ async fn full_store_is_loud_and_recovers(filler: Filler) {
     }
 
     // A long accelerated run: far more rows than fit.
-    let (status, e) = api
-        .send(
-            "POST",
-            "/api/experiments",
-            Some(r#"{"duration_s": 300, "faults": []}"#),
-        )
+    let id = api
+        .post_experiment(r#"{"duration_s": 300, "faults": []}"#)
         .await;
-    assert_eq!(status, 201, "{e}");
-    let id = e["id"].as_i64().unwrap();
     let st = api
         .wait_for(
             "samples lost and the run over",
@@ -237,15 +225,9 @@ async fn full_store_is_loud_and_recovers(filler: Filler) {
         .await;
 
     // A new run records whole.
-    let (status, e) = api
-        .send(
-            "POST",
-            "/api/experiments",
-            Some(r#"{"duration_s": 2, "faults": []}"#),
-        )
+    let id = api
+        .post_experiment(r#"{"duration_s": 2, "faults": []}"#)
         .await;
-    assert_eq!(status, 201, "{e}");
-    let id = e["id"].as_i64().unwrap();
     let e = api
         .wait_state(id, &["failed", "finished", "stopped", "interrupted"])
         .await;
@@ -288,15 +270,9 @@ async fn a_damaged_database_is_refused_and_left_untouched() {
     let dir = tempfile::tempdir().unwrap();
     let server = start_on(common::setup(""), dir.path()).await.unwrap();
     let api = Api::of(&server);
-    let (status, e) = api
-        .send(
-            "POST",
-            "/api/experiments",
-            Some(r#"{"duration_s": 20, "faults": []}"#),
-        )
+    let id = api
+        .post_experiment(r#"{"duration_s": 20, "faults": []}"#)
         .await;
-    assert_eq!(status, 201, "{e}");
-    let id = e["id"].as_i64().unwrap();
     api.wait_state(id, &["finished"]).await;
     let db = server.daemon.store.path().to_path_buf();
     server.shutdown().await.unwrap();
