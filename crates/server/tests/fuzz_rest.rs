@@ -960,8 +960,10 @@ fn access_rules_hold_for_every_host_origin_and_content_type() {
             }
             well_formed(&r, &what)?;
             if r.status == 201 {
-                f.end(r.json()["id"].as_i64().unwrap());
+                // Counted before it is ended: ending a still-queued experiment
+                // deletes it, and whether it has started by then is a race.
                 prop_assert_eq!(f.total(), before + 1);
+                f.end(r.json()["id"].as_i64().unwrap());
             } else {
                 prop_assert_eq!(f.total(), before, "{}: {} created one", what, r.status);
             }
