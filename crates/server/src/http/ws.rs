@@ -128,11 +128,7 @@ async fn client(d: Arc<Daemon>, socket: WebSocket, since: Option<u64>) {
         }
         ok = timed(tx.send(send(f))).await;
     }
-    let mut lagged: Option<u64> = None;
-    // Frames of the stream this client has passed (received or missed), and where
-    // in it each gap was.
-    let mut position: u64 = 0;
-    let mut lags: std::collections::VecDeque<u64> = std::collections::VecDeque::new();
+    let mut lag = Lag::default();
     // Until the daemon's last frame (an empty one, after the end events of a
     // shutdown), so that a client sees every experiment and alarm closed.
     while ok && !reader.is_finished() {
@@ -156,16 +152,11 @@ async fn client(d: Arc<Daemon>, socket: WebSocket, since: Option<u64>) {
         let frame: Frame = tokio::select! {
             r = frames.recv() => match r {
                 Ok(f) => {
-                    position += 1;
+                    lag.received();
                     f
                 }
                 Err(RecvError::Lagged(n)) => {
-                    position += n;
-                    while lags.front().is_some_and(|&p| position - p >= LAG_WINDOW_FRAMES) {
-                        lags.pop_front();
-                    }
-                    lags.push_back(position);
-                    if lags.len() > LAGS_ALLOWED {
+                    if lag.missed(n) {
                         let _ = timed(tx.send(Message::Close(Some(CloseFrame {
                             code: 1008,
                             reason: "too slow: the stream stays ahead of this client".into(),
@@ -173,7 +164,6 @@ async fn client(d: Arc<Daemon>, socket: WebSocket, since: Option<u64>) {
                         .await;
                         break;
                     }
-                    lagged = Some(lagged.unwrap_or(0) + n);
                     continue;
                 }
                 Err(RecvError::Closed) => break,
@@ -193,7 +183,7 @@ async fn client(d: Arc<Daemon>, socket: WebSocket, since: Option<u64>) {
             if last_tick.is_some_and(|t| last <= t) {
                 continue; // already in the backfill
             }
-            if let Some(frames_missed) = lagged.take() {
+            if let Some(frames_missed) = lag.take_gap() {
                 let from = last_tick.map_or(first, |t| t + 1);
                 let gap = wire::Frame::Gap(wire::Gap {
                     from_tick: from,
@@ -231,6 +221,88 @@ async fn client(d: Arc<Daemon>, socket: WebSocket, since: Option<u64>) {
     reader.abort();
 }
 
+/// A client's lags: the frames of the stream it missed since its last gap frame,
+/// and where in the stream its recent gaps were.
+///
+/// A lag is one gap: lags in a row, with no frame received between them, are told
+/// in one gap frame and count once, so the client is disconnected at its fourth
+/// gap within [`LAG_WINDOW_FRAMES`], as the module says, whatever the channel's
+/// timing.
+#[derive(Debug, Default)]
+struct Lag {
+    /// Frames of the stream passed (received or missed).
+    position: u64,
+    /// Frames missed and not yet told in a gap frame.
+    pending: Option<u64>,
+    /// Where in the stream each recent gap began.
+    gaps: std::collections::VecDeque<u64>,
+}
+
+impl Lag {
+    fn received(&mut self) {
+        self.position += 1;
+    }
+
+    /// `n` frames missed; true when this gap is one too many: disconnect.
+    fn missed(&mut self, n: u64) -> bool {
+        self.position += n;
+        if let Some(p) = self.pending.as_mut() {
+            *p += n;
+            return false;
+        }
+        let position = self.position;
+        while self
+            .gaps
+            .front()
+            .is_some_and(|&p| position - p >= LAG_WINDOW_FRAMES)
+        {
+            self.gaps.pop_front();
+        }
+        self.gaps.push_back(position);
+        if self.gaps.len() > LAGS_ALLOWED {
+            return true;
+        }
+        self.pending = Some(n);
+        false
+    }
+
+    /// The frames missed, for the gap frame sent now.
+    fn take_gap(&mut self) -> Option<u64> {
+        self.pending.take()
+    }
+}
+
 async fn timed<E>(f: impl std::future::Future<Output = Result<(), E>>) -> bool {
     matches!(tokio::time::timeout(SEND_TIMEOUT, f).await, Ok(Ok(())))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn lags_in_a_row_are_one_gap_and_the_fourth_gap_disconnects() {
+        let mut lag = Lag::default();
+        for gap in 0..LAGS_ALLOWED {
+            // Two lags with no frame between them: one gap of both.
+            assert!(!lag.missed(10), "gap {gap}");
+            assert!(!lag.missed(5), "gap {gap}");
+            lag.received();
+            assert_eq!(lag.take_gap(), Some(15));
+            assert_eq!(lag.take_gap(), None);
+        }
+        assert!(lag.missed(1), "the fourth gap disconnects");
+    }
+
+    #[test]
+    fn gaps_further_apart_than_the_window_are_forgiven() {
+        let mut lag = Lag::default();
+        for _ in 0..10 * LAGS_ALLOWED {
+            assert!(!lag.missed(1));
+            for _ in 0..LAG_WINDOW_FRAMES {
+                lag.received();
+            }
+            assert_eq!(lag.take_gap(), Some(1));
+        }
+    }
 }
