@@ -16,8 +16,8 @@
 use nalgebra::Vector1;
 
 use crate::{
-    AlarmConfig, FaultInjector, FaultTruth, InvalidAlarm, Observer, ObserverDesign, ResidualAlarm,
-    Side, Transition,
+    AlarmConfig, DetectorState, FaultInjector, FaultTruth, InvalidAlarm, Observer, ObserverDesign,
+    ResidualAlarm, Side, Transition,
 };
 
 /// Everything one tick produced.
@@ -162,8 +162,16 @@ impl Detector {
     /// One tick: `y_measured` in rad/s, `u_command` the voltage `u[k]` in V.
     #[inline]
     pub fn step(&mut self, y_measured: f64, u_command: f64) -> TickOutput {
+        let truth = self.faults.truth(self.tick);
+        self.step_with(y_measured, u_command, truth)
+    }
+
+    /// One tick with the faults given as `truth` instead of taken from the schedule:
+    /// how a recording is replayed from a [`DetectorState`], each tick with the
+    /// fault truth recorded for it. [`Detector::step`] is this with the schedule's.
+    #[inline]
+    pub fn step_with(&mut self, y_measured: f64, u_command: f64, truth: FaultTruth) -> TickOutput {
         let k = self.tick;
-        let truth = self.faults.truth(k);
         let y = truth.apply_sensor(y_measured);
         let valid = y.is_finite();
         let (y_hat, r, residual_event) = if valid {
@@ -189,6 +197,56 @@ impl Detector {
             residual_event,
             invalid_event,
             truth,
+        }
+    }
+
+    /// The state before the next tick, faults aside: a checkpoint a recording keeps
+    /// (copied, never allocated: the real-time loop takes one every tick).
+    #[inline]
+    pub fn state(&self) -> DetectorState {
+        let x = self.observer.state();
+        let (arm_tick, out_of_band, in_band, residual_active) = self.residual.parts();
+        let (invalid_clear_after, valid, invalid_active) = self.invalid.parts();
+        DetectorState {
+            x_hat: [x[0], x[1]],
+            tick: self.tick,
+            alarm: *self.residual.config(),
+            arm_tick,
+            out_of_band,
+            in_band,
+            residual_active,
+            valid,
+            invalid_clear_after,
+            invalid_active,
+        }
+    }
+
+    /// A detector of `design` in `state`, with no faults scheduled: the next
+    /// [`Detector::step_with`] continues where the one that took the checkpoint
+    /// left off, bit for bit.
+    pub fn resume(design: &ObserverDesign<2, 1>, state: &DetectorState) -> Self {
+        let period_s = design.model.period_s;
+        let mut observer = Observer::new(design);
+        observer.set_state(nalgebra::Vector2::new(state.x_hat[0], state.x_hat[1]));
+        Self {
+            observer,
+            residual: ResidualAlarm::from_parts(
+                state.alarm,
+                (
+                    state.arm_tick,
+                    state.out_of_band,
+                    state.in_band,
+                    state.residual_active,
+                ),
+            ),
+            invalid: InvalidAlarm::from_parts((
+                state.invalid_clear_after,
+                state.valid,
+                state.invalid_active,
+            )),
+            faults: FaultInjector::none(),
+            period_s,
+            tick: state.tick,
         }
     }
 

@@ -12,6 +12,8 @@
 //! - [`fault`]: fault models and schedules; [`scenario`]: the paper's five runs;
 //! - [`limits`]: the physical bounds of every number; [`output`]: the voltage a
 //!   schedule commands, checked against the card's range before it runs;
+//! - [`checkpoint`]: a detector's state between ticks, what a recording keeps to
+//!   recompute the estimate, the residual and the alarms;
 //! - [`detector`]: one tick (fault → observer → residual → alarm), the code the
 //!   real-time loop and every offline run share;
 //! - [`score`](mod@score): detection delays and false alarms against a schedule;
@@ -24,6 +26,7 @@
 #![forbid(unsafe_code)]
 
 pub mod calibrate;
+pub mod checkpoint;
 pub mod design;
 pub mod detector;
 pub mod discretize;
@@ -39,6 +42,7 @@ pub mod scenario;
 pub mod score;
 
 pub use calibrate::{Calibrator, MIN_MARGIN_RAD_S, NoResidual, Proposal, propose};
+pub use checkpoint::{BadCheckpoint, DetectorState};
 pub use design::MotorDesign;
 pub use detector::{Detector, PeriodMismatch, TickOutput};
 pub use discretize::{DiscreteModel, zoh};

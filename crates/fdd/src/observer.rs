@@ -330,6 +330,11 @@ impl<const N: usize, const M: usize> Observer<N, M> {
         self.x_hat = self.Ad * self.x_hat + self.Bd * u;
     }
 
+    /// Puts the estimate at `x̂` (a checkpoint's).
+    pub fn set_state(&mut self, x_hat: SVector<f64, N>) {
+        self.x_hat = x_hat;
+    }
+
     /// Back to rest, `x̂ = 0`.
     pub fn reset(&mut self) {
         self.x_hat = SVector::zeros();

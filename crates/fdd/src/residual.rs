@@ -278,6 +278,25 @@ impl ResidualAlarm {
         }
     }
 
+    /// Its state as plain numbers: `(arm_tick, out_of_band, in_band, active)`.
+    pub(crate) fn parts(&self) -> (u64, u32, u32, Option<Side>) {
+        (self.arm_tick, self.out_of_band, self.in_band, self.active)
+    }
+
+    /// The alarm [`ResidualAlarm::parts`] described.
+    pub(crate) fn from_parts(
+        config: AlarmConfig,
+        (arm_tick, out_of_band, in_band, active): (u64, u32, u32, Option<Side>),
+    ) -> Self {
+        Self {
+            config,
+            arm_tick,
+            out_of_band,
+            in_band,
+            active,
+        }
+    }
+
     /// Clears the alarm and its counts.
     pub fn reset(&mut self) {
         self.active = None;
@@ -337,6 +356,20 @@ impl InvalidAlarm {
             }
         }
         None
+    }
+
+    /// Its state as plain numbers: `(clear_after, valid, active)`.
+    pub(crate) fn parts(&self) -> (u32, u32, bool) {
+        (self.clear_after, self.valid, self.active)
+    }
+
+    /// The alarm [`InvalidAlarm::parts`] described.
+    pub(crate) fn from_parts((clear_after, valid, active): (u32, u32, bool)) -> Self {
+        Self {
+            clear_after,
+            valid,
+            active,
+        }
     }
 
     /// Clears the alarm.

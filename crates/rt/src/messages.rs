@@ -9,8 +9,8 @@ use std::fmt;
 
 use motorlab_daq::{DaqError, VoltRange};
 use motorlab_fdd::{
-    AlarmConfig, AlarmKind, CommandRange, FaultInjector, OutputLimits, Schedule, ScheduleError,
-    TickOutput, Transition,
+    AlarmConfig, AlarmKind, CommandRange, DetectorState, FaultInjector, OutputLimits, Schedule,
+    ScheduleError, TickOutput, Transition,
 };
 
 use crate::start::PrepareError;
@@ -96,6 +96,13 @@ pub struct Sample {
     pub experiment: Option<u64>,
     /// The speed the card measured, before injected sensor faults (rad/s).
     pub measured_rad_s: f64,
+    /// The voltage commanded at this tick, before injected actuator faults: what the
+    /// observer was fed (V).
+    pub u_command_v: f64,
+    /// The detector's state just before this tick: with `measured_rad_s`,
+    /// `u_command_v` and `out.truth` it recomputes `out` bit for bit
+    /// ([`motorlab_fdd::Detector::resume`]), which is how the recording keeps it.
+    pub state: DetectorState,
     /// The detector's output (its `tick` and `t_s` count from the experiment's start).
     pub out: TickOutput,
     /// Periods skipped just before this tick because the loop was late.

@@ -356,6 +356,8 @@ impl<D: Daq, C: Clock> RtLoop<D, C> {
         }
 
         let u = self.experiment.map_or(self.voltage_v, |e| e.voltage_v);
+        // Before the step: the checkpoint the recording replays this tick from.
+        let state = self.engine.detector().state();
         let out = match self.engine.run_guarded(u, self.config.max_speed_rad_s) {
             Ok(out) => out,
             Err(TickError::Card(error)) => {
@@ -380,6 +382,8 @@ impl<D: Daq, C: Clock> RtLoop<D, C> {
             loop_tick: self.loop_tick,
             experiment,
             measured_rad_s: self.engine.measured_rad_s(),
+            u_command_v: u,
+            state,
             out,
             missed_before: missed,
             latency_ns,
