@@ -126,6 +126,33 @@ pub struct StorageSection {
     /// deleted. Unset: the disk's own size is the limit.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_bytes: Option<u64>,
+    /// Hours of monitoring kept (default 168, a week): older monitoring is deleted
+    /// in the background. Experiments are kept until deleted, and so is the
+    /// monitoring around every alarm (`alarm_context_s`).
+    #[serde(default = "default_retain_monitoring_h")]
+    pub retain_monitoring_h: f64,
+    /// Seconds of monitoring kept beyond retention before each alarm's raise and
+    /// after its clear (default 30).
+    #[serde(default = "default_alarm_context_s")]
+    pub alarm_context_s: f64,
+}
+
+/// The default `[storage] retain_monitoring_h`: one week.
+pub const DEFAULT_RETAIN_MONITORING_H: f64 = 168.0;
+/// The default `[storage] alarm_context_s`.
+pub const DEFAULT_ALARM_CONTEXT_S: f64 = 30.0;
+/// The longest `[storage] retain_monitoring_h` and `alarm_context_s` (ten years, a
+/// day): bounds that keep the arithmetic on instants exact.
+pub const MAX_RETAIN_MONITORING_H: f64 = 87_600.0;
+/// See [`MAX_RETAIN_MONITORING_H`].
+pub const MAX_ALARM_CONTEXT_S: f64 = 86_400.0;
+
+fn default_retain_monitoring_h() -> f64 {
+    DEFAULT_RETAIN_MONITORING_H
+}
+
+fn default_alarm_context_s() -> f64 {
+    DEFAULT_ALARM_CONTEXT_S
 }
 
 /// The smallest `[storage] max_bytes`: the schema and a batch of samples.
@@ -140,6 +167,8 @@ impl Default for StorageSection {
         Self {
             dir: default_storage_dir(),
             max_bytes: None,
+            retain_monitoring_h: DEFAULT_RETAIN_MONITORING_H,
+            alarm_context_s: DEFAULT_ALARM_CONTEXT_S,
         }
     }
 }

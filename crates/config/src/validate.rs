@@ -73,6 +73,17 @@ fn validate_daemon(c: &Config) -> Result<(), String> {
             "storage.max_bytes = {n}: must be at least {MIN_STORAGE_BYTES} (64 KiB)"
         ));
     }
+    let (h, ctx) = (c.storage.retain_monitoring_h, c.storage.alarm_context_s);
+    if !(h.is_finite() && h > 0.0 && h <= MAX_RETAIN_MONITORING_H) {
+        return Err(format!(
+            "storage.retain_monitoring_h = {h}: must be a number of hours above 0 and at most {MAX_RETAIN_MONITORING_H} (ten years)"
+        ));
+    }
+    if !(ctx.is_finite() && (0.0..=MAX_ALARM_CONTEXT_S).contains(&ctx)) {
+        return Err(format!(
+            "storage.alarm_context_s = {ctx}: must be a number of seconds from 0 to {MAX_ALARM_CONTEXT_S} (a day)"
+        ));
+    }
     for (i, w) in c.webhooks.iter().enumerate() {
         let key = format!("webhooks[{i}]");
         if !(w.url.starts_with("http://") || w.url.starts_with("https://")) {

@@ -158,6 +158,59 @@ impl SampleRow {
     }
 }
 
+/// One recorded loop tick, monitoring or experiment, as a range download returns it
+/// (`GET /api/samples`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct TickRow {
+    /// The tick's nominal instant: its loop's start plus `loop_tick` periods (ms since
+    /// the Unix epoch; simulated time for an accelerated loop).
+    pub unix_ms: f64,
+    /// The run of the loop it belongs to (a daemon start or a re-arm).
+    pub segment: i64,
+    /// The experiment it belongs to; None in monitoring.
+    pub experiment_id: Option<i64>,
+    /// Periods the loop missed just before this tick.
+    pub missed_before: u64,
+    /// The tick's values (`tick` and `t_s` count from the detector's last restart).
+    #[serde(flatten)]
+    pub sample: SampleRow,
+}
+
+impl TickRow {
+    /// The CSV header matching [`TickRow::write_csv`].
+    pub const CSV_HEADER: &'static str = "unix_ms,loop_tick,segment,experiment_id,tick,t_s,u_v,y,y_hat,r,alarm,late,missed_before,fault_active,sensor_offset,sensor_disconnected,actuator_offset,actuator_disconnected";
+
+    /// Appends one CSV line (with its newline): NaN as `NaN`, no experiment as an
+    /// empty field.
+    pub fn write_csv(&self, out: &mut String) {
+        use std::fmt::Write as _;
+        let b = |v: bool| u8::from(v);
+        let s = &self.sample;
+        let _ = write!(out, "{},{},{},", self.unix_ms, s.loop_tick, self.segment);
+        if let Some(id) = self.experiment_id {
+            let _ = write!(out, "{id}");
+        }
+        let _ = writeln!(
+            out,
+            ",{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            s.tick,
+            s.t_s,
+            s.u_v,
+            s.y,
+            s.y_hat,
+            s.r,
+            b(s.alarm),
+            b(s.late),
+            self.missed_before,
+            b(s.fault_active),
+            s.sensor_offset,
+            b(s.sensor_disconnected),
+            s.actuator_offset,
+            b(s.actuator_disconnected)
+        );
+    }
+}
+
 /// An experiment as stored.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct ExperimentRow {

@@ -142,9 +142,9 @@ async fn full_store_is_loud_and_recovers(filler: Filler) {
         }
     }
 
-    // A long accelerated run: far more rows than fit.
+    // A long accelerated run: far more ticks than fit (two hours, about 2 MB).
     let id = api
-        .post_experiment(r#"{"duration_s": 300, "faults": []}"#)
+        .post_experiment(r#"{"duration_s": 7200, "faults": []}"#)
         .await;
     let st = api
         .wait_for(
@@ -268,10 +268,11 @@ async fn a_full_disk_is_loud_and_recovers_by_itself() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_damaged_database_is_refused_and_left_untouched() {
     let dir = tempfile::tempdir().unwrap();
+    // An accelerated hour: pages enough that one in the middle holds ticks.
     let server = start_on(common::setup(""), dir.path()).await.unwrap();
     let api = Api::of(&server);
     let id = api
-        .post_experiment(r#"{"duration_s": 20, "faults": []}"#)
+        .post_experiment(r#"{"duration_s": 3600, "faults": []}"#)
         .await;
     api.wait_state(id, &["finished"]).await;
     let db = server.daemon.store.path().to_path_buf();

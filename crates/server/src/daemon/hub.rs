@@ -2,8 +2,8 @@
 //!
 //! Key decision: a plain thread, not a tokio task, so that no amount of web traffic
 //! delays it. Every 2 ms it empties the loop's rings, keeps the last seconds of
-//! samples for new WebSocket clients, batches samples into frames, hands an
-//! experiment's samples to the recorder, and turns the loop's events into alarm
+//! samples for new WebSocket clients, batches samples into frames, hands every
+//! tick to the recorder, and turns the loop's events into alarm
 //! frames and experiment transitions. It never waits on a client; it waits on the
 //! recorder only for an accelerated (`pace = "free"`) loop, which then waits too.
 
@@ -15,14 +15,13 @@ use motorlab_fdd::{AlarmKind, Transition};
 use motorlab_rt::{EventKind, Sample, StopReason};
 
 use crate::frames;
-use crate::model::SampleRow;
 
 use super::state::{Daemon, Lifecycle, Mode};
 use super::stream::{FRAME_EVERY, FRAME_MAX_SAMPLES, WireSample, samples_frame};
 
 const HUB_NAP: Duration = Duration::from_millis(2);
-/// With `pace = "free"`, the hub waits while the recorder has more rows than this
-/// to commit (about 5 MB, 100 s of samples at 200 Hz). A hub pass hands over at
+/// With `pace = "free"`, the hub waits while the recorder has more ticks than this
+/// still to take into its chunks (100 s of samples at 200 Hz). A hub pass hands over at
 /// most one ring of samples ([`motorlab_rt::LoopConfig::sample_capacity`]) before it checks
 /// again, so the backlog never exceeds this plus the ring's capacity.
 pub const ACCELERATED_BACKLOG_ROWS: u64 = 20_000;
@@ -131,8 +130,8 @@ fn drain_samples(
             && Some(c.id) == experiment
         {
             c.episodes.record(&s.out);
-            c.rows.push(SampleRow::from_sample(&s));
         }
+        live.ticks.push(s);
         let w = WireSample {
             loop_tick: s.loop_tick,
             experiment,
@@ -180,15 +179,9 @@ fn flush_batch(d: &Daemon, batch: &mut Batch) {
 }
 
 fn flush_rows(d: &Daemon) {
-    let rows = {
-        let mut live = d.live();
-        match live.current.as_mut() {
-            Some(c) if !c.rows.is_empty() => Some((c.id, std::mem::take(&mut c.rows))),
-            _ => None,
-        }
-    };
-    if let Some((id, rows)) = rows {
-        d.recorder.samples(id, rows);
+    let rows = std::mem::take(&mut d.live().ticks);
+    if !rows.is_empty() {
+        d.recorder.ticks(rows);
     }
     // An accelerated loop produces samples as fast as it can; without this the
     // recorder's queue would hold gigabytes. Waiting here fills the loop's ring, and
@@ -196,7 +189,7 @@ fn flush_rows(d: &Daemon) {
     // never waits on the disk: the backlog shows in the status instead.
     if d.setup.config.loop_.pace == motorlab_config::PaceSetting::Free {
         let since = Instant::now();
-        while d.recorder.backlog_rows() > ACCELERATED_BACKLOG_ROWS
+        while d.recorder.queued_rows() > ACCELERATED_BACKLOG_ROWS
             && since.elapsed() < Duration::from_secs(10)
         {
             std::thread::sleep(Duration::from_millis(1));

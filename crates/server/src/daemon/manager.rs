@@ -84,7 +84,6 @@ async fn run_experiment(d: &Daemon, q: Queued, lifecycle: &mut mpsc::UnboundedRe
             started: false,
             stop_requested: false,
             episodes: EpisodeLog::new(),
-            rows: Vec::new(),
         });
         live.monitor_voltage_v
     };

@@ -108,6 +108,10 @@ pub fn rearm(d: &Arc<Daemon>) -> Result<Rearmed, RearmError> {
         first_loop_tick,
         ..motorlab_run::loop_config(&d.setup)
     };
+    d.recorder.begin_segment(
+        super::start::segment(&d.setup, &d.card, alarm, first_loop_tick),
+        d.period_s,
+    );
     let (running, control) = spawn_loop(engine, config)?;
     let Control {
         commands,

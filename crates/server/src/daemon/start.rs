@@ -14,7 +14,7 @@ use motorlab_daq::{Card, Daq};
 use motorlab_rt::{Control, LoopConfig, MonotonicClock, RtLoop};
 use tokio::sync::{Notify, broadcast, mpsc, watch};
 
-use crate::store::Store;
+use crate::store::{NewSegment, Retention, Store};
 
 use super::hub::spawn_hub;
 use super::manager::manager;
@@ -83,6 +83,32 @@ pub(crate) fn spawn_loop(
     Ok((running, control))
 }
 
+/// The recording's segment of a loop about to start at `first_tick` (0 at
+/// start-up; a re-armed loop goes on from the last one's ticks): when its tick 0
+/// was, and what it runs (configuration, card, design, band, version), which
+/// explains any recorded range afterwards.
+pub(super) fn segment(
+    setup: &Setup,
+    card: &motorlab_daq::CardInfo,
+    alarm: motorlab_fdd::AlarmConfig,
+    first_tick: u64,
+) -> NewSegment {
+    let period_ms = setup.design.period_s() * 1000.0;
+    NewSegment {
+        origin_unix_ms: crate::clock::now_ms_f64() - first_tick as f64 * period_ms,
+        first_tick,
+        design: setup.design.observer.clone(),
+        provenance: serde_json::json!({
+            "software": {"name": "motorlab", "version": env!("CARGO_PKG_VERSION")},
+            "config": setup.config,
+            "config_file": setup.source,
+            "card": {"kind": card.kind, "board": card.board, "calibration": card.calibration},
+            "design": motorlab_run::report::design_json(&setup.design),
+            "thresholds": motorlab_run::report::alarm_json(&alarm),
+        }),
+    }
+}
+
 /// The parts [`Daemon::start`] hands back: the shared state and its tasks (the
 /// loop and hub threads are the daemon's: [`Daemon::take_threads`]).
 #[derive(Debug)]
@@ -106,7 +132,12 @@ impl Daemon {
         // First of all: nothing may touch the database (not even marking a running
         // experiment interrupted) while another daemon owns it.
         let locks = crate::lock::Locks::acquire(storage_dir, &setup.card)?;
-        let opened = Store::open_limited(storage_dir, setup.config.storage.max_bytes)?;
+        let storage = &setup.config.storage;
+        let opened = Store::open_with(
+            storage_dir,
+            storage.max_bytes,
+            Retention::new(storage.retain_monitoring_h, storage.alarm_context_s),
+        )?;
         let outbox = Arc::new(crate::webhook::Outbox::open(
             opened.store.path(),
             &setup.config.webhooks,
@@ -126,6 +157,11 @@ impl Daemon {
         let engine = motorlab_run::engine(&setup, card, None);
         let config = motorlab_run::loop_config(&setup);
         let autostart_v = config.voltage_v;
+        // Before the loop's first tick: the ticks that follow belong to it.
+        opened.recorder.begin_segment(
+            segment(&setup, &card_info, setup.alarm, 0),
+            setup.design.period_s(),
+        );
         let (loop_thread, control) = spawn_loop(engine, config)?;
         let Control {
             commands,
@@ -161,6 +197,7 @@ impl Daemon {
                 raised_at: [None, None],
                 recent: VecDeque::new(),
                 recent_cap: (BACKFILL_S / period_s).ceil() as usize,
+                ticks: Vec::new(),
             }),
             frames,
             version: env!("CARGO_PKG_VERSION"),

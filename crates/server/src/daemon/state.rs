@@ -18,8 +18,8 @@ use tokio::sync::{Notify, broadcast, mpsc};
 
 use crate::frames;
 // In the model (the frames carry it too); here where the daemon keeps it.
+use crate::model::ExperimentState;
 pub use crate::model::Mode;
-use crate::model::{ExperimentState, SampleRow};
 use crate::store::{Recorder, Store};
 
 use super::stream::{BACKFILL_S, FRAME_MAX_SAMPLES, Frame, WireSample, samples_frame};
@@ -46,7 +46,6 @@ pub struct Current {
     /// A stop was asked for.
     pub stop_requested: bool,
     pub(super) episodes: EpisodeLog,
-    pub(super) rows: Vec<SampleRow>,
 }
 
 /// The daemon's mutable state, behind one short-held lock.
@@ -75,6 +74,8 @@ pub struct Live {
     pub(super) raised_at: [Option<frames::Alarm>; 2],
     pub(super) recent: VecDeque<WireSample>,
     pub(super) recent_cap: usize,
+    /// Ticks drained from the loop and not yet handed to the recorder.
+    pub(super) ticks: Vec<motorlab_rt::Sample>,
 }
 
 /// The running daemon's shared state.
@@ -177,7 +178,20 @@ pub(crate) fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
 impl Daemon {
     /// Sends a command to the loop.
     pub fn command(&self, c: Command) -> Result<(), SendError> {
-        lock(&self.commands).send(c)
+        // What explains a recorded range afterwards: the band and the voltage
+        // outside experiments, with the tick they were sent at.
+        let event = match &c {
+            Command::SetVoltage(v) => Some(("voltage", serde_json::json!({ "voltage_v": v }))),
+            Command::SetAlarm(a) => Some(("band", motorlab_run::report::alarm_json(a))),
+            Command::ResetObserver => Some(("observer_reset", serde_json::json!({}))),
+            _ => None,
+        };
+        lock(&self.commands).send(c)?;
+        if let Some((kind, data)) = event {
+            self.recorder
+                .event(self.status.snapshot().loop_tick, kind, data);
+        }
+        Ok(())
     }
 
     /// The lock on the mutable state.

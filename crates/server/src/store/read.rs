@@ -1,18 +1,39 @@
-//! Reading the recording: experiments, their provenance and their samples.
+//! Reading the recording: experiments, their provenance, their ticks, and any
+//! time range of ticks.
 //!
 //! Key decision: reads use the store's own connection (WAL lets them run beside
-//! the writer), except a long sample download, which opens a read-only connection
-//! of its own ([`each_sample`]) so it holds nothing another request needs.
+//! the writer), except a long download, which opens a read-only connection of its
+//! own ([`each_sample`], [`each_tick`]) so it holds nothing another request needs;
+//! ticks are decoded a chunk at a time, so a download of a day holds one chunk in
+//! memory.
 
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::time::Duration;
 
 use rusqlite::{Connection, OptionalExtension, params};
 
-use crate::model::{ExperimentRow, ExperimentState, SampleRow};
+use crate::model::{ExperimentRow, ExperimentState, SampleRow, TickRow};
 
+use super::chunk::{self, ChunkHead, SegmentInfo};
 use super::error::{StoreError, err};
+use super::segment::design_from_json;
+
+/// The recording's size and span, for `GET /api/status`.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct StorageStats {
+    /// Bytes the database file uses (pages in use, the write-ahead log's included).
+    pub bytes: u64,
+    /// Ticks recorded.
+    pub samples: u64,
+    /// `bytes / samples`.
+    pub bytes_per_sample: Option<f64>,
+    /// The instant of the oldest tick kept (ms since the Unix epoch).
+    pub oldest_unix_ms: Option<f64>,
+    /// The instant of the newest tick written.
+    pub newest_unix_ms: Option<f64>,
+}
 
 /// Read access to the recording.
 #[derive(Debug)]
@@ -84,14 +105,64 @@ impl Store {
 
     /// An experiment's samples, in tick order.
     pub fn samples(&self, id: i64) -> Result<Vec<SampleRow>, StoreError> {
+        let mut out = Vec::new();
+        each_sample(&self.path, id, |r| {
+            out.push(*r);
+            true
+        })?;
+        Ok(out)
+    }
+
+    /// The recording's size and span.
+    pub fn stats(&self) -> Result<StorageStats, StoreError> {
         let conn = self.conn();
+        let what = "reading the recording's size";
+        let pragma = |name: &str| -> Result<u64, StoreError> {
+            conn.query_row(&format!("PRAGMA {name}"), [], |r| r.get::<_, i64>(0))
+                .map(|n| n.max(0) as u64)
+                .map_err(err(&self.path, what))
+        };
+        let bytes = (pragma("page_count")? - pragma("freelist_count")?) * pragma("page_size")?;
+        let (samples, oldest, newest) = conn
+            .query_row(
+                "SELECT IFNULL(sum(ticks), 0), min(first_unix_ms), max(last_unix_ms)
+                 FROM chunks INDEXED BY chunks_by_time",
+                [],
+                |r| Ok((r.get::<_, i64>(0)? as u64, r.get(1)?, r.get(2)?)),
+            )
+            .map_err(err(&self.path, what))?;
+        Ok(StorageStats {
+            bytes,
+            samples,
+            bytes_per_sample: (samples > 0).then(|| bytes as f64 / samples as f64),
+            oldest_unix_ms: oldest,
+            newest_unix_ms: newest,
+        })
+    }
+
+    /// The provenance events (band and voltage changes) in `[from, to)`, in order:
+    /// `(unix_ms, loop_tick, segment, kind, data)`.
+    pub fn events(&self, from_ms: f64, to_ms: f64) -> Result<Vec<Event>, StoreError> {
+        let conn = self.conn();
+        let what = "reading the provenance events";
         let mut stmt = conn
-            .prepare_cached(SELECT_SAMPLES)
-            .map_err(err(&self.path, "reading samples"))?;
-        stmt.query_map(params![id], sample_row)
-            .map_err(err(&self.path, "reading samples"))?
-            .collect::<Result<Vec<_>, _>>()
-            .map_err(err(&self.path, "reading samples"))
+            .prepare_cached(
+                "SELECT unix_ms, loop_tick, segment, kind, data FROM events
+                 WHERE unix_ms >= ?1 AND unix_ms < ?2 ORDER BY unix_ms, id",
+            )
+            .map_err(err(&self.path, what))?;
+        stmt.query_map(params![from_ms, to_ms], |r| {
+            Ok(Event {
+                unix_ms: r.get(0)?,
+                loop_tick: r.get::<_, i64>(1)? as u64,
+                segment: r.get(2)?,
+                kind: r.get(3)?,
+                data: serde_json::from_str(&r.get::<_, String>(4)?).unwrap_or_default(),
+            })
+        })
+        .map_err(err(&self.path, what))?
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(err(&self.path, what))
     }
 
     /// `PRAGMA integrity_check`: `"ok"` for a sound file.
@@ -102,30 +173,118 @@ impl Store {
     }
 }
 
-const SELECT_SAMPLES: &str =
-    "SELECT tick, loop_tick, t_s, u_v, y, y_hat, r, alarm, late, fault_active,
-            sensor_offset, sensor_disconnected, actuator_offset, actuator_disconnected
-     FROM samples WHERE experiment_id = ?1 ORDER BY tick";
+/// A provenance event: what was changed, and when.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Event {
+    /// When it was sent to the loop (ms since the Unix epoch).
+    pub unix_ms: f64,
+    /// The loop tick it was sent at (the loop applies it at its next tick).
+    pub loop_tick: u64,
+    /// The segment.
+    pub segment: i64,
+    /// `band` or `voltage`.
+    pub kind: String,
+    /// What it was set to.
+    pub data: serde_json::Value,
+}
 
-fn sample_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<SampleRow> {
-    // NULL is how the store keeps NaN (SQLite has none).
-    let nan = |v: Option<f64>| v.unwrap_or(f64::NAN);
-    Ok(SampleRow {
-        tick: r.get::<_, i64>(0)? as u64,
-        loop_tick: r.get::<_, i64>(1)? as u64,
-        t_s: r.get(2)?,
-        u_v: nan(r.get(3)?),
-        y: nan(r.get(4)?),
-        y_hat: nan(r.get(5)?),
-        r: nan(r.get(6)?),
-        alarm: r.get(7)?,
-        late: r.get(8)?,
-        fault_active: r.get(9)?,
-        sensor_offset: r.get(10)?,
-        sensor_disconnected: r.get(11)?,
-        actuator_offset: r.get(12)?,
-        actuator_disconnected: r.get(13)?,
-    })
+/// A read-only connection of a download's own.
+pub(super) fn reader(db: &Path) -> Result<Connection, StoreError> {
+    let conn = Connection::open_with_flags(
+        db,
+        rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY | rusqlite::OpenFlags::SQLITE_OPEN_NO_MUTEX,
+    )
+    .map_err(err(db, "opening the database to read"))?;
+    conn.busy_timeout(Duration::from_secs(5))
+        .map_err(err(db, "setting the busy timeout"))?;
+    Ok(conn)
+}
+
+/// The segments chunks are read in, loaded as they are met.
+pub(super) struct Segments(HashMap<i64, SegmentInfo>);
+
+impl Segments {
+    pub(super) fn new() -> Self {
+        Self(HashMap::new())
+    }
+
+    pub(super) fn get(
+        &mut self,
+        conn: &Connection,
+        db: &Path,
+        id: i64,
+    ) -> Result<&SegmentInfo, StoreError> {
+        if !self.0.contains_key(&id) {
+            let (origin, period_s, design): (f64, f64, Option<String>) = conn
+                .query_row(
+                    "SELECT origin_unix_ms, period_s, design FROM segments WHERE id = ?1",
+                    [id],
+                    |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)),
+                )
+                .map_err(err(db, "reading a segment"))?;
+            let design = design
+                .and_then(|t| serde_json::from_str(&t).ok())
+                .and_then(|v| design_from_json(&v));
+            self.0.insert(
+                id,
+                SegmentInfo {
+                    id,
+                    started_unix_ms: origin,
+                    period_s,
+                    design,
+                },
+            );
+        }
+        Ok(&self.0[&id])
+    }
+}
+
+pub(super) fn chunk_error(db: &Path, e: &chunk::ChunkError) -> StoreError {
+    StoreError {
+        path: db.display().to_string(),
+        what: format!("reading the recording: {e}").into(),
+        source: None,
+    }
+}
+
+/// Decodes the chunks `stmt` selects (segment, first_tick, ticks, experiment_id,
+/// data as its first five columns) through `f`, until it returns false.
+fn each_chunk_tick(
+    conn: &Connection,
+    db: &Path,
+    sql: &str,
+    args: impl rusqlite::Params,
+    mut f: impl FnMut(&TickRow) -> bool,
+) -> Result<(), StoreError> {
+    let what = "reading recorded ticks";
+    let mut segments = Segments::new();
+    let mut stmt = conn.prepare(sql).map_err(err(db, what))?;
+    let mut rows = stmt.query(args).map_err(err(db, what))?;
+    while let Some(r) = rows.next().map_err(err(db, what))? {
+        let head = ChunkHead {
+            segment: r.get(0).map_err(err(db, what))?,
+            first_tick: r.get::<_, i64>(1).map_err(err(db, what))? as u64,
+            ticks: r.get::<_, i64>(2).map_err(err(db, what))? as u64,
+            experiment_id: r.get(3).map_err(err(db, what))?,
+        };
+        let data = r
+            .get_ref(4)
+            .map_err(err(db, what))?
+            .as_blob()
+            .map_err(|e| {
+                err(db, what)(rusqlite::Error::FromSqlConversionFailure(
+                    4,
+                    rusqlite::types::Type::Blob,
+                    Box::new(e),
+                ))
+            })?;
+        let seg = segments.get(conn, db, head.segment)?;
+        let go_on = chunk::decode(&head, data, seg, &mut f).map_err(|e| chunk_error(db, &e))?;
+        if !go_on {
+            break;
+        }
+    }
+    Ok(())
 }
 
 /// Calls `f` with each sample of experiment `id` in tick order, on a read-only
@@ -135,26 +294,45 @@ pub fn each_sample(
     db: &Path,
     id: i64,
     mut f: impl FnMut(&SampleRow) -> bool,
-) -> rusqlite::Result<()> {
-    let conn = Connection::open_with_flags(
+) -> Result<(), StoreError> {
+    let conn = reader(db)?;
+    each_chunk_tick(
+        &conn,
         db,
-        rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY | rusqlite::OpenFlags::SQLITE_OPEN_NO_MUTEX,
-    )?;
-    conn.busy_timeout(Duration::from_secs(5))?;
-    let mut stmt = conn.prepare(SELECT_SAMPLES)?;
-    let mut rows = stmt.query([id])?;
-    while let Some(r) = rows.next()? {
-        if !f(&sample_row(r)?) {
-            break;
-        }
-    }
-    Ok(())
+        "SELECT segment, first_tick, ticks, experiment_id, data FROM chunks
+         WHERE experiment_id = ?1 ORDER BY segment, first_tick",
+        [id],
+        |t| f(&t.sample),
+    )
+}
+
+/// Calls `f` with every recorded tick whose instant is in `[from_ms, to_ms)`, in
+/// time order (chunk by chunk), on a read-only connection of its own, until `f`
+/// returns false.
+pub fn each_tick(
+    db: &Path,
+    from_ms: f64,
+    to_ms: f64,
+    mut f: impl FnMut(&TickRow) -> bool,
+) -> Result<(), StoreError> {
+    let conn = reader(db)?;
+    each_chunk_tick(
+        &conn,
+        db,
+        "SELECT segment, first_tick, ticks, experiment_id, data FROM chunks
+         WHERE first_unix_ms < ?2 AND last_unix_ms >= ?1
+         ORDER BY first_unix_ms, segment, first_tick",
+        params![from_ms, to_ms],
+        // A chunk's ticks outside the range are passed over, not a reason to stop:
+        // an accelerated loop's simulated time can overlap a later segment's.
+        |t| !(from_ms..to_ms).contains(&t.unix_ms) || f(t),
+    )
 }
 
 const SELECT_EXPERIMENT: &str =
     "SELECT e.id, e.name, e.state, e.schedule, e.created_ms, e.started_ms,
         e.ended_ms, e.message, e.score,
-        (SELECT count(*) FROM samples s WHERE s.experiment_id = e.id)
+        (SELECT IFNULL(sum(c.ticks), 0) FROM chunks c WHERE c.experiment_id = e.id)
      FROM experiments e";
 
 fn experiment_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<ExperimentRow> {

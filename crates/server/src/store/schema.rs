@@ -18,7 +18,8 @@ use super::error::{StoreError, err};
 /// The database file's name inside `[storage] dir`.
 pub const DB_FILE: &str = "motorlab.sqlite3";
 
-const SCHEMA_VERSION: i64 = 1;
+/// 2: samples in chunks (`chunks`, `segments`, `events`) instead of one row a tick.
+const SCHEMA_VERSION: i64 = 2;
 
 pub(super) fn connect(path: &Path) -> Result<Connection, StoreError> {
     let conn = Connection::open(path).map_err(err(path, "opening the database"))?;
@@ -58,24 +59,52 @@ pub(super) fn migrate(conn: &Connection, path: &Path) -> Result<(), StoreError> 
              message TEXT,
              score TEXT
          );
-         CREATE TABLE IF NOT EXISTS samples (
-             experiment_id INTEGER NOT NULL REFERENCES experiments(id) ON DELETE CASCADE,
-             tick INTEGER NOT NULL,
-             loop_tick INTEGER NOT NULL,
-             t_s REAL NOT NULL,
-             u_v REAL,
-             y REAL,
-             y_hat REAL,
-             r REAL,
+         -- A run of the loop (a daemon start or a re-arm): the frame its ticks are
+         -- read in. origin_unix_ms is the instant of loop tick 0.
+         CREATE TABLE IF NOT EXISTS segments (
+             id INTEGER PRIMARY KEY,
+             origin_unix_ms REAL NOT NULL,
+             period_s REAL NOT NULL,
+             first_tick INTEGER NOT NULL,
+             design TEXT,
+             provenance TEXT NOT NULL
+         );
+         -- Up to a minute of consecutive ticks of one segment and one experiment
+         -- (store/chunk.rs). Rewritten while it fills, so a killed daemon loses at
+         -- most the last write interval.
+         CREATE TABLE IF NOT EXISTS chunks (
+             id INTEGER PRIMARY KEY,
+             segment INTEGER NOT NULL REFERENCES segments(id),
+             first_tick INTEGER NOT NULL,
+             ticks INTEGER NOT NULL,
+             experiment_id INTEGER,
+             first_unix_ms REAL NOT NULL,
+             last_unix_ms REAL NOT NULL,
              alarm INTEGER NOT NULL,
-             late INTEGER NOT NULL,
-             fault_active INTEGER NOT NULL,
-             sensor_offset REAL NOT NULL,
-             sensor_disconnected INTEGER NOT NULL,
-             actuator_offset REAL NOT NULL,
-             actuator_disconnected INTEGER NOT NULL,
-             PRIMARY KEY (experiment_id, tick)
-         ) WITHOUT ROWID;
+             data BLOB NOT NULL,
+             summary BLOB NOT NULL,
+             UNIQUE (segment, first_tick)
+         );
+         -- Covering: a range's chunks, the retention pass and the status read no
+         -- chunk's data.
+         CREATE INDEX IF NOT EXISTS chunks_by_time
+             ON chunks (first_unix_ms, last_unix_ms, ticks, experiment_id, alarm);
+         -- The chunks with an alarm, whose neighbours retention keeps.
+         CREATE INDEX IF NOT EXISTS chunks_alarms
+             ON chunks (first_unix_ms, last_unix_ms) WHERE alarm = 1;
+         CREATE INDEX IF NOT EXISTS chunks_by_experiment
+             ON chunks (experiment_id, segment, first_tick) WHERE experiment_id IS NOT NULL;
+         -- What explains a range afterwards: a band or voltage change, with the loop
+         -- tick it was sent at.
+         CREATE TABLE IF NOT EXISTS events (
+             id INTEGER PRIMARY KEY,
+             segment INTEGER NOT NULL REFERENCES segments(id),
+             loop_tick INTEGER NOT NULL,
+             unix_ms REAL NOT NULL,
+             kind TEXT NOT NULL,
+             data TEXT NOT NULL
+         );
+         CREATE INDEX IF NOT EXISTS events_by_time ON events (unix_ms);
          -- The recorder's probe of a failing store (always empty).
          CREATE TABLE IF NOT EXISTS storage_probe (x BLOB);
          -- The last experiment id ever given: SQLite would give a deleted last
@@ -84,10 +113,14 @@ pub(super) fn migrate(conn: &Connection, path: &Path) -> Result<(), StoreError> 
          CREATE TABLE IF NOT EXISTS experiment_ids (last INTEGER NOT NULL);
          INSERT INTO experiment_ids (last)
              SELECT IFNULL(MAX(id), 0) FROM experiments
-             WHERE NOT EXISTS (SELECT 1 FROM experiment_ids);
-         PRAGMA user_version = 1;",
+             WHERE NOT EXISTS (SELECT 1 FROM experiment_ids);",
     )
-    .map_err(err(path, "creating the schema"))
+    .map_err(err(path, "creating the schema"))?;
+    if version == 1 {
+        super::migrate::from_v1(conn, path)?;
+    }
+    conn.pragma_update(None, "user_version", SCHEMA_VERSION)
+        .map_err(err(path, "setting the schema version"))
 }
 
 /// Refuses a damaged database: `PRAGMA quick_check` on a read-only connection
@@ -158,7 +191,7 @@ pub(super) fn close_unfinished(conn: &Connection, path: &Path) -> Result<Vec<Clo
     let mut stmt = conn
         .prepare(
             "SELECT id, state = 'running' OR started_ms IS NOT NULL
-                 OR EXISTS (SELECT 1 FROM samples s WHERE s.experiment_id = e.id)
+                 OR EXISTS (SELECT 1 FROM chunks c WHERE c.experiment_id = e.id)
              FROM experiments e WHERE state IN ('queued', 'running') ORDER BY id",
         )
         .map_err(err(path, what))?;
@@ -174,8 +207,9 @@ pub(super) fn close_unfinished(conn: &Connection, path: &Path) -> Result<Vec<Clo
             conn.execute(
                 "UPDATE experiments SET state = 'interrupted', message = ?2,
                      ended_ms = coalesce(started_ms
-                         + (SELECT CAST(round(max(t_s) * 1000) AS INTEGER)
-                            FROM samples WHERE experiment_id = ?1), started_ms, created_ms)
+                         + (SELECT CAST(round((sum(c.ticks) - 1) * max(s.period_s) * 1000) AS INTEGER)
+                            FROM chunks c JOIN segments s ON s.id = c.segment
+                            WHERE c.experiment_id = ?1), started_ms, created_ms)
                  WHERE id = ?1",
                 params![id, INTERRUPTED_MESSAGE],
             )
