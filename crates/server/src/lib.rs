@@ -27,6 +27,7 @@
 
 pub mod clock;
 pub mod daemon;
+pub mod export;
 pub mod frames;
 pub mod http;
 pub mod lock;
