@@ -6,18 +6,18 @@
 //! writers), without its `arrow` feature and with no codec but zstd. The columns
 //! are plain vectors already; Arrow arrays would be one more copy of each batch, and
 //! the feature alone adds eight crates to the daemon's build (six arrow-*,
-//! flatbuffers, num-complex) and nearly doubles the parquet crate's: measured from
-//! clean on this project's 2-core machine, 22 s of CPU (13 crates new to the
-//! daemon) without it, 39 s with it. The price is this file's few lines of schema
-//! and definition levels.
+//! flatbuffers, num-complex) and nearly doubles what the dependency costs to build:
+//! measured from clean on this project's 2-core machine, parquet and what it pulls
+//! in take 22 s of CPU (13 crates new to the daemon) without `arrow`, 39 s with it.
+//! The price is this file's few lines of schema and definition levels.
 //!
 //! The columns are the caller's ([`Field`]), so the full-resolution ticks and the
 //! decimated buckets share one writer. What each [`Kind`] becomes:
 //! - [`Kind::F64`]: a required DOUBLE, NaN kept bit for bit (never a null).
 //! - [`Kind::I64`]: a required INT64.
 //! - [`Kind::U64`]: a required INT64 with the logical type
-//!   `Integer { bit_width: 64, is_signed: false }`, which readers (pyarrow, DuckDB)
-//!   show as uint64. Parquet has no unsigned physical type: the value is stored as
+//!   `Integer { bit_width: 64, is_signed: false }` (and the converted type UINT_64
+//!   for older readers), which pyarrow reads as uint64. Parquet has no unsigned physical type: the value is stored as
 //!   its bit pattern (`v as i64`), so one above `i64::MAX` reads back negative from
 //!   a reader that ignores the logical type.
 //! - [`Kind::OptI64`]: an optional INT64 (a definition level per row; a `None` is
@@ -45,9 +45,9 @@ pub const UNITS_KEY: &str = "motorlab.units";
 /// The file metadata key of the columns' meanings (a JSON object, column → doc).
 pub const COLUMNS_KEY: &str = "motorlab.columns";
 
-/// zstd's own default level: level 1 (the crate's default) saves little CPU on
-/// batches this size and gives away part of the reason to compress at all.
-const ZSTD_LEVEL: i32 = 3;
+/// The crate's default, level 1: on tick-like data (noisy doubles, 64k rows a group)
+/// level 3 made files no smaller (33.3 bytes a row either way), so the cheapest.
+const ZSTD_LEVEL: i32 = 1;
 
 /// A column's physical kind.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -215,8 +215,8 @@ fn pq(what: &'static str) -> impl FnOnce(ParquetError) -> ExportError {
 /// file.
 ///
 /// Memory is one batch: the column writers encode and compress a row group and
-/// hand it to an in-memory buffer that each call drains. The footer keeps a few
-/// hundred bytes per row group until `finish`.
+/// hand it to an in-memory buffer that each call drains. What the footer needs (a
+/// little metadata per row group and page) is kept until `finish`.
 pub struct ParquetStream {
     fields: &'static [Field],
     /// Writes into a `Vec` that [`ParquetStream::write`] takes after each row
@@ -263,8 +263,9 @@ impl ParquetStream {
             .set_compression(Compression::ZSTD(level))
             .set_key_value_metadata(Some(kv));
         for f in fields.iter().filter(|f| f.kind == Kind::F64) {
-            // Measured values are nearly all distinct: a dictionary would be built
-            // for each page and thrown away.
+            // Measured values are nearly all distinct: on tick-like data a
+            // dictionary made files 29 % larger and writing 2.8 times slower. Plain,
+            // not BYTE_STREAM_SPLIT (18 % smaller there): every reader reads plain.
             props = props.set_column_dictionary_enabled(ColumnPath::from(f.name), false);
         }
         let writer = SerializedFileWriter::new(Vec::new(), schema, Arc::new(props.build()))
@@ -281,7 +282,8 @@ impl ParquetStream {
     /// one length) as one row group, and returns the bytes ready since the last
     /// call. A batch of zero rows writes nothing (and returns what is pending).
     /// A batch of the wrong shape is refused before anything is written, and the
-    /// file can go on.
+    /// file can go on. After an [`ExportError::Parquet`] (the crate's own failure,
+    /// mid-row-group) the file cannot: every later call fails too.
     pub fn write(&mut self, columns: &[Values]) -> Result<Vec<u8>, ExportError> {
         let rows = self.check(columns)?;
         if rows > 0 {
