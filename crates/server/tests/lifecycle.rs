@@ -1,6 +1,6 @@
 //! Consistent lives for experiments and alarms (issue 12, finding 9), against the
-//! real daemon: run order equals id order under concurrent POSTs; a stop or delete
-//! that loses a race says what happened; a shutdown (what SIGTERM runs) closes
+//! real daemon: run order equals id order under concurrent POSTs; a stop that loses
+//! a race with a delete says what happened; a shutdown (what SIGTERM runs) closes
 //! everything it leaves open: the running experiment `stopped`, the queued ones
 //! `not_run`, the raised alarm cleared (`"closed_by": "shutdown"`), each with one
 //! frame for WebSocket clients (before their close) and one webhook.
@@ -86,7 +86,6 @@ async fn a_stop_or_delete_that_loses_a_race_says_what_happened() {
     let blocker = api
         .post_experiment(r#"{"duration_s": 120, "faults": []}"#)
         .await;
-    let mut losers = Vec::new();
     for _ in 0..25 {
         let id = api
             .post_experiment(r#"{"duration_s": 1, "faults": []}"#)
@@ -97,26 +96,20 @@ async fn a_stop_or_delete_that_loses_a_race_says_what_happened() {
         let stop = tokio::spawn(async move { a.send("POST", &stop_path, None).await });
         let delete = tokio::spawn(async move { b.send("DELETE", &delete_path, None).await });
         let (stop, delete) = (stop.await.unwrap(), delete.await.unwrap());
-        let winners = u8::from(stop.0 == 200) + u8::from(delete.0 == 204);
-        assert_eq!(
-            winners, 1,
-            "exactly one wins: stop {stop:?}, delete {delete:?}"
-        );
-        let loser = if stop.0 == 200 { delete } else { stop };
-        let message = loser.1["message"].as_str().unwrap_or("").to_string();
-        // Never the state read before the race was lost.
+        // A delete always wins: a queued experiment leaves the queue, a stopped
+        // one goes with its record. The stop either came first (200) or found it
+        // gone (404, "no experiment": before its lookup, or "deleted meanwhile":
+        // after), never the state read before the race was lost.
+        assert_eq!(delete.0, 204, "the delete: {delete:?} (stop {stop:?})");
+        let message = stop.1["message"].as_str().unwrap_or("").to_string();
         assert!(
-            !message.contains("is queued"),
-            "the loser ({}) says: {message}",
-            loser.0
+            stop.0 == 200 || (stop.0 == 404 && message.starts_with(&format!("no experiment {id}"))),
+            "the stop: {} {message}",
+            stop.0
         );
-        assert!(
-            // Deleted: gone (404); stopped: it says so.
-            loser.0 == 404 || (loser.0 == 409 && message.contains("already stopped")),
-            "the loser: {} {message}",
-            loser.0
-        );
-        losers.push(loser.0);
+        assert!(!message.contains("is queued"), "the stop says: {message}");
+        let (gone, _) = api.get(&format!("/api/experiments/{id}")).await;
+        assert_eq!(gone, 404, "experiment {id} is gone");
     }
     let (status, _) = api
         .send("POST", &format!("/api/experiments/{blocker}/stop"), None)

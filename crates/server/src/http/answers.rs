@@ -152,6 +152,13 @@ pub struct StorageStatus<'a> {
     pub write_errors: u64,
     /// State changes waiting to be written.
     pub pending_changes: u64,
+    /// The recording's size and span (None when it could not be read).
+    #[serde(flatten)]
+    pub stats: Option<crate::store::StorageStats>,
+    /// `[storage] retain_monitoring_h`.
+    pub retain_monitoring_h: f64,
+    /// `[storage] alarm_context_s`.
+    pub alarm_context_s: f64,
 }
 
 /// The webhook outbox, in [`Status`].

@@ -291,14 +291,27 @@ pub(super) async fn delete_experiment(
 ) -> ApiResult<Response> {
     let id = crate::http::strict::id(&id)?;
     row(&d, id).await?;
+    // A queued one leaves the queue; an ended one goes with its recorded ticks; a
+    // running one must be stopped first.
     if !d.dequeue(id) {
-        return Err(lost_race(
-            &d,
-            id,
-            "not_queued",
-            "cannot be deleted: only a queued experiment can be (stop a running one)",
-        )
-        .await);
+        // Its row as it is once the recorder has written what happened to it (it
+        // may have just started, or just ended).
+        let recorder = d.recorder.clone();
+        let _ =
+            tokio::task::spawn_blocking(move || recorder.flush(std::time::Duration::from_secs(5)))
+                .await;
+        let r = row(&d, id).await?;
+        let running = d.live().current.as_ref().is_some_and(|c| c.id == id);
+        if running || !r.state.is_final() {
+            return Err(lost_race(
+                &d,
+                id,
+                "running",
+                "cannot be deleted while it runs: stop it first",
+            )
+            .await);
+        }
+        d.recorder.delete(id);
     }
     // The 204 only once the row is gone: the recorder deletes it on its own thread,
     // and a GET right after the 204 still found it (schemathesis: use after free).

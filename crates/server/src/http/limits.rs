@@ -15,3 +15,10 @@ pub const MAX_DURATION_S: f64 = motorlab_fdd::limits::MAX_DURATION_S;
 pub const MAX_DELIVERIES_LIMIT: u32 = 500;
 /// How long a request may take before it is answered 408.
 pub const REQUEST_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(30);
+
+/// The latest instant a range of samples may name (ms since 1970; the year
+/// 318,857): far beyond any recording, and every bucket's arithmetic stays finite.
+pub const MAX_UNIX_MS: f64 = 1e16;
+
+/// The most buckets a decimated range of samples may ask for.
+pub const MAX_POINTS: u32 = 100_000;

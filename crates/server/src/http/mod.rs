@@ -96,6 +96,7 @@ pub fn app(d: Arc<Daemon>, web_dir: Option<std::path::PathBuf>) -> Router {
                 axum::routing::post(experiments::stop_experiment),
             )
             .route("/api/experiments/{id}/samples", get(samples::get_samples))
+            .route("/api/samples", get(samples::get_range))
             .route(
                 "/api/experiments/{id}/provenance",
                 get(experiments::get_provenance),

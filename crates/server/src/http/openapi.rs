@@ -4,6 +4,8 @@
 
 use serde_json::{Value, json};
 
+use super::limits::{MAX_POINTS, MAX_UNIX_MS};
+
 fn error_response(description: &str) -> Value {
     json!({"description": description, "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Error"}}}})
 }
@@ -245,22 +247,37 @@ pub fn document(version: &str, limits: Limits) -> Value {
                     "200": ok_json("the experiment", json!({"$ref": "#/components/schemas/Experiment"})),
                     "400": error_response("not an id"), "404": error_response("no such experiment")
                 }},
-                "delete": {"summary": "Remove a queued experiment", "security": [{"bearer": []}], "parameters": [id_param()],
+                "delete": {"summary": "Remove a queued experiment, or an ended one with its recorded ticks", "security": [{"bearer": []}], "parameters": [id_param()],
                     "responses": merge(json!({"204": {"description": "removed"}}),
-                        mutating_errors(&[("400", "not an id"), ("404", "no such experiment (or deleted meanwhile)"), ("409", "not queued (the message says its state now)")]))}
+                        mutating_errors(&[("400", "not an id"), ("404", "no such experiment (or deleted meanwhile)"), ("409", "it is running (stop it first)")]))}
             },
             "/api/experiments/{id}/stop": {"post": {"summary": "Stop a queued or running experiment", "security": [{"bearer": []}],
                 "parameters": [id_param()],
                 "responses": merge(json!({"200": ok_json("stopping", any.clone())}),
                     mutating_errors(&[("400", "not an id"), ("404", "no such experiment (or deleted meanwhile)"), ("409", "already ended (the message says how)")]))}},
             "/api/experiments/{id}/samples": {"get": {"summary": "An experiment's samples", "parameters": [id_param(),
-                {"name": "format", "in": "query", "schema": {"enum": ["json", "csv"], "default": "json"}}],
+                {"name": "format", "in": "query", "schema": {"enum": ["json", "csv", "parquet"], "default": "json"}}],
                 "responses": {
                     "200": {"description": "samples", "content": {
                         "application/json": {"schema": any.clone()},
-                        "text/csv": {"schema": {"type": "string"}}}},
+                        "text/csv": {"schema": {"type": "string"}},
+                        "application/vnd.apache.parquet": {"schema": {"type": "string", "format": "binary"}}}},
                     "400": error_response("not an id"), "404": error_response("no such experiment"),
                     "422": error_response("an unknown format")
+                }}},
+            "/api/samples": {"get": {"summary": "Every recorded tick in a time range, monitoring and experiments alike, or a min/max-decimated series of it (max_points)",
+                "parameters": [
+                    {"name": "from_unix_ms", "in": "query", "required": true, "schema": {"type": "number", "minimum": 0, "maximum": MAX_UNIX_MS}, "description": "the range's start, ms since 1970-01-01 UTC"},
+                    {"name": "to_unix_ms", "in": "query", "required": true, "schema": {"type": "number", "minimum": 0, "maximum": MAX_UNIX_MS}, "description": "its end (excluded), after from_unix_ms"},
+                    {"name": "format", "in": "query", "schema": {"enum": ["json", "csv", "parquet"], "default": "json"}},
+                    {"name": "max_points", "in": "query", "schema": {"type": "integer", "minimum": 1, "maximum": MAX_POINTS}, "description": "at most this many buckets, each with its first, min, max and last value"}],
+                "responses": {
+                    "200": {"description": "the ticks (or buckets)", "content": {
+                        "application/json": {"schema": any.clone()},
+                        "text/csv": {"schema": {"type": "string"}},
+                        "application/vnd.apache.parquet": {"schema": {"type": "string", "format": "binary"}}}},
+                    "400": error_response("a malformed query"),
+                    "422": error_response("a missing or invalid instant, an empty range, max_points out of range, an unknown format")
                 }}},
             "/api/experiments/{id}/provenance": {"get": {"summary": "The record kept when it was queued: configuration, design, thresholds, schedule, version",
                 "parameters": [id_param()], "responses": {

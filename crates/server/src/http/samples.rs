@@ -1,7 +1,12 @@
-//! `GET /api/experiments/{id}/samples`: an experiment's samples, JSON or CSV.
+//! `GET /api/experiments/{id}/samples` (an experiment's samples) and
+//! `GET /api/samples` (any time range of recorded ticks, whole or min/max
+//! decimated), as JSON, CSV or Parquet.
 //!
-//! Key decision: streamed in chunks on a connection of its own, so a download of
-//! millions of samples holds neither the store's shared connection nor memory.
+//! Key decision: streamed in chunks from a blocking task on a connection of its
+//! own, so a download of millions of ticks holds neither the store's shared
+//! connection nor memory: the client's pace bounds the work, and other requests
+//! read beside it (WAL). A decimated range is small (at most `max_points`
+//! buckets) and is answered whole.
 
 use std::sync::Arc;
 
@@ -14,8 +19,59 @@ use serde_json::json;
 
 use super::error::{ApiError, ApiResult};
 use super::experiments::row;
+use super::limits::{MAX_POINTS, MAX_UNIX_MS};
 use crate::daemon::Daemon;
-use crate::model::SampleRow;
+use crate::export::{
+    BUCKET_FIELDS, Field, ParquetStream, SAMPLE_FIELDS, SampleColumns, TICK_FIELDS, TickColumns,
+    Values, bucket_columns, bucket_csv_header, write_bucket_csv,
+};
+use crate::model::{SampleRow, TickRow};
+
+/// Bytes per chunk of a download.
+const CHUNK_BYTES: usize = 64 * 1024;
+/// Rows per Parquet row group: a few MB in memory at most.
+const ROW_GROUP: usize = 65_536;
+
+/// A download's format.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Format {
+    Json,
+    Csv,
+    Parquet,
+}
+
+impl Format {
+    fn parse(raw: Option<&str>) -> Result<Self, ApiError> {
+        match raw.unwrap_or("json") {
+            "json" => Ok(Self::Json),
+            "csv" => Ok(Self::Csv),
+            "parquet" => Ok(Self::Parquet),
+            other => Err(ApiError::new(
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "invalid",
+                format!("format = {other:?}: must be csv, json or parquet"),
+            )
+            .field("format")),
+        }
+    }
+
+    /// Content type and, for files, the attachment's name.
+    fn headers(self, name: &str) -> HeaderMap {
+        let mut headers = HeaderMap::new();
+        let (kind, ext) = match self {
+            Self::Json => ("application/json", None),
+            Self::Csv => ("text/csv; charset=utf-8", Some("csv")),
+            Self::Parquet => ("application/vnd.apache.parquet", Some("parquet")),
+        };
+        headers.insert(header::CONTENT_TYPE, HeaderValue::from_static(kind));
+        if let Some(ext) = ext
+            && let Ok(v) = HeaderValue::from_str(&format!("attachment; filename=\"{name}.{ext}\""))
+        {
+            headers.insert(header::CONTENT_DISPOSITION, v);
+        }
+        headers
+    }
+}
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -30,93 +86,305 @@ pub(super) async fn get_samples(
 ) -> ApiResult<Response> {
     let id = crate::http::strict::id(&id)?;
     let Query(q) = q.map_err(|e| crate::http::strict::query_error(&e))?;
-    let format = q.format.as_deref().unwrap_or("json");
-    if format != "json" && format != "csv" {
-        return Err(ApiError::new(
-            StatusCode::UNPROCESSABLE_ENTITY,
-            "invalid",
-            format!("format = {format:?}: must be csv or json"),
-        )
-        .field("format"));
-    }
+    let format = Format::parse(q.format.as_deref())?;
     row(&d, id).await?;
-    let csv = format == "csv";
-    let mut headers = HeaderMap::new();
-    if csv {
-        headers.insert(
-            header::CONTENT_TYPE,
-            HeaderValue::from_static("text/csv; charset=utf-8"),
-        );
-        if let Ok(v) =
-            HeaderValue::from_str(&format!("attachment; filename=\"experiment-{id}.csv\""))
-        {
-            headers.insert(header::CONTENT_DISPOSITION, v);
+    let db = d.store.path().to_path_buf();
+    let period_s = d.period_s;
+    let metadata = vec![
+        ("experiment_id", id.to_string()),
+        ("period_s", json!(period_s).to_string()),
+        ("software", format!("motorlab {}", d.version)),
+    ];
+    let body = stream(move |out| {
+        let mut w = Writer::new(format, &SAMPLE_FIELDS, &metadata, out)?;
+        w.begin(
+            SampleRow::CSV_HEADER,
+            &format!(
+                "{{\"experiment_id\":{id},\"period_s\":{},\"samples\":[",
+                json!(period_s)
+            ),
+        )?;
+        let mut batch = SampleColumns::default();
+        let mut failed = None;
+        let read = crate::store::each_sample(&db, id, |r| {
+            let sent = match format {
+                Format::Csv => w.csv(|s| r.write_csv(s)),
+                Format::Json => w.json(r),
+                Format::Parquet => {
+                    batch.push(r);
+                    if batch.len() >= ROW_GROUP {
+                        w.parquet(&batch.take())
+                    } else {
+                        Ok(())
+                    }
+                }
+            };
+            sent.map_err(|e| failed = Some(e)).is_ok()
+        });
+        if let Some(e) = failed {
+            return Err(e);
         }
-    } else {
-        headers.insert(
-            header::CONTENT_TYPE,
-            HeaderValue::from_static("application/json"),
-        );
-    }
-    let body = stream_samples(d.store.path().to_path_buf(), id, d.period_s, csv);
-    Ok((headers, body).into_response())
+        read.map_err(|e| Stop::Failed(e.to_string()))?;
+        if !batch.is_empty() {
+            w.parquet(&batch.take())?;
+        }
+        w.end("]}")
+    });
+    Ok((format.headers(&format!("experiment-{id}")), body).into_response())
 }
 
-/// Bytes per chunk of a samples download.
-const SAMPLES_CHUNK: usize = 64 * 1024;
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct RangeQuery {
+    from_unix_ms: Option<f64>,
+    to_unix_ms: Option<f64>,
+    format: Option<String>,
+    max_points: Option<u32>,
+}
 
-/// An experiment's samples as a streamed body, read on a connection of its own.
+pub(super) async fn get_range(
+    State(d): State<Arc<Daemon>>,
+    q: Result<Query<RangeQuery>, axum::extract::rejection::QueryRejection>,
+) -> ApiResult<Response> {
+    let Query(q) = q.map_err(|e| crate::http::strict::query_error(&e))?;
+    let format = Format::parse(q.format.as_deref())?;
+    let invalid = |field: &'static str, message: String| {
+        ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid", message).field(field)
+    };
+    let instant = |field: &'static str, v: Option<f64>| match v {
+        Some(v) if (0.0..=MAX_UNIX_MS).contains(&v) => Ok(v),
+        Some(v) => Err(invalid(
+            field,
+            format!(
+                "{field} = {v}: must be a number of ms since 1970-01-01 UTC, from 0 to {MAX_UNIX_MS}"
+            ),
+        )),
+        None => Err(invalid(
+            field,
+            format!("{field} is required (ms since 1970-01-01 UTC)"),
+        )),
+    };
+    let from = instant("from_unix_ms", q.from_unix_ms)?;
+    let to = instant("to_unix_ms", q.to_unix_ms)?;
+    if from >= to {
+        return Err(invalid(
+            "to_unix_ms",
+            format!(
+                "to_unix_ms = {to} is not after from_unix_ms = {from}: the range would be empty"
+            ),
+        ));
+    }
+    if let Some(n) = q.max_points
+        && !(1..=MAX_POINTS).contains(&n)
+    {
+        return Err(invalid(
+            "max_points",
+            format!("max_points = {n}: must be from 1 to {MAX_POINTS}"),
+        ));
+    }
+    let db = d.store.path().to_path_buf();
+    let period_s = d.period_s;
+    let name = format!("motorlab-{}-{}", from as i64, to as i64);
+    let mut metadata = vec![
+        ("from_unix_ms", json!(from).to_string()),
+        ("to_unix_ms", json!(to).to_string()),
+        ("period_s", json!(period_s).to_string()),
+        ("software", format!("motorlab {}", d.version)),
+    ];
+    if let Some(n) = q.max_points {
+        let decimated =
+            super::body::blocking(move || crate::store::decimate(&db, from, to, n)).await?;
+        metadata.push(("bucket_ms", json!(decimated.bucket_ms).to_string()));
+        let headers = format.headers(&name);
+        return Ok(match format {
+            Format::Json => {
+                let mut v = serde_json::to_value(&decimated).map_err(ApiError::internal)?;
+                v["period_s"] = json!(period_s);
+                (headers, axum::Json(v)).into_response()
+            }
+            Format::Csv => {
+                let b = &decimated.buckets;
+                let mut out = bucket_csv_header();
+                out.push('\n');
+                for i in 0..b.unix_ms.len() {
+                    write_bucket_csv(b, i, &mut out);
+                }
+                (headers, out).into_response()
+            }
+            Format::Parquet => {
+                let bytes = super::body::blocking(move || {
+                    let mut p = ParquetStream::new(&BUCKET_FIELDS, &metadata)?;
+                    let mut out = p.write(&bucket_columns(&decimated.buckets))?;
+                    out.extend(p.finish()?);
+                    Ok::<_, crate::export::ExportError>(out)
+                })
+                .await?;
+                (headers, bytes).into_response()
+            }
+        });
+    }
+    let body = stream(move |out| {
+        let mut w = Writer::new(format, &TICK_FIELDS, &metadata, out)?;
+        w.begin(
+            TickRow::CSV_HEADER,
+            &format!(
+                "{{\"from_unix_ms\":{},\"to_unix_ms\":{},\"period_s\":{},\"samples\":[",
+                json!(from),
+                json!(to),
+                json!(period_s)
+            ),
+        )?;
+        let mut batch = TickColumns::default();
+        let mut failed = None;
+        let read = crate::store::each_tick(&db, from, to, |t| {
+            let sent = match format {
+                Format::Csv => w.csv(|s| t.write_csv(s)),
+                Format::Json => w.json(t),
+                Format::Parquet => {
+                    batch.push(t);
+                    if batch.len() >= ROW_GROUP {
+                        w.parquet(&batch.take())
+                    } else {
+                        Ok(())
+                    }
+                }
+            };
+            sent.map_err(|e| failed = Some(e)).is_ok()
+        });
+        if let Some(e) = failed {
+            return Err(e);
+        }
+        read.map_err(|e| Stop::Failed(e.to_string()))?;
+        if !batch.is_empty() {
+            w.parquet(&batch.take())?;
+        }
+        w.end("]}")
+    });
+    Ok((format.headers(&name), body).into_response())
+}
+
+/// Why a streamed download ended early.
+#[derive(Debug)]
+enum Stop {
+    /// The client went away: nothing to tell anyone.
+    Gone,
+    /// Reading or encoding failed: the body is aborted, so the client sees a failed
+    /// transfer and not a short but well-formed file.
+    Failed(String),
+}
+
+type Out = tokio::sync::mpsc::Sender<Result<Bytes, std::io::Error>>;
+
+/// One download's encoder: JSON and CSV text in [`CHUNK_BYTES`] pieces, Parquet a
+/// row group at a time.
+struct Writer {
+    format: Format,
+    text: String,
+    first: bool,
+    parquet: Option<ParquetStream>,
+    out: Out,
+}
+
+impl Writer {
+    fn new(
+        format: Format,
+        fields: &'static [Field],
+        metadata: &[(&str, String)],
+        out: Out,
+    ) -> Result<Self, Stop> {
+        let parquet = match format {
+            Format::Parquet => Some(
+                ParquetStream::new(fields, metadata).map_err(|e| Stop::Failed(e.to_string()))?,
+            ),
+            _ => None,
+        };
+        Ok(Self {
+            format,
+            text: String::with_capacity(CHUNK_BYTES + 512),
+            first: true,
+            parquet,
+            out,
+        })
+    }
+
+    fn send(&self, bytes: Vec<u8>) -> Result<(), Stop> {
+        self.out
+            .blocking_send(Ok(Bytes::from(bytes)))
+            .map_err(|_| Stop::Gone)
+    }
+
+    fn begin(&mut self, csv_header: &str, json_head: &str) -> Result<(), Stop> {
+        match self.format {
+            Format::Csv => {
+                self.text.push_str(csv_header);
+                self.text.push('\n');
+            }
+            Format::Json => self.text.push_str(json_head),
+            Format::Parquet => {}
+        }
+        Ok(())
+    }
+
+    fn flush_text(&mut self, at_least: usize) -> Result<(), Stop> {
+        if self.text.len() >= at_least {
+            let chunk = std::mem::take(&mut self.text).into_bytes();
+            self.text.reserve(CHUNK_BYTES + 512);
+            self.send(chunk)?;
+        }
+        Ok(())
+    }
+
+    fn csv(&mut self, line: impl FnOnce(&mut String)) -> Result<(), Stop> {
+        line(&mut self.text);
+        self.flush_text(CHUNK_BYTES)
+    }
+
+    fn json(&mut self, row: &impl serde::Serialize) -> Result<(), Stop> {
+        if !self.first {
+            self.text.push(',');
+        }
+        self.first = false;
+        let text = serde_json::to_string(row).map_err(|e| Stop::Failed(e.to_string()))?;
+        self.text.push_str(&text);
+        self.flush_text(CHUNK_BYTES)
+    }
+
+    fn parquet(&mut self, batch: &[Values]) -> Result<(), Stop> {
+        let Some(p) = self.parquet.as_mut() else {
+            return Ok(());
+        };
+        let bytes = p.write(batch).map_err(|e| Stop::Failed(e.to_string()))?;
+        self.send(bytes)
+    }
+
+    fn end(mut self, json_tail: &str) -> Result<(), Stop> {
+        match self.format {
+            Format::Json => self.text.push_str(json_tail),
+            Format::Csv => {}
+            Format::Parquet => {
+                if let Some(p) = self.parquet.take() {
+                    let bytes = p.finish().map_err(|e| Stop::Failed(e.to_string()))?;
+                    return self.send(bytes);
+                }
+            }
+        }
+        self.flush_text(0)
+    }
+}
+
+/// A body produced by `produce` on a blocking thread, a chunk at a time.
 ///
 /// A long experiment has millions of samples. Read into memory through the store's
 /// shared connection, one download of 680,000 samples held that connection for
 /// over 25 s, so every other request that reads waited (a POST took 8.5 s), and
-/// the daemon grew to 2 GB. Streamed in chunks, memory stays at a few chunks, the
-/// client's pace bounds the work, and other requests read beside it (WAL).
-fn stream_samples(db: std::path::PathBuf, id: i64, period_s: f64, csv: bool) -> axum::body::Body {
+/// the daemon grew to 2 GB. Streamed in chunks, memory stays at a few chunks.
+fn stream(produce: impl FnOnce(Out) -> Result<(), Stop> + Send + 'static) -> axum::body::Body {
     let (tx, rx) = tokio::sync::mpsc::channel::<Result<Bytes, std::io::Error>>(4);
     tokio::task::spawn_blocking(move || {
-        let send = |chunk: String| tx.blocking_send(Ok(Bytes::from(chunk))).is_ok();
-        let mut out = String::with_capacity(SAMPLES_CHUNK + 512);
-        if csv {
-            out.push_str(SampleRow::CSV_HEADER);
-            out.push('\n');
-        } else {
-            out.push_str(&format!(
-                "{{\"experiment_id\":{id},\"period_s\":{},\"samples\":[",
-                json!(period_s)
-            ));
-        }
-        let mut first = true;
-        let result = crate::store::each_sample(&db, id, |r| {
-            if csv {
-                r.write_csv(&mut out);
-            } else {
-                if !first {
-                    out.push(',');
-                }
-                first = false;
-                // A SampleRow always serializes (NaN becomes null).
-                out.push_str(&serde_json::to_string(r).unwrap_or_else(|_| "null".into()));
-            }
-            if out.len() >= SAMPLES_CHUNK {
-                // A client that went away ends the read.
-                return send(std::mem::take(&mut out));
-            }
-            true
-        });
-        match result {
-            Ok(()) => {
-                if !csv {
-                    out.push_str("]}");
-                }
-                let _ = send(out);
-            }
-            Err(e) => {
-                // The status is already sent: abort the body, so that the client
-                // sees a failed transfer and not a short but well-formed file.
-                tracing::error!("{}: reading experiment {id}'s samples: {e}", db.display());
-                let _ = tx.blocking_send(Err(std::io::Error::other(e)));
-            }
+        let abort = tx.clone();
+        if let Err(Stop::Failed(e)) = produce(tx) {
+            tracing::error!("a download of recorded samples failed: {e}");
+            let _ = abort.blocking_send(Err(std::io::Error::other(e)));
         }
     });
     let stream = futures_util::stream::unfold(rx, |mut rx| async move {

@@ -52,6 +52,13 @@ pub(super) async fn status(State(d): State<Arc<Daemon>>) -> Response {
             .ok()
             .flatten()
     };
+    let stats = {
+        let d = Arc::clone(&d);
+        tokio::task::spawn_blocking(move || d.store.stats().ok())
+            .await
+            .ok()
+            .flatten()
+    };
     let failing = d.recorder.failing();
     let live = d.live();
     let current = live.current.as_ref().map(|c| CurrentExperiment {
@@ -102,6 +109,9 @@ pub(super) async fn status(State(d): State<Arc<Daemon>>) -> Response {
             samples_lost: d.recorder.samples_lost(),
             write_errors: d.recorder.write_errors(),
             pending_changes: d.recorder.pending_changes(),
+            stats,
+            retain_monitoring_h: d.setup.config.storage.retain_monitoring_h,
+            alarm_context_s: d.setup.config.storage.alarm_context_s,
         },
         ws_clients: d.ws_clients.load(Ordering::Relaxed),
         webhooks: WebhookStatus {

@@ -214,7 +214,7 @@ impl Segments {
         db: &Path,
         id: i64,
     ) -> Result<&SegmentInfo, StoreError> {
-        if !self.0.contains_key(&id) {
+        if let std::collections::hash_map::Entry::Vacant(slot) = self.0.entry(id) {
             let (origin, period_s, design): (f64, f64, Option<String>) = conn
                 .query_row(
                     "SELECT origin_unix_ms, period_s, design FROM segments WHERE id = ?1",
@@ -225,15 +225,12 @@ impl Segments {
             let design = design
                 .and_then(|t| serde_json::from_str(&t).ok())
                 .and_then(|v| design_from_json(&v));
-            self.0.insert(
+            slot.insert(SegmentInfo {
                 id,
-                SegmentInfo {
-                    id,
-                    started_unix_ms: origin,
-                    period_s,
-                    design,
-                },
-            );
+                started_unix_ms: origin,
+                period_s,
+                design,
+            });
         }
         Ok(&self.0[&id])
     }
