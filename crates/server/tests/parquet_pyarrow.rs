@@ -9,14 +9,9 @@
 //! (`motorlab_testkit::tools`); without it the test fails and says so.
 
 use std::path::Path;
-use std::process::Stdio;
 
 use motorlab_server::export::{COLUMNS_KEY, Field, Kind, ParquetStream, UNITS_KEY, Values};
-use motorlab_testkit::tools;
 use serde_json::{Value, json};
-
-const INSTALL: &str =
-    "run `cargo xtask setup` (it installs pyarrow==26.0.1 into target/xtask/venv)";
 
 /// One column of each kind, the contract's own where it has one.
 const FIELDS: &[Field] = &[
@@ -146,69 +141,9 @@ fn write(t: &Table, path: &Path) {
 /// what it saw as one JSON object. Doubles are taken from the column's raw data
 /// buffer (not through Python floats) as 16 hex digits, so every NaN payload
 /// compares exactly.
-const SCRIPT: &str = r#"
-import json, struct, sys
-import pyarrow as pa
-import pyarrow.parquet as pq
-
-def bits(chunked):
-    out = []
-    for chunk in chunked.chunks:
-        assert chunk.null_count == 0, "a null in a DOUBLE column"
-        data = chunk.buffers()[1].to_pybytes()[chunk.offset * 8:(chunk.offset + len(chunk)) * 8]
-        out += ["%016x" % b for b in struct.unpack("<%dQ" % len(chunk), data)]
-    return out
-
-files = []
-for path in sys.argv[1:]:
-    f = pq.ParquetFile(path)
-    meta = f.metadata
-    table = f.read()
-    columns = {}
-    for field in table.schema:
-        col = table.column(field.name)
-        columns[field.name] = bits(col) if pa.types.is_float64(field.type) else col.to_pylist()
-    files.append({
-        "pyarrow": pa.__version__,
-        "row_groups": [meta.row_group(i).num_rows for i in range(meta.num_row_groups)],
-        "rows": meta.num_rows,
-        "arrow_types": {fld.name: str(fld.type) for fld in table.schema},
-        "nullable": {fld.name: fld.nullable for fld in table.schema},
-        "physical": {f.schema.column(i).name: f.schema.column(i).physical_type for i in range(meta.num_columns)},
-        "compression": sorted({meta.row_group(i).column(j).compression
-                               for i in range(meta.num_row_groups) for j in range(meta.num_columns)}),
-        "metadata": {k.decode(): v.decode() for k, v in (meta.metadata or {}).items()},
-        "columns": columns,
-    })
-print(json.dumps(files))
-"#;
-
 /// What pyarrow saw in each file, or the test fails with how to install it.
 fn read_with_pyarrow(paths: &[&Path]) -> Vec<Value> {
-    let probe = tools::command("python3")
-        .args(["-c", "import pyarrow.parquet"])
-        .stdout(Stdio::null())
-        .output();
-    match probe {
-        Ok(o) if o.status.success() => {}
-        Ok(o) => panic!(
-            "pyarrow is not installed for python3 ({}): {INSTALL}",
-            String::from_utf8_lossy(&o.stderr).trim()
-        ),
-        Err(e) => panic!("python3 does not run ({e}): {INSTALL}"),
-    }
-    let out = tools::command("python3")
-        .arg("-c")
-        .arg(SCRIPT)
-        .args(paths)
-        .output()
-        .expect("python3 runs");
-    assert!(
-        out.status.success(),
-        "pyarrow could not read the files:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).expect("the script prints a JSON list")
+    motorlab_testkit::pyarrow::read(paths)
 }
 
 /// Asserts two columns equal, naming the first row that differs.

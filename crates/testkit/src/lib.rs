@@ -4,7 +4,8 @@
 //! hand-written FFI declarations against an installed C header, the fixed
 //! configuration of the property-based (fuzz) tests, [`fixed_cases`], the
 //! dashboard's Node.js tools checked before a test runs them, [`node`], and what
-//! the kernel will grant the real-time loop, [`privileges`]. The programs the tests
+//! the kernel will grant the real-time loop, [`privileges`], and Parquet files as
+//! an independent reader sees them, [`pyarrow`]. The programs the tests
 //! run are found through [`tools`]: where `cargo xtask setup` installed them
 //! (`target/xtask`), else on PATH.
 //!
@@ -21,6 +22,7 @@
 
 pub mod node;
 pub mod privileges;
+pub mod pyarrow;
 pub mod tools;
 
 use std::alloc::{GlobalAlloc, Layout, System};

@@ -60,6 +60,8 @@ enum Write {
     /// Replies once everything before it has landed (state changes retried
     /// included).
     Flush(mpsc::SyncSender<()>),
+    /// Runs a retention pass now; replies with how many chunks it deleted.
+    Retain(mpsc::SyncSender<usize>),
     /// Replies, once every sample handed over before it has been tried, with the
     /// experiment's sample rows: (handed over, lost).
     Tally(i64, mpsc::SyncSender<(u64, u64)>),
@@ -302,6 +304,15 @@ impl Recorder {
     pub fn flush(&self, timeout: Duration) -> bool {
         let (reply, done) = mpsc::sync_channel(1);
         self.tx.send(Write::Flush(reply)).is_ok() && done.recv_timeout(timeout).is_ok()
+    }
+
+    /// Runs a retention pass now (they run by themselves every minute, or every
+    /// 200 ms while old chunks remain): how many chunks it deleted. None if the
+    /// writer did not answer within `timeout`.
+    pub fn retain(&self, timeout: Duration) -> Option<usize> {
+        let (reply, done) = mpsc::sync_channel(1);
+        self.tx.send(Write::Retain(reply)).ok()?;
+        done.recv_timeout(timeout).ok()
     }
 
     /// Once every sample handed over so far has been tried: experiment `id`'s rows
@@ -585,6 +596,14 @@ impl Writer {
                 }
                 let _ = reply.send(self.tallies.remove(&id).unwrap_or_default());
             }
+            Write::Retain(reply) => {
+                let n = retention::pass(&self.conn, &self.retention, crate::clock::now_ms_f64())
+                    .unwrap_or_else(|e| {
+                        tracing::warn!("{}: the retention pass failed: {e}", self.path.display());
+                        0
+                    });
+                let _ = reply.send(n);
+            }
             Write::Segment(new, period_s) => {
                 self.close_open();
                 self.write_chunks(true);
@@ -732,9 +751,11 @@ impl Writer {
                     let _ = reply.send(());
                     Ok(0)
                 }
-                Write::Create(..) | Write::Ticks(..) | Write::Tally(..) | Write::Segment(..) => {
-                    Ok(0)
-                }
+                Write::Create(..)
+                | Write::Ticks(..)
+                | Write::Tally(..)
+                | Write::Segment(..)
+                | Write::Retain(..) => Ok(0),
             };
             if let Err(e) = r {
                 self.health.fail(&self.path, &e);
