@@ -412,8 +412,20 @@ async fn a_decimated_range_holds_every_tick_once_with_its_extremes() {
         }
     }
     // A bad range is one clear error naming its field.
+    for query in [
+        "from_unix_ms=10&to_unix_ms=5",
+        "from_unix_ms=5&to_unix_ms=5&max_points=3",
+    ] {
+        let (status, v) = api.get(&format!("/api/samples?{query}")).await;
+        assert_eq!(status, 200, "{query}: {v}");
+        let empty = v["samples"].as_array().or(v["buckets"]["ticks"].as_array());
+        assert_eq!(
+            empty.map(Vec::len),
+            Some(0),
+            "an empty range holds no tick: {v}"
+        );
+    }
     for (query, field) in [
-        ("from_unix_ms=10&to_unix_ms=5", "to_unix_ms"),
         ("to_unix_ms=5", "from_unix_ms"),
         ("from_unix_ms=0&to_unix_ms=5&max_points=0", "max_points"),
         ("from_unix_ms=0&to_unix_ms=5&format=xml", "format"),

@@ -268,7 +268,7 @@ pub fn document(version: &str, limits: Limits) -> Value {
             "/api/samples": {"get": {"summary": "Every recorded tick in a time range, monitoring and experiments alike, or a min/max-decimated series of it (max_points)",
                 "parameters": [
                     {"name": "from_unix_ms", "in": "query", "required": true, "schema": {"type": "number", "minimum": 0, "maximum": MAX_UNIX_MS}, "description": "the range's start, ms since 1970-01-01 UTC"},
-                    {"name": "to_unix_ms", "in": "query", "required": true, "schema": {"type": "number", "minimum": 0, "maximum": MAX_UNIX_MS}, "description": "its end (excluded), after from_unix_ms"},
+                    {"name": "to_unix_ms", "in": "query", "required": true, "schema": {"type": "number", "minimum": 0, "maximum": MAX_UNIX_MS}, "description": "its end (excluded); a range that ends at or before its start holds no tick"},
                     {"name": "format", "in": "query", "schema": {"enum": ["json", "csv", "parquet"], "default": "json"}},
                     {"name": "max_points", "in": "query", "schema": {"type": "integer", "minimum": 1, "maximum": MAX_POINTS}, "description": "at most this many buckets, each with its first, min, max and last value"}],
                 "responses": {
@@ -277,7 +277,7 @@ pub fn document(version: &str, limits: Limits) -> Value {
                         "text/csv": {"schema": {"type": "string"}},
                         "application/vnd.apache.parquet": {"schema": {"type": "string", "format": "binary"}}}},
                     "400": error_response("a malformed query"),
-                    "422": error_response("a missing or invalid instant, an empty range, max_points out of range, an unknown format")
+                    "422": error_response("a missing or invalid instant, max_points out of range, an unknown format")
                 }}},
             "/api/experiments/{id}/provenance": {"get": {"summary": "The record kept when it was queued: configuration, design, thresholds, schedule, version",
                 "parameters": [id_param()], "responses": {

@@ -166,14 +166,10 @@ pub(super) async fn get_range(
     };
     let from = instant("from_unix_ms", q.from_unix_ms)?;
     let to = instant("to_unix_ms", q.to_unix_ms)?;
-    if from >= to {
-        return Err(invalid(
-            "to_unix_ms",
-            format!(
-                "to_unix_ms = {to} is not after from_unix_ms = {from}: the range would be empty"
-            ),
-        ));
-    }
+    // An empty or inverted range is valid and holds no tick (the OpenAPI document
+    // cannot say that one parameter must exceed another, and a client that asks
+    // for nothing gets nothing, not an error).
+    let to = to.max(from);
     if let Some(n) = q.max_points
         && !(1..=MAX_POINTS).contains(&n)
     {

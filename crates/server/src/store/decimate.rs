@@ -159,7 +159,8 @@ pub fn decimate(
     to_ms: f64,
     max_points: u32,
 ) -> Result<Decimated, StoreError> {
-    let width = (to_ms - from_ms) / f64::from(max_points.max(1));
+    // An empty range: no bucket, width 0.
+    let width = (to_ms - from_ms).max(0.0) / f64::from(max_points.max(1));
     let conn = super::read::reader(db)?;
     let what = "reading recorded ticks";
     let mut b = Builder {
@@ -168,6 +169,14 @@ pub fn decimate(
         acc: None,
         out: Buckets::default(),
     };
+    if width <= 0.0 {
+        return Ok(Decimated {
+            from_unix_ms: from_ms,
+            to_unix_ms: to_ms,
+            bucket_ms: 0.0,
+            buckets: Buckets::default(),
+        });
+    }
     let summaries = width >= SUMMARY_BLOCKS * BLOCK_S * 1000.0;
     let mut segments = Segments::new();
     let mut stmt = conn
