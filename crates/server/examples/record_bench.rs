@@ -169,8 +169,20 @@ fn schema1(dir: &Path, hour: &[Sample]) -> (f64, f64) {
     (bytes / hour.len() as f64, rate)
 }
 
-/// The recorder thread's CPU time (s), from /proc.
+/// The recorder thread's CPU time (s), from /proc; it names itself once it runs,
+/// so a store just opened is waited for (up to a second).
 fn recorder_cpu_s() -> f64 {
+    for _ in 0..100 {
+        let s = recorder_cpu_once();
+        if !s.is_nan() {
+            return s;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    f64::NAN
+}
+
+fn recorder_cpu_once() -> f64 {
     let Ok(tasks) = std::fs::read_dir("/proc/self/task") else {
         return f64::NAN;
     };

@@ -10,7 +10,8 @@
 //!   experiment in the database (rows = duration ÷ Ts);
 //! - the database: it grows by the same number of bytes per sample in the second
 //!   half of the run as in the first (no bloat), it has no free pages to speak of
-//!   once closed, it holds exactly the rows reported, and its integrity check passes.
+//!   once closed, its chunks hold exactly the experiment ticks reported (and every
+//!   monitoring tick besides), and its integrity check passes.
 //!
 //! It exits non-zero when a check fails.
 //!
@@ -47,6 +48,35 @@ fn hour_schedule(n: usize) -> Value {
             {"kind": "abrupt", "target": "actuator", "start_s": 3300.0, "end_s": 3310.0, "magnitude": -1.0}
         ]
     })
+}
+
+/// A frame's type: its first key (frames.rs writes it first).
+fn frame_type(frame: &str) -> &str {
+    frame
+        .strip_prefix("{\"type\":\"")
+        .and_then(|rest| rest.split('"').next())
+        .unwrap_or("")
+}
+
+/// How many samples a samples frame holds: the numbers of its `t_s` array.
+fn samples_in(frame: &str) -> u64 {
+    let Some(at) = frame.find("\"t_s\":[") else {
+        return 0;
+    };
+    let rest = &frame[at + 7..];
+    let list = &rest[..rest.find(']').unwrap_or(0)];
+    if list.is_empty() {
+        0
+    } else {
+        list.bytes().filter(|&b| b == b',').count() as u64 + 1
+    }
+}
+
+/// How many samples a gap frame says are missing.
+#[derive(Debug, Default, serde::Deserialize)]
+struct GapCount {
+    #[serde(default)]
+    missed: u64,
 }
 
 /// VmRSS and VmHWM of this process, in KiB.
@@ -161,12 +191,19 @@ async fn main() {
         let (_, mut read) = ws.split();
         while let Some(Ok(m)) = read.next().await {
             if let tokio_tungstenite::tungstenite::Message::Text(t) = m {
-                let v: Value = serde_json::from_str(&t).unwrap_or(Value::Null);
+                // Only what is counted. A samples frame's samples are counted by the
+                // commas of its t_s array, not parsed: parsing (even skipping) every
+                // number took a quarter to a third of the run's CPU, in this
+                // process, beside the daemon on a 2-core machine; a browser parses
+                // in a process (and often on a machine) of its own.
                 let mut c = wc.lock().unwrap();
-                match v["type"].as_str() {
-                    Some("samples") => c.0 += v["t_s"].as_array().map_or(0, |a| a.len() as u64),
-                    Some("gap") => c.1 += v["missed"].as_u64().unwrap_or(0),
-                    Some("alarm") => c.2 += 1,
+                match frame_type(&t) {
+                    "samples" => c.0 += samples_in(&t),
+                    "gap" => {
+                        let v: GapCount = serde_json::from_str(&t).unwrap_or_default();
+                        c.1 += v.missed;
+                    }
+                    "alarm" => c.2 += 1,
                     _ => {}
                 }
             }
@@ -221,7 +258,9 @@ async fn main() {
         rss_by_hour.push(rss);
         let size = db_bytes(&db);
         size_by_hour.push(size);
-        let bps = size as f64 / (n as u64 * 720_000) as f64;
+        // Every tick is recorded, the monitoring between the runs too.
+        let ticks = st["storage"]["samples"].as_u64().unwrap_or(1).max(1);
+        let bps = size as f64 / ticks as f64;
         println!(
             "  {:>8.0}   {:>5}   {:>7.1}   {:>6.0}   {:>12.1}   {}, {}   {}",
             start.elapsed().as_secs_f64(),
@@ -297,13 +336,22 @@ async fn main() {
         failures.push(format!("integrity check: {check}"));
     }
     let rows = conn
-        .query_row("SELECT count(*) FROM samples", [], |r| r.get::<_, i64>(0))
+        .query_row(
+            "SELECT IFNULL(sum(ticks), 0) FROM chunks WHERE experiment_id IS NOT NULL",
+            [],
+            |r| r.get::<_, i64>(0),
+        )
         .unwrap_or(0) as u64;
     if rows != recorded {
         failures.push(format!(
-            "{rows} rows in the samples table, {recorded} reported"
+            "{rows} experiment ticks in the chunks, {recorded} reported"
         ));
     }
+    let all_ticks = conn
+        .query_row("SELECT IFNULL(sum(ticks), 0) FROM chunks", [], |r| {
+            r.get::<_, i64>(0)
+        })
+        .unwrap_or(0) as u64;
     let pragma = |name: &str| {
         conn.query_row(&format!("PRAGMA {name}"), [], |r| r.get::<_, i64>(0))
             .unwrap_or(-1) as u64
@@ -332,10 +380,10 @@ async fn main() {
         hwm / 1024
     );
     println!(
-        "database (closed): {:.0} MiB, {rows} sample rows, {:.1} B per sample, {free} free pages of {pages}; \
-         growth {first_half:.1} B/sample in the first half, {second_half:.1} in the second",
+        "database (closed): {:.1} MiB, {all_ticks} ticks ({rows} in experiments, the rest monitoring), {:.2} B per sample, {free} free pages of {pages}; \
+         growth {first_half:.2} B/sample in the first half, {second_half:.2} in the second",
         size as f64 / 1048576.0,
-        size as f64 / rows.max(1) as f64
+        size as f64 / all_ticks.max(1) as f64
     );
     println!(
         "WebSocket client: {ws_samples} samples, {ws_missed} announced missing (gap frames), {ws_alarms} alarm frames"
