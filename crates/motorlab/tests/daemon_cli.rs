@@ -1,6 +1,7 @@
 //! `motorlab run` as a process: it serves, it stops cleanly on SIGTERM (experiment
-//! stopped, output at 0 V, exit 0), and after `kill -9` mid-experiment the next start
-//! finds the database sound and the experiment `interrupted` with its flushed samples.
+//! stopped, output at 0 V, exit 0), and after `kill -9` mid-experiment (mid-chunk)
+//! the next start finds the database sound, the experiment `interrupted` with its
+//! flushed samples, and every tick recorded before the kill once, in order.
 
 mod util;
 
@@ -173,6 +174,52 @@ fn kill_9_mid_experiment_leaves_a_sound_database_and_an_interrupted_experiment()
             "tick {b} after {a} (late: {late})"
         );
     }
+    // The monitoring and the run before the kill, and the new daemon's ticks after
+    // it: every loop tick of the killed daemon up to its last write, once, in
+    // order; then a segment of the new one.
+    wait_for("the new daemon's first ticks recorded", || {
+        let (_, b) = http(
+            &p.base,
+            "GET",
+            "/api/provenance?from_unix_ms=0&to_unix_ms=1e16",
+            "",
+        );
+        json(&b)["segments"]
+            .as_array()
+            .is_some_and(|s| s.len() == 2)
+    });
+    let (status, all) = http(
+        &p.base,
+        "GET",
+        "/api/samples?from_unix_ms=0&to_unix_ms=1e16",
+        "",
+    );
+    assert_eq!(status, 200);
+    let all = json(&all);
+    let rows = all["samples"].as_array().unwrap();
+    let first_segment = rows[0]["segment"].as_i64().unwrap();
+    let old: Vec<&serde_json::Value> = rows
+        .iter()
+        .filter(|r| r["segment"] == first_segment)
+        .collect();
+    assert_eq!(old[0]["loop_tick"], 0);
+    for w in old.windows(2) {
+        let (a, b) = (
+            w[0]["loop_tick"].as_u64().unwrap(),
+            w[1]["loop_tick"].as_u64().unwrap(),
+        );
+        assert_eq!(
+            b,
+            a + 1 + w[1]["missed_before"].as_u64().unwrap(),
+            "tick {b} after {a}"
+        );
+    }
+    let in_run = old.iter().filter(|r| r["experiment_id"] == id).count() as u64;
+    assert_eq!(in_run, recorded, "the interrupted run's ticks in the range");
+    assert!(
+        rows.iter().any(|r| r["segment"] != first_segment),
+        "the new daemon records"
+    );
     stop(p);
     let opened = motorlab_server::store::Store::open(dir.path()).unwrap();
     assert_eq!(opened.store.integrity_check().unwrap(), "ok");

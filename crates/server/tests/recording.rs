@@ -411,6 +411,62 @@ async fn a_decimated_range_holds_every_tick_once_with_its_extremes() {
             }
         }
     }
+    // What explains the range: the loop's segment with its configuration and
+    // design, the voltage changes around the run, and a band changed now.
+    let (status, band) = api
+        .send(
+            "PUT",
+            "/api/residual",
+            Some(r#"{"lower": -0.07, "upper": 0.08}"#),
+        )
+        .await;
+    assert_eq!(status, 200, "{band}");
+    let tick = api.get("/api/status").await.1["loop"]["loop_tick"]
+        .as_u64()
+        .unwrap();
+    let p = api
+        .wait_for(
+            "the band change recorded",
+            "/api/provenance?from_unix_ms=0&to_unix_ms=10000000000000000",
+            WAIT,
+            |_, p| {
+                p["events"]
+                    .as_array()
+                    .is_some_and(|e| e.iter().any(|e| e["kind"] == "band"))
+            },
+        )
+        .await;
+    let segments = p["segments"].as_array().unwrap();
+    assert_eq!(segments.len(), 1, "{p}");
+    assert_eq!(
+        segments[0]["provenance"]["config"]["loop"]["period_s"],
+        0.005
+    );
+    assert!(segments[0]["provenance"]["design"]["L"].is_array(), "{p}");
+    let events = p["events"].as_array().unwrap();
+    let band = events.iter().find(|e| e["kind"] == "band").unwrap();
+    assert_eq!(
+        (
+            band["data"]["lower"].as_f64(),
+            band["data"]["upper"].as_f64()
+        ),
+        (Some(-0.07), Some(0.08))
+    );
+    assert!(
+        band["loop_tick"].as_u64().unwrap() <= tick,
+        "sent before {tick}: {band}"
+    );
+    let volts: Vec<f64> = events
+        .iter()
+        .filter(|e| e["kind"] == "voltage")
+        .map(|e| e["data"]["voltage_v"].as_f64().unwrap())
+        .collect();
+    assert_eq!(
+        volts,
+        vec![0.0, 6.0],
+        "to rest for the run, then monitoring again: {p}"
+    );
+
     // A bad range is one clear error naming its field.
     for query in [
         "from_unix_ms=10&to_unix_ms=5",

@@ -97,6 +97,7 @@ pub fn app(d: Arc<Daemon>, web_dir: Option<std::path::PathBuf>) -> Router {
             )
             .route("/api/experiments/{id}/samples", get(samples::get_samples))
             .route("/api/samples", get(samples::get_range))
+            .route("/api/provenance", get(samples::get_provenance))
             .route(
                 "/api/experiments/{id}/provenance",
                 get(experiments::get_provenance),

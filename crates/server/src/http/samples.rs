@@ -135,6 +135,51 @@ pub(super) async fn get_samples(
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
+pub(super) struct SpanQuery {
+    from_unix_ms: Option<f64>,
+    to_unix_ms: Option<f64>,
+}
+
+/// `GET /api/provenance?from_unix_ms=A&to_unix_ms=B`: what explains a recorded
+/// range: the segments (runs of the loop) with ticks in it, each with what it ran,
+/// and the band and voltage changes and observer resets within it.
+pub(super) async fn get_provenance(
+    State(d): State<Arc<Daemon>>,
+    q: Result<Query<SpanQuery>, axum::extract::rejection::QueryRejection>,
+) -> ApiResult<axum::Json<serde_json::Value>> {
+    let Query(q) = q.map_err(|e| crate::http::strict::query_error(&e))?;
+    let from = instant("from_unix_ms", q.from_unix_ms)?;
+    let to = instant("to_unix_ms", q.to_unix_ms)?.max(from);
+    let (segments, events) = super::body::blocking(move || {
+        Ok::<_, crate::store::StoreError>((d.store.segments(from, to)?, d.store.events(from, to)?))
+    })
+    .await?;
+    Ok(axum::Json(json!({
+        "from_unix_ms": from,
+        "to_unix_ms": to,
+        "segments": segments,
+        "events": events,
+    })))
+}
+
+/// A range's end: ms since 1970, from 0 to [`MAX_UNIX_MS`].
+fn instant(field: &'static str, v: Option<f64>) -> Result<f64, ApiError> {
+    let invalid = |message: String| {
+        ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid", message).field(field)
+    };
+    match v {
+        Some(v) if (0.0..=MAX_UNIX_MS).contains(&v) => Ok(v),
+        Some(v) => Err(invalid(format!(
+            "{field} = {v}: must be a number of ms since 1970-01-01 UTC, from 0 to {MAX_UNIX_MS}"
+        ))),
+        None => Err(invalid(format!(
+            "{field} is required (ms since 1970-01-01 UTC)"
+        ))),
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub(super) struct RangeQuery {
     from_unix_ms: Option<f64>,
     to_unix_ms: Option<f64>,
@@ -150,19 +195,6 @@ pub(super) async fn get_range(
     let format = Format::parse(q.format.as_deref())?;
     let invalid = |field: &'static str, message: String| {
         ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid", message).field(field)
-    };
-    let instant = |field: &'static str, v: Option<f64>| match v {
-        Some(v) if (0.0..=MAX_UNIX_MS).contains(&v) => Ok(v),
-        Some(v) => Err(invalid(
-            field,
-            format!(
-                "{field} = {v}: must be a number of ms since 1970-01-01 UTC, from 0 to {MAX_UNIX_MS}"
-            ),
-        )),
-        None => Err(invalid(
-            field,
-            format!("{field} is required (ms since 1970-01-01 UTC)"),
-        )),
     };
     let from = instant("from_unix_ms", q.from_unix_ms)?;
     let to = instant("to_unix_ms", q.to_unix_ms)?;

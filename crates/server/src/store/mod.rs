@@ -48,7 +48,7 @@ pub use chunk::{BLOCK_S, CHUNK_S, tick_unix_ms};
 pub use decimate::{Buckets, Decimated, SpanColumns, decimate};
 pub use error::StoreError;
 use error::err;
-pub use read::{Event, StorageStats, Store, each_sample, each_tick};
+pub use read::{Event, Segment, StorageStats, Store, each_sample, each_tick};
 pub use recorder::{
     CreateError, NewExperiment, RETRY_EVERY, Recorder, UNWRITTEN_MAX_S, WRITE_EVERY, WriteHealth,
 };

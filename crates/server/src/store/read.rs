@@ -140,8 +140,40 @@ impl Store {
         })
     }
 
-    /// The provenance events (band and voltage changes) in `[from, to)`, in order:
-    /// `(unix_ms, loop_tick, segment, kind, data)`.
+    /// The segments with ticks recorded in `[from, to)`, oldest first: what ran
+    /// (configuration, card, design, band, version) over that range.
+    pub fn segments(&self, from_ms: f64, to_ms: f64) -> Result<Vec<Segment>, StoreError> {
+        let conn = self.conn();
+        let what = "reading the segments";
+        let mut stmt = conn
+            .prepare_cached(
+                "SELECT s.id, s.origin_unix_ms, s.period_s, s.first_tick, s.provenance,
+                        (SELECT min(c.first_unix_ms) FROM chunks c WHERE c.segment = s.id),
+                        (SELECT max(c.last_unix_ms) FROM chunks c WHERE c.segment = s.id)
+                 FROM segments s
+                 WHERE EXISTS (SELECT 1 FROM chunks c WHERE c.segment = s.id
+                               AND c.first_unix_ms < ?2 AND c.last_unix_ms >= ?1)
+                 ORDER BY s.id",
+            )
+            .map_err(err(&self.path, what))?;
+        stmt.query_map(params![from_ms, to_ms], |r| {
+            Ok(Segment {
+                id: r.get(0)?,
+                origin_unix_ms: r.get(1)?,
+                period_s: r.get(2)?,
+                first_tick: r.get::<_, i64>(3)? as u64,
+                provenance: serde_json::from_str(&r.get::<_, String>(4)?).unwrap_or_default(),
+                first_unix_ms: r.get(5)?,
+                last_unix_ms: r.get(6)?,
+            })
+        })
+        .map_err(err(&self.path, what))?
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(err(&self.path, what))
+    }
+
+    /// The provenance events (band and voltage changes, observer resets) in
+    /// `[from, to)`, in order.
     pub fn events(&self, from_ms: f64, to_ms: f64) -> Result<Vec<Event>, StoreError> {
         let conn = self.conn();
         let what = "reading the provenance events";
@@ -171,6 +203,25 @@ impl Store {
             .query_row("PRAGMA integrity_check", [], |r| r.get(0))
             .map_err(err(&self.path, "checking integrity"))
     }
+}
+
+/// A segment as read: a run of the loop and what it ran.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Segment {
+    /// Its id (the `segment` column of the ticks).
+    pub id: i64,
+    /// The instant of its loop tick 0 (ms since the Unix epoch).
+    pub origin_unix_ms: f64,
+    /// Its loop period (s).
+    pub period_s: f64,
+    /// The first loop tick it recorded.
+    pub first_tick: u64,
+    /// Its configuration, card, design, band and version.
+    pub provenance: serde_json::Value,
+    /// The instant of its oldest tick kept.
+    pub first_unix_ms: Option<f64>,
+    /// The instant of its newest tick written.
+    pub last_unix_ms: Option<f64>,
 }
 
 /// A provenance event: what was changed, and when.
