@@ -65,8 +65,10 @@ function askToken(reason) {
 /**
  * One request. Resolves with the parsed JSON (null for 204), rejects with ApiError.
  * A mutating request answered 401 asks for the token and is sent again with it.
+ * `opts.signal` (an AbortController's) cancels it: it then rejects with the
+ * browser's AbortError, not an ApiError, so a superseded request is not reported.
  */
-export async function api(method, path, body) {
+export async function api(method, path, body, opts = {}) {
   for (let attempt = 0; ; attempt++) {
     const headers = { Accept: 'application/json' };
     if (body !== undefined) headers['Content-Type'] = 'application/json';
@@ -79,8 +81,10 @@ export async function api(method, path, body) {
         headers,
         body: body === undefined ? undefined : JSON.stringify(body),
         cache: 'no-store',
+        signal: opts.signal,
       });
-    } catch {
+    } catch (e) {
+      if (e && e.name === 'AbortError') throw e;
       throw new ApiError(0, { error: 'network', message: `the daemon does not answer (${method} ${path})` });
     }
     if (res.status === 401 && method !== 'GET' && attempt < 3) {
@@ -91,7 +95,7 @@ export async function api(method, path, body) {
       continue;
     }
     if (res.status === 204) return null;
-    const text = await res.text();
+    const text = await res.text(); // an abort while reading rejects here, as AbortError
     let data = null;
     try {
       data = text ? JSON.parse(text) : null;

@@ -2,9 +2,12 @@
 // episodes, applied voltage. Data come from a Ring, decimated to at most two points
 // (min and max) per pixel column, so a 10 min window at 200 Hz draws ~2 points per
 // column instead of 120 000 points. Overlays (fault windows, experiment start/end,
-// alarm episodes and their side) are painted in uPlot's draw hooks.
+// alarm episodes and their side) are painted in uPlot's draw hooks. A look-back
+// view (lookback.js) brings the daemon's decimated buckets instead (fromBuckets),
+// on a wall-clock x axis.
 import uPlot from 'uplot';
 import 'uplot/dist/uPlot.min.css';
+import { clock } from './dom.js';
 
 // Okabe–Ito: distinguishable with the common colour-vision deficiencies.
 export const COLORS = {
@@ -35,6 +38,40 @@ export function fmtSeconds(v) {
 }
 
 const nul = (v) => (v === v ? v : null); // NaN → null: uPlot leaves a gap
+
+// --- the wall-clock axis of the look-back ------------------------------------------
+// Its x values are unix seconds. uPlot's numeric ticks (steps of 1, 2, 2.5, 5 × 10ⁿ)
+// would fall at 12:04:10, 12:08:20: these steps are the clock's, placed on whole
+// minutes and hours of local time.
+const CLOCK_INCRS = [
+  0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1, 2, 5, 10, 15, 30, 60, 120, 300, 600, 900, 1800, 3600, 7200, 10800,
+  21600, 43200, 86400,
+];
+const CLOCK_SPACE_PX = 70; // "14:05:30" is ~50 px wide at 12 px
+
+/** The ticks of a clock axis over [min, max] (unix s): multiples of `incr` in local time. */
+export function clockSplits(min, max, incr) {
+  const off = -new Date(min * 1000).getTimezoneOffset() * 60;
+  const out = [];
+  for (let k = Math.ceil((min + off) / incr - 1e-9); out.length < 500; k++) {
+    const v = Math.round((k * incr - off) * 1000) / 1000;
+    if (v > max) break;
+    out.push(v);
+  }
+  return out;
+}
+
+/** A clock tick's label: HH:MM for minute steps (MM-DD at midnight), then :SS, then .s. */
+export function fmtClock(v, incr) {
+  if (v === null || v === undefined || !Number.isFinite(v)) return '';
+  const d = new Date(Math.round(v * 1000));
+  const p = (n, w = 2) => String(n).padStart(w, '0');
+  const hm = `${p(d.getHours())}:${p(d.getMinutes())}`;
+  if (incr >= 60) return hm === '00:00' ? `${p(d.getMonth() + 1)}-${p(d.getDate())}` : hm;
+  const hms = `${hm}:${p(d.getSeconds())}`;
+  if (incr >= 1) return hms;
+  return `${hms}.${p(d.getMilliseconds(), 3).slice(0, incr >= 0.1 ? 1 : incr >= 0.01 ? 2 : 3)}`;
+}
 
 /**
  * The x (canvas px) of a label `textWidth` wide that belongs to something starting
@@ -151,6 +188,104 @@ export function decimate(ring, t0, t1, width, periodS) {
   return { x, y, yh, r, u, episodes };
 }
 
+// The series of a decimated answer of GET /api/samples, and their columns here.
+const BUCKET_SERIES = [
+  ['y', 'y'],
+  ['y_hat', 'yh'],
+  ['r', 'r'],
+  ['u_v', 'u'],
+];
+
+/** Whether `data` is a decimated answer of /api/samples these charts can draw. */
+export function isBuckets(data) {
+  const b = data && data.buckets;
+  if (!b || !Array.isArray(b.unix_ms) || !(data.bucket_ms > 0) || !(data.period_s > 0)) return false;
+  const n = b.unix_ms.length;
+  const same = (a) => Array.isArray(a) && a.length === n;
+  return (
+    same(b.ticks) &&
+    same(b.alarm) &&
+    BUCKET_SERIES.every(([k]) => b[k] && ['first', 'min', 'max', 'last'].every((f) => same(b[k][f])))
+  );
+}
+
+/**
+ * The daemon's buckets (`data`: a decimated answer of /api/samples, `bucket_ms` wide,
+ * first/min/max/last of each series) as uPlot columns in unix seconds, with the
+ * alarm episodes and the experiments' start and end in them. The convention is
+ * decimate's: a bucket is at most about one pixel column, and its points draw its
+ * whole envelope; here first at the bucket's start, then the extreme nearer to it,
+ * the other, and last at the bucket's last tick. A bucket of one tick (zoomed in to
+ * one period per bucket: full resolution) is one point. The daemon omits empty
+ * buckets: a step of more than a bucket is missing data, a null row (a break).
+ * Buckets have no side: an episode's is read from the residual (inferSide).
+ */
+export function fromBuckets(data, band) {
+  const b = data.buckets;
+  const t = b.unix_ms;
+  const w = data.bucket_ms / 1000;
+  const p = data.period_s;
+  const out = { x: [], y: [], yh: [], r: [], u: [] };
+  const cols = BUCKET_SERIES.map(([k, o]) => [b[k], out[o]]);
+  const episodes = [];
+  const marks = [];
+  let ep = null;
+  let prevExp = null;
+  const val = (v) => (typeof v === 'number' ? v : null);
+  for (let i = 0; i < t.length; i++) {
+    const x0 = t[i] / 1000;
+    const gap = i > 0 && t[i] - t[i - 1] > 1.5 * data.bucket_ms;
+    if (gap) {
+      out.x.push(t[i - 1] / 1000 + w);
+      for (const [, o] of cols) o.push(null);
+    }
+    const span = w - p; // from the first tick's instant to the last's
+    if (b.ticks[i] > 1 && span > 0) {
+      out.x.push(x0, x0 + span / 3, x0 + (2 * span) / 3, x0 + span);
+      for (const [s, o] of cols) {
+        const f = val(s.first[i]);
+        const lo = val(s.min[i]);
+        const hi = val(s.max[i]);
+        const lowFirst = f === null || lo === null || hi === null || Math.abs(f - lo) <= Math.abs(f - hi);
+        o.push(f, lowFirst ? lo : hi, lowFirst ? hi : lo, val(s.last[i]));
+      }
+    } else {
+      out.x.push(x0);
+      for (const [s, o] of cols) o.push(val(s.first[i]));
+    }
+    // Alarm episodes: runs of buckets with any alarm, broken by missing data.
+    const a = b.alarm[i] === 1 || b.alarm[i] === true;
+    if (a && (!ep || gap)) {
+      if (ep) episodes.push(ep);
+      ep = { x0, x1: x0 + w, side: bucketSide(b.r, i, band) };
+    } else if (a) {
+      ep.x1 = x0 + w;
+    } else if (ep) {
+      episodes.push(ep);
+      ep = null;
+    }
+    // An experiment's start and end where the bucket's experiment changes.
+    const e = Array.isArray(b.experiment_id) && Number.isSafeInteger(b.experiment_id[i]) ? b.experiment_id[i] : null;
+    if (i > 0 && e !== prevExp) {
+      if (prevExp !== null) marks.push({ x: x0, label: `■ #${prevExp}` });
+      if (e !== null) marks.push({ x: x0, label: `▶ #${e}` });
+    }
+    prevExp = e;
+  }
+  if (ep) episodes.push(ep);
+  return { ...out, episodes, marks };
+}
+
+/** The side of an alarm episode starting in bucket `i`, from the residual's extremes there. */
+function bucketSide(r, i, band) {
+  const lo = r.min[i];
+  const hi = r.max[i];
+  if (typeof lo !== 'number' && typeof hi !== 'number') return 'invalid';
+  if (band && hi > band.upper) return 'upper';
+  if (band && lo < band.lower) return 'lower';
+  return inferSide(r.first[i] ?? NaN, band);
+}
+
 const axisStyle = {
   stroke: COLORS.ink,
   grid: { stroke: COLORS.grid, width: 1 },
@@ -171,21 +306,25 @@ export class Charts {
     // The x range is the view's window, not the data's extent: the live window
     // stays 10 s wide while it fills, and slides as samples arrive.
     const xScale = { time: false, range: () => (this.view ? [this.view.xmin, this.view.xmax] : [0, 10]) };
-    const make = (el, which, height, yLabel, series, extra = {}) =>
-      new uPlot(
+    // A view with `clock` (the look-back) has unix seconds on x: wall-clock labels.
+    const clockView = () => !!(this.view && this.view.clock);
+    const xValues = (u, splits, axisIdx, space, incr) => (clockView() ? splits.map((v) => fmtClock(v, incr)) : splits.map(fmtSeconds));
+    const make = (el, which, height, yLabel, series, extra = {}) => {
+      const u = new uPlot(
         {
           width,
           height,
           scales: { x: xScale, y: { auto: true } },
           axes: [
-            { ...axisStyle, values: (u, splits) => splits.map(fmtSeconds), size: 36 },
+            { ...axisStyle, values: xValues, size: 36 },
             { ...axisStyle, label: yLabel, labelSize: 18, labelFont: '12px system-ui, sans-serif', size: 62 },
           ],
           // Synced crosshair across the three charts; no drag-zoom (the window buttons
           // own the x range).
+          // (lookback.js turns drags and Ctrl+wheel into its own pan and zoom).
           cursor: { sync: { key: 'motorlab' }, drag: { x: false, y: false, setScale: false } },
           legend: { live: true },
-          series: [{ label: 'time', value: (u, v) => fmtSeconds(v) }, ...series],
+          series: [{ label: 'time', value: (u, v) => (clockView() ? (v === null ? '' : clock(v * 1000)) : fmtSeconds(v)) }, ...series],
           hooks: {
             drawClear: [(u) => this.drawBack(u, which)],
             draw: [(u) => this.drawFront(u, which)],
@@ -195,6 +334,16 @@ export class Charts {
         [[], ...series.map(() => [])],
         el,
       );
+      // The clock's tick steps and placement in the look-back; uPlot's own (as
+      // resolved by it, kept as they are) for the live view's loop seconds. uPlot
+      // calls these from `u.axes` at each redraw.
+      const ax = u.axes[0];
+      const { incrs, splits, space } = ax;
+      ax.incrs = (...a) => (clockView() ? CLOCK_INCRS : incrs(...a));
+      ax.space = (...a) => (clockView() ? CLOCK_SPACE_PX : space(...a));
+      ax.splits = (self, i, min, max, incr, ...rest) => (clockView() ? clockSplits(min, max, incr) : splits(self, i, min, max, incr, ...rest));
+      return u;
+    };
     // Lines are 1 CSS px wide on purpose: without a GPU, Chromium rasterizes a
     // thicker antialiased stroke of a few thousand points several times slower than
     // a hairline, and that raster was most of the page's main-thread time at 200 Hz
@@ -226,23 +375,39 @@ export class Charts {
     for (const u of this.all) if (u.width !== w) u.setSize({ width: w, height: u.height });
   }
 
+  /** The plot's width in CSS pixels: the pixel columns decimation aims at. */
+  plotWidth() {
+    return Math.max(100, Math.round(this.residual.bbox.width / (window.devicePixelRatio || 1)));
+  }
+
   /**
    * Draws a view: {ring, periodS, xmin, xmax (s), band {lower, upper} | null,
    * faults [{x0, x1, label}], marks [{x, label}], sideAt(tick) → side | null}.
+   * A look-back view (lookback.js) has `clock` (x in unix seconds) and either the
+   * ring with `shiftS` (unix seconds of loop tick 0) or `columns` (fromBuckets);
+   * `message` is written across the speed chart (no data recorded there).
    */
   render(view) {
     this.view = view;
     this.draws++;
-    const px = Math.max(100, Math.round(this.residual.bbox.width / (window.devicePixelRatio || 1)));
+    const px = this.plotWidth();
     const p = view.periodS;
-    const d = decimate(view.ring, view.xmin / p, view.xmax / p, px, p);
     const band = view.band;
-    this.episodes = d.episodes.map((e) => ({
-      x0: e.t0 * p,
-      x1: (e.t1 + 1) * p,
-      open: !!e.open,
-      side: view.sideAt?.(e.t0) ?? inferSide(e.r0, band),
-    }));
+    let d;
+    if (view.columns) {
+      d = view.columns;
+      this.episodes = d.episodes;
+    } else {
+      const shift = view.shiftS || 0;
+      d = decimate(view.ring, (view.xmin - shift) / p, (view.xmax - shift) / p, px, p);
+      if (shift) for (let i = 0; i < d.x.length; i++) d.x[i] += shift;
+      this.episodes = d.episodes.map((e) => ({
+        x0: e.t0 * p + shift,
+        x1: (e.t1 + 1) * p + shift,
+        open: !!e.open,
+        side: view.sideAt?.(e.t0) ?? inferSide(e.r0, band),
+      }));
+    }
     // The band is two horizontal lines: only their end points are given (spanGaps
     // joins them), so a redraw strokes and dashes 2 points instead of thousands.
     const n = d.x.length;
@@ -324,6 +489,13 @@ export class Charts {
       ctx.fillStyle = '#8a5a00';
       for (const f of v.faults) {
         ctx.fillText(f.label, at(u.valToPos(f.x0, 'x', true), f.label), top + 16 * dpr);
+      }
+      if (v.message) {
+        ctx.fillStyle = COLORS.ink;
+        ctx.font = `${14 * dpr}px system-ui, sans-serif`;
+        ctx.textAlign = 'center';
+        ctx.fillText(v.message, left + width / 2, top + height / 2);
+        ctx.textAlign = 'left';
       }
     }
     if (which === 'residual') {

@@ -1,11 +1,14 @@
 // The dashboard: wires the stream, the charts, the alarm log, the status panel,
 // experiments and thresholds together. Drawing is driven by requestAnimationFrame
 // and throttled (never once per frame received): the stream only fills the ring.
+// Dragging or zooming the charts, or the 1 h / 24 h windows, leave the live view for
+// the look-back (lookback.js) until "Live" or a live window is pressed.
 import './style.css';
 import { api, attempt, notify } from './api.js';
 import { Charts } from './charts.js';
 import { $, h, setText, fmt, clock } from './dom.js';
 import { initExperiments, faultWindows } from './experiments.js';
+import { LookBack, LOOKBACK_WINDOWS, attachGestures } from './lookback.js';
 import { Stream, ringFromRecording } from './stream.js';
 import { initThresholds } from './thresholds.js';
 
@@ -40,7 +43,8 @@ let lastDrawError = null;
 let framePending = false;
 
 const params = new URLSearchParams(location.search);
-if (WINDOWS.includes(Number(params.get('window')))) windowS = Number(params.get('window'));
+const initialWindow = Number(params.get('window'));
+if (WINDOWS.includes(initialWindow)) windowS = initialWindow;
 
 // --- modules -------------------------------------------------------------------
 const charts = new Charts({ speed: $('chart-speed'), residual: $('chart-residual'), voltage: $('chart-voltage') });
@@ -97,6 +101,7 @@ const stream = new Stream({
   },
   onReset: () => {
     // Another daemon: its ticks, alarms and counters start again.
+    lookback.reset();
     raisedSides.clear();
     activeAlarms.clear();
     liveRaises = [];
@@ -107,8 +112,10 @@ const stream = new Stream({
   },
 });
 
+const lookback = new LookBack({ stream, onChange: () => onLookbackChange(), plotWidth: () => charts.plotWidth() });
+
 // For the browser tests and for debugging from the console.
-window.__motorlab = { stream, charts };
+window.__motorlab = { stream, charts, lookback };
 
 // --- schedules of the experiments on screen ------------------------------------
 function noteSchedule(id, schedule) {
@@ -221,6 +228,7 @@ async function refreshStatus() {
   try {
     status = await api('GET', '/api/status');
     showStatus(status);
+    lookback.noteStatus(status);
   } catch (e) {
     setText($('status-loop'), e.message);
   } finally {
@@ -327,19 +335,62 @@ $('replay-exit').addEventListener('click', () => {
   invalidate();
 });
 
-// --- window selector -----------------------------------------------------------
+// --- window selector, look-back --------------------------------------------------
+// 10 s / 60 s / 10 min are live windows; 1 h / 24 h look back, ending at the newest
+// sample. A drag or a zoom makes a window of its own: no window button is pressed
+// then, and "Live" (pressed while live) is the way back.
 function selectWindow(w) {
-  windowS = w;
-  for (const b of document.querySelectorAll('[data-window]')) b.setAttribute('aria-pressed', String(Number(b.dataset.window) === w));
+  if (LOOKBACK_WINDOWS.includes(w)) {
+    lookback.followWindow(w);
+  } else {
+    windowS = w;
+    lookback.exit();
+  }
+  showWindowButtons();
   invalidate();
 }
+
+function showWindowButtons() {
+  for (const b of document.querySelectorAll('[data-window]')) {
+    const w = Number(b.dataset.window);
+    b.setAttribute('aria-pressed', String(lookback.active ? lookback.follow === w : w === windowS));
+  }
+  $('live').setAttribute('aria-pressed', String(!lookback.active));
+  $('lookback-later').disabled = !lookback.active;
+  document.body.classList.toggle('looking-back', lookback.active);
+}
+
+function onLookbackChange() {
+  showWindowButtons();
+  invalidate();
+}
+
+/** Look-back gestures act on what is on screen: the live window becomes a look-back one. */
+function intoLookback() {
+  if (!lookback.active) {
+    const v = liveWindow();
+    lookback.enter(lookback.toUnixS(v.xmin), lookback.toUnixS(v.xmax));
+  }
+  return lookback;
+}
+
 for (const b of document.querySelectorAll('[data-window]')) b.addEventListener('click', () => selectWindow(Number(b.dataset.window)));
-selectWindow(windowS);
+$('live').addEventListener('click', () => selectWindow(windowS));
+$('lookback-earlier').addEventListener('click', () => !replay && intoLookback().pan(0.5));
+$('lookback-later').addEventListener('click', () => !replay && lookback.active && lookback.pan(-0.5));
+$('zoom-in').addEventListener('click', () => !replay && intoLookback().zoom(0.5, lookback.follow ? 1 : 0.5));
+$('zoom-out').addEventListener('click', () => !replay && intoLookback().zoom(2, lookback.follow ? 1 : 0.5));
+attachGestures(charts.all, {
+  canPan: () => !replay,
+  pan: (frac) => intoLookback().pan(frac),
+  zoom: (factor, at) => intoLookback().zoom(factor, at),
+});
+selectWindow(LOOKBACK_WINDOWS.includes(initialWindow) ? initialWindow : windowS);
 
 // --- drawing -------------------------------------------------------------------
 
 /** The live window: the last `windowS` seconds of loop time, plotted as tick × Ts. */
-function liveView() {
+function liveWindow() {
   const p = stream.periodS;
   const last = stream.ring.lastTick();
   let xmax = last === null ? windowS : (last + 1) * p;
@@ -350,6 +401,25 @@ function liveView() {
     xmin = 0;
     xmax = windowS;
   }
+  return { xmin, xmax };
+}
+
+function liveView() {
+  const { xmin, xmax } = liveWindow();
+  return {
+    ring: stream.ring,
+    periodS: stream.periodS,
+    xmin,
+    xmax,
+    band,
+    ...overlays(xmin, xmax),
+    sideAt: (tick) => raisedSides.get(tick) ?? null,
+  };
+}
+
+/** Fault windows and experiment start/end lines of the ring's experiments in [xmin, xmax] (loop s). */
+function overlays(xmin, xmax) {
+  const p = stream.periodS;
   const faults = [];
   const marks = [];
   const current = stream.last ? stream.last.experiment_id : null;
@@ -367,16 +437,36 @@ function liveView() {
       if (x1 > x0 && x1 >= xmin && x0 <= xmax) faults.push({ x0, x1, label: w.label });
     }
   }
-  return {
-    ring: stream.ring,
-    periodS: p,
-    xmin,
-    xmax,
-    band,
-    faults,
-    marks,
-    sideAt: (tick) => raisedSides.get(tick) ?? null,
-  };
+  return { faults, marks };
+}
+
+/** The look-back's view: its window, with the live view's band and overlays. */
+function lookbackView() {
+  return lookback.view({ band, overlays, sideAt: (tick) => raisedSides.get(tick) ?? null });
+}
+
+const LOOKBACK_TEXT = { loading: 'loading…', empty: 'no data recorded here', error: 'could not load the recording' };
+
+/** The look-back's line: its window in wall-clock time, and how fine the data are. */
+function lookbackLine() {
+  const from = clock(lookback.xmin * 1000);
+  const to = clock(lookback.xmax * 1000);
+  const l = lookback.loaded;
+  let res = '';
+  if (lookback.source() === 'ring') res = 'full resolution (live buffer)';
+  else if (l) res = l.bucketMs <= l.periodS * 1000 * 1.001 ? 'full resolution' : `buckets of ${fmtBucket(l.bucketMs)}`;
+  return `look-back · ${from} – ${to}${res ? ` · ${res}` : ''}`;
+}
+
+function fmtBucket(ms) {
+  return ms < 1000 ? `${+ms.toFixed(1)} ms` : ms < 60_000 ? `${+(ms / 1000).toFixed(2)} s` : `${+(ms / 60_000).toFixed(1)} min`;
+}
+
+function showLookbackState() {
+  const el = $('lookback-state');
+  const s = lookback.shownState();
+  el.dataset.state = s;
+  setText(el, s === 'error' ? `${LOOKBACK_TEXT.error}: ${lookback.message}` : LOOKBACK_TEXT[s] ?? '');
 }
 
 function streamLine() {
@@ -398,26 +488,28 @@ function invalidate() {
 function scheduleFrame() {
   if (framePending) return;
   framePending = true;
-  const wait = replay ? 0 : Math.max(0, lastDraw + (REDRAW_MS[windowS] ?? 33) - performance.now());
+  // The look-back redraws on a drag's every move: nothing streams into it.
+  const wait = replay || lookback.active ? 0 : Math.max(0, lastDraw + (REDRAW_MS[windowS] ?? 33) - performance.now());
   setTimeout(() => requestAnimationFrame(frame), wait);
 }
 
 function frame(now) {
   framePending = false;
   updateBanner(); // follows the samples' alarm flag even while a replay is shown
-  const version = replay ? replay.ring.version : stream.ring.version;
+  const version = replay ? replay.ring.version : lookback.active ? lookback.version : stream.ring.version;
   if (!dirty && version === drawnVersion) return;
   lastDraw = now;
   dirty = false;
   drawnVersion = version;
   try {
-    charts.render(replay ? { ...replay, band: replay.band ?? band } : liveView());
+    charts.render(replay ? { ...replay, band: replay.band ?? band } : lookback.active ? lookbackView() : liveView());
   } catch (e) {
     // A drawing bug must not stop the page; say it once per message.
     if (lastDrawError !== e.message) notify(`chart: ${e.message}`);
     lastDrawError = e.message;
   }
-  setText($('stream-status'), replay ? 'replay' : streamLine());
+  setText($('stream-status'), replay ? 'replay' : lookback.active ? lookbackLine() : streamLine());
+  showLookbackState();
   if (status) experiments.updateStatus(status, stream.last && stream.last.experiment_id !== null ? stream.last.t_s : NaN);
 }
 
