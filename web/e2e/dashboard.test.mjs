@@ -570,3 +570,148 @@ test('a daemon with a token asks for it before starting an experiment, then star
   assert.deepEqual(s.errors, [], 'console errors');
   for (const e of s.offline) assert.match(e, /401|Unauthorized|Failed to load resource/, e);
 });
+
+test('the charts look back past the live buffer: dragged, zoomed and 1 h from /api/samples, then live again', async (t) => {
+  // Free pace: an experiment of four simulated minutes is recorded in seconds, before
+  // the page opens, so the recording holds far more than the stream's 10 s backfill.
+  const dir = tempDir();
+  t.after(() => rmSync(dir, { recursive: true, force: true }));
+  const config = join(dir, 'free.toml');
+  const text = readFileSync(join(REPO, 'config/default.toml'), 'utf8').replace(/^voltage_v = .*$/m, (l) => `${l}\npace = "free"`);
+  assert.match(text, /^pace = "free"$/m);
+  writeFileSync(config, text);
+  const d = await daemon(t, { config });
+  // An abrupt sensor fault for its last 40 s: an alarm episode in the recording.
+  const schedule = { name: 'e2e-lookback', duration_s: 240, faults: [{ kind: 'abrupt', target: 'sensor', start_s: 200, magnitude: 0.5 }] };
+  const rest = browser.context.request;
+  const created = await rest.post(`${d.base}/api/experiments`, { data: schedule });
+  assert.equal(created.status(), 201, await created.text());
+  const { id } = await created.json();
+  for (let state = ''; state !== 'finished'; ) {
+    const e = await (await rest.get(`${d.base}/api/experiments/${id}`)).json();
+    state = e.state;
+    assert.ok(['queued', 'running', 'finished'].includes(state), `experiment #${id}: ${state}`);
+    if (state !== 'finished') await new Promise((r) => setTimeout(r, 100)); // the poll's pace, not a wait for time to pass
+  }
+
+  const { page, errors } = await open(t, d.base, '?window=60');
+  const requests = [];
+  page.on('request', (r) => {
+    if (r.url().includes('/api/samples?') && r.url().includes('max_points=')) requests.push(r.url());
+  });
+  // The ring holds the backfill and what streamed since; the look-back knows which
+  // wall-clock time the ring's ticks are (its anchor, from a recorded row).
+  const ring0 = await until(page, () => {
+    const { lookback } = window.__motorlab;
+    const rr = lookback.ringRange();
+    return rr ? { start: rr[0], end: rr[1] } : null;
+  });
+  const plotWidth = await page.evaluate(() => window.__motorlab.charts.plotWidth());
+  const status = await (await rest.get(`${d.base}/api/status`)).json();
+  const oldest = status.storage.oldest_unix_ms / 1000;
+  assert.ok(ring0.start - oldest > 200, `the recording reaches ${ring0.start - oldest} s before the ring`);
+  const pressed = () =>
+    page.evaluate(() =>
+      Object.fromEntries(['live', 'window-10', 'window-60', 'window-600', 'window-3600', 'window-86400'].map((id) => [id, document.querySelector(`[data-testid=${id}]`).getAttribute('aria-pressed')])),
+    );
+  /** Until the look-back shows data of its latest request from /api/samples; what it shows. */
+  const loaded = (state = 'ready') =>
+    until(
+      page,
+      (state) => {
+        const { lookback, charts } = window.__motorlab;
+        const l = lookback.loaded;
+        const v = charts.view;
+        if (lookback.shownState() !== state || !l || l.url !== lookback.lastUrl || v.source !== 'samples' || v.columns !== l.columns) return null;
+        const b = l.data.buckets;
+        const x = v.columns.x;
+        const firstX = x.find((_, i) => v.columns.y[i] !== null) ?? null;
+        return {
+          url: l.url,
+          points: l.points,
+          bucketMs: l.bucketMs,
+          periodMs: l.periodS * 1000,
+          buckets: b.unix_ms.length,
+          firstBucket: b.unix_ms.length ? b.unix_ms[0] / 1000 : null,
+          oneTick: b.ticks.every((n) => n === 1),
+          firstX,
+          xmin: v.xmin,
+          xmax: v.xmax,
+          clock: v.clock,
+          state: document.querySelector('[data-testid=lookback-state]').dataset.state,
+          text: document.querySelector('[data-testid=lookback-state]').textContent,
+        };
+      },
+      state,
+      30_000,
+    );
+
+  // 1. A drag to the right on the speed chart: back in time, beyond the ring.
+  const over = await page.locator('[data-testid=chart-speed] .u-over').boundingBox();
+  const y = over.y + over.height / 2;
+  await page.mouse.move(over.x + over.width * 0.2, y);
+  await page.mouse.down();
+  for (let k = 1; k <= 10; k++) await page.mouse.move(over.x + over.width * (0.2 + 0.05 * k), y);
+  await page.mouse.up();
+  const dragged = await loaded();
+  assert.equal(dragged.clock, true, 'the look-back plots wall-clock time');
+  assert.ok(dragged.xmax < ring0.end - 15, `the window ends at ${dragged.xmax}, 15 s before ${ring0.end}`);
+  assert.ok(dragged.firstX !== null && dragged.firstX < ring0.start, `the charts start at ${dragged.firstX}, before the ring's first sample at ${ring0.start}`);
+  // A bucket per pixel column of the window, and half a window fetched on each side.
+  assert.ok(Math.abs(dragged.points - 2 * plotWidth) <= 2, `max_points ${dragged.points} for ${plotWidth} px`);
+  assert.ok(requests.includes(new URL(dragged.url, d.base).href), `the data came from ${dragged.url}`);
+  assert.deepEqual(await pressed(), { live: 'false', 'window-10': 'false', 'window-60': 'false', 'window-600': 'false', 'window-3600': 'false', 'window-86400': 'false' });
+  assert.match(await page.textContent('[data-testid=stream-status]'), /^look-back · \d\d:\d\d:\d\d/);
+  await shot(page, '08-lookback-dragged.png');
+
+  // 2. Ctrl + wheel zooms in around the pointer, down to one period per bucket.
+  await page.mouse.move(over.x + over.width / 2, y);
+  await page.keyboard.down('Control');
+  for (let k = 0; k < 4; k++) await page.mouse.wheel(0, -500);
+  await page.keyboard.up('Control');
+  const zoomed = await loaded();
+  assert.ok(zoomed.xmax - zoomed.xmin < 2, `zoomed to ${zoomed.xmax - zoomed.xmin} s`);
+  assert.equal(zoomed.bucketMs, zoomed.periodMs, 'full resolution: a bucket is one period');
+  assert.ok(zoomed.oneTick && zoomed.buckets > 100, `${zoomed.buckets} buckets of one tick each`);
+  await shot(page, '09-lookback-zoomed.png');
+
+  // 3. The 1 h window: the newest hour, the whole recording in it, alarm included.
+  await page.click('[data-testid=window-3600]');
+  const hour = await until(page, () => window.__motorlab.lookback.follow === 3600 && window.__motorlab.lookback.lastUrl).then(() => loaded());
+  assert.ok(Math.abs(hour.xmax - hour.xmin - 3600) < 1, `1 h window: ${hour.xmax - hour.xmin} s`);
+  assert.ok(hour.firstBucket !== null && hour.firstBucket < oldest + 5, `the hour starts with the recording (${hour.firstBucket - oldest} s after its first row)`);
+  assert.ok(Math.abs(hour.points - plotWidth) <= 2, `max_points ${hour.points} for ${plotWidth} px`);
+  assert.deepEqual(await pressed(), { live: 'false', 'window-10': 'false', 'window-60': 'false', 'window-600': 'false', 'window-3600': 'true', 'window-86400': 'false' });
+  // In pixels: the speed trace runs across the recording left of the ring, and the
+  // abrupt fault's alarm has its side bar on the residual chart.
+  const a = await columnOf(page, 'speed', oldest + 5);
+  const b = await columnOf(page, 'speed', ring0.start - 5);
+  const trace = await countPixels(page, 'speed', [SPEED], { x0: a, x1: b });
+  assert.ok(b - a > 40 && trace.columns[0] >= 0.9 * (b - a), `speed trace in ${trace.columns[0]} of the ${b - a} columns before the ring`);
+  assert.ok((await countPixels(page, 'residual', [VERMILLION])).counts[0] > 0, 'the recorded alarm is shaded');
+  await shot(page, '10-lookback-1h.png');
+
+  // 4. Back another hour, before the daemon started: nothing recorded there, and said so.
+  await page.click('[data-testid=lookback-earlier]');
+  await page.click('[data-testid=lookback-earlier]');
+  const before = await loaded('empty');
+  assert.ok(before.xmax < oldest, `the window ends at ${before.xmax}, before the recording's start ${oldest}`);
+  assert.equal(before.text, 'no data recorded here');
+  await shot(page, '11-lookback-empty.png');
+
+  // 5. Live again: the ring in loop seconds, the 60 s window it was in, drawn as it streams.
+  await page.click('[data-testid=live]');
+  await until(page, () => {
+    const { charts, stream } = window.__motorlab;
+    return charts.view.ring === stream.ring && !charts.view.clock && Math.abs(charts.view.xmax - charts.view.xmin - 60) < 1e-6;
+  });
+  assert.deepEqual(await pressed(), { live: 'true', 'window-10': 'false', 'window-60': 'true', 'window-600': 'false', 'window-3600': 'false', 'window-86400': 'false' });
+  const draws = await page.evaluate(() => window.__motorlab.charts.draws);
+  await until(page, (n) => window.__motorlab.charts.draws > n + 2, draws);
+  const { expected, covered } = await countPixels(page, 'residual', [INK], { alongData: true });
+  assert.ok(expected > 100 && covered >= 0.98 * expected, `live again: ${covered} of ${expected} columns drawn`);
+  assert.match(await page.textContent('[data-testid=stream-status]'), /^live/);
+  assert.equal(await page.getAttribute('[data-testid=lookback-state]', 'data-state'), 'idle');
+  await shot(page, '12-live-again.png');
+  assert.deepEqual(errors, [], 'console errors');
+});

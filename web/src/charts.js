@@ -414,8 +414,12 @@ export class Charts {
     const up = new Array(n).fill(null);
     const lo = new Array(n).fill(null);
     if (band && n > 0) {
-      up[0] = up[n - 1] = band.upper;
-      lo[0] = lo[n - 1] = band.lower;
+      // A look-back holds data beyond both edges (what was fetched around the
+      // window): the band's end points are the edge points of the window, which
+      // uPlot's y range takes in.
+      const [i0, i1] = view.clock ? edgeIndices(d.x, view.xmin, view.xmax) : [0, n - 1];
+      up[i0] = up[i1] = band.upper;
+      lo[i0] = lo[i1] = band.lower;
     }
     this.lastX = d.x.length ? d.x[d.x.length - 1] : null; // the newest time drawn
     this.speed.setData([d.x, d.y, d.yh]);
@@ -475,6 +479,7 @@ export class Charts {
     const right = left + width;
     const at = (anchor, text) => labelX(anchor, ctx.measureText(text).width, left, right, pad);
     ctx.setLineDash([5 * dpr, 4 * dpr]);
+    let markEnd = -Infinity; // a look-back's many marks: no label over the one before
     for (const m of v.marks) {
       const xp = Math.round(u.valToPos(m.x, 'x', true)) + 0.5;
       ctx.beginPath();
@@ -482,7 +487,12 @@ export class Charts {
       ctx.lineTo(xp, top + height);
       ctx.stroke();
       // A line's label only while the line is in view (outside, it names nothing).
-      if (which === 'speed' && xp >= left && xp <= right) ctx.fillText(m.label, at(xp, m.label), top + 2 * dpr);
+      if (which === 'speed' && xp >= left && xp <= right) {
+        const tx = at(xp, m.label);
+        if (v.clock && tx < markEnd) continue;
+        markEnd = tx + ctx.measureText(m.label).width + pad;
+        ctx.fillText(m.label, tx, top + 2 * dpr);
+      }
     }
     ctx.setLineDash([]);
     if (which === 'speed') {
@@ -502,7 +512,11 @@ export class Charts {
       // The side is marked by a bar on that edge of the plot and a text label, so it
       // does not rely on colour.
       const bar = 5 * dpr;
+      // A look-back also holds episodes outside the window (fetched around it), and
+      // may hold many: those are skipped, and so is a label over the one before it.
+      let labelEnd = -Infinity;
       for (const e of this.episodes) {
+        if (v.clock && (e.x1 < v.xmin || e.x0 > v.xmax)) continue;
         const a = u.valToPos(e.x0, 'x', true);
         const b = Math.max(a + 2, u.valToPos(e.x1, 'x', true));
         ctx.fillStyle = COLORS.vermillion;
@@ -512,11 +526,27 @@ export class Charts {
         const text = `⚠ ${e.side === 'upper' ? '▲ upper' : e.side === 'lower' ? '▼ lower' : 'invalid'}`;
         const ty = e.side === 'lower' ? top + height - bar - 15 * dpr : top + bar + 2 * dpr;
         ctx.fillStyle = COLORS.vermillion;
-        ctx.fillText(text, at(a, text), ty);
+        const tx = at(a, text);
+        if (v.clock && tx < labelEnd) continue;
+        labelEnd = tx + ctx.measureText(text).width + pad;
+        ctx.fillText(text, tx, ty);
       }
     }
     ctx.restore();
   }
+}
+
+/**
+ * The first and the last point inside the window (else the first and last of all):
+ * uPlot's y range takes in the points inside the x range only, so the band's end
+ * points must be there for the band to be in view.
+ */
+function edgeIndices(x, xmin, xmax) {
+  let i0 = 0;
+  let i1 = x.length - 1;
+  while (i0 < i1 && x[i0] < xmin) i0++;
+  while (i1 > i0 && x[i1] > xmax) i1--;
+  return x[i0] >= xmin && x[i1] <= xmax ? [i0, i1] : [0, x.length - 1];
 }
 
 /** The side of an alarm from the residual where it began (used when no frame told us). */

@@ -449,13 +449,23 @@ const LOOKBACK_TEXT = { loading: 'loading…', empty: 'no data recorded here', e
 
 /** The look-back's line: its window in wall-clock time, and how fine the data are. */
 function lookbackLine() {
-  const from = clock(lookback.xmin * 1000);
-  const to = clock(lookback.xmax * 1000);
+  const from = when(lookback.xmin * 1000);
+  const to = when(lookback.xmax * 1000);
   const l = lookback.loaded;
   let res = '';
   if (lookback.source() === 'ring') res = 'full resolution (live buffer)';
   else if (l) res = l.bucketMs <= l.periodS * 1000 * 1.001 ? 'full resolution' : `buckets of ${fmtBucket(l.bucketMs)}`;
   return `look-back · ${from} – ${to}${res ? ` · ${res}` : ''}`;
+}
+
+/** A window's edge: the clock, with the date once the window reaches over a day boundary. */
+function when(ms) {
+  const d0 = new Date(lookback.xmin * 1000);
+  const d1 = new Date(lookback.xmax * 1000);
+  if (d0.toDateString() === d1.toDateString()) return clock(ms);
+  const d = new Date(ms);
+  const p = (n) => String(n).padStart(2, '0');
+  return `${d.getFullYear()}-${p(d.getMonth() + 1)}-${p(d.getDate())} ${clock(ms)}`;
 }
 
 function fmtBucket(ms) {
