@@ -76,6 +76,7 @@ export class LookBack {
   /** Another daemon (the ring was reset): its loop has another start. */
   reset() {
     this.anchor = null;
+    if (this.active) this.setRange(this.xmin, this.xmax); // the ring no longer serves it
   }
 
   /**
@@ -205,6 +206,9 @@ export class LookBack {
     }
     this.version++;
     if (this.needsLoad()) {
+      // Loading from now on, not "no data" over what the last answer did not hold.
+      this.state = 'loading';
+      this.message = '';
       clearTimeout(this.debounce);
       if (now) this.load();
       else this.debounce = setTimeout(() => this.load(), DEBOUNCE_MS);
