@@ -165,14 +165,15 @@ export class LookBack {
     this.active = true;
     this.follow = w;
     clearInterval(this.followTimer);
-    this.followTimer = setInterval(() => this.followNewest(), FOLLOW_MS[w] ?? 10_000);
+    this.followTimer = setInterval(() => this.followNewest(true), FOLLOW_MS[w] ?? 10_000);
     this.followNewest();
   }
 
-  followNewest() {
+  /** The following window moved on; `quiet`: the data on screen stay until the answer (no "loading…" every 10 s). */
+  followNewest(quiet = false) {
     if (!this.active || !this.follow) return;
     const end = this.newestS();
-    this.setRange(end - this.follow, end, true);
+    this.setRange(end - this.follow, end, { now: true, quiet: quiet && !!this.loaded });
   }
 
   /** Drags by `frac` of the plot's width (positive: right, back in time). */
@@ -197,7 +198,7 @@ export class LookBack {
     this.setRange(c - at * next, c - at * next + next);
   }
 
-  setRange(xmin, xmax, now = false) {
+  setRange(xmin, xmax, { now = false, quiet = false } = {}) {
     this.xmin = xmin;
     this.xmax = xmax;
     if (!this.follow) {
@@ -207,10 +208,12 @@ export class LookBack {
     this.version++;
     if (this.needsLoad()) {
       // Loading from now on, not "no data" over what the last answer did not hold.
-      this.state = 'loading';
-      this.message = '';
+      if (!quiet) {
+        this.state = 'loading';
+        this.message = '';
+      }
       clearTimeout(this.debounce);
-      if (now) this.load();
+      if (now) this.load(quiet);
       else this.debounce = setTimeout(() => this.load(), DEBOUNCE_MS);
     }
     this.onChange();
@@ -253,7 +256,7 @@ export class LookBack {
   }
 
   /** GET /api/samples for the window and its margins, about a bucket per pixel. */
-  async load() {
+  async load(quiet = false) {
     this.cancel();
     if (!this.active) return;
     const span = this.xmax - this.xmin;
@@ -267,10 +270,12 @@ export class LookBack {
     this.ctrl = ctrl;
     this.requests++;
     this.lastUrl = url;
-    this.state = 'loading';
-    this.message = '';
-    this.version++;
-    this.onChange();
+    if (!quiet) {
+      this.state = 'loading';
+      this.message = '';
+      this.version++;
+      this.onChange();
+    }
     try {
       const data = await api('GET', url, undefined, { signal: ctrl.signal });
       if (seq !== this.seq) return;
