@@ -262,8 +262,16 @@ export class LookBack {
     const span = this.xmax - this.xmin;
     const margin = this.follow ? 0 : MARGIN * span;
     const fromMs = Math.floor((this.xmin - margin) * 1000);
-    const toMs = Math.ceil((this.xmax + margin) * 1000) + 1;
-    const points = Math.max(1, Math.min(100_000, Math.round((this.plotWidth() * (toMs - fromMs)) / (span * 1000))));
+    let toMs = Math.ceil((this.xmax + margin) * 1000) + 1;
+    let points = Math.max(1, Math.min(100_000, Math.round((this.plotWidth() * (toMs - fromMs)) / (span * 1000))));
+    // Zoomed in beyond one period per pixel: buckets of exactly one period (a range
+    // of whole periods), each holding one tick, instead of narrower ones, most of
+    // them empty, that would read as missing data.
+    const periodMs = this.stream.periodS * 1000;
+    if ((toMs - fromMs) / points < periodMs) {
+      points = Math.min(100_000, Math.ceil((toMs - fromMs) / periodMs));
+      toMs = fromMs + points * periodMs;
+    }
     const url = `/api/samples?from_unix_ms=${fromMs}&to_unix_ms=${toMs}&max_points=${points}&format=json`;
     const ctrl = new AbortController();
     const seq = ++this.seq;
