@@ -606,7 +606,6 @@ test('the charts look back past the live buffer: dragged, zoomed and 1 h from /a
     const rr = lookback.ringRange();
     return rr ? { start: rr[0], end: rr[1] } : null;
   });
-  const plotWidth = await page.evaluate(() => window.__motorlab.charts.plotWidth());
   const status = await (await rest.get(`${d.base}/api/status`)).json();
   const oldest = status.storage.oldest_unix_ms / 1000;
   assert.ok(ring0.start - oldest > 200, `the recording reaches ${ring0.start - oldest} s before the ring`);
@@ -629,6 +628,8 @@ test('the charts look back past the live buffer: dragged, zoomed and 1 h from /a
         return {
           url: l.url,
           points: l.points,
+          px: l.px,
+          plotWidth: charts.plotWidth(),
           bucketMs: l.bucketMs,
           periodMs: l.periodS * 1000,
           buckets: b.unix_ms.length,
@@ -657,8 +658,10 @@ test('the charts look back past the live buffer: dragged, zoomed and 1 h from /a
   assert.equal(dragged.clock, true, 'the look-back plots wall-clock time');
   assert.ok(dragged.xmax < ring0.end - 15, `the window ends at ${dragged.xmax}, 15 s before ${ring0.end}`);
   assert.ok(dragged.firstX !== null && dragged.firstX < ring0.start, `the charts start at ${dragged.firstX}, before the ring's first sample at ${ring0.start}`);
-  // A bucket per pixel column of the window, and half a window fetched on each side.
-  assert.ok(Math.abs(dragged.points - 2 * plotWidth) <= 2, `max_points ${dragged.points} for ${plotWidth} px`);
+  // A bucket per pixel column of the window, and half a window fetched on each side
+  // (the plot's width as the request was made: the side panel's content moves it).
+  assert.ok(Math.abs(dragged.px - dragged.plotWidth) < 0.15 * dragged.plotWidth, `asked for ${dragged.px} px, the plot is ${dragged.plotWidth} px wide`);
+  assert.ok(Math.abs(dragged.points - 2 * dragged.px) <= 2, `max_points ${dragged.points} for ${dragged.px} px`);
   assert.ok(requests.includes(new URL(dragged.url, d.base).href), `the data came from ${dragged.url}`);
   assert.deepEqual(await pressed(), { live: 'false', 'window-10': 'false', 'window-60': 'false', 'window-600': 'false', 'window-3600': 'false', 'window-86400': 'false' });
   assert.match(await page.textContent('[data-testid=stream-status]'), /^look-back · \d\d:\d\d:\d\d/);
@@ -680,7 +683,7 @@ test('the charts look back past the live buffer: dragged, zoomed and 1 h from /a
   const hour = await until(page, () => window.__motorlab.lookback.follow === 3600 && window.__motorlab.lookback.lastUrl).then(() => loaded());
   assert.ok(Math.abs(hour.xmax - hour.xmin - 3600) < 1, `1 h window: ${hour.xmax - hour.xmin} s`);
   assert.ok(hour.firstBucket !== null && hour.firstBucket < oldest + 5, `the hour starts with the recording (${hour.firstBucket - oldest} s after its first row)`);
-  assert.ok(Math.abs(hour.points - plotWidth) <= 2, `max_points ${hour.points} for ${plotWidth} px`);
+  assert.ok(Math.abs(hour.points - hour.px) <= 2, `max_points ${hour.points} for ${hour.px} px`);
   assert.deepEqual(await pressed(), { live: 'false', 'window-10': 'false', 'window-60': 'false', 'window-600': 'false', 'window-3600': 'true', 'window-86400': 'false' });
   // In pixels: the speed trace runs across the recording left of the ring, and the
   // abrupt fault's alarm has its side bar on the residual chart.

@@ -52,7 +52,7 @@ export class LookBack {
     this.anchor = null; // {offsetMs: unix_ms of the ring's loop tick 0, approx}
     this.anchorBusy = false;
     this.status = null; // the daemon's last /api/status
-    this.loaded = null; // {fromMs, toMs, bucketMs, periodS, data, columns, band}
+    this.loaded = null; // {fromMs, toMs, bucketMs, periodS, px, points, url, data, columns, band}
     this.state = 'idle'; // idle | loading | ready | empty | error
     this.message = '';
     this.version = 0; // bumped on every change: the page redraws only then
@@ -263,7 +263,8 @@ export class LookBack {
     const margin = this.follow ? 0 : MARGIN * span;
     const fromMs = Math.floor((this.xmin - margin) * 1000);
     let toMs = Math.ceil((this.xmax + margin) * 1000) + 1;
-    let points = Math.max(1, Math.min(100_000, Math.round((this.plotWidth() * (toMs - fromMs)) / (span * 1000))));
+    const px = this.plotWidth();
+    let points = Math.max(1, Math.min(100_000, Math.round((px * (toMs - fromMs)) / (span * 1000))));
     // Zoomed in beyond one period per pixel: buckets of exactly one period (a range
     // of whole periods), each holding one tick, instead of narrower ones, most of
     // them empty, that would read as missing data.
@@ -288,7 +289,7 @@ export class LookBack {
       const data = await api('GET', url, undefined, { signal: ctrl.signal });
       if (seq !== this.seq) return;
       if (!isBuckets(data)) throw new Error('the daemon answered /api/samples in a shape this page does not know');
-      this.loaded = { fromMs, toMs, bucketMs: data.bucket_ms, periodS: data.period_s, points, url, data, columns: null, band: undefined };
+      this.loaded = { fromMs, toMs, bucketMs: data.bucket_ms, periodS: data.period_s, px, points, url, data, columns: null, band: undefined };
       this.state = 'ready';
     } catch (e) {
       if (seq !== this.seq || (e && e.name === 'AbortError')) return;
