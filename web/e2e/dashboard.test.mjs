@@ -647,13 +647,45 @@ test('the charts look back past the live buffer: dragged, zoomed and 1 h from /a
       30_000,
     );
 
-  // 1. A drag to the right on the speed chart: back in time, beyond the ring.
+  // The anchor places the ring's ticks where the recording has them.
+  const probe = await page.evaluate(() => {
+    const { stream, lookback } = window.__motorlab;
+    const tick = stream.ring.firstTick() + 100;
+    return { tick, unixMs: lookback.toUnixS(tick * stream.periodS) * 1000 };
+  });
+  const rows = (await (await rest.get(`${d.base}/api/samples?from_unix_ms=${probe.unixMs - 20}&to_unix_ms=${probe.unixMs + 20}`)).json()).samples;
+  const row = rows.find((r) => r.loop_tick === probe.tick);
+  assert.ok(row && Math.abs(row.unix_ms - probe.unixMs) < 0.01, `loop tick ${probe.tick} at ${probe.unixMs} ms; recorded: ${JSON.stringify(row ?? rows.map((r) => r.loop_tick))}`);
+
   const over = await page.locator('[data-testid=chart-speed] .u-over').boundingBox();
   const y = over.y + over.height / 2;
-  await page.mouse.move(over.x + over.width * 0.2, y);
-  await page.mouse.down();
-  for (let k = 1; k <= 10; k++) await page.mouse.move(over.x + over.width * (0.2 + 0.05 * k), y);
-  await page.mouse.up();
+  /** A drag on the speed chart from `a` to `b` (fractions of the plot's width), in steps. */
+  const drag = async (a, b) => {
+    await page.mouse.move(over.x + over.width * a, y);
+    await page.mouse.down();
+    for (let k = 1; k <= 10; k++) await page.mouse.move(over.x + over.width * (a + ((b - a) * k) / 10), y);
+    await page.mouse.up();
+  };
+
+  // 0. Half a second back in the 10 s window: the ring holds it all, no request.
+  await page.click('[data-testid=window-10]');
+  await until(page, () => {
+    const { stream } = window.__motorlab;
+    return (stream.ring.lastTick() - stream.ring.firstTick()) * stream.periodS > 11;
+  });
+  await drag(0.3, 0.35);
+  const fromRing = await until(page, () => {
+    const { charts, stream, lookback } = window.__motorlab;
+    const v = charts.view;
+    return v.clock && v.source === 'ring' && lookback.shownState() === 'ready' ? { ring: v.ring === stream.ring, span: v.xmax - v.xmin, requests: lookback.requests } : null;
+  });
+  assert.deepEqual(fromRing, { ring: true, span: fromRing.span, requests: 0 });
+  assert.ok(Math.abs(fromRing.span - 10) < 1e-6, `a 10 s window: ${fromRing.span} s`);
+  await page.click('[data-testid=window-60]');
+  await until(page, () => !window.__motorlab.charts.view.clock && window.__motorlab.charts.view.ring === window.__motorlab.stream.ring);
+
+  // 1. A drag to the right on the speed chart: back in time, beyond the ring.
+  await drag(0.2, 0.7);
   const dragged = await loaded();
   assert.equal(dragged.clock, true, 'the look-back plots wall-clock time');
   assert.ok(dragged.xmax < ring0.end - 15, `the window ends at ${dragged.xmax}, 15 s before ${ring0.end}`);
