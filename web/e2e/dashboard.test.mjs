@@ -571,7 +571,7 @@ test('a daemon with a token asks for it before starting an experiment, then star
   for (const e of s.offline) assert.match(e, /401|Unauthorized|Failed to load resource/, e);
 });
 
-test('the charts look back past the live buffer: dragged, zoomed and 1 h from /api/samples, then live again', async (t) => {
+test('the charts look back past the live buffer: dragged, zoomed, 1 h and 24 h from /api/samples, then live again', async (t) => {
   // Free pace: an experiment of four simulated minutes is recorded in seconds, before
   // the page opens, so the recording holds far more than the stream's 10 s backfill.
   const dir = tempDir();
@@ -733,6 +733,13 @@ test('the charts look back past the live buffer: dragged, zoomed and 1 h from /a
   assert.ok(before.xmax < oldest, `the window ends at ${before.xmax}, before the recording's start ${oldest}`);
   assert.equal(before.text, 'no data recorded here');
   await shot(page, '11-lookback-empty.png');
+
+  // 24 h: the newest day, a bucket per pixel column as well.
+  await page.click('[data-testid=window-86400]');
+  const day = await until(page, () => window.__motorlab.lookback.follow === 86400 && window.__motorlab.lookback.lastUrl).then(() => loaded());
+  assert.ok(Math.abs(day.xmax - day.xmin - 86400) < 1, `24 h window: ${day.xmax - day.xmin} s`);
+  assert.ok(Math.abs(day.points - day.px) <= 2 && day.buckets > 0, `max_points ${day.points} for ${day.px} px, ${day.buckets} buckets`);
+  assert.equal((await pressed())['window-86400'], 'true');
 
   // 5. Live again: the ring in loop seconds, the 60 s window it was in, drawn as it streams.
   await page.click('[data-testid=live]');
