@@ -475,7 +475,7 @@ function fmtBucket(ms) {
 function showLookbackState() {
   const el = $('lookback-state');
   const s = lookback.shownState();
-  el.dataset.state = s;
+  if (el.dataset.state !== s) el.dataset.state = s; // called every frame: no needless DOM writes
   setText(el, s === 'error' ? `${LOOKBACK_TEXT.error}: ${lookback.message}` : LOOKBACK_TEXT[s] ?? '');
 }
 
