@@ -199,8 +199,9 @@ const BUCKET_SERIES = [
 /** Whether `data` is a decimated answer of /api/samples these charts can draw. */
 export function isBuckets(data) {
   const b = data && data.buckets;
-  if (!b || !Array.isArray(b.unix_ms) || !(data.bucket_ms > 0) || !(data.period_s > 0)) return false;
+  if (!b || !Array.isArray(b.unix_ms) || !(data.period_s > 0)) return false;
   const n = b.unix_ms.length;
+  if (!(data.bucket_ms > 0) && n > 0) return false; // an empty range has width 0, and no bucket
   const same = (a) => Array.isArray(a) && a.length === n;
   return (
     same(b.ticks) &&
