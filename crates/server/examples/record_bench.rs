@@ -325,7 +325,7 @@ fn main() {
     let mut points = 0;
     for _ in 0..5 {
         let t = Instant::now();
-        let d = decimate(&db, from, to, 2000).expect("a decimated range");
+        let d = decimate(&db, from, to, 2000, PERIOD_S * 1000.0).expect("a decimated range");
         times.push(t.elapsed().as_secs_f64() * 1000.0);
         points = d.buckets.unix_ms.len();
     }

@@ -381,7 +381,8 @@ async fn a_decimated_range_holds_every_tick_once_with_its_extremes() {
             num(&rows[0]["y"]).to_bits()
         );
     }
-    // When a bucket is a period or less, each is one tick: full resolution.
+    // Asked for more buckets than ticks, each bucket is one period holding one
+    // tick: full resolution.
     let dec: Value = serde_json::from_slice(
         &bytes(
             &api,

@@ -220,8 +220,10 @@ pub(super) async fn get_range(
         ("software", format!("motorlab {}", d.version)),
     ];
     if let Some(n) = q.max_points {
-        let decimated =
-            super::body::blocking(move || crate::store::decimate(&db, from, to, n)).await?;
+        let decimated = super::body::blocking(move || {
+            crate::store::decimate(&db, from, to, n, period_s * 1000.0)
+        })
+        .await?;
         metadata.push(("bucket_ms", json!(decimated.bucket_ms).to_string()));
         let headers = format.headers(&name);
         return Ok(match format {

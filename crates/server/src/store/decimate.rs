@@ -104,7 +104,10 @@ impl Builder {
         experiment: Option<i64>,
         spans: &[Span; 4],
     ) {
-        let index = ((unix_ms - self.from) / self.width).floor() as i64;
+        // A tick's instant is origin + tick × period in floating point: one on a
+        // bucket's edge may come out an ulp early, and must not fall into the
+        // bucket before (a millionth of a bucket of slack).
+        let index = ((unix_ms - self.from) / self.width + 1e-6).floor() as i64;
         match self.acc.as_mut() {
             Some(a) if a.index == index => {
                 a.ticks += ticks;
@@ -151,16 +154,22 @@ fn one(v: f64) -> Span {
     }
 }
 
-/// `[from_ms, to_ms)` in at most `max_points` buckets, on a read-only connection of
-/// its own.
+/// `[from_ms, to_ms)` in at most `max_points` buckets, each at least `min_bucket_ms`
+/// wide (the loop's period: a narrower bucket could only be empty or hold one
+/// tick), on a read-only connection of its own.
 pub fn decimate(
     db: &Path,
     from_ms: f64,
     to_ms: f64,
     max_points: u32,
+    min_bucket_ms: f64,
 ) -> Result<Decimated, StoreError> {
     // An empty range: no bucket, width 0.
-    let width = (to_ms - from_ms).max(0.0) / f64::from(max_points.max(1));
+    let width = if to_ms > from_ms {
+        ((to_ms - from_ms) / f64::from(max_points.max(1))).max(min_bucket_ms)
+    } else {
+        0.0
+    };
     let conn = super::read::reader(db)?;
     let what = "reading recorded ticks";
     let mut b = Builder {
