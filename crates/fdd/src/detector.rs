@@ -55,6 +55,30 @@ impl TickOutput {
     pub fn alarm(&self) -> bool {
         self.residual_alarm.is_some() || self.invalid_alarm
     }
+
+    /// Whether two outputs are the same bit for bit: floats compared by their bit
+    /// patterns (a NaN equals itself, -0 is not +0), unlike `==`. What a replay
+    /// that claims to reproduce a tick is held to.
+    pub fn same_bits(&self, other: &TickOutput) -> bool {
+        let f = |x: f64, y: f64| x.to_bits() == y.to_bits();
+        let (a, b) = (self, other);
+        a.tick == b.tick
+            && f(a.t_s, b.t_s)
+            && f(a.y, b.y)
+            && f(a.y_hat, b.y_hat)
+            && f(a.r, b.r)
+            && f(a.u_applied, b.u_applied)
+            && a.valid == b.valid
+            && a.residual_alarm == b.residual_alarm
+            && a.invalid_alarm == b.invalid_alarm
+            && a.residual_event == b.residual_event
+            && a.invalid_event == b.invalid_event
+            && a.truth.active == b.truth.active
+            && f(a.truth.sensor_offset, b.truth.sensor_offset)
+            && a.truth.sensor_disconnected == b.truth.sensor_disconnected
+            && f(a.truth.actuator_offset, b.truth.actuator_offset)
+            && a.truth.actuator_disconnected == b.truth.actuator_disconnected
+    }
 }
 
 /// A fault schedule compiled at another period than the detector's.

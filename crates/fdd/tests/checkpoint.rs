@@ -5,24 +5,8 @@
 mod util;
 
 use motorlab_fdd::{Detector, DetectorState, FaultInjector, Scenario, TickOutput};
-use util::{TS, alarm, paper_design};
 
-/// Every field of two tick outputs, floats compared by their bits (NaN and -0 too).
-fn same_bits(a: &TickOutput, b: &TickOutput) -> bool {
-    let f = |x: f64, y: f64| x.to_bits() == y.to_bits();
-    a.tick == b.tick
-        && f(a.t_s, b.t_s)
-        && f(a.y, b.y)
-        && f(a.y_hat, b.y_hat)
-        && f(a.r, b.r)
-        && f(a.u_applied, b.u_applied)
-        && a.valid == b.valid
-        && a.residual_alarm == b.residual_alarm
-        && a.invalid_alarm == b.invalid_alarm
-        && a.residual_event == b.residual_event
-        && a.invalid_event == b.invalid_event
-        && a.truth == b.truth
-}
+use util::{TS, alarm, paper_design};
 
 struct Tick {
     before: DetectorState,
@@ -89,7 +73,7 @@ fn a_resumed_detector_continues_the_online_run_bit_for_bit() {
             }
             let replayed = det.step_with(t.measured, t.u, t.out.truth);
             assert!(
-                same_bits(&replayed, &t.out),
+                replayed.same_bits(&t.out),
                 "tick {} (resumed at {start}, {i} in): {replayed:?} != {:?}",
                 t.out.tick,
                 t.out

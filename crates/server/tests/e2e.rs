@@ -409,9 +409,13 @@ async fn an_accelerated_run_keeps_the_recorder_backlog_bounded_and_records_every
     );
     assert!(d.server.daemon.recorder.flush(Duration::from_secs(30)));
     let (_, st) = d.get("/api/status").await;
-    assert_eq!(st["recorder"]["backlog_rows"], 0, "{st}");
+    // Monitoring goes on being recorded after the run: no exact 0 to wait for, but
+    // nothing lost. The bound: the ticks the hub lets wait, a ring more (a pass),
+    // and the open chunk the recorder has taken and writes at its interval.
+    assert_eq!(st["storage"]["samples_lost"], 0, "{st}");
     let bound = motorlab_server::daemon::ACCELERATED_BACKLOG_ROWS
-        + motorlab_rt::LoopConfig::default().sample_capacity as u64;
+        + motorlab_rt::LoopConfig::default().sample_capacity as u64
+        + (motorlab_server::store::CHUNK_S / 0.005) as u64;
     let peak = st["recorder"]["backlog_peak_rows"].as_u64().unwrap();
     assert!(
         peak <= bound,

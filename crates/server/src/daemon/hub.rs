@@ -23,7 +23,9 @@ const HUB_NAP: Duration = Duration::from_millis(2);
 /// With `pace = "free"`, the hub waits while the recorder has more ticks than this
 /// still to take into its chunks (100 s of samples at 200 Hz). A hub pass hands over at
 /// most one ring of samples ([`motorlab_rt::LoopConfig::sample_capacity`]) before it checks
-/// again, so the backlog never exceeds this plus the ring's capacity.
+/// again, and the recorder writes every chunk it closes at once, so the backlog never
+/// exceeds this plus the ring's capacity plus one open chunk
+/// ([`crate::store::CHUNK_S`] of ticks).
 pub const ACCELERATED_BACKLOG_ROWS: u64 = 20_000;
 
 /// The hub's pending WebSocket batch.

@@ -281,6 +281,20 @@ impl Columns {
     }
 }
 
+/// Rows gathered into a batch of their table's columns, a Parquet row group.
+pub trait Batch<R>: Default {
+    /// Adds a row.
+    fn push(&mut self, row: &R);
+    /// Rows gathered.
+    fn len(&self) -> usize;
+    /// None gathered.
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    /// The batch, leaving this empty.
+    fn take(&mut self) -> Vec<Values>;
+}
+
 /// A batch of an experiment's samples, in [`SAMPLE_FIELDS`].
 #[derive(Debug)]
 pub struct SampleColumns(Columns);
@@ -291,9 +305,8 @@ impl Default for SampleColumns {
     }
 }
 
-impl SampleColumns {
-    /// Adds a row.
-    pub fn push(&mut self, s: &SampleRow) {
+impl Batch<SampleRow> for SampleColumns {
+    fn push(&mut self, s: &SampleRow) {
         let c = &mut self.0;
         c.u64(0, s.tick);
         c.u64(1, s.loop_tick);
@@ -307,18 +320,11 @@ impl SampleColumns {
         c.truth(9, s);
     }
 
-    /// Rows gathered.
-    pub fn len(&self) -> usize {
+    fn len(&self) -> usize {
         self.0.len()
     }
 
-    /// None gathered.
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-
-    /// The batch, leaving this empty.
-    pub fn take(&mut self) -> Vec<Values> {
+    fn take(&mut self) -> Vec<Values> {
         self.0.take(&SAMPLE_FIELDS)
     }
 }
@@ -333,9 +339,8 @@ impl Default for TickColumns {
     }
 }
 
-impl TickColumns {
-    /// Adds a row.
-    pub fn push(&mut self, t: &TickRow) {
+impl Batch<TickRow> for TickColumns {
+    fn push(&mut self, t: &TickRow) {
         let c = &mut self.0;
         let s = &t.sample;
         c.f64(0, t.unix_ms);
@@ -347,18 +352,11 @@ impl TickColumns {
         c.truth(13, s);
     }
 
-    /// Rows gathered.
-    pub fn len(&self) -> usize {
+    fn len(&self) -> usize {
         self.0.len()
     }
 
-    /// None gathered.
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-
-    /// The batch, leaving this empty.
-    pub fn take(&mut self) -> Vec<Values> {
+    fn take(&mut self) -> Vec<Values> {
         self.0.take(&TICK_FIELDS)
     }
 }

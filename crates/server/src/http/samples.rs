@@ -22,8 +22,8 @@ use super::experiments::row;
 use super::limits::{MAX_POINTS, MAX_UNIX_MS};
 use crate::daemon::Daemon;
 use crate::export::{
-    BUCKET_FIELDS, Field, ParquetStream, SAMPLE_FIELDS, SampleColumns, TICK_FIELDS, TickColumns,
-    Values, bucket_columns, bucket_csv_header, write_bucket_csv,
+    BUCKET_FIELDS, Batch, Field, ParquetStream, SAMPLE_FIELDS, SampleColumns, TICK_FIELDS,
+    TickColumns, Values, bucket_columns, bucket_csv_header, write_bucket_csv,
 };
 use crate::model::{SampleRow, TickRow};
 
@@ -95,40 +95,12 @@ pub(super) async fn get_samples(
         ("period_s", json!(period_s).to_string()),
         ("software", format!("motorlab {}", d.version)),
     ];
-    let body = stream(move |out| {
-        let mut w = Writer::new(format, &SAMPLE_FIELDS, &metadata, out)?;
-        w.begin(
-            SampleRow::CSV_HEADER,
-            &format!(
-                "{{\"experiment_id\":{id},\"period_s\":{},\"samples\":[",
-                json!(period_s)
-            ),
-        )?;
-        let mut batch = SampleColumns::default();
-        let mut failed = None;
-        let read = crate::store::each_sample(&db, id, |r| {
-            let sent = match format {
-                Format::Csv => w.csv(|s| r.write_csv(s)),
-                Format::Json => w.json(r),
-                Format::Parquet => {
-                    batch.push(r);
-                    if batch.len() >= ROW_GROUP {
-                        w.parquet(&batch.take())
-                    } else {
-                        Ok(())
-                    }
-                }
-            };
-            sent.map_err(|e| failed = Some(e)).is_ok()
-        });
-        if let Some(e) = failed {
-            return Err(e);
-        }
-        read.map_err(|e| Stop::Failed(e.to_string()))?;
-        if !batch.is_empty() {
-            w.parquet(&batch.take())?;
-        }
-        w.end("]}")
+    let head = format!(
+        "{{\"experiment_id\":{id},\"period_s\":{},\"samples\":[",
+        json!(period_s)
+    );
+    let body = download::<SampleRow, SampleColumns>(format, metadata, head, move |f| {
+        crate::store::each_sample(&db, id, f)
     });
     Ok((format.headers(&format!("experiment-{id}")), body).into_response())
 }
@@ -253,25 +225,67 @@ pub(super) async fn get_range(
             }
         });
     }
-    let body = stream(move |out| {
-        let mut w = Writer::new(format, &TICK_FIELDS, &metadata, out)?;
-        w.begin(
-            TickRow::CSV_HEADER,
-            &format!(
-                "{{\"from_unix_ms\":{},\"to_unix_ms\":{},\"period_s\":{},\"samples\":[",
-                json!(from),
-                json!(to),
-                json!(period_s)
-            ),
-        )?;
-        let mut batch = TickColumns::default();
+    let head = format!(
+        "{{\"from_unix_ms\":{},\"to_unix_ms\":{},\"period_s\":{},\"samples\":[",
+        json!(from),
+        json!(to),
+        json!(period_s)
+    );
+    let body = download::<TickRow, TickColumns>(format, metadata, head, move |f| {
+        crate::store::each_tick(&db, from, to, f)
+    });
+    Ok((format.headers(&name), body).into_response())
+}
+
+/// A table's row as a download writes it: JSON, a CSV line, or into a Parquet
+/// batch of its table's columns.
+trait Row: serde::Serialize {
+    /// Its table's columns.
+    const FIELDS: &'static [Field];
+    /// Its CSV header.
+    const CSV_HEADER: &'static str;
+    /// Appends its CSV line.
+    fn csv(&self, out: &mut String);
+}
+
+impl Row for SampleRow {
+    const FIELDS: &'static [Field] = &SAMPLE_FIELDS;
+    const CSV_HEADER: &'static str = SampleRow::CSV_HEADER;
+    fn csv(&self, out: &mut String) {
+        self.write_csv(out);
+    }
+}
+
+impl Row for TickRow {
+    const FIELDS: &'static [Field] = &TICK_FIELDS;
+    const CSV_HEADER: &'static str = TickRow::CSV_HEADER;
+    fn csv(&self, out: &mut String) {
+        self.write_csv(out);
+    }
+}
+
+/// The rows `read` passes to its callback (until that returns false), as a
+/// streamed body in `format`; `json_head` opens the JSON object whose `samples`
+/// array the rows fill.
+fn download<R: Row, B: Batch<R> + Send + 'static>(
+    format: Format,
+    metadata: Vec<(&'static str, String)>,
+    json_head: String,
+    read: impl FnOnce(&mut dyn FnMut(&R) -> bool) -> Result<(), crate::store::StoreError>
+    + Send
+    + 'static,
+) -> axum::body::Body {
+    stream(move |out| {
+        let mut w = Writer::new(format, R::FIELDS, &metadata, out)?;
+        w.begin(R::CSV_HEADER, &json_head)?;
+        let mut batch = B::default();
         let mut failed = None;
-        let read = crate::store::each_tick(&db, from, to, |t| {
+        let read = read(&mut |r: &R| {
             let sent = match format {
-                Format::Csv => w.csv(|s| t.write_csv(s)),
-                Format::Json => w.json(t),
+                Format::Csv => w.csv(|s| r.csv(s)),
+                Format::Json => w.json(r),
                 Format::Parquet => {
-                    batch.push(t);
+                    batch.push(r);
                     if batch.len() >= ROW_GROUP {
                         w.parquet(&batch.take())
                     } else {
@@ -289,8 +303,7 @@ pub(super) async fn get_range(
             w.parquet(&batch.take())?;
         }
         w.end("]}")
-    });
-    Ok((format.headers(&name), body).into_response())
+    })
 }
 
 /// Why a streamed download ended early.
@@ -319,7 +332,7 @@ impl Writer {
     fn new(
         format: Format,
         fields: &'static [Field],
-        metadata: &[(&str, String)],
+        metadata: &[(&'static str, String)],
         out: Out,
     ) -> Result<Self, Stop> {
         let parquet = match format {

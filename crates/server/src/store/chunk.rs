@@ -224,31 +224,6 @@ pub struct Open {
     blocks: Vec<Block>,
 }
 
-/// Every field of two tick outputs, floats by their bits (NaN and -0 included).
-fn same_bits(a: &TickOutput, b: &TickOutput) -> bool {
-    let f = |x: f64, y: f64| x.to_bits() == y.to_bits();
-    a.tick == b.tick
-        && f(a.t_s, b.t_s)
-        && f(a.y, b.y)
-        && f(a.y_hat, b.y_hat)
-        && f(a.r, b.r)
-        && f(a.u_applied, b.u_applied)
-        && a.valid == b.valid
-        && a.residual_alarm == b.residual_alarm
-        && a.invalid_alarm == b.invalid_alarm
-        && a.residual_event == b.residual_event
-        && a.invalid_event == b.invalid_event
-        && same_truth(&a.truth, &b.truth)
-}
-
-fn same_truth(a: &FaultTruth, b: &FaultTruth) -> bool {
-    a.active == b.active
-        && a.sensor_offset.to_bits() == b.sensor_offset.to_bits()
-        && a.sensor_disconnected == b.sensor_disconnected
-        && a.actuator_offset.to_bits() == b.actuator_offset.to_bits()
-        && a.actuator_disconnected == b.actuator_disconnected
-}
-
 fn same_state(a: &DetectorState, b: &DetectorState) -> bool {
     a.to_bytes() == b.to_bytes()
 }
@@ -301,7 +276,7 @@ impl Open {
         if let Some(design) = &seg.design {
             let mut det = Detector::resume(design, &s.state);
             let out = det.step_with(s.measured_rad_s, s.u_command_v, s.out.truth);
-            if same_bits(&out, &s.out) {
+            if out.same_bits(&s.out) {
                 open.checkpoint = Some(s.state);
                 open.replay = Some(det);
             }
@@ -360,7 +335,7 @@ impl Open {
             // A tick that does not reproduce closes the chunk: the replay is not
             // used again, so its advanced state needs no undoing.
             let out = det.step_with(s.measured_rad_s, s.u_command_v, s.out.truth);
-            if !same_bits(&out, &s.out) {
+            if !out.same_bits(&s.out) {
                 return false;
             }
         }

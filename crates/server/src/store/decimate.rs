@@ -15,9 +15,9 @@ use std::path::Path;
 use rusqlite::params;
 use serde::Serialize;
 
-use super::chunk::{self, BLOCK_S, Block, ChunkHead, Span, tick_unix_ms};
+use super::chunk::{self, BLOCK_S, Block, Span, tick_unix_ms};
 use super::error::{StoreError, err};
-use super::read::{Segments, chunk_error};
+use super::read::{Segments, chunk_error, chunk_head};
 
 /// Buckets at least this many blocks wide come from the summaries.
 pub const SUMMARY_BLOCKS: f64 = 4.0;
@@ -201,12 +201,7 @@ pub fn decimate(
         .map_err(err(db, what))?;
     let mut rows = stmt.query(params![from_ms, to_ms]).map_err(err(db, what))?;
     while let Some(r) = rows.next().map_err(err(db, what))? {
-        let head = ChunkHead {
-            segment: r.get(0).map_err(err(db, what))?,
-            first_tick: r.get::<_, i64>(1).map_err(err(db, what))? as u64,
-            ticks: r.get::<_, i64>(2).map_err(err(db, what))? as u64,
-            experiment_id: r.get(3).map_err(err(db, what))?,
-        };
+        let head = chunk_head(r).map_err(err(db, what))?;
         let blob: Vec<u8> = r.get(4).map_err(err(db, what))?;
         let seg = segments.get(&conn, db, head.segment)?;
         if summaries {

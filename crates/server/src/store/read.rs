@@ -287,6 +287,17 @@ impl Segments {
     }
 }
 
+/// A chunk's head from a row whose first four columns are segment, first_tick,
+/// ticks and experiment_id.
+pub(super) fn chunk_head(r: &rusqlite::Row<'_>) -> rusqlite::Result<ChunkHead> {
+    Ok(ChunkHead {
+        segment: r.get(0)?,
+        first_tick: r.get::<_, i64>(1)? as u64,
+        ticks: r.get::<_, i64>(2)? as u64,
+        experiment_id: r.get(3)?,
+    })
+}
+
 pub(super) fn chunk_error(db: &Path, e: &chunk::ChunkError) -> StoreError {
     StoreError {
         path: db.display().to_string(),
@@ -309,12 +320,7 @@ fn each_chunk_tick(
     let mut stmt = conn.prepare(sql).map_err(err(db, what))?;
     let mut rows = stmt.query(args).map_err(err(db, what))?;
     while let Some(r) = rows.next().map_err(err(db, what))? {
-        let head = ChunkHead {
-            segment: r.get(0).map_err(err(db, what))?,
-            first_tick: r.get::<_, i64>(1).map_err(err(db, what))? as u64,
-            ticks: r.get::<_, i64>(2).map_err(err(db, what))? as u64,
-            experiment_id: r.get(3).map_err(err(db, what))?,
-        };
+        let head = chunk_head(r).map_err(err(db, what))?;
         let data = r
             .get_ref(4)
             .map_err(err(db, what))?
