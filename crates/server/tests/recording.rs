@@ -648,3 +648,148 @@ fn retention_deletes_old_monitoring_and_keeps_experiments_and_alarm_context() {
     assert!(after.oldest_unix_ms > before.oldest_unix_ms);
     assert_eq!(opened.store.integrity_check().unwrap(), "ok");
 }
+
+// ------------------------------------------------------------------ migration
+
+/// Schema 1 as motorlab wrote it (before issue 14): one row a tick, experiments
+/// only. A fixture: what a lab's existing recording holds.
+const SCHEMA_1: &str = "
+    CREATE TABLE experiments (
+        id INTEGER PRIMARY KEY, name TEXT, state TEXT NOT NULL, schedule TEXT NOT NULL,
+        provenance TEXT NOT NULL, created_ms INTEGER NOT NULL, started_ms INTEGER,
+        ended_ms INTEGER, message TEXT, score TEXT);
+    CREATE TABLE samples (
+        experiment_id INTEGER NOT NULL REFERENCES experiments(id) ON DELETE CASCADE,
+        tick INTEGER NOT NULL, loop_tick INTEGER NOT NULL, t_s REAL NOT NULL, u_v REAL,
+        y REAL, y_hat REAL, r REAL, alarm INTEGER NOT NULL, late INTEGER NOT NULL,
+        fault_active INTEGER NOT NULL, sensor_offset REAL NOT NULL,
+        sensor_disconnected INTEGER NOT NULL, actuator_offset REAL NOT NULL,
+        actuator_disconnected INTEGER NOT NULL,
+        PRIMARY KEY (experiment_id, tick)) WITHOUT ROWID;
+    CREATE TABLE storage_probe (x BLOB);
+    CREATE TABLE experiment_ids (last INTEGER NOT NULL);
+    INSERT INTO experiment_ids (last) VALUES (2);
+    PRAGMA user_version = 1;";
+
+#[test]
+fn a_schema_1_recording_migrates_into_chunks_bit_for_bit() {
+    use motorlab_server::model::SampleRow;
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join(motorlab_server::store::DB_FILE);
+    let started_ms: i64 = 1_765_000_000_000;
+    // Experiment 1: 3000 ticks, a missed period at tick 1000 (loop ticks jump by
+    // two), NaN measurements (stored as NULL), an alarm, a sensor offset.
+    let rows: Vec<SampleRow> = (0..3000u64)
+        .map(|k| {
+            let loop_tick = 100 + k + u64::from(k >= 1000);
+            let y = if (500..505).contains(&k) {
+                f64::NAN
+            } else {
+                5.0 + (k as f64 * 0.37).sin() * 0.01
+            };
+            SampleRow {
+                tick: k,
+                loop_tick,
+                t_s: k as f64 * 0.005,
+                u_v: 6.0,
+                y,
+                y_hat: 4.99 + (k as f64 * 0.11).cos() * 0.001,
+                r: if y.is_nan() { f64::NAN } else { y - 4.99 },
+                alarm: (1500..1600).contains(&k),
+                late: k == 1000,
+                fault_active: k >= 2000,
+                sensor_offset: if k >= 2000 { 0.5 } else { 0.0 },
+                sensor_disconnected: false,
+                actuator_offset: 0.0,
+                actuator_disconnected: false,
+            }
+        })
+        .collect();
+    {
+        let c = rusqlite::Connection::open(&db).unwrap();
+        c.execute_batch(SCHEMA_1).unwrap();
+        let provenance = json!({"config": {"loop": {"period_s": 0.005}}}).to_string();
+        c.execute(
+            "INSERT INTO experiments VALUES (1, 'old', 'finished', '{}', ?1, ?2, ?2, ?3, NULL, NULL)",
+            rusqlite::params![provenance, started_ms, started_ms + 15_000],
+        )
+        .unwrap();
+        c.execute(
+            "INSERT INTO experiments VALUES (2, NULL, 'queued', '{}', ?1, ?2, NULL, NULL, NULL, NULL)",
+            rusqlite::params![provenance, started_ms],
+        )
+        .unwrap();
+        let finite = |v: f64| v.is_finite().then_some(v);
+        for r in &rows {
+            c.execute(
+                "INSERT INTO samples VALUES (1, ?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14)",
+                rusqlite::params![
+                    r.tick as i64, r.loop_tick as i64, r.t_s, finite(r.u_v), finite(r.y),
+                    finite(r.y_hat), finite(r.r), r.alarm, r.late, r.fault_active,
+                    r.sensor_offset, r.sensor_disconnected, r.actuator_offset,
+                    r.actuator_disconnected
+                ],
+            )
+            .unwrap();
+        }
+    }
+    let bits = |r: &SampleRow| {
+        vec![
+            r.tick,
+            r.loop_tick,
+            r.t_s.to_bits(),
+            r.u_v.to_bits(),
+            r.y.to_bits(),
+            r.y_hat.to_bits(),
+            r.r.to_bits(),
+            u64::from(r.alarm),
+            u64::from(r.late),
+            u64::from(r.fault_active),
+            r.sensor_offset.to_bits(),
+        ]
+    };
+    for open in 0..2 {
+        // The first open migrates; the second finds schema 2 and changes nothing.
+        let opened = Store::open(dir.path()).unwrap();
+        let got = opened.store.samples(1).unwrap();
+        assert_eq!(got.len(), rows.len(), "open {open}");
+        for (g, r) in got.iter().zip(&rows) {
+            // NaN as recorded: schema 1 kept NULL, read back as the canonical NaN.
+            assert_eq!(bits(g), bits(r), "open {open}, tick {}", r.tick);
+        }
+        let e = opened.store.get(1).unwrap().unwrap();
+        assert_eq!(e.samples, 3000);
+        assert_eq!(
+            opened.closed.len(),
+            usize::from(open == 0),
+            "experiment 2 closed once"
+        );
+        // In the range too, at started_ms + its ticks.
+        let mut first = None;
+        let mut n = 0;
+        motorlab_server::store::each_tick(opened.store.path(), 0.0, 1e16, |t| {
+            first.get_or_insert(t.unix_ms);
+            n += 1;
+            true
+        })
+        .unwrap();
+        assert_eq!((first, n), (Some(started_ms as f64), 3000));
+        assert_eq!(opened.store.integrity_check().unwrap(), "ok");
+    }
+    let c = rusqlite::Connection::open(&db).unwrap();
+    let old: i64 = c
+        .query_row(
+            "SELECT count(*) FROM sqlite_master WHERE name = 'samples'",
+            [],
+            |r| r.get(0),
+        )
+        .unwrap();
+    let version: i64 = c
+        .query_row("PRAGMA user_version", [], |r| r.get(0))
+        .unwrap();
+    assert_eq!(
+        (old, version),
+        (0, 2),
+        "the old table is gone, the schema is 2"
+    );
+}
