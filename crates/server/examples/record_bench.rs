@@ -186,10 +186,14 @@ fn recorder_cpu_once() -> f64 {
     let Ok(tasks) = std::fs::read_dir("/proc/self/task") else {
         return f64::NAN;
     };
+    // The newest recorder (the highest thread id): a store just dropped may still
+    // be finishing its own.
+    let mut newest: Option<(u64, f64)> = None;
     for t in tasks.flatten() {
+        let tid: u64 = t.file_name().to_string_lossy().parse().unwrap_or(0);
         let comm = std::fs::read_to_string(t.path().join("comm")).unwrap_or_default();
         // The kernel keeps 15 bytes of a thread's name: "motorlab-record".
-        if comm.trim() == &"motorlab-recorder"[..15] {
+        if comm.trim() == &"motorlab-recorder"[..15] && newest.is_none_or(|(n, _)| tid > n) {
             let stat = std::fs::read_to_string(t.path().join("stat")).unwrap_or_default();
             // Fields after the parenthesised name: utime is the 14th field, stime
             // the 15th (clock ticks, 100 a second here).
@@ -197,10 +201,10 @@ fn recorder_cpu_once() -> f64 {
             let f: Vec<&str> = rest.split_whitespace().collect();
             let ticks: f64 = f.get(11).and_then(|v| v.parse().ok()).unwrap_or(0.0)
                 + f.get(12).and_then(|v| v.parse().ok()).unwrap_or(0.0);
-            return ticks / 100.0;
+            newest = Some((tid, ticks / 100.0));
         }
     }
-    f64::NAN
+    newest.map_or(f64::NAN, |(_, s)| s)
 }
 
 /// The child of the crash measurement: records at 200 Hz until killed, printing
