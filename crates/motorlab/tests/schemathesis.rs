@@ -27,8 +27,11 @@ const INSTALL: &str =
     "run `cargo xtask setup` (it installs schemathesis==4.32.5 into target/xtask/venv)";
 /// What schemathesis may spend generating and sending requests (s).
 const BUDGET_S: u64 = 100;
-/// The whole run, start-up and shrinking included, is killed after this.
-const HARD_LIMIT: Duration = Duration::from_secs(170);
+/// The whole run, start-up, the stateful phase and shrinking included, is killed
+/// after this: a failure bound, not a pace. 170 s was beaten once on a clean clone
+/// (the two runs of this file share two cores, and the recording's range downloads
+/// of a debug build are the heaviest answers), where a run takes about 107 s here.
+const HARD_LIMIT: Duration = Duration::from_secs(360);
 const TOKEN: &str = "schemathesis-token-0123456789";
 
 /// Runs schemathesis' CLI through python3 (the xtask venv's when it is there), so no
