@@ -587,11 +587,14 @@ test('the charts look back past the live buffer: dragged, zoomed, 1 h and 24 h f
   const created = await rest.post(`${d.base}/api/experiments`, { data: schedule });
   assert.equal(created.status(), 201, await created.text());
   const { id } = await created.json();
+  // Until it has finished: a condition polled, failing after 120 s (a bound, not a pace).
+  const deadline = Date.now() + 120_000;
   for (let state = ''; state !== 'finished'; ) {
     const e = await (await rest.get(`${d.base}/api/experiments/${id}`)).json();
     state = e.state;
     assert.ok(['queued', 'running', 'finished'].includes(state), `experiment #${id}: ${state}`);
-    if (state !== 'finished') await new Promise((r) => setTimeout(r, 100)); // the poll's pace, not a wait for time to pass
+    assert.ok(Date.now() < deadline, `experiment #${id} not finished within 120 s: ${state}`);
+    if (state !== 'finished') await new Promise((r) => setTimeout(r, 100)); // the poll's interval
   }
 
   const { page, errors } = await open(t, d.base, '?window=60');

@@ -9,8 +9,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use futures_util::{SinkExt, StreamExt};
-use motorlab_fdd::{Detector, EpisodeLog, Scenario, TickOutput};
-use motorlab_rt::{Engine, run_unpaced};
+use motorlab_fdd::{EpisodeLog, Scenario, TickOutput};
 use serde_json::{Value, json};
 use tokio_tungstenite::tungstenite::Message;
 
@@ -87,22 +86,6 @@ impl Daemon {
     }
 }
 
-/// The offline run of `simulate` on the same configuration: every tick's output.
-fn offline(s: &motorlab_config::Setup, scenario: Scenario) -> Vec<TickOutput> {
-    let motorlab_daq::CardSetup::Sim(cfg) = &s.card else {
-        unreachable!()
-    };
-    let mut e = Engine::new(
-        motorlab_daq::SimCard::new(cfg.clone()).unwrap(),
-        Detector::new(&s.design.observer, s.alarm),
-        motorlab_daq::Channels::default(),
-        cfg.tach_v_per_rad_s,
-    );
-    let mut outs = Vec::new();
-    run_unpaced(&mut e, &scenario.schedule(), 6.0, |o| outs.push(*o)).unwrap();
-    outs
-}
-
 /// The alarm episodes of an offline run: start (s) and side.
 fn episodes(outs: &[TickOutput]) -> Vec<(f64, Option<&'static str>)> {
     let mut log = EpisodeLog::new();
@@ -113,15 +96,6 @@ fn episodes(outs: &[TickOutput]) -> Vec<(f64, Option<&'static str>)> {
         .iter()
         .map(|ep| (ep.start_tick as f64 * 0.005, ep.side.map(|x| x.as_str())))
         .collect()
-}
-
-/// A JSON number, or NaN for the `null` an invalid measurement is written as.
-fn f64_of(v: &Value) -> f64 {
-    if v.is_null() {
-        f64::NAN
-    } else {
-        v.as_f64().unwrap()
-    }
 }
 
 /// Every text frame of a WebSocket, read by a task of its own: the client keeps
@@ -166,7 +140,7 @@ async fn every_paper_run_over_rest_and_websocket_matches_simulate() {
         assert_eq!(done["state"], "finished", "{done}");
 
         // The same alarms as simulate, from the daemon's own scoring.
-        let outs = offline(&s, scenario);
+        let outs = common::offline(&s, &scenario.schedule());
         let expected = episodes(&outs);
         let got: Vec<(f64, Option<String>)> = done["score"]["alarms"]
             .as_array()
@@ -213,7 +187,7 @@ async fn every_paper_run_over_rest_and_websocket_matches_simulate() {
                 ("r", o.r),
             ] {
                 assert_eq!(
-                    f64_of(&row[name]).to_bits(),
+                    common::num(&row[name]).to_bits(),
                     want.to_bits(),
                     "{scenario:?} tick {}: {name} = {} recorded, {want} offline",
                     o.tick,

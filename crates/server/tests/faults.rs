@@ -26,6 +26,8 @@ use tokio::task::JoinHandle;
 use tokio_tungstenite::WebSocketStream;
 use tokio_tungstenite::tungstenite::Message;
 
+mod common;
+
 /// The Standard Webhooks example secret.
 const SECRET: &str = "whsec_MfKQ9r8GKYqrTwjUPD8ILPZIo2LaLaSw";
 
@@ -107,44 +109,24 @@ impl Lab {
 
     /// The experiment once it is neither queued nor running (≤ 120 s, a failure bound).
     async fn wait_final(&self, id: i64) -> Value {
-        let since = Instant::now();
-        loop {
-            let e = self.get(&format!("/api/experiments/{id}")).await;
-            if !["queued", "running"].contains(&e["state"].as_str().unwrap_or("")) {
-                return e;
-            }
-            assert!(
-                since.elapsed() < Duration::from_secs(120),
-                "experiment {id} never ended: {e}"
-            );
-            tokio::time::sleep(Duration::from_millis(20)).await;
-        }
+        common::poll(
+            &format!("experiment {id} to end"),
+            common::WAIT,
+            async || {
+                let e = self.get(&format!("/api/experiments/{id}")).await;
+                match e["state"].as_str() {
+                    Some("queued" | "running") => Err(e.to_string()),
+                    _ => Ok(e),
+                }
+            },
+        )
+        .await
     }
 
     /// The whole delivery log (newest first).
     async fn deliveries(&self) -> Vec<Value> {
         let log = self.get("/api/webhooks/deliveries?limit=500").await;
         log["items"].as_array().expect("items").clone()
-    }
-}
-
-/// Polls `probe` every 50 ms until it gives a value; panics with `what` (and the
-/// probe's last diagnostic) after `limit`.
-async fn wait_until<T>(
-    what: &str,
-    limit: Duration,
-    mut probe: impl AsyncFnMut() -> Result<T, String>,
-) -> T {
-    let since = Instant::now();
-    loop {
-        match probe().await {
-            Ok(v) => return v,
-            Err(last) => assert!(
-                since.elapsed() < limit,
-                "{what}: not within {limit:?}; last seen: {last}"
-            ),
-        }
-        tokio::time::sleep(Duration::from_millis(50)).await;
     }
 }
 
@@ -369,7 +351,7 @@ async fn alarms_survive_a_dead_receiver_and_a_restart_and_arrive_once() {
 
     // Every message of both runs is in the outbox, pending, each refused at least
     // once (experiment.finished is queued after the run's alarms), one of them twice.
-    let pending = wait_until(
+    let pending = common::poll(
         "both runs' deliveries pending after a failed attempt",
         Duration::from_secs(60),
         async || {
@@ -428,7 +410,7 @@ async fn alarms_survive_a_dead_receiver_and_a_restart_and_arrive_once() {
         .iter()
         .map(|d| d["webhook_id"].as_str().expect("webhook_id").to_string())
         .collect();
-    let log = wait_until(
+    let log = common::poll(
         "every pending delivery delivered after the restart",
         Duration::from_secs(60),
         async || {
@@ -781,7 +763,7 @@ async fn a_receiver_answering_500_gets_every_message_after_it_recovers() {
     assert_eq!(done["state"], "finished", "{done}");
     let ran = Instant::now();
 
-    let log = wait_until(
+    let log = common::poll(
         "every delivery delivered after the 500s",
         Duration::from_secs(60),
         async || {

@@ -8,38 +8,15 @@
 //! Every wait polls a condition with a bounded deadline.
 
 use motorlab_fdd::{
-    AlarmConfig, Band, Detector, MotorDesign, MotorParams, Pole, PoleSpec, Scenario, TickOutput,
+    AlarmConfig, Band, Detector, MotorDesign, MotorParams, Pole, PoleSpec, Scenario,
 };
-use motorlab_rt::{Engine, Sample, run_unpaced};
+use motorlab_rt::Sample;
 use motorlab_server::model::TickRow;
 use motorlab_server::store::{NewSegment, Retention, Store};
 use serde_json::{Value, json};
 
 mod common;
-use common::{Api, WAIT, daemon, setup};
-
-/// The offline run of `simulate` on the same configuration: every tick's output.
-fn offline(s: &motorlab_config::Setup, scenario: Scenario, duration_s: f64) -> Vec<TickOutput> {
-    let motorlab_daq::CardSetup::Sim(cfg) = &s.card else {
-        unreachable!()
-    };
-    let mut e = Engine::new(
-        motorlab_daq::SimCard::new(cfg.clone()).unwrap(),
-        Detector::new(&s.design.observer, s.alarm),
-        motorlab_daq::Channels::default(),
-        cfg.tach_v_per_rad_s,
-    );
-    let mut schedule = scenario.schedule();
-    schedule.duration_s = duration_s;
-    let mut outs = Vec::new();
-    run_unpaced(&mut e, &schedule, 6.0, |o| outs.push(*o)).unwrap();
-    outs
-}
-
-/// A JSON number, or NaN for the `null` NaN is written as.
-fn num(v: &Value) -> f64 {
-    v.as_f64().unwrap_or(f64::NAN)
-}
+use common::{Api, WAIT, daemon, num, setup};
 
 /// One row's values as bit patterns, in [`TickRow::CSV_HEADER`]'s order (null and
 /// booleans as numbers), however it was read.
@@ -210,7 +187,9 @@ async fn every_tick_is_recorded_once_and_downloads_bit_for_bit_in_every_format()
             .filter(|r| r["experiment_id"].as_i64() == Some(*id))
             .collect();
         assert_eq!(run.len() as u64, *recorded, "experiment {id}");
-        let outs = offline(&s, *scenario, *duration_s);
+        let mut schedule = scenario.schedule();
+        schedule.duration_s = *duration_s;
+        let outs = common::offline(&s, &schedule);
         assert_eq!(run.len(), outs.len(), "experiment {id}: one row per tick");
         for (row, o) in run.iter().zip(&outs) {
             assert_eq!(row["tick"], o.tick);
@@ -466,6 +445,39 @@ async fn a_decimated_range_holds_every_tick_once_with_its_extremes() {
         volts,
         vec![0.0, 6.0],
         "to rest for the run, then monitoring again: {p}"
+    );
+
+    // Deleting the ended run removes its ticks from the recording, and only those
+    // (the rows before the run are the monitoring, still there).
+    let (status, _) = api
+        .send("DELETE", &format!("/api/experiments/{id}"), None)
+        .await;
+    assert_eq!(status, 204);
+    let after: Value = serde_json::from_slice(
+        &bytes(
+            &api,
+            "/api/samples?from_unix_ms=0&to_unix_ms=10000000000000000",
+        )
+        .await,
+    )
+    .unwrap();
+    let after = after["samples"].as_array().unwrap();
+    assert!(
+        after
+            .iter()
+            .all(|r| r["experiment_id"].as_i64() != Some(id)),
+        "its ticks are gone"
+    );
+    let kept = |r: &&Value| r["experiment_id"].is_null() && num(&r["unix_ms"]) < from;
+    assert_eq!(
+        after.iter().filter(kept).count(),
+        full["samples"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(kept)
+            .count(),
+        "the monitoring before the run stays, whole"
     );
 
     // A bad range is one clear error naming its field.

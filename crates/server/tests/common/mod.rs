@@ -21,6 +21,31 @@ pub fn setup(extra: &str) -> motorlab_config::Setup {
     motorlab_config::parse(&format!("{text}\n{extra}"), &path).unwrap()
 }
 
+/// The offline run of `simulate` on `s` (its simulated card, its seed): every
+/// tick's output, what a daemon's experiment of `schedule` must record bit for bit.
+pub fn offline(
+    s: &motorlab_config::Setup,
+    schedule: &motorlab_fdd::Schedule,
+) -> Vec<motorlab_fdd::TickOutput> {
+    let motorlab_daq::CardSetup::Sim(cfg) = &s.card else {
+        panic!("the tests' configurations use the simulated card")
+    };
+    let mut e = motorlab_rt::Engine::new(
+        motorlab_daq::SimCard::new(cfg.clone()).unwrap(),
+        motorlab_fdd::Detector::new(&s.design.observer, s.alarm),
+        motorlab_daq::Channels::default(),
+        cfg.tach_v_per_rad_s,
+    );
+    let mut outs = Vec::new();
+    motorlab_rt::run_unpaced(&mut e, schedule, 6.0, |o| outs.push(*o)).unwrap();
+    outs
+}
+
+/// A JSON number, or NaN for the `null` NaN is written as.
+pub fn num(v: &Value) -> f64 {
+    v.as_f64().unwrap_or(f64::NAN)
+}
+
 /// How long a wait may take before the test fails: a failure bound, not a pace.
 pub const WAIT: Duration = Duration::from_secs(120);
 
