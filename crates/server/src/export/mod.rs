@@ -10,6 +10,6 @@ mod tables;
 
 pub use self::parquet::{COLUMNS_KEY, ExportError, Field, Kind, ParquetStream, UNITS_KEY, Values};
 pub use self::tables::{
-    BUCKET_FIELDS, Batch, SAMPLE_FIELDS, SampleColumns, TICK_FIELDS, TickColumns, bucket_columns,
+    BUCKET_FIELDS, Batch, Columns, SAMPLE_FIELDS, TICK_FIELDS, Table, bucket_columns,
     bucket_csv_header, write_bucket_csv,
 };

@@ -3,8 +3,9 @@
 //! place, for Parquet and CSV alike.
 //!
 //! Key decision: the columns come in the CSV's order with the CSV's names, so a
-//! Parquet file and the CSV of the same request hold the same table; rows are
-//! gathered into column batches here ([`TickColumns`], …) and written by
+//! Parquet file and the CSV of the same request hold the same table; a row type
+//! says how it fills its table's columns ([`Table`]), rows are gathered into
+//! column batches here ([`Batch`]) and written by
 //! [`crate::export::ParquetStream`], a row group a batch.
 
 use std::fmt::Write as _;
@@ -199,9 +200,10 @@ pub static BUCKET_FIELDS: [Field; 20] = [
     f("u_v_last", Kind::F64, VOLT, "u_v at the bucket's last tick"),
 ];
 
-/// Columns of a batch under construction, one [`Values`] a field.
+/// Columns of a batch under construction, one [`Values`] a field (what a
+/// [`Table`] row pushes onto).
 #[derive(Debug)]
-struct Columns(Vec<Values>);
+pub struct Columns(Vec<Values>);
 
 impl Columns {
     fn new(fields: &[Field]) -> Self {
@@ -272,92 +274,100 @@ impl Columns {
         self.bool(at + 4, s.actuator_disconnected);
     }
 
-    fn take(&mut self, fields: &[Field]) -> Vec<Values> {
-        std::mem::replace(self, Columns::new(fields)).0
-    }
-
     fn len(&self) -> usize {
         self.0.first().map_or(0, Values::len)
     }
 }
 
-/// Rows gathered into a batch of their table's columns, a Parquet row group.
-pub trait Batch<R>: Default {
-    /// Adds a row.
-    fn push(&mut self, row: &R);
-    /// Rows gathered.
-    fn len(&self) -> usize;
-    /// None gathered.
-    fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-    /// The batch, leaving this empty.
-    fn take(&mut self) -> Vec<Values>;
+/// A table's row: its columns, how it fills a batch of them, and its CSV line.
+pub trait Table {
+    /// The table's columns, in the CSV's order.
+    const FIELDS: &'static [Field];
+    /// Its CSV header: the fields' names.
+    const CSV_HEADER: &'static str;
+    /// Appends this row's values to `batch`'s columns.
+    fn push(&self, batch: &mut Columns);
+    /// Appends its CSV line (with its newline).
+    fn write_csv(&self, out: &mut String);
 }
 
-/// A batch of an experiment's samples, in [`SAMPLE_FIELDS`].
-#[derive(Debug)]
-pub struct SampleColumns(Columns);
+impl Table for SampleRow {
+    const FIELDS: &'static [Field] = &SAMPLE_FIELDS;
+    const CSV_HEADER: &'static str = SampleRow::CSV_HEADER;
 
-impl Default for SampleColumns {
-    fn default() -> Self {
-        Self(Columns::new(&SAMPLE_FIELDS))
+    fn push(&self, c: &mut Columns) {
+        c.u64(0, self.tick);
+        c.u64(1, self.loop_tick);
+        c.f64(2, self.t_s);
+        c.f64(3, self.u_v);
+        c.f64(4, self.y);
+        c.f64(5, self.y_hat);
+        c.f64(6, self.r);
+        c.bool(7, self.alarm);
+        c.bool(8, self.late);
+        c.truth(9, self);
+    }
+
+    fn write_csv(&self, out: &mut String) {
+        SampleRow::write_csv(self, out);
     }
 }
 
-impl Batch<SampleRow> for SampleColumns {
-    fn push(&mut self, s: &SampleRow) {
-        let c = &mut self.0;
-        c.u64(0, s.tick);
+impl Table for TickRow {
+    const FIELDS: &'static [Field] = &TICK_FIELDS;
+    const CSV_HEADER: &'static str = TickRow::CSV_HEADER;
+
+    fn push(&self, c: &mut Columns) {
+        let s = &self.sample;
+        c.f64(0, self.unix_ms);
         c.u64(1, s.loop_tick);
-        c.f64(2, s.t_s);
-        c.f64(3, s.u_v);
-        c.f64(4, s.y);
-        c.f64(5, s.y_hat);
-        c.f64(6, s.r);
-        c.bool(7, s.alarm);
-        c.bool(8, s.late);
-        c.truth(9, s);
-    }
-
-    fn len(&self) -> usize {
-        self.0.len()
-    }
-
-    fn take(&mut self) -> Vec<Values> {
-        self.0.take(&SAMPLE_FIELDS)
-    }
-}
-
-/// A batch of recorded ticks, in [`TICK_FIELDS`].
-#[derive(Debug)]
-pub struct TickColumns(Columns);
-
-impl Default for TickColumns {
-    fn default() -> Self {
-        Self(Columns::new(&TICK_FIELDS))
-    }
-}
-
-impl Batch<TickRow> for TickColumns {
-    fn push(&mut self, t: &TickRow) {
-        let c = &mut self.0;
-        let s = &t.sample;
-        c.f64(0, t.unix_ms);
-        c.u64(1, s.loop_tick);
-        c.i64(2, t.segment);
-        c.opt_i64(3, t.experiment_id);
+        c.i64(2, self.segment);
+        c.opt_i64(3, self.experiment_id);
         c.sample(4, s);
-        c.u64(12, t.missed_before);
+        c.u64(12, self.missed_before);
         c.truth(13, s);
     }
 
-    fn len(&self) -> usize {
-        self.0.len()
+    fn write_csv(&self, out: &mut String) {
+        TickRow::write_csv(self, out);
+    }
+}
+
+/// Rows of table `R` gathered into a batch of its columns: a Parquet row group.
+#[derive(Debug)]
+pub struct Batch<R: Table> {
+    columns: Columns,
+    rows: std::marker::PhantomData<fn(&R)>,
+}
+
+impl<R: Table> Default for Batch<R> {
+    fn default() -> Self {
+        Self {
+            columns: Columns::new(R::FIELDS),
+            rows: std::marker::PhantomData,
+        }
+    }
+}
+
+impl<R: Table> Batch<R> {
+    /// Adds a row.
+    pub fn push(&mut self, row: &R) {
+        row.push(&mut self.columns);
     }
 
-    fn take(&mut self) -> Vec<Values> {
-        self.0.take(&TICK_FIELDS)
+    /// Rows gathered.
+    pub fn len(&self) -> usize {
+        self.columns.len()
+    }
+
+    /// None gathered.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The batch, leaving this empty.
+    pub fn take(&mut self) -> Vec<Values> {
+        std::mem::replace(&mut self.columns, Columns::new(R::FIELDS)).0
     }
 }
 
@@ -433,8 +443,8 @@ mod tests {
             actuator_offset: 0.0,
             actuator_disconnected: true,
         };
-        let mut a = SampleColumns::default();
-        let mut t = TickColumns::default();
+        let mut a = Batch::<SampleRow>::default();
+        let mut t = Batch::<TickRow>::default();
         for _ in 0..3 {
             a.push(&s);
             t.push(&TickRow {

@@ -22,8 +22,8 @@ use super::experiments::row;
 use super::limits::{MAX_POINTS, MAX_UNIX_MS};
 use crate::daemon::Daemon;
 use crate::export::{
-    BUCKET_FIELDS, Batch, Field, ParquetStream, SAMPLE_FIELDS, SampleColumns, TICK_FIELDS,
-    TickColumns, Values, bucket_columns, bucket_csv_header, write_bucket_csv,
+    BUCKET_FIELDS, Batch, Field, ParquetStream, Table, Values, bucket_columns, bucket_csv_header,
+    write_bucket_csv,
 };
 use crate::model::{SampleRow, TickRow};
 
@@ -99,7 +99,7 @@ pub(super) async fn get_samples(
         "{{\"experiment_id\":{id},\"period_s\":{},\"samples\":[",
         json!(period_s)
     );
-    let body = download::<SampleRow, SampleColumns>(format, metadata, head, move |f| {
+    let body = download::<SampleRow>(format, metadata, head, move |f| {
         crate::store::each_sample(&db, id, f)
     });
     Ok((format.headers(&format!("experiment-{id}")), body).into_response())
@@ -231,43 +231,16 @@ pub(super) async fn get_range(
         json!(to),
         json!(period_s)
     );
-    let body = download::<TickRow, TickColumns>(format, metadata, head, move |f| {
+    let body = download::<TickRow>(format, metadata, head, move |f| {
         crate::store::each_tick(&db, from, to, f)
     });
     Ok((format.headers(&name), body).into_response())
 }
 
-/// A table's row as a download writes it: JSON, a CSV line, or into a Parquet
-/// batch of its table's columns.
-trait Row: serde::Serialize {
-    /// Its table's columns.
-    const FIELDS: &'static [Field];
-    /// Its CSV header.
-    const CSV_HEADER: &'static str;
-    /// Appends its CSV line.
-    fn csv(&self, out: &mut String);
-}
-
-impl Row for SampleRow {
-    const FIELDS: &'static [Field] = &SAMPLE_FIELDS;
-    const CSV_HEADER: &'static str = SampleRow::CSV_HEADER;
-    fn csv(&self, out: &mut String) {
-        self.write_csv(out);
-    }
-}
-
-impl Row for TickRow {
-    const FIELDS: &'static [Field] = &TICK_FIELDS;
-    const CSV_HEADER: &'static str = TickRow::CSV_HEADER;
-    fn csv(&self, out: &mut String) {
-        self.write_csv(out);
-    }
-}
-
 /// The rows `read` passes to its callback (until that returns false), as a
 /// streamed body in `format`; `json_head` opens the JSON object whose `samples`
 /// array the rows fill.
-fn download<R: Row, B: Batch<R> + Send + 'static>(
+fn download<R: Table + serde::Serialize>(
     format: Format,
     metadata: Vec<(&'static str, String)>,
     json_head: String,
@@ -278,11 +251,11 @@ fn download<R: Row, B: Batch<R> + Send + 'static>(
     stream(move |out| {
         let mut w = Writer::new(format, R::FIELDS, &metadata, out)?;
         w.begin(R::CSV_HEADER, &json_head)?;
-        let mut batch = B::default();
+        let mut batch = Batch::<R>::default();
         let mut failed = None;
         let read = read(&mut |r: &R| {
             let sent = match format {
-                Format::Csv => w.csv(|s| r.csv(s)),
+                Format::Csv => w.csv(|s| r.write_csv(s)),
                 Format::Json => w.json(r),
                 Format::Parquet => {
                     batch.push(r);
