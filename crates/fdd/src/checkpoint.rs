@@ -49,6 +49,29 @@ impl DetectorState {
     /// The length of [`DetectorState::to_bytes`].
     pub const BYTES: usize = 8 * 2 + 8 + 8 * 3 + 4 * 2 + 8 + 4 * 2 + 1 + 4 * 2 + 1;
 
+    /// Whether two states are the same bit for bit (floats by their bit patterns,
+    /// unlike `==`): a replay that continues from one reproduces the other's next
+    /// tick exactly. Without serializing either: the recorder asks every tick.
+    pub fn same_bits(&self, other: &DetectorState) -> bool {
+        let f = |a: f64, b: f64| a.to_bits() == b.to_bits();
+        let (a, b) = (self, other);
+        f(a.x_hat[0], b.x_hat[0])
+            && f(a.x_hat[1], b.x_hat[1])
+            && a.tick == b.tick
+            && f(a.alarm.band.lower, b.alarm.band.lower)
+            && f(a.alarm.band.upper, b.alarm.band.upper)
+            && f(a.alarm.arm_after_s, b.alarm.arm_after_s)
+            && a.alarm.raise_after == b.alarm.raise_after
+            && a.alarm.clear_after == b.alarm.clear_after
+            && a.arm_tick == b.arm_tick
+            && a.out_of_band == b.out_of_band
+            && a.in_band == b.in_band
+            && a.residual_active == b.residual_active
+            && a.valid == b.valid
+            && a.invalid_clear_after == b.invalid_clear_after
+            && a.invalid_active == b.invalid_active
+    }
+
     /// The fixed little-endian byte form (f64 as their bit patterns: lossless).
     pub fn to_bytes(&self) -> [u8; Self::BYTES] {
         let mut out = [0u8; Self::BYTES];

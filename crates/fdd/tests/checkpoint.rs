@@ -68,7 +68,7 @@ fn a_resumed_detector_continues_the_online_run_bit_for_bit() {
         for (i, t) in ticks[start..].iter().enumerate() {
             // A skip, a band change or a reset happens between two ticks: the
             // recording starts a new checkpoint there, and so does this replay.
-            if t.out.tick != expected_tick || t.before != det.state() {
+            if t.out.tick != expected_tick || !t.before.same_bits(&det.state()) {
                 det = Detector::resume(&design.observer, &t.before);
             }
             let replayed = det.step_with(t.measured, t.u, t.out.truth);
@@ -92,7 +92,7 @@ fn the_changes_between_ticks_show_in_the_state() {
     let mut breaks = Vec::new();
     let mut det = Detector::resume(&design.observer, &ticks[0].before);
     for t in &ticks {
-        if det.state() != t.before {
+        if !det.state().same_bits(&t.before) {
             breaks.push(t.out.tick);
             det = Detector::resume(&design.observer, &t.before);
         }
@@ -108,10 +108,14 @@ fn a_checkpoint_round_trips_through_its_bytes() {
         let bytes = t.before.to_bytes();
         let back = DetectorState::from_bytes(&bytes).unwrap();
         assert_eq!(back.to_bytes(), bytes);
-        assert_eq!(back, t.before);
+        assert!(back.same_bits(&t.before));
     }
     let b = ticks[0].before.to_bytes();
     assert!(DetectorState::from_bytes(&b[1..]).is_err(), "short");
+    // Bits, not values: -0 is not +0.
+    let mut neg = ticks[0].before;
+    neg.x_hat[0] = -0.0;
+    assert!(neg == ticks[0].before && !neg.same_bits(&ticks[0].before));
     let mut bad = b;
     bad[DetectorState::BYTES - 1] = 7;
     assert!(DetectorState::from_bytes(&bad).is_err(), "a flag of 7");

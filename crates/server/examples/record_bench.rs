@@ -60,12 +60,6 @@ fn stream(setup: &motorlab_config::Setup, n: usize) -> Vec<Sample> {
         .collect()
 }
 
-fn now_ms() -> f64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0.0, |d| d.as_secs_f64() * 1000.0)
-}
-
 fn segment(setup: &motorlab_config::Setup, origin_unix_ms: f64) -> NewSegment {
     NewSegment {
         origin_unix_ms,
@@ -212,7 +206,7 @@ fn recorder_cpu_once() -> f64 {
 fn crash_child(dir: &Path) {
     let setup = setup();
     let opened = Store::open(dir).expect("the store");
-    let origin = now_ms();
+    let origin = motorlab_server::clock::now_ms_f64();
     opened
         .recorder
         .begin_segment(segment(&setup, origin), PERIOD_S);
@@ -244,7 +238,7 @@ fn crash_losses(runs: usize) -> Vec<f64> {
         let wait = 3.0 + (i as f64 * 0.731).fract() * 7.0;
         std::thread::sleep(Duration::from_secs_f64(wait));
         let _ = child.kill();
-        let killed_ms = now_ms();
+        let killed_ms = motorlab_server::clock::now_ms_f64();
         let _ = child.wait();
         let opened = Store::open(dir.path()).expect("the store after the kill");
         assert_eq!(opened.store.integrity_check().expect("a check"), "ok");
@@ -275,7 +269,7 @@ fn main() {
     // Size and throughput.
     let opened =
         Store::open_with(dir.path(), None, Retention::new(87_600.0, 30.0)).expect("the store");
-    let origin = now_ms() - (hours as f64) * 3_600_000.0;
+    let origin = motorlab_server::clock::now_ms_f64() - (hours as f64) * 3_600_000.0;
     opened
         .recorder
         .begin_segment(segment(&setup, origin), PERIOD_S);
@@ -367,9 +361,10 @@ fn main() {
     // CPU at the loop's pace.
     let dir = tempfile::tempdir().expect("a directory");
     let opened = Store::open(dir.path()).expect("the store");
-    opened
-        .recorder
-        .begin_segment(segment(&setup, now_ms()), PERIOD_S);
+    opened.recorder.begin_segment(
+        segment(&setup, motorlab_server::clock::now_ms_f64()),
+        PERIOD_S,
+    );
     let paced_s = 30.0;
     let cpu0 = recorder_cpu_s();
     let start = Instant::now();

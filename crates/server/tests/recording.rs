@@ -574,11 +574,7 @@ fn retention_deletes_old_monitoring_and_keeps_experiments_and_alarm_context() {
     // Four hours of ticks ending now: monitoring 4 h - 3 h ago with an alarm in
     // its middle, experiment 1 from 3 h to 2 h ago, monitoring since.
     let hour = (3600.0 / PERIOD_S) as u64;
-    let now_ms = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .unwrap()
-        .as_secs_f64()
-        * 1000.0;
+    let now_ms = motorlab_server::clock::now_ms_f64();
     let origin = now_ms - 4.0 * 3_600_000.0;
     let alarm_at = hour / 2;
     opened.recorder.begin_segment(

@@ -224,10 +224,6 @@ pub struct Open {
     blocks: Vec<Block>,
 }
 
-fn same_state(a: &DetectorState, b: &DetectorState) -> bool {
-    a.to_bytes() == b.to_bytes()
-}
-
 impl Open {
     fn empty(
         seg: &SegmentInfo,
@@ -329,7 +325,7 @@ impl Open {
             return false;
         }
         if let Some(det) = self.replay.as_mut() {
-            if !same_state(&det.state(), &s.state) {
+            if !det.state().same_bits(&s.state) {
                 return false;
             }
             // A tick that does not reproduce closes the chunk: the replay is not
