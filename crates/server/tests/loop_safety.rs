@@ -271,6 +271,40 @@ async fn a_tripped_loop_is_rearmed_on_request_and_runs_experiments_again() {
     assert_eq!(e["samples"], 200, "{e}");
     let (status, _) = d.health().await;
     assert_eq!(status, 200);
+    // The recording: the re-armed loop is a segment of its own, whose ticks go on
+    // from the tripped loop's, and its run's ticks are in it.
+    let p = d
+        .wait_status("/api/provenance?from_unix_ms=0&to_unix_ms=1e16", |_, p| {
+            p["segments"].as_array().is_some_and(|s| s.len() == 2)
+        })
+        .await;
+    let second = &p["segments"][1];
+    assert!(second["first_tick"].as_u64() > Some(0), "{p}");
+    let id = e["id"].as_i64().unwrap();
+    let (_, run) = d
+        .send("GET", &format!("/api/experiments/{id}/samples"), None)
+        .await;
+    let first_run_tick = run["samples"][0]["loop_tick"].as_u64().unwrap();
+    assert!(
+        first_run_tick >= second["first_tick"].as_u64().unwrap(),
+        "{p}"
+    );
+    let from = second["first_unix_ms"].as_f64().unwrap();
+    let (_, range) = d
+        .send(
+            "GET",
+            &format!("/api/samples?from_unix_ms={from}&to_unix_ms=1e16"),
+            None,
+        )
+        .await;
+    let rows = range["samples"].as_array().unwrap();
+    assert_eq!(rows[0]["segment"], second["id"], "{}", rows[0]);
+    assert_eq!(rows[0]["loop_tick"], second["first_tick"], "{}", rows[0]);
+    assert_eq!(
+        rows.iter().filter(|r| r["experiment_id"] == id).count(),
+        200,
+        "the run's ticks in the re-armed loop's segment"
+    );
     // A trip of the re-armed loop latches again, and is re-armed again.
     let (status, e) = d
         .send(

@@ -560,8 +560,8 @@ fn samples(
         .collect()
 }
 
-#[test]
-fn retention_deletes_old_monitoring_and_keeps_experiments_and_alarm_context() {
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn retention_deletes_old_monitoring_and_keeps_experiments_and_alarm_context() {
     let dir = tempfile::tempdir().unwrap();
     // Keep an hour of monitoring and 30 s around alarms.
     let opened = Store::open_with(dir.path(), None, Retention::new(1.0, 30.0)).unwrap();
@@ -598,16 +598,23 @@ fn retention_deletes_old_monitoring_and_keeps_experiments_and_alarm_context() {
     let before = opened.store.stats().unwrap();
     assert_eq!(before.samples, 4 * hour);
 
-    // Passes until one deletes nothing.
-    let mut deleted = 0;
-    loop {
-        let n = opened.recorder.retain(WAIT).expect("the writer answers");
-        if n == 0 {
-            break;
+    // Opened again, as a daemon's next start: retention runs by itself, in the
+    // background, from the first moment (no one asks it to).
+    drop(opened);
+    let opened = Store::open_with(dir.path(), None, Retention::new(1.0, 30.0)).unwrap();
+    let stats = &opened.store;
+    common::poll("retention to delete by itself", WAIT, async || {
+        let n = stats.stats().map_err(|e| e.to_string())?.samples;
+        if n < before.samples {
+            Ok(())
+        } else {
+            Err(format!("{n} ticks"))
         }
-        deleted += n;
-    }
-    assert!(deleted > 0);
+    })
+    .await;
+    // Then passes asked for, until one deletes nothing: the end state is the same
+    // however far the background got.
+    while opened.recorder.retain(WAIT).expect("the writer answers") > 0 {}
     let mut kept = std::collections::BTreeMap::new();
     motorlab_server::store::each_tick(opened.store.path(), 0.0, 1e16, |t| {
         kept.insert(t.sample.loop_tick, t.experiment_id);
