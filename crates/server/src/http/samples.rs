@@ -200,9 +200,18 @@ pub(super) async fn get_range(
         let headers = format.headers(&name);
         return Ok(match format {
             Format::Json => {
-                let mut v = serde_json::to_value(&decimated).map_err(ApiError::internal)?;
-                v["period_s"] = json!(period_s);
-                (headers, axum::Json(v)).into_response()
+                /// The decimated range with the loop's period, serialized once.
+                #[derive(serde::Serialize)]
+                struct Answer<'a> {
+                    #[serde(flatten)]
+                    range: &'a crate::store::Decimated,
+                    period_s: f64,
+                }
+                let answer = Answer {
+                    range: &decimated,
+                    period_s,
+                };
+                (headers, axum::Json(answer)).into_response()
             }
             Format::Csv => {
                 let b = &decimated.buckets;

@@ -17,7 +17,7 @@ use serde::Serialize;
 
 use super::chunk::{self, BLOCK_S, Block, Span, tick_unix_ms};
 use super::error::{StoreError, err};
-use super::read::{Segments, chunk_error, chunk_head};
+use super::read::{Segments, chunk_blob, chunk_error, chunk_head};
 
 /// Buckets at least this many blocks wide come from the summaries.
 pub const SUMMARY_BLOCKS: f64 = 4.0;
@@ -202,11 +202,10 @@ pub fn decimate(
     let mut rows = stmt.query(params![from_ms, to_ms]).map_err(err(db, what))?;
     while let Some(r) = rows.next().map_err(err(db, what))? {
         let head = chunk_head(r).map_err(err(db, what))?;
-        let blob: Vec<u8> = r.get(4).map_err(err(db, what))?;
+        let blob = chunk_blob(r).map_err(err(db, what))?;
         let seg = segments.get(&conn, db, head.segment)?;
         if summaries {
-            let blocks: Vec<Block> =
-                chunk::blocks(&head, &blob).map_err(|e| chunk_error(db, &e))?;
+            let blocks: Vec<Block> = chunk::blocks(&head, blob).map_err(|e| chunk_error(db, &e))?;
             for block in blocks {
                 let at = tick_unix_ms(seg.started_unix_ms, seg.period_s, block.first_tick);
                 if (from_ms..to_ms).contains(&at) {
@@ -220,7 +219,7 @@ pub fn decimate(
                 }
             }
         } else {
-            chunk::decode(&head, &blob, seg, |t| {
+            chunk::decode(&head, blob, seg, |t| {
                 if (from_ms..to_ms).contains(&t.unix_ms) {
                     let s = &t.sample;
                     b.add(

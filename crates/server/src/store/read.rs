@@ -298,6 +298,14 @@ pub(super) fn chunk_head(r: &rusqlite::Row<'_>) -> rusqlite::Result<ChunkHead> {
     })
 }
 
+/// A chunk row's blob (data or summary) in its fifth column, borrowed from the
+/// row: a day's read must not copy every chunk once more.
+pub(super) fn chunk_blob<'r>(r: &'r rusqlite::Row<'_>) -> rusqlite::Result<&'r [u8]> {
+    r.get_ref(4)?.as_blob().map_err(|e| {
+        rusqlite::Error::FromSqlConversionFailure(4, rusqlite::types::Type::Blob, Box::new(e))
+    })
+}
+
 pub(super) fn chunk_error(db: &Path, e: &chunk::ChunkError) -> StoreError {
     StoreError {
         path: db.display().to_string(),
@@ -321,17 +329,7 @@ fn each_chunk_tick(
     let mut rows = stmt.query(args).map_err(err(db, what))?;
     while let Some(r) = rows.next().map_err(err(db, what))? {
         let head = chunk_head(r).map_err(err(db, what))?;
-        let data = r
-            .get_ref(4)
-            .map_err(err(db, what))?
-            .as_blob()
-            .map_err(|e| {
-                err(db, what)(rusqlite::Error::FromSqlConversionFailure(
-                    4,
-                    rusqlite::types::Type::Blob,
-                    Box::new(e),
-                ))
-            })?;
+        let data = chunk_blob(r).map_err(err(db, what))?;
         let seg = segments.get(conn, db, head.segment)?;
         let go_on = chunk::decode(&head, data, seg, &mut f).map_err(|e| chunk_error(db, &e))?;
         if !go_on {
