@@ -183,7 +183,6 @@ impl Daemon {
         let event = match &c {
             Command::SetVoltage(v) => Some(("voltage", serde_json::json!({ "voltage_v": v }))),
             Command::SetAlarm(a) => Some(("band", motorlab_run::report::alarm_json(a))),
-            Command::ResetObserver => Some(("observer_reset", serde_json::json!({}))),
             _ => None,
         };
         lock(&self.commands).send(c)?;

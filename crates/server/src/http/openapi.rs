@@ -279,7 +279,7 @@ pub fn document(version: &str, limits: Limits) -> Value {
                     "400": error_response("a malformed query"),
                     "422": error_response("a missing or invalid instant, max_points out of range, an unknown format")
                 }}},
-    "/api/provenance": {"get": {"summary": "What explains a recorded range: the runs of the loop with ticks in it (configuration, card, design, band, version) and the band and voltage changes and observer resets within it",
+    "/api/provenance": {"get": {"summary": "What explains a recorded range: the runs of the loop with ticks in it (configuration, card, design, band, version) and the band and voltage changes within it",
                 "parameters": [
                     {"name": "from_unix_ms", "in": "query", "required": true, "schema": {"type": "number", "minimum": 0, "maximum": MAX_UNIX_MS}},
                     {"name": "to_unix_ms", "in": "query", "required": true, "schema": {"type": "number", "minimum": 0, "maximum": MAX_UNIX_MS}}],

@@ -114,7 +114,7 @@ pub(super) struct SpanQuery {
 
 /// `GET /api/provenance?from_unix_ms=A&to_unix_ms=B`: what explains a recorded
 /// range: the segments (runs of the loop) with ticks in it, each with what it ran,
-/// and the band and voltage changes and observer resets within it.
+/// and the band and voltage changes within it.
 pub(super) async fn get_provenance(
     State(d): State<Arc<Daemon>>,
     q: Result<Query<SpanQuery>, axum::extract::rejection::QueryRejection>,

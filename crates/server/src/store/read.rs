@@ -172,7 +172,7 @@ impl Store {
         .map_err(err(&self.path, what))
     }
 
-    /// The provenance events (band and voltage changes, observer resets) in
+    /// The provenance events (band and voltage changes) in
     /// `[from, to)`, in order.
     pub fn events(&self, from_ms: f64, to_ms: f64) -> Result<Vec<Event>, StoreError> {
         let conn = self.conn();
