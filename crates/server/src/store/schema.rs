@@ -184,8 +184,9 @@ const INTERRUPTED_MESSAGE: &str =
 pub const NOT_RUN_MESSAGE: &str = "never ran: the daemon stopped";
 
 /// Closes what a dead daemon left open: a running experiment becomes `interrupted`
-/// and ends at its last recorded sample (or its start, with none), a queued one
-/// `not_run` (no end time: it never began).
+/// and ends at its last recorded sample, or its start with none (the sample's
+/// `t_s`: the loop ticks since its first, missed periods included, not the count
+/// of ticks recorded); a queued one `not_run` (no end time: it never began).
 pub(super) fn close_unfinished(conn: &Connection, path: &Path) -> Result<Vec<Closed>, StoreError> {
     let what = "closing the experiments a stopped daemon left open";
     let mut stmt = conn
@@ -207,7 +208,8 @@ pub(super) fn close_unfinished(conn: &Connection, path: &Path) -> Result<Vec<Clo
             conn.execute(
                 "UPDATE experiments SET state = 'interrupted', message = ?2,
                      ended_ms = coalesce(started_ms
-                         + (SELECT CAST(round((sum(c.ticks) - 1) * max(s.period_s) * 1000) AS INTEGER)
+                         + (SELECT CAST(round((max(c.first_tick + c.ticks - 1) - min(c.first_tick))
+                                              * max(s.period_s) * 1000) AS INTEGER)
                             FROM chunks c JOIN segments s ON s.id = c.segment
                             WHERE c.experiment_id = ?1), started_ms, created_ms)
                  WHERE id = ?1",
