@@ -8,7 +8,7 @@
 //! document, then checks every frame a daemon sends, of every type, against the
 //! schema of its message; a frame with a field the document does not list fails
 //! it. Only fields some frames of a type lack (a gap's `missed_frames`, a
-//! closing's `closed_by`) are optional.
+//! closing's `closed_by`, a held clearing's `latched`) are optional.
 
 use serde_json::{Value, json};
 
@@ -46,13 +46,70 @@ fn message(kind: &str, schema: &str, summary: &str) -> Value {
     })
 }
 
-/// The document.
-pub fn document(version: &str) -> Value {
-    let tick = json!({"type": "integer", "minimum": 0});
+/// The fields of an alarm frame only some of them carry: a closing's `closed_by`,
+/// a held clearing's `latched`.
+const ALARM_OPTIONAL: [&str; 2] = ["closed_by", "latched"];
+
+/// The alarm frame's fields (without `type`): also those of the raises in force
+/// in `hello`, and the data of the `alarm.raised` and `alarm.cleared` webhook
+/// events in the OpenAPI document.
+pub(super) fn alarm_fields() -> Value {
     let tick_or_null = json!({"type": ["integer", "null"], "minimum": 0});
     let id_or_null = json!({"type": ["integer", "null"], "minimum": 1});
     let number = json!({"type": "number"});
     let number_or_null = json!({"type": ["number", "null"]});
+    json!({
+        "state": {"description": "raised; cleared (the condition cleared, or the daemon closed the alarm: closed_by); latched: the condition of a latched episode ended (cleared, or closed by a reset) and the episode stays raised until it is acknowledged, when its clearing is sent (latched: true).",
+            "enum": ["raised", "cleared", "latched"]},
+        "kind": {"enum": ["residual", "measurement_invalid"]},
+        "tick": {"description": "The loop tick of the transition; null for a closing. For a raise, the tick of the sample it was raised at: the samples' alarm flag is set from that tick on.", "type": ["integer", "null"], "minimum": 0},
+        "experiment_tick": tick_or_null,
+        "t_s": number_or_null,
+        "side": {"description": "For a residual raise, the side of the band it left.", "enum": ["upper", "lower", null]},
+        "residual": number_or_null,
+        "experiment_id": id_or_null,
+        "unix_ms": number,
+        "raised_tick": {"description": "For a clearing, the loop tick of the raise it ends.", "type": ["integer", "null"], "minimum": 0},
+        "raised_experiment_id": id_or_null,
+        "raised_side": {"description": "For a clearing, the side of the raise it ends.", "enum": ["upper", "lower", null]},
+        "closed_by": {"description": "Only for an alarm that no clearing ended, closed by the daemon.", "enum": ["shutdown", "restart", "reset"]},
+        "alarm_id": {"description": "The episode in the alarm log (GET /api/alarms/{id}).", "type": "integer", "minimum": 1},
+        "shelved": {"description": "Alarms were shelved when this episode was raised: no alarm webhook is sent for it.", "type": "boolean"},
+        "latched": {"description": "Only on a clearing held by the latch until its acknowledgement (sent at the acknowledgement).", "const": true}
+    })
+}
+
+/// The data of an `alarm.raised` (`state` "raised") or `alarm.cleared` (`state`
+/// "cleared") webhook event: its alarm frame without `type`. A raise carries
+/// neither `closed_by` nor `latched`.
+pub(super) fn alarm_event_data(state: &str) -> Value {
+    let mut fields = alarm_fields();
+    let optional: &[&str] = if state == "raised" {
+        if let Some(f) = fields.as_object_mut() {
+            for k in ALARM_OPTIONAL {
+                f.remove(k);
+            }
+        }
+        &[]
+    } else {
+        &ALARM_OPTIONAL
+    };
+    fields["state"] = json!({"const": state});
+    let required: Vec<String> = fields
+        .as_object()
+        .into_iter()
+        .flat_map(|p| p.keys())
+        .filter(|k| !optional.contains(&k.as_str()))
+        .cloned()
+        .collect();
+    object(&required, fields)
+}
+
+/// The document.
+pub fn document(version: &str) -> Value {
+    let tick = json!({"type": "integer", "minimum": 0});
+    let id_or_null = json!({"type": ["integer", "null"], "minimum": 1});
+    let number = json!({"type": "number"});
     // NaN (an invalid measurement) is sent as null.
     let column = json!({"type": "array", "items": {"type": ["number", "null"]}});
 
@@ -71,32 +128,19 @@ pub fn document(version: &str) -> Value {
             "alarm": {"type": "array", "items": {"enum": [0, 1]}}
         }),
     );
-    // The alarm frame's fields, also those of the raises in force in `hello`.
-    let alarm_fields = json!({
-        "state": {"enum": ["raised", "cleared"]},
-        "kind": {"enum": ["residual", "measurement_invalid"]},
-        "tick": {"description": "The loop tick of the transition; null for a closing. For a raise, the tick of the sample it was raised at: the samples' alarm flag is set from that tick on.", "type": ["integer", "null"], "minimum": 0},
-        "experiment_tick": tick_or_null,
-        "t_s": number_or_null,
-        "side": {"description": "For a residual raise, the side of the band it left.", "enum": ["upper", "lower", null]},
-        "residual": number_or_null,
-        "experiment_id": id_or_null,
-        "unix_ms": number,
-        "raised_tick": {"description": "For a clearing, the loop tick of the raise it ends.", "type": ["integer", "null"], "minimum": 0},
-        "raised_experiment_id": id_or_null,
-        "raised_side": {"description": "For a clearing, the side of the raise it ends.", "enum": ["upper", "lower", null]},
-        "closed_by": {"description": "Only for an alarm that no clearing ended, closed by the daemon.", "enum": ["shutdown", "restart", "reset"]}
-    });
-    let alarm = frame("alarm", &["closed_by"], alarm_fields.clone());
+    let alarm = frame("alarm", &ALARM_OPTIONAL, alarm_fields());
+    let shelving_or_null = super::openapi::shelving_or_null();
+    // The raises in force in `hello`: an alarm frame without its type.
     let raises = {
-        let required: Vec<String> = alarm_fields
+        let fields = alarm_fields();
+        let required: Vec<String> = fields
             .as_object()
             .into_iter()
             .flat_map(|p| p.keys())
-            .filter(|k| *k != "closed_by")
+            .filter(|k| !ALARM_OPTIONAL.contains(&k.as_str()))
             .cloned()
             .collect();
-        object(&required, alarm_fields)
+        object(&required, fields)
     };
     let hello = frame(
         "hello",
@@ -109,10 +153,11 @@ pub fn document(version: &str) -> Value {
             "experiment_id": id_or_null,
             "backfill_s": {"type": "number", "minimum": 0},
             "alarms": {
-                "description": "The alarms raised when the connection began: their raise frames, without the type (added).",
+                "description": "The alarms raised when the connection began, latched episodes awaiting their acknowledgement included: their raise frames, without the type (added).",
                 "type": "array",
                 "items": raises
-            }
+            },
+            "shelving": shelving_or_null.clone()
         }),
     );
     let experiment = frame(
@@ -144,6 +189,13 @@ pub fn document(version: &str) -> Value {
         }),
     );
 
+    let alarm_acknowledged = frame(
+        "alarm_acknowledged",
+        &[],
+        json!({"alarm": super::openapi::alarm_record()}),
+    );
+    let shelving = frame("shelving", &[], json!({"shelving": shelving_or_null}));
+
     let messages = [
         (
             "hello",
@@ -155,7 +207,21 @@ pub fn document(version: &str) -> Value {
             "Samples",
             "Consecutive loop ticks, a column per quantity (backfill, then live).",
         ),
-        ("alarm", "Alarm", "An alarm raised or cleared."),
+        (
+            "alarm",
+            "Alarm",
+            "An alarm raised, cleared, or latched (its condition ended, held until acknowledged).",
+        ),
+        (
+            "alarm_acknowledged",
+            "AlarmAcknowledged",
+            "An alarm episode acknowledged: its record in the alarm log (one frame per episode of a bulk acknowledgement).",
+        ),
+        (
+            "shelving",
+            "Shelving",
+            "Alarms shelved (started or replaced), or unshelved (ended or expired: null).",
+        ),
         ("experiment", "Experiment", "An experiment changed state."),
         ("gap", "Gap", "Ticks this client will not get."),
         ("stopped", "Stopped", "The real-time loop stopped."),
@@ -169,7 +235,7 @@ pub fn document(version: &str) -> Value {
         "info": {
             "title": "motorlab live stream",
             "version": version,
-            "description": "The daemon's WebSocket /ws: JSON text frames, one message per frame, told apart by `type`. On connect a client gets hello, then a backfill (samples, with a gap first when ?since_tick asks for more than is kept), then live frames. Compatibility is additive: fields may be added, none is removed or renamed. The REST API is described in /api/openapi.json; the same Host and Origin rules apply."
+            "description": "The daemon's WebSocket /ws: JSON text frames, one message per frame, told apart by `type`: hello, samples, alarm, alarm_acknowledged, shelving, experiment, gap, stopped. On connect a client gets hello, then a backfill (samples, with a gap first when ?since_tick asks for more than is kept), then live frames. Compatibility is additive: fields may be added, none is removed or renamed. The REST API is described in /api/openapi.json; the same Host and Origin rules apply."
         },
         "defaultContentType": "application/json",
         "channels": {
@@ -205,6 +271,8 @@ pub fn document(version: &str) -> Value {
                 "Hello": hello,
                 "Samples": samples,
                 "Alarm": alarm,
+                "AlarmAcknowledged": alarm_acknowledged,
+                "Shelving": shelving,
                 "Experiment": experiment,
                 "Gap": gap,
                 "Stopped": stopped

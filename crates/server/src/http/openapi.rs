@@ -6,6 +6,11 @@ use serde_json::{Value, json};
 
 use super::limits::{MAX_POINTS, MAX_UNIX_MS};
 
+/// The largest `limit` of `GET /api/alarms`.
+const MAX_ALARMS_LIMIT: u32 = 500;
+/// The longest shelving (s): 7 days.
+const MAX_SHELVE_S: f64 = 7.0 * 86_400.0;
+
 fn error_response(description: &str) -> Value {
     json!({"description": description, "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Error"}}}})
 }
@@ -26,6 +31,169 @@ fn page_params(max_limit: u32, default_limit: u32) -> Value {
         {"name": "limit", "in": "query", "schema": {"type": "integer", "minimum": 1, "maximum": max_limit, "default": default_limit}},
         {"name": "offset", "in": "query", "schema": {"type": "integer", "minimum": 0, "maximum": u32::MAX, "default": 0}}
     ])
+}
+
+/// A closed object: these properties, those of them required, nothing else.
+fn closed<S: serde::Serialize>(required: &[S], properties: Value) -> Value {
+    json!({"type": "object", "required": required, "properties": properties,
+        "additionalProperties": false})
+}
+
+/// A closed object whose properties are all required.
+fn all_required(properties: Value) -> Value {
+    let required: Vec<String> = properties
+        .as_object()
+        .into_iter()
+        .flat_map(|p| p.keys())
+        .cloned()
+        .collect();
+    closed(&required, properties)
+}
+
+/// The fields of an alarm episode as the alarm log keeps it (`AlarmRecord`).
+fn alarm_record_fields() -> Value {
+    let ms = json!({"type": "number", "description": "Unix ms"});
+    let ms_or_null = json!({"type": ["number", "null"], "description": "Unix ms"});
+    json!({
+        "id": {"type": "integer", "minimum": 1},
+        "kind": {"enum": ["residual", "measurement_invalid"]},
+        "state": {"description": "open until the episode ends; cleared once it ended (its condition cleared, it was closed by a reset or a shutdown, or a latched one was acknowledged after its condition ended); interrupted when the daemon died while it was open (closed at the next start, closed_by restart). A latched episode whose condition ended but which is not yet acknowledged is open, with cleared_unix_ms set.",
+            "enum": ["open", "cleared", "interrupted"]},
+        "side": {"description": "For a residual raise, the side of the band it left; else null.", "enum": ["upper", "lower", null]},
+        "experiment_id": {"type": ["integer", "null"], "minimum": 1},
+        "band": {"description": "The band in force at the raise (rad/s).",
+            "type": "object", "required": ["lower", "upper"], "additionalProperties": false,
+            "properties": {"lower": {"type": "number"}, "upper": {"type": "number"}}},
+        "raised_tick": {"description": "The loop tick of the raise.", "type": "integer", "minimum": 0},
+        "raised_unix_ms": ms,
+        "residual_at_raise": {"description": "rad/s; null when it was not a number.", "type": ["number", "null"]},
+        "peak_abs_r": {"description": "The largest |r| over the episode's raised ticks (so far, while it is open), rad/s; null for measurement_invalid.", "type": ["number", "null"], "minimum": 0},
+        "cleared_tick": {"description": "The loop tick at which the condition cleared (the residual came back); null while raised, and for a closing.", "type": ["integer", "null"], "minimum": 0},
+        "cleared_unix_ms": {"description": "When the condition ended: its clearing, or its closing (reset, shutdown, restart); null while it holds.", "type": ["number", "null"]},
+        "closed_by": {"description": "Set when no clearing ended the condition: a reset of the detector (a new band, an experiment's start), the daemon's shutdown, or its next start after it died.", "enum": ["reset", "shutdown", "restart", null]},
+        "ended_unix_ms": {"description": "When the episode ended; null while it is open. For a latched episode, the acknowledgement that released it.", "type": ["number", "null"]},
+        "latched": {"description": "[residual] latch was on at the raise: the episode stays open after its condition ends, until it is acknowledged.", "type": "boolean"},
+        "shelved": {"description": "Alarms were shelved at the raise: no alarm webhook is sent for this episode.", "type": "boolean"},
+        "acknowledged": {"type": "boolean"},
+        "acknowledged_by": {"type": ["string", "null"]},
+        "acknowledged_unix_ms": ms_or_null,
+        "comment": {"type": ["string", "null"]}
+    })
+}
+
+/// `AlarmRecord`: one alarm episode of the alarm log. Also the `alarm` of the
+/// WebSocket's `alarm_acknowledged` frame and the data of the `alarm.acknowledged`
+/// webhook event.
+pub(super) fn alarm_record() -> Value {
+    let mut schema = all_required(alarm_record_fields());
+    schema["description"] =
+        json!("One alarm episode, from its raise to its end (times in Unix ms).");
+    schema
+}
+
+/// `Shelving`: alarms shelved by whom, why, from when until when. Also in the
+/// WebSocket's `hello` and `shelving` frames.
+pub(super) fn shelving() -> Value {
+    let mut schema = all_required(json!({
+        "by": {"type": "string"},
+        "reason": {"type": "string"},
+        "since_unix_ms": {"type": "number", "description": "Unix ms"},
+        "until_unix_ms": {"type": "number", "description": "Unix ms: it ends by itself then"}
+    }));
+    schema["description"] = json!(
+        "Alarms are shelved: still detected, logged and streamed (shelved: true), but no alarm webhook is sent for an episode raised meanwhile. It survives a restart of the daemon."
+    );
+    schema
+}
+
+/// [`shelving`] or null (not shelved): one schema with the object's properties at
+/// its top, so that a reader of the document finds them without a `oneOf`.
+pub(super) fn shelving_or_null() -> Value {
+    let mut schema = shelving();
+    schema["type"] = json!(["object", "null"]);
+    schema["description"] = json!("The shelving in force; null when alarms are not shelved.");
+    schema
+}
+
+/// A text field of a body: at least one character that is not white space, at
+/// most `max` characters (the daemon trims it first).
+fn text_field(max: u32, description: &str) -> Value {
+    json!({"type": "string", "minLength": 1, "maxLength": max, "pattern": "\\S", "description": description})
+}
+
+/// The webhook events (OpenAPI 3.1 `webhooks`): what the daemon POSTs to each
+/// `[[webhooks]]` endpoint subscribed to the event (crate::webhook), one entry per
+/// event type of `motorlab_config::WEBHOOK_EVENTS`.
+fn webhooks() -> Value {
+    let headers = json!([
+        {"name": "webhook-id", "in": "header", "required": true,
+            "description": "The message's id, the same for every attempt of it (delivery is at least once: a receiver dedupes on it) and for every endpoint it goes to.",
+            "schema": {"type": "string", "pattern": "^msg_[0-9a-f]{32}$"}},
+        {"name": "webhook-timestamp", "in": "header", "required": true,
+            "description": "When this attempt was made: Unix seconds. A receiver refuses one too far from its own clock (Standard Webhooks: 5 minutes).",
+            "schema": {"type": "integer", "minimum": 0}},
+        {"name": "webhook-signature", "in": "header", "required": true,
+            "description": "Standard Webhooks: v1, then the base64 of the HMAC-SHA256 of {webhook-id}.{webhook-timestamp}.{the body as sent}, keyed with the base64-decoded part of the endpoint's secret after whsec_. Space-separated when there are several (a receiver accepts the message when one of them verifies).",
+            "schema": {"type": "string", "pattern": "^v1,[A-Za-z0-9+/]+={0,2}( v1,[A-Za-z0-9+/]+={0,2})*$"}}
+    ]);
+    let responses = json!({
+        "2XX": {"description": "delivered"},
+        "408": {"description": "retried with an exponential backoff (1 s, 2 s, 4 s, … at most 10 min, ±25 %), honouring Retry-After, for up to about a day"},
+        "429": {"description": "retried, as 408"},
+        "5XX": {"description": "retried, as 408 (so are network errors and timeouts)"},
+        "410": {"description": "the endpoint is disabled: nothing more is sent to it"},
+        "default": {"description": "failed, not retried (redirects are not followed)"}
+    });
+    let event = |name: &str, summary: &str, data: Value| {
+        let body = all_required(json!({
+            "type": {"const": name},
+            "timestamp": {"type": "string", "format": "date-time",
+                "pattern": "^[0-9]{4}-[0-9]{2}-[0-9]{2}T[0-9]{2}:[0-9]{2}:[0-9]{2}\\.[0-9]{3}Z$",
+                "description": "When the event happened (RFC 3339, UTC, milliseconds): the same for every attempt"},
+            "data": data
+        }));
+        json!({"post": {
+            "operationId": name.replace('.', "_"),
+            "summary": summary,
+            "parameters": headers.clone(),
+            "requestBody": {"required": true, "content": {"application/json": {"schema": body}}},
+            "responses": responses.clone()
+        }})
+    };
+    let score = all_required(json!({
+        "period_s": {"type": "number"},
+        "ticks": {"type": "integer", "minimum": 0},
+        "voltage_v": {"type": "number"},
+        "schedule": {"type": "object"},
+        "alarms": {"type": "array", "items": {"type": "object"}},
+        "faults": {"type": "array", "items": {"type": "object"}},
+        "false_alarms": {"type": "integer", "minimum": 0},
+        "false_alarm_starts_s": {"type": "array", "items": {"type": "number"}}
+    }));
+    let finished = {
+        let fields = json!({
+            "id": {"type": "integer", "minimum": 1},
+            "state": {"enum": ["finished", "stopped", "failed", "interrupted", "not_run"]},
+            "message": {"type": ["string", "null"], "description": "how it ended, when not finished"},
+            "score": {"description": "the scoring of a finished run; null otherwise", "oneOf": [score, {"type": "null"}]},
+            "closed_by": {"description": "only for an experiment the daemon ended itself: queued at its shutdown (not_run), or left running or queued by a daemon that died (closed at the next start)", "enum": ["shutdown", "restart"]}
+        });
+        closed(&["id", "state", "message", "score"], fields)
+    };
+    json!({
+        "alarm.raised": event("alarm.raised",
+            "An alarm was raised: its alarm frame without type. None for an episode raised while alarms are shelved.",
+            super::asyncapi::alarm_event_data("raised")),
+        "alarm.cleared": event("alarm.cleared",
+            "An alarm cleared, or the daemon closed it (closed_by: a reset, its shutdown, its next start after it died): its alarm frame without type. A latched episode's clearing is sent at its acknowledgement (latched: true). None for an episode raised while alarms are shelved; one raised before the shelving still gets its clearing.",
+            super::asyncapi::alarm_event_data("cleared")),
+        "alarm.acknowledged": event("alarm.acknowledged",
+            "An alarm episode was acknowledged (POST /api/alarms/{id}/ack, or one per episode of POST /api/alarms/ack): its record. None for an episode raised while alarms are shelved.",
+            alarm_record()),
+        "experiment.finished": event("experiment.finished",
+            "An experiment ended, whichever way: exactly one per experiment queued.",
+            finished)
+    })
 }
 
 /// The bounds of this daemon that the document states: they depend on its
@@ -113,7 +281,7 @@ pub fn document(version: &str, limits: Limits) -> Value {
         "info": {
             "title": "motorlab",
             "version": version,
-            "description": "Model-based fault detection on a DC motor bench: experiments, the residual band, status, recordings, webhook deliveries. Live data: the WebSocket /ws (JSON frames: hello, samples, alarm, experiment, gap, stopped), described in AsyncAPI 3.0 at /api/asyncapi.json. Every request must name the daemon's own Host (421 otherwise); a change needs Content-Type: application/json when it has a body (415) and, from a browser, the daemon's own origin (403)."
+            "description": "Model-based fault detection on a DC motor bench: experiments, the residual band, status, recordings, webhook deliveries. Live data: the WebSocket /ws (JSON frames: hello, samples, alarm, alarm_acknowledged, shelving, experiment, gap, stopped), described in AsyncAPI 3.0 at /api/asyncapi.json. The webhook events the daemon POSTs to each [[webhooks]] endpoint are under webhooks. Every request must name the daemon's own Host (421 otherwise); a change needs Content-Type: application/json when it has a body (415) and, from a browser, the daemon's own origin (403)."
         },
         "components": {
             "securitySchemes": {"bearer": {"type": "http", "scheme": "bearer"}},
@@ -214,7 +382,7 @@ pub fn document(version: &str, limits: Limits) -> Value {
                 "200": ok_json("ok: running and recording", any.clone()),
                 "503": ok_json("stopped (the loop has stopped) or degraded (the storage cannot be written: samples are being lost)", any.clone())
             }}},
-            "/api/status": {"get": {"summary": "Card, loop timing, mode, experiment, queue, webhooks", "responses": {
+            "/api/status": {"get": {"summary": "Card, loop timing, mode, experiment, queue, webhooks, the alarm log's counts, the shelving", "responses": {
                 "200": ok_json("status", any.clone())
             }}},
             "/api/scenarios": {"get": {"summary": "The paper's runs as schedules", "responses": {
@@ -318,11 +486,161 @@ pub fn document(version: &str, limits: Limits) -> Value {
                     mutating_errors(&[("409", "the loop is already running, or a re-arm is under way"), ("503", "the card failed its self-check (the loop stays stopped), or the daemon is shutting down")]))}},
             "/api/openapi.json": {"get": {"summary": "This document", "responses": {"200": ok_json("OpenAPI 3.1", any.clone())}}},
             "/api/asyncapi.json": {"get": {"summary": "The WebSocket /ws's frames", "responses": {"200": ok_json("AsyncAPI 3.0", any.clone())}}},
-            "/metrics": {"get": {"summary": "Prometheus metrics", "responses": {
+            "/metrics": {"get": {"summary": "Prometheus metrics (among them the gauges motorlab_alarms_open and motorlab_alarms_unacknowledged)", "responses": {
                 "200": {"description": "text format 0.0.4", "content": {"text/plain": {"schema": {"type": "string"}}}}
             }}}
         }
     });
+    // Issue 15: the alarm log, acknowledgement, shelving.
+    let schemas = &mut doc["components"]["schemas"];
+    schemas["AlarmRecord"] = alarm_record();
+    schemas["AlarmDetail"] = {
+        let mut fields = alarm_record_fields();
+        fields["context"] = all_required(json!({
+            "from_unix_ms": {"type": "number", "description": "alarm_context_s before the raise"},
+            "to_unix_ms": {"type": "number", "description": "alarm_context_s after the condition ended (cleared_unix_ms), or after now while it holds"},
+            "samples": {"type": "string", "description": "/api/samples?from_unix_ms=…&to_unix_ms=… of that range"}
+        }));
+        let mut schema = all_required(fields);
+        schema["description"] = json!(
+            "An alarm record with the range of samples around it ([storage] alarm_context_s before and after)."
+        );
+        schema
+    };
+    schemas["AlarmPage"] = all_required(json!({
+        "items": {"type": "array", "items": {"$ref": "#/components/schemas/AlarmRecord"}},
+        "total": {"type": "integer", "minimum": 0},
+        "limit": {"type": "integer", "minimum": 1},
+        "offset": {"type": "integer", "minimum": 0}
+    }));
+    schemas["Shelving"] = shelving();
+    schemas["AckRequest"] = {
+        let mut schema = closed(
+            &["by"],
+            json!({
+                "by": text_field(64, "who acknowledges: 1 to 64 characters after trimming (422 naming by otherwise)"),
+                "comment": {"type": ["string", "null"], "maxLength": 1000, "description": "at most 1000 characters (422 naming comment otherwise)"}
+            }),
+        );
+        schema["description"] = json!("Who acknowledges, and why.");
+        schema
+    };
+    schemas["ShelveRequest"] = {
+        let mut schema = closed(
+            &["by", "reason"],
+            json!({
+                "for_s": {"type": ["number", "null"], "exclusiveMinimum": 0, "maximum": MAX_SHELVE_S, "description": "shelve for this long (s), at most 7 days"},
+                "until_unix_ms": {"type": ["number", "null"], "description": "shelve until then (Unix ms): in the future, at most 7 days ahead (422 naming until_unix_ms otherwise)"},
+                "by": text_field(64, "who shelves: 1 to 64 characters after trimming"),
+                "reason": text_field(1000, "why: 1 to 1000 characters after trimming")
+            }),
+        );
+        // Exactly one of for_s and until_unix_ms (a null one is not given): 422
+        // naming for_s otherwise.
+        schema["oneOf"] = json!([
+            {"required": ["for_s"], "properties": {"for_s": {"type": "number"}, "until_unix_ms": {"type": "null"}}},
+            {"required": ["until_unix_ms"], "properties": {"until_unix_ms": {"type": "number"}, "for_s": {"type": "null"}}}
+        ]);
+        schema["description"] = json!(
+            "Shelve the alarms for for_s seconds or until until_unix_ms (exactly one of them), saying who and why. A new shelving replaces the one in force."
+        );
+        schema
+    };
+    schemas["AlreadyAcknowledged"] = {
+        let mut schema = all_required(json!({
+            "error": {"const": "already_acknowledged"},
+            "message": {"type": "string"},
+            "field": {"type": "null"},
+            "alarm": {"$ref": "#/components/schemas/AlarmRecord"}
+        }));
+        schema["description"] = json!(
+            "The episode was acknowledged before: its record, with the first acknowledgement."
+        );
+        schema
+    };
+    let record = || json!({"$ref": "#/components/schemas/AlarmRecord"});
+    let shelving_ref = json!({"$ref": "#/components/schemas/Shelving"});
+    let ack_body = json!({"required": true, "content": {"application/json": {"schema": {"$ref": "#/components/schemas/AckRequest"}}}});
+    let paths = &mut doc["paths"];
+    paths["/api/alarms"] = json!({"get": {
+        "summary": "The alarm log: alarm episodes, newest first (raised_unix_ms, then id, descending)",
+        "parameters": [
+            {"name": "from_unix_ms", "in": "query", "schema": {"type": "number", "minimum": 0, "maximum": MAX_UNIX_MS},
+                "description": "only episodes that overlap [from_unix_ms, to_unix_ms]: raised at or before to_unix_ms, and still open or ended at or after from_unix_ms"},
+            {"name": "to_unix_ms", "in": "query", "schema": {"type": "number", "minimum": 0, "maximum": MAX_UNIX_MS}},
+            {"name": "state", "in": "query", "schema": {"enum": ["open", "cleared", "interrupted"]}},
+            {"name": "acknowledged", "in": "query", "schema": {"type": "boolean"}},
+            {"name": "experiment_id", "in": "query", "schema": {"type": "integer", "minimum": 1, "maximum": i64::MAX}}
+        ],
+        "responses": {
+            "200": ok_json("a page", json!({"$ref": "#/components/schemas/AlarmPage"})),
+            "400": error_response("a malformed query"),
+            "422": error_response("an invalid parameter (named by field)")
+        }
+    }});
+    if let (Some(params), Some(page)) = (
+        paths["/api/alarms"]["get"]["parameters"].as_array_mut(),
+        page_params(MAX_ALARMS_LIMIT, 50).as_array(),
+    ) {
+        params.extend(page.iter().cloned());
+    }
+    paths["/api/alarms/{id}"] = json!({"get": {
+        "summary": "One alarm episode, with the range of its context samples",
+        "parameters": [id_param()],
+        "responses": {
+            "200": ok_json("the episode", json!({"$ref": "#/components/schemas/AlarmDetail"})),
+            "400": error_response("not an id"),
+            "404": error_response("no such alarm")
+        }
+    }});
+    paths["/api/alarms/{id}/ack"] = json!({"post": {
+        "summary": "Acknowledge an alarm episode (a latched one whose condition ended ends with it)",
+        "security": [{"bearer": []}],
+        "parameters": [id_param()],
+        "requestBody": ack_body.clone(),
+        "responses": merge(json!({
+            "200": ok_json("acknowledged: its record", record()),
+            "409": ok_json("already acknowledged: the first acknowledgement's record", json!({"$ref": "#/components/schemas/AlreadyAcknowledged"}))
+        }), mutating_errors(&[("400", "malformed JSON, or not an id"), ("404", "no such alarm"), ("413", "body too large"), ("422", "an invalid by or comment (named by field)")]))
+    }});
+    paths["/api/alarms/ack"] = json!({"post": {
+        "summary": "Acknowledge every unacknowledged alarm episode, open or ended, at once",
+        "security": [{"bearer": []}],
+        "requestBody": ack_body,
+        "responses": merge(json!({
+            "200": ok_json("the episodes acknowledged (none when there were none)", all_required(json!({
+                "acknowledged": {"type": "array", "items": record()}})))
+        }), mutating_errors(&[("400", "malformed JSON"), ("413", "body too large"), ("422", "an invalid by or comment (named by field)")]))
+    }});
+    paths["/api/shelve"] = json!({
+        "get": {"summary": "The shelving in force", "responses": {
+            "200": ok_json("the shelving, or null", all_required(json!({"shelving": shelving_or_null()})))
+        }},
+        "post": {"summary": "Shelve the alarms: still detected, logged and streamed, but no alarm webhooks for the episodes raised meanwhile; replaces the shelving in force; ends by itself at until_unix_ms",
+            "security": [{"bearer": []}],
+            "requestBody": {"required": true, "content": {"application/json": {"schema": {"$ref": "#/components/schemas/ShelveRequest"}}}},
+            "responses": merge(json!({"200": ok_json("shelved", shelving_ref.clone())}),
+                mutating_errors(&[("400", "malformed JSON"), ("413", "body too large"), ("422", "both or neither of for_s and until_unix_ms, a duration out of range, an until_unix_ms in the past or more than 7 days ahead, an invalid by or reason (named by field)")]))},
+        "delete": {"summary": "End the shelving", "security": [{"bearer": []}],
+            "responses": merge(json!({"200": ok_json("the shelving ended", all_required(json!({"ended": shelving_ref}))) }),
+                mutating_errors(&[("404", "nothing is shelved")]))}
+    });
+    // GET /api/status: what issue 15 adds to it (the rest stays undescribed).
+    doc["paths"]["/api/status"]["get"]["responses"]["200"] = ok_json(
+        "status",
+        json!({
+            "type": "object",
+            "required": ["alarm_log", "shelving"],
+            "properties": {
+                "alarm_log": all_required(json!({
+                    "open": {"type": "integer", "minimum": 0, "description": "alarm episodes open"},
+                    "unacknowledged": {"type": "integer", "minimum": 0, "description": "alarm episodes not acknowledged, open or ended"}
+                })),
+                "shelving": shelving_or_null()
+            }
+        }),
+    );
+    doc["webhooks"] = webhooks();
     // Every path, the dashboard's too, refuses a Host that is not the daemon's
     // (crate::http::access: DNS rebinding).
     if let Some(paths) = doc["paths"].as_object_mut() {
@@ -340,4 +658,31 @@ pub fn document(version: &str, limits: Limits) -> Value {
         }
     }
     doc
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_webhook_for_every_event_type() {
+        let doc = document(
+            "0",
+            Limits {
+                period_s: 0.005,
+                max_voltage_v: 10.0,
+            },
+        );
+        let webhooks = doc["webhooks"].as_object().unwrap();
+        let mut documented: Vec<&str> = webhooks.keys().map(String::as_str).collect();
+        documented.sort_unstable();
+        let mut events = motorlab_config::WEBHOOK_EVENTS.to_vec();
+        events.sort_unstable();
+        assert_eq!(documented, events);
+        for (name, item) in webhooks {
+            let body = &item["post"]["requestBody"]["content"]["application/json"]["schema"];
+            assert_eq!(body["properties"]["type"]["const"], name.as_str());
+            assert_eq!(body["additionalProperties"], false);
+        }
+    }
 }
