@@ -1,0 +1,434 @@
+//! The webhook events against their description: every request a daemon sends to
+//! a `[[webhooks]]` endpoint in a run is what the `webhooks` section of its own
+//! `/api/openapi.json` says, body and headers, and its signature verifies.
+//!
+//! Key decision: the judge is independent of the daemon's code, as for the
+//! WebSocket frames (tests/asyncapi.rs): `jsonschema_rs` (the JSON Schema
+//! validator schemathesis brings, in the venv `cargo xtask setup` makes) checks
+//! each body against the schema of its event type with the document as its root,
+//! so `$ref`s resolve as a reader of the document resolves them, and each header
+//! against its parameter's schema. Every object of an event is closed: a field the
+//! document does not list fails.
+//!
+//! The run: an alarm raised in monitoring by a band the noise leaves
+//! (`PUT /api/residual`), cleared by the band put back, acknowledged; an experiment
+//! whose sensor fault raises and clears an alarm, the bulk acknowledgement of it;
+//! an experiment stopped. A second daemon latches: its alarm's clearing waits for
+//! the acknowledgement. Every wait is on a condition, bounded.
+
+use std::sync::{Arc, Mutex};
+use std::time::{SystemTime, UNIX_EPOCH};
+
+use axum::body::Bytes;
+use axum::http::HeaderMap;
+use serde_json::{Value, json};
+
+mod common;
+
+/// The Standard Webhooks example secret.
+const SECRET: &str = "whsec_MfKQ9r8GKYqrTwjUPD8ILPZIo2LaLaSw";
+/// Every event type, all subscribed.
+const EVENTS: [&str; 4] = [
+    "alarm.raised",
+    "alarm.cleared",
+    "alarm.acknowledged",
+    "experiment.finished",
+];
+const INSTALL: &str =
+    "run `cargo xtask setup` (schemathesis==4.32.5 brings jsonschema_rs into target/xtask/venv)";
+
+/// One request the receiver got.
+#[derive(Debug, Clone)]
+struct Hook {
+    headers: Vec<(String, String)>,
+    body: Bytes,
+}
+
+impl Hook {
+    fn header(&self, name: &str) -> &str {
+        self.headers
+            .iter()
+            .find(|(n, _)| n == name)
+            .map_or("", |(_, v)| v.as_str())
+    }
+
+    fn json(&self) -> Value {
+        serde_json::from_slice(&self.body).unwrap_or(Value::Null)
+    }
+}
+
+/// A receiver on 127.0.0.1 that keeps every POST to `/hook`, headers and body as
+/// sent, and answers 204.
+struct Receiver {
+    url: String,
+    got: Arc<Mutex<Vec<Hook>>>,
+    task: tokio::task::JoinHandle<()>,
+}
+
+impl Receiver {
+    async fn start() -> Receiver {
+        let got: Arc<Mutex<Vec<Hook>>> = Arc::default();
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let addr = listener.local_addr().unwrap();
+        let kept = Arc::clone(&got);
+        let app = axum::Router::new().route(
+            "/hook",
+            axum::routing::post(move |headers: HeaderMap, body: Bytes| {
+                let kept = Arc::clone(&kept);
+                async move {
+                    let headers = headers
+                        .iter()
+                        .map(|(n, v)| {
+                            (n.as_str().to_string(), v.to_str().unwrap_or("").to_string())
+                        })
+                        .collect();
+                    kept.lock().unwrap().push(Hook { headers, body });
+                    axum::http::StatusCode::NO_CONTENT
+                }
+            }),
+        );
+        let task = tokio::spawn(async move {
+            let _ = axum::serve(listener, app).await;
+        });
+        Receiver {
+            url: format!("http://{addr}/hook"),
+            got,
+            task,
+        }
+    }
+
+    /// The `[[webhooks]]` entry that sends every event here.
+    fn config(&self) -> String {
+        let events: Vec<String> = EVENTS.iter().map(|e| format!("\"{e}\"")).collect();
+        format!(
+            "[[webhooks]]\nurl = \"{}\"\nsecret = \"{SECRET}\"\nevents = [{}]\n",
+            self.url,
+            events.join(", ")
+        )
+    }
+
+    fn hooks(&self) -> Vec<Hook> {
+        self.got.lock().unwrap().clone()
+    }
+
+    /// The bodies of type `kind` received so far.
+    fn of_type(&self, kind: &str) -> Vec<Value> {
+        self.hooks()
+            .iter()
+            .map(Hook::json)
+            .filter(|b| b["type"] == kind)
+            .collect()
+    }
+
+    /// Until a body satisfies `found` (≤ [`common::WAIT`], a failure bound): that
+    /// body's `data`.
+    async fn wait_for(&self, what: &str, found: impl Fn(&Value) -> bool) -> Value {
+        common::poll(what, common::WAIT, async || {
+            let hooks = self.hooks();
+            hooks
+                .iter()
+                .map(Hook::json)
+                .find(|b| found(b))
+                .map(|b| b["data"].clone())
+                .ok_or_else(|| format!("{} requests received", hooks.len()))
+        })
+        .await
+    }
+}
+
+impl Drop for Receiver {
+    fn drop(&mut self) {
+        self.task.abort();
+    }
+}
+
+/// Checks each hook against the document's `webhooks`, body and headers: one line
+/// per failure (empty when all are valid).
+const SCRIPT: &str = r##"
+import json, re, sys
+import jsonschema_rs
+
+doc = json.load(open(sys.argv[1]))
+hooks = [json.loads(l) for l in open(sys.argv[2]) if l.strip()]
+root = dict(doc)
+root["$schema"] = "https://json-schema.org/draft/2020-12/schema"
+
+def validator(pointer):
+    schema = dict(root)
+    schema["$ref"] = pointer
+    return jsonschema_rs.validator_for(schema)
+
+failures = []
+for i, h in enumerate(hooks):
+    body = json.loads(h["body"])
+    kind = body.get("type") if isinstance(body, dict) else None
+    op = doc.get("webhooks", {}).get(kind, {}).get("post")
+    if op is None:
+        failures.append(f"hook {i}: event type {kind!r} is not in the document's webhooks")
+        continue
+    pointer = "#/webhooks/%s/post/requestBody/content/application~1json/schema" % kind.replace("~", "~0").replace("/", "~1")
+    for e in validator(pointer).iter_errors(body):
+        failures.append(f"hook {i} ({kind}): body at /{'/'.join(map(str, e.instance_path))}: {e.message}: {h['body'][:300]}")
+    content = op["requestBody"]["content"]
+    if h["headers"].get("content-type") not in content:
+        failures.append(f"hook {i} ({kind}): content-type {h['headers'].get('content-type')!r}, documented {list(content)}")
+    for j, p in enumerate(op.get("parameters", [])):
+        assert p["in"] == "header", p
+        value = h["headers"].get(p["name"].lower())
+        if value is None:
+            if p.get("required"):
+                failures.append(f"hook {i} ({kind}): no {p['name']} header")
+            continue
+        # A header is text: an integer parameter is one written in digits.
+        if p["schema"].get("type") == "integer" and re.fullmatch(r"-?[0-9]+", value):
+            value = int(value)
+        for e in validator(f"#/webhooks/{kind}/post/parameters/{j}/schema").iter_errors(value):
+            failures.append(f"hook {i} ({kind}): header {p['name']} = {value!r}: {e.message}")
+for f in failures:
+    print(f)
+"##;
+
+/// Every hook is valid against `doc`'s webhooks, and signed: fails naming each
+/// hook that is not.
+fn check(doc: &Value, hooks: &[Hook]) {
+    let probe = motorlab_testkit::tools::command("python3")
+        .args(["-c", "import jsonschema_rs"])
+        .output();
+    match probe {
+        Ok(o) if o.status.success() => {}
+        Ok(o) => panic!(
+            "jsonschema_rs is not installed for python3 ({}): {INSTALL}",
+            String::from_utf8_lossy(&o.stderr).trim()
+        ),
+        Err(e) => panic!("python3 does not run ({e}): {INSTALL}"),
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let doc_path = dir.path().join("openapi.json");
+    std::fs::write(&doc_path, doc.to_string()).unwrap();
+    let hooks_path = dir.path().join("hooks.jsonl");
+    let lines: Vec<String> = hooks
+        .iter()
+        .map(|h| {
+            let headers: serde_json::Map<String, Value> = h
+                .headers
+                .iter()
+                .map(|(n, v)| (n.clone(), Value::from(v.as_str())))
+                .collect();
+            json!({"headers": headers, "body": String::from_utf8_lossy(&h.body)}).to_string()
+        })
+        .collect();
+    std::fs::write(&hooks_path, lines.join("\n")).unwrap();
+    let out = motorlab_testkit::tools::command("python3")
+        .arg("-c")
+        .arg(SCRIPT)
+        .arg(&doc_path)
+        .arg(&hooks_path)
+        .output()
+        .expect("python3 runs");
+    let report = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success() && report.trim().is_empty(),
+        "the webhook events are not what the document says:\n{report}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // The signature the headers describe verifies, with the configured secret.
+    let now = SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .unwrap()
+        .as_secs() as i64;
+    for h in hooks {
+        let ts: i64 = h.header("webhook-timestamp").parse().unwrap();
+        assert!(
+            motorlab_server::webhook::verify(
+                SECRET,
+                h.header("webhook-id"),
+                ts,
+                &h.body,
+                h.header("webhook-signature"),
+                now,
+                600
+            ),
+            "a hook whose signature does not verify: {:?}",
+            h
+        );
+    }
+}
+
+/// The default configuration (accelerated), with `[residual] latch = true` when
+/// `latch`, sending every event to `receiver`.
+fn setup(receiver: &Receiver, latch: bool) -> motorlab_config::Setup {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/default.toml");
+    let mut text =
+        std::fs::read_to_string(&path)
+            .unwrap()
+            .replacen("[loop]", "[loop]\npace = \"free\"", 1);
+    if latch {
+        text = text.replacen("[residual]", "[residual]\nlatch = true", 1);
+    }
+    motorlab_config::parse(&format!("{text}\n{}", receiver.config()), &path).unwrap()
+}
+
+/// Sets the band, 200 asserted.
+async fn band(d: &common::Daemon, band: &Value) {
+    let (status, b) = d.send("PUT", "/api/residual", Some(band.clone())).await;
+    assert_eq!(status, 200, "{b}");
+}
+
+/// A band about 0 that the sensor's noise leaves at once.
+fn narrow() -> Value {
+    json!({"lower": -1e-9, "upper": 1e-9})
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_webhook_the_daemon_sends_is_in_the_document() {
+    let rx = Receiver::start().await;
+    let d = common::daemon_with(setup(&rx, false)).await;
+    let (status, doc) = d.send("GET", "/api/openapi.json", None).await;
+    assert_eq!(status, 200, "{doc}");
+    let (_, shipped) = d.send("GET", "/api/residual", None).await;
+
+    // Monitoring: raised by a narrow band, ended by the band put back, then
+    // acknowledged.
+    band(&d, &narrow()).await;
+    let raised = rx
+        .wait_for("a raise in monitoring", |b| {
+            b["type"] == "alarm.raised" && b["data"]["experiment_id"].is_null()
+        })
+        .await;
+    let id = raised["alarm_id"]
+        .as_i64()
+        .expect("the raise names its alarm");
+    band(&d, &shipped).await;
+    rx.wait_for("its end", |b| {
+        b["type"] == "alarm.cleared" && b["data"]["alarm_id"] == id
+    })
+    .await;
+    let (status, record) = d
+        .send(
+            "POST",
+            &format!("/api/alarms/{id}/ack"),
+            Some(json!({"by": "t"})),
+        )
+        .await;
+    assert_eq!(status, 200, "{record}");
+    rx.wait_for("its acknowledgement", |b| {
+        b["type"] == "alarm.acknowledged" && b["data"]["id"] == id
+    })
+    .await;
+
+    // An experiment whose sensor fault raises an alarm that clears (a clearing
+    // with its ticks, in an experiment), then every alarm acknowledged at once.
+    let e = d
+        .run(
+            json!({"duration_s": 3.0, "faults": [{"kind": "abrupt", "target": "sensor",
+            "start_s": 1.0, "end_s": 2.0, "magnitude": 0.5}]}),
+        )
+        .await;
+    assert_eq!(e["state"], "finished", "{e}");
+    let eid = e["id"].as_i64().unwrap();
+    rx.wait_for("the experiment's end", |b| {
+        b["type"] == "experiment.finished" && b["data"]["id"] == eid
+    })
+    .await;
+    let cleared = rx
+        .wait_for("the experiment's alarm cleared", |b| {
+            b["type"] == "alarm.cleared" && b["data"]["raised_experiment_id"] == eid
+        })
+        .await;
+    let (status, all) = d
+        .send(
+            "POST",
+            "/api/alarms/ack",
+            Some(json!({"by": "t", "comment": "the fault of the run"})),
+        )
+        .await;
+    assert_eq!(status, 200, "{all}");
+    rx.wait_for("the experiment's alarm acknowledged", |b| {
+        b["type"] == "alarm.acknowledged" && b["data"]["id"] == cleared["alarm_id"]
+    })
+    .await;
+
+    // An experiment stopped: its end has a message and no score.
+    let (status, long) = d
+        .send(
+            "POST",
+            "/api/experiments",
+            Some(json!({"duration_s": 600.0})),
+        )
+        .await;
+    assert_eq!(status, 201, "{long}");
+    let lid = long["id"].as_i64().unwrap();
+    d.api().wait_state(lid, &["running"]).await;
+    let (status, stop) = d
+        .send("POST", &format!("/api/experiments/{lid}/stop"), None)
+        .await;
+    assert_eq!(status, 200, "{stop}");
+    rx.wait_for("the stopped experiment's end", |b| {
+        b["type"] == "experiment.finished" && b["data"]["id"] == lid
+    })
+    .await;
+
+    let hooks = rx.hooks();
+    let seen: std::collections::BTreeSet<String> = hooks
+        .iter()
+        .map(|h| h.json()["type"].as_str().unwrap_or("").to_string())
+        .collect();
+    let documented: std::collections::BTreeSet<String> = doc["webhooks"]
+        .as_object()
+        .unwrap()
+        .keys()
+        .cloned()
+        .collect();
+    assert_eq!(seen, documented, "every event type documented was sent");
+    check(&doc, &hooks);
+    println!("{} webhook requests valid: {seen:?}", hooks.len(),);
+    d.server.shutdown().await.unwrap();
+}
+
+// A latched alarm: its condition ends without a webhook; its acknowledgement sends
+// the clearing (`latched: true`) and the acknowledgement.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_latched_alarm_s_webhooks_are_in_the_document() {
+    let rx = Receiver::start().await;
+    let d = common::daemon_with(setup(&rx, true)).await;
+    let (_, doc) = d.send("GET", "/api/openapi.json", None).await;
+    let (_, shipped) = d.send("GET", "/api/residual", None).await;
+    band(&d, &narrow()).await;
+    let raised = rx
+        .wait_for("a raise", |b| b["type"] == "alarm.raised")
+        .await;
+    let id = raised["alarm_id"]
+        .as_i64()
+        .expect("the raise names its alarm");
+    band(&d, &shipped).await;
+    // The condition's end is in the log; the episode stays open, held.
+    d.wait_status(&format!("/api/alarms/{id}"), |_, a| {
+        a["cleared_unix_ms"].is_number() && a["state"] == "open"
+    })
+    .await;
+    assert!(
+        rx.of_type("alarm.cleared").is_empty(),
+        "no clearing before the acknowledgement: {:?}",
+        rx.of_type("alarm.cleared")
+    );
+    let (status, record) = d
+        .send(
+            "POST",
+            &format!("/api/alarms/{id}/ack"),
+            Some(json!({"by": "t", "comment": "seen"})),
+        )
+        .await;
+    assert_eq!(status, 200, "{record}");
+    let clearing = rx
+        .wait_for("the held clearing", |b| {
+            b["type"] == "alarm.cleared" && b["data"]["alarm_id"] == id
+        })
+        .await;
+    assert_eq!(clearing["latched"], true, "{clearing}");
+    rx.wait_for("the acknowledgement", |b| {
+        b["type"] == "alarm.acknowledged" && b["data"]["id"] == id
+    })
+    .await;
+    check(&doc, &rx.hooks());
+    d.server.shutdown().await.unwrap();
+}
