@@ -12,8 +12,10 @@
 //!
 //! The frames are a real daemon's: connect, an experiment with a fault that raises
 //! and clears its alarm, a band that raises one for good, a second client asking
-//! for ticks no longer kept (a gap), and the shutdown (the loop's `stopped`, the
-//! alarm's closing). Every wait is on a condition.
+//! for ticks no longer kept (a gap), its acknowledgement, a shelving started and
+//! ended, and the shutdown (the loop's `stopped`, the alarm's closing); on a daemon
+//! that latches, an alarm latched, found by a late client's hello, and released by
+//! its acknowledgement. Every wait is on a condition.
 
 use std::collections::BTreeSet;
 use std::sync::{Arc, Mutex};
@@ -215,6 +217,40 @@ async fn every_frame_the_daemon_sends_is_in_the_document() {
     assert_eq!(r[1]["type"], "gap", "{}", r[1]);
     assert_eq!(r[1]["from_tick"], 0);
 
+    // The open alarm acknowledged (it stays raised: it does not latch), then the
+    // alarms shelved and unshelved.
+    let alarm_id = open["alarm_id"].as_i64().expect("a raise names its alarm");
+    let (status, record) = d
+        .send(
+            "POST",
+            &format!("/api/alarms/{alarm_id}/ack"),
+            Some(json!({"by": "t", "comment": "seen"})),
+        )
+        .await;
+    assert_eq!(status, 200, "{record}");
+    let (status, shelving) = d
+        .send(
+            "POST",
+            "/api/shelve",
+            Some(json!({"for_s": 60, "by": "t", "reason": "the contract test"})),
+        )
+        .await;
+    assert_eq!(status, 200, "{shelving}");
+    wait_frames(&live, "the acknowledgement and the shelving", |f| {
+        f.iter()
+            .any(|a| a["type"] == "alarm_acknowledged" && a["alarm"]["id"] == alarm_id)
+            && f.iter()
+                .any(|s| s["type"] == "shelving" && s["shelving"].is_object())
+    })
+    .await;
+    let (status, ended) = d.send("DELETE", "/api/shelve", None).await;
+    assert_eq!(status, 200, "{ended}");
+    wait_frames(&live, "the shelving's end", |f| {
+        f.iter()
+            .any(|s| s["type"] == "shelving" && s["shelving"].is_null())
+    })
+    .await;
+
     // The shutdown: the loop's stop, the alarm closed, then the streams close.
     d.server.shutdown().await.unwrap();
     for task in [live_task, resumed_task] {
@@ -256,5 +292,100 @@ async fn every_frame_the_daemon_sends_is_in_the_document() {
         .cloned()
         .collect();
     assert_eq!(seen, documented);
+    println!("{}", check(&doc, &frames));
+}
+
+// A latched alarm: its condition's end is a `latched` frame, a client connecting
+// then finds it in its hello, and its acknowledgement sends the held clearing
+// (`latched: true`) and an `alarm_acknowledged`.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_latched_alarm_s_frames_are_in_the_document() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/default.toml");
+    let text = std::fs::read_to_string(&path).unwrap().replacen(
+        "[residual]",
+        "[residual]\nlatch = true",
+        1,
+    );
+    let d = common::daemon_with(motorlab_config::parse(&text, &path).unwrap()).await;
+    let (_, doc) = d.send("GET", "/api/asyncapi.json", None).await;
+    let (_, shipped) = d.send("GET", "/api/residual", None).await;
+    let url = format!("ws://{}/ws", d.server.addr);
+    let (ws, _) = tokio_tungstenite::connect_async(&url).await.unwrap();
+    let (live, live_task) = collect(ws);
+    wait_frames(&live, "a hello", |f| {
+        f.first().is_some_and(|h| h["type"] == "hello")
+    })
+    .await;
+
+    // Raised by a band the noise leaves, then the band put back: latched.
+    let (status, b) = d
+        .send(
+            "PUT",
+            "/api/residual",
+            Some(json!({"lower": -1e-9, "upper": 1e-9})),
+        )
+        .await;
+    assert_eq!(status, 200, "{b}");
+    let got = wait_frames(&live, "a raise", |f| {
+        f.iter()
+            .any(|a| a["type"] == "alarm" && a["state"] == "raised")
+    })
+    .await;
+    let raise = got
+        .iter()
+        .find(|a| a["type"] == "alarm" && a["state"] == "raised")
+        .unwrap()
+        .clone();
+    let alarm_id = raise["alarm_id"].as_i64().expect("a raise names its alarm");
+    let (status, b) = d.send("PUT", "/api/residual", Some(shipped)).await;
+    assert_eq!(status, 200, "{b}");
+    wait_frames(&live, "the latched frame", |f| {
+        f.iter()
+            .any(|a| a["type"] == "alarm" && a["state"] == "latched")
+    })
+    .await;
+
+    // A client connecting now is told of the held episode.
+    let (ws, _) = tokio_tungstenite::connect_async(&url).await.unwrap();
+    let (late, late_task) = collect(ws);
+    let hello = wait_frames(&late, "the late client's hello", |f| !f.is_empty()).await;
+    assert!(
+        hello[0]["alarms"]
+            .as_array()
+            .is_some_and(|a| a.iter().any(|r| r["alarm_id"] == alarm_id)),
+        "{}",
+        hello[0]
+    );
+
+    let (status, record) = d
+        .send(
+            "POST",
+            &format!("/api/alarms/{alarm_id}/ack"),
+            Some(json!({"by": "t"})),
+        )
+        .await;
+    assert_eq!(status, 200, "{record}");
+    let got = wait_frames(&live, "the held clearing and the acknowledgement", |f| {
+        f.iter()
+            .any(|a| a["type"] == "alarm" && a["state"] == "cleared" && a["alarm_id"] == alarm_id)
+            && f.iter()
+                .any(|a| a["type"] == "alarm_acknowledged" && a["alarm"]["id"] == alarm_id)
+    })
+    .await;
+    let clearing = got
+        .iter()
+        .find(|a| a["type"] == "alarm" && a["state"] == "cleared" && a["alarm_id"] == alarm_id)
+        .unwrap();
+    assert_eq!(clearing["latched"], true, "{clearing}");
+
+    d.server.shutdown().await.unwrap();
+    for task in [live_task, late_task] {
+        tokio::time::timeout(Duration::from_secs(60), task)
+            .await
+            .expect("the streams close at the shutdown")
+            .unwrap();
+    }
+    let mut frames: Vec<String> = live.lock().unwrap().clone();
+    frames.extend(late.lock().unwrap().iter().cloned());
     println!("{}", check(&doc, &frames));
 }
