@@ -174,7 +174,12 @@ impl Default for StorageSection {
 }
 
 /// The events a webhook can subscribe to.
-pub const WEBHOOK_EVENTS: [&str; 3] = ["alarm.raised", "alarm.cleared", "experiment.finished"];
+pub const WEBHOOK_EVENTS: [&str; 4] = [
+    "alarm.raised",
+    "alarm.cleared",
+    "alarm.acknowledged",
+    "experiment.finished",
+];
 
 /// `[[webhooks]]`: one endpoint.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -297,6 +302,10 @@ pub struct ResidualSection {
     /// Seconds after the start during which nothing is raised (default 0).
     #[serde(default)]
     pub arm_after_s: f64,
+    /// Keep an alarm raised after its condition ended until someone acknowledges
+    /// it (default false). Applies to alarms raised while it is on.
+    #[serde(default)]
+    pub latch: bool,
 }
 
 fn one() -> u32 {

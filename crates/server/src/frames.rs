@@ -23,6 +23,7 @@ use motorlab_fdd::Side;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
+pub use crate::alarms::record::{AlarmName, AlarmRecord, BandLimits, ClosedBy, Shelving};
 use crate::model::{ExperimentState, Mode};
 
 /// One frame of the stream: its `type` and its fields.
@@ -41,6 +42,10 @@ pub enum Frame {
     Gap(Gap),
     /// The real-time loop stopped.
     Stopped(Stopped),
+    /// Someone acknowledged an alarm episode.
+    AlarmAcknowledged(AlarmAcknowledged),
+    /// Shelving started, was replaced, ended or expired.
+    Shelving(ShelvingFrame),
 }
 
 impl Frame {
@@ -53,12 +58,22 @@ impl Frame {
             Frame::Experiment(_) => "experiment",
             Frame::Gap(_) => "gap",
             Frame::Stopped(_) => "stopped",
+            Frame::AlarmAcknowledged(_) => "alarm_acknowledged",
+            Frame::Shelving(_) => "shelving",
         }
     }
 
     /// Every `type` a frame can have: what the AsyncAPI document must describe.
-    pub const TYPES: [&'static str; 6] =
-        ["hello", "samples", "alarm", "experiment", "gap", "stopped"];
+    pub const TYPES: [&'static str; 8] = [
+        "hello",
+        "samples",
+        "alarm",
+        "experiment",
+        "gap",
+        "stopped",
+        "alarm_acknowledged",
+        "shelving",
+    ];
 }
 
 /// The text of `frame`: the only place frames are serialized.
@@ -88,17 +103,11 @@ pub struct Hello {
     /// How far back a client's backfill reaches (s).
     pub backfill_s: f64,
     /// The alarms raised when the connection began, as their raise frames said
-    /// (added: a client that connects during an alarm knows it, and its side).
+    /// (added: a client that connects during an alarm knows it, and its side),
+    /// latched ones waiting for an acknowledgement included.
     pub alarms: Vec<Alarm>,
-}
-
-/// The residual band of a `hello` (rad/s).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct BandLimits {
-    /// Lower threshold (rad/s).
-    pub lower: f64,
-    /// Upper threshold (rad/s).
-    pub upper: f64,
+    /// The shelving in force, if any (added).
+    pub shelving: Option<Shelving>,
 }
 
 /// `samples`: consecutive loop ticks of one experiment (or of none), a column per
@@ -133,37 +142,9 @@ pub enum AlarmState {
     Raised,
     /// The alarm cleared (or was closed: see [`Alarm::closed_by`]).
     Cleared,
-}
-
-/// Which alarm.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum AlarmName {
-    /// The residual left the band.
-    Residual,
-    /// The measurement was not a number.
-    MeasurementInvalid,
-}
-
-impl From<motorlab_fdd::AlarmKind> for AlarmName {
-    fn from(kind: motorlab_fdd::AlarmKind) -> Self {
-        match kind {
-            motorlab_fdd::AlarmKind::Residual => AlarmName::Residual,
-            motorlab_fdd::AlarmKind::MeasurementInvalid => AlarmName::MeasurementInvalid,
-        }
-    }
-}
-
-/// Who closed an alarm that no clearing ended.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum ClosedBy {
-    /// The daemon stopped (SIGTERM) while it was raised.
-    Shutdown,
-    /// The daemon died while it was raised; the next start closed it.
-    Restart,
-    /// The detector restarted (a new band, an experiment's start) and raised anew.
-    Reset,
+    /// The condition of a latched alarm ended (a clearing or a closing); the
+    /// alarm stays raised until it is acknowledged, and its clearing is sent then.
+    Latched,
 }
 
 /// `alarm`: a raise or a clearing. It is also the data of the `alarm.raised` and
@@ -202,6 +183,18 @@ pub struct Alarm {
     /// For a closing only (absent otherwise): who closed the alarm.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub closed_by: Option<ClosedBy>,
+    /// The episode in the alarm log (`GET /api/alarms/{id}`) this frame is of
+    /// (added; absent only in what a daemon before the log sent).
+    #[serde(default)]
+    pub alarm_id: Option<i64>,
+    /// Alarms were shelved at the episode's raise: no webhook is sent for it
+    /// (added).
+    #[serde(default)]
+    pub shelved: bool,
+    /// A clearing held by the latch, sent at the acknowledgement that released
+    /// it (present and true only then).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub latched: bool,
 }
 
 /// A raise as the daemon keeps it until its clearing: enough to close it.
@@ -215,6 +208,10 @@ pub struct Raise {
     pub experiment_id: Option<i64>,
     /// The side of a residual raise.
     pub side: Option<Side>,
+    /// Its episode in the alarm log.
+    pub alarm_id: Option<i64>,
+    /// Whether alarms were shelved at the raise.
+    pub shelved: bool,
 }
 
 impl Alarm {
@@ -227,6 +224,8 @@ impl Alarm {
                 tick,
                 experiment_id: self.experiment_id,
                 side: self.side,
+                alarm_id: self.alarm_id,
+                shelved: self.shelved,
             }),
             _ => None,
         }
@@ -249,6 +248,9 @@ impl Alarm {
             raised_experiment_id: raise.experiment_id,
             raised_side: raise.side,
             closed_by: Some(closed_by),
+            alarm_id: raise.alarm_id,
+            shelved: raise.shelved,
+            latched: false,
         }
     }
 
@@ -256,6 +258,26 @@ impl Alarm {
     pub fn data(&self) -> Value {
         to_value(self)
     }
+}
+
+/// `alarm_acknowledged`: someone acknowledged an alarm episode. Its record is
+/// also the data of the `alarm.acknowledged` webhook event.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct AlarmAcknowledged {
+    /// The episode as the log has it now.
+    pub alarm: AlarmRecord,
+}
+
+/// `shelving`: the shelving in force now (`null`: none; it ended or expired).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ShelvingFrame {
+    /// The shelving in force.
+    pub shelving: Option<Shelving>,
+}
+
+/// The data of an `alarm.acknowledged` webhook event.
+pub fn acknowledged_data(record: &AlarmRecord) -> Value {
+    to_value(record)
 }
 
 /// `experiment`: an experiment changed state.
@@ -341,6 +363,9 @@ mod tests {
             raised_experiment_id: None,
             raised_side: None,
             closed_by: None,
+            alarm_id: Some(17),
+            shelved: false,
+            latched: false,
         }
     }
 
@@ -352,7 +377,8 @@ mod tests {
         let before = json!({"type": "alarm", "state": "raised", "kind": "residual",
             "tick": 1200, "experiment_tick": 200, "t_s": 1.0, "side": "upper",
             "residual": 0.5, "experiment_id": 3, "unix_ms": 1.5e12, "raised_tick": null,
-            "raised_experiment_id": null, "raised_side": null});
+            "raised_experiment_id": null, "raised_side": null,
+            "alarm_id": 17, "shelved": false});
         assert_eq!(json_of(&Frame::Alarm(a.clone())), before);
         let mut data = before.clone();
         data.as_object_mut().unwrap().remove("type");
@@ -419,7 +445,8 @@ mod tests {
             json!({"state": "cleared", "kind": "residual", "tick": null,
                 "experiment_tick": null, "t_s": null, "side": null, "residual": null,
                 "experiment_id": 3, "unix_ms": 2.0, "raised_tick": 1200,
-                "raised_experiment_id": 3, "raised_side": "upper", "closed_by": "shutdown"})
+                "raised_experiment_id": 3, "raised_side": "upper", "closed_by": "shutdown",
+                "alarm_id": 17, "shelved": false})
         );
         // A clearing is no raise, and a raise read back (as the next start reads
         // the outbox) is the same raise.
@@ -441,6 +468,7 @@ mod tests {
             experiment_id: None,
             backfill_s: 10.0,
             alarms: vec![raise()],
+            shelving: None,
         });
         let stopped = Frame::Stopped(Stopped {
             reason: "shut down".into(),

@@ -25,6 +25,7 @@
 
 #![forbid(unsafe_code)]
 
+pub mod alarms;
 pub mod clock;
 pub mod daemon;
 pub mod export;

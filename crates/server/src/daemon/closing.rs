@@ -19,7 +19,8 @@ use std::path::Path;
 use rusqlite::{Connection, OpenFlags};
 use serde_json::{Value, json};
 
-use crate::frames::{Alarm, ClosedBy};
+use crate::alarms::AlarmRecord;
+use crate::frames::{Alarm, ClosedBy, Raise};
 use crate::model::ExperimentState;
 use crate::store::Closed;
 use crate::webhook::Outbox;
@@ -107,9 +108,43 @@ pub fn open_alarms(db: &Path) -> Vec<Value> {
     last.into_iter().filter_map(|(_, open)| open).collect()
 }
 
-/// Queues the closing of each alarm a dead daemon left raised.
+/// Queues the closing of each episode a dead daemon left open, as the alarm log
+/// closed it at this start (`interrupted`), unless it was raised while alarms were
+/// shelved (its receivers never heard of it).
+pub fn close_interrupted(outbox: &Outbox, interrupted: &[AlarmRecord], unix_ms: f64) {
+    for r in interrupted {
+        tracing::warn!(
+            "alarm {} ({} raised at tick {}) was still open when the daemon last stopped: interrupted",
+            r.id,
+            r.kind.as_str(),
+            r.raised_tick
+        );
+        if r.shelved {
+            continue;
+        }
+        let raise = Raise {
+            kind: r.kind,
+            tick: r.raised_tick,
+            experiment_id: r.experiment_id,
+            side: r.side,
+            alarm_id: Some(r.id),
+            shelved: r.shelved,
+        };
+        let data = Alarm::closing(raise, ClosedBy::Restart, unix_ms).data();
+        if let Err(e) = outbox.enqueue("alarm.cleared", data) {
+            tracing::error!("an alarm's closing could not be queued for its webhooks: {e}");
+        }
+    }
+}
+
+/// Queues the closing of each alarm a daemon from before the alarm log left
+/// raised, as its outbox tells (the log's episodes carry an `alarm_id` and are
+/// closed by [`close_interrupted`]).
 pub fn close_alarms(outbox: &Outbox, db: &Path, unix_ms: f64) {
     for raised in open_alarms(db) {
+        if raised.get("alarm_id").is_some_and(|id| !id.is_null()) {
+            continue;
+        }
         // The raise as this daemon's frames have always written it (an older
         // daemon's lacks only fields added since, which are optional).
         let Some(raise) = serde_json::from_value::<Alarm>(raised.clone())

@@ -133,6 +133,7 @@ fn drain_samples(
         {
             c.episodes.record(&s.out);
         }
+        live.track_residual(s.loop_tick, &s.out);
         live.ticks.push(s);
         let w = WireSample {
             loop_tick: s.loop_tick,
@@ -165,6 +166,19 @@ fn drain_samples(
         }
         batch.samples.push(w);
     }
+    // The open residual episode's peak so far, for the API (the log's memory).
+    let peak = live.residual_run.and_then(|(start, peak)| {
+        live.raised_at[0]
+            .as_ref()
+            .filter(|a| a.tick == Some(start))
+            .and_then(|a| a.alarm_id)
+            .map(|id| (id, peak))
+    });
+    drop(live);
+    if let Some((id, peak)) = peak {
+        d.alarm_log.note_peak(id, peak);
+    }
+    d.alarm_log.retry();
 }
 
 fn flush_batch(d: &Daemon, batch: &mut Batch) {
@@ -216,59 +230,81 @@ fn handle_event(d: &Daemon, e: motorlab_rt::Event) -> bool {
                 Transition::Raised(side) => (frames::AlarmState::Raised, side),
                 Transition::Cleared => (frames::AlarmState::Cleared, None),
             };
-            let (frame, superseded) = {
-                let mut live = d.live();
-                let t_s = match experiment {
-                    Some(_) => t_s,
-                    None => e.loop_tick.saturating_sub(live.monitor_origin) as f64 * d.period_s,
-                };
-                let mut frame = frames::Alarm {
-                    state,
-                    kind: alarm.into(),
-                    tick: Some(e.loop_tick),
-                    experiment_tick: experiment.map(|_| tick),
-                    t_s: Some(t_s),
-                    side,
-                    residual: Some(residual),
-                    experiment_id: experiment,
-                    unix_ms: crate::clock::now_ms_f64(),
-                    raised_tick: None,
-                    raised_experiment_id: None,
-                    raised_side: None,
-                    closed_by: None,
-                };
-                let mut superseded = None;
-                match transition {
-                    Transition::Raised(_) => {
+            let mut live = d.live();
+            let t_s = match experiment {
+                Some(_) => t_s,
+                None => e.loop_tick.saturating_sub(live.monitor_origin) as f64 * d.period_s,
+            };
+            let mut frame = frames::Alarm {
+                state,
+                kind: alarm.into(),
+                tick: Some(e.loop_tick),
+                experiment_tick: experiment.map(|_| tick),
+                t_s: Some(t_s),
+                side,
+                residual: Some(residual),
+                experiment_id: experiment,
+                unix_ms: crate::clock::now_ms_f64(),
+                raised_tick: None,
+                raised_experiment_id: None,
+                raised_side: None,
+                closed_by: None,
+                alarm_id: None,
+                shelved: false,
+                latched: false,
+            };
+            let peak_of = |live: &super::state::Live, raise: &frames::Raise| {
+                (raise.kind == frames::AlarmName::Residual)
+                    .then(|| live.residual_peak(raise.tick))
+                    .flatten()
+            };
+            match transition {
+                Transition::Raised(_) => {
+                    // A raise never cleared (the detector restarted: an experiment's
+                    // start, a re-arm) is closed before the new one.
+                    let superseded = live.raised_at[slot]
+                        .take()
+                        .and_then(|a| a.raise())
+                        .map(|r| (r, peak_of(&live, &r)));
+                    let band = crate::alarms::BandLimits {
+                        lower: live.alarm.band.lower,
+                        upper: live.alarm.band.upper,
+                    };
+                    let latch = live.latch;
+                    // The log, the outbox and the stream take no lock of ours.
+                    drop(live);
+                    if let Some((raise, peak)) = superseded {
+                        d.close_alarm(raise, frames::ClosedBy::Reset, peak);
+                    }
+                    // Logged (on disk) before anyone is told.
+                    d.alarm_log.raise(&mut frame, band, latch);
+                    {
+                        let mut live = d.live();
                         live.alarms_raised += 1;
                         live.last_raise_tick = Some(e.loop_tick);
-                        // A raise never cleared (the detector restarted: a new band,
-                        // an experiment's start) is closed before the new one.
-                        superseded = live.raised_at[slot].replace(frame.clone());
+                        live.raised_at[slot] = Some(frame.clone());
                     }
-                    // An alarm raised in an experiment may clear after it ended.
-                    Transition::Cleared => {
-                        if let Some(raised) = live.raised_at[slot].take() {
-                            frame.raised_tick = raised.tick;
-                            frame.raised_experiment_id = raised.experiment_id;
-                            frame.raised_side = raised.side;
-                        }
+                    let data = frame.data();
+                    let shelved = frame.shelved;
+                    d.broadcast(frames::encode(&frames::Frame::Alarm(frame)), None);
+                    // Durable before the hub goes on: the outbox commits it (a few ms).
+                    if !shelved && let Err(e) = d.outbox.enqueue("alarm.raised", data) {
+                        tracing::error!("an alarm could not be queued for its webhooks: {e}");
                     }
                 }
-                (frame, superseded)
-            };
-            if let Some(raise) = superseded.and_then(|a| a.raise()) {
-                d.close_alarm(raise, frames::ClosedBy::Reset);
-            }
-            let data = frame.data();
-            let event = match frame.state {
-                frames::AlarmState::Raised => "alarm.raised",
-                frames::AlarmState::Cleared => "alarm.cleared",
-            };
-            d.broadcast(frames::encode(&frames::Frame::Alarm(frame)), None);
-            // Durable before the hub goes on: the outbox commits it (a few ms).
-            if let Err(e) = d.outbox.enqueue(event, data) {
-                tracing::error!("an alarm could not be queued for its webhooks: {e}");
+                // An alarm raised in an experiment may clear after it ended.
+                Transition::Cleared => {
+                    let mut peak = None;
+                    if let Some(raised) = live.raised_at[slot].take() {
+                        frame.raised_tick = raised.tick;
+                        frame.raised_experiment_id = raised.experiment_id;
+                        frame.raised_side = raised.side;
+                        frame.alarm_id = raised.alarm_id;
+                        peak = raised.raise().and_then(|r| peak_of(&live, &r));
+                    }
+                    drop(live);
+                    d.condition_ended(frame, peak, true);
+                }
             }
             false
         }

@@ -33,6 +33,9 @@ pub enum StartError {
     /// The webhook outbox.
     #[error(transparent)]
     Webhook(#[from] crate::webhook::WebhookError),
+    /// The alarm log.
+    #[error(transparent)]
+    AlarmLog(#[from] crate::alarms::AlarmLogError),
     /// The card.
     #[error(transparent)]
     Card(#[from] motorlab_daq::DaqError),
@@ -145,12 +148,16 @@ impl Daemon {
         if let Some(max) = setup.config.storage.max_bytes {
             outbox.limit_bytes(max)?;
         }
-        // What a dead daemon left open gets its end events now (before any new one).
-        crate::daemon::closing::close_alarms(
-            &outbox,
-            opened.store.path(),
-            crate::clock::now_ms_f64(),
-        );
+        // What a dead daemon left open gets its end events now (before any new one):
+        // the episodes the alarm log had open (now `interrupted`), and the raises a
+        // daemon before the log told its receivers of.
+        let crate::alarms::OpenedLog {
+            log: alarm_log,
+            interrupted,
+        } = crate::alarms::AlarmLog::open(opened.store.path())?;
+        let now_ms = crate::clock::now_ms_f64();
+        crate::daemon::closing::close_interrupted(&outbox, &interrupted, now_ms);
+        crate::daemon::closing::close_alarms(&outbox, opened.store.path(), now_ms);
         crate::daemon::closing::close_experiments(&outbox, &opened.closed);
         let (card, self_check) = open_card(&setup)?;
         let card_info = card.info();
@@ -198,11 +205,15 @@ impl Daemon {
                 recent: VecDeque::new(),
                 recent_cap: (BACKFILL_S / period_s).ceil() as usize,
                 ticks: Vec::new(),
+                latch: setup.config.residual.latch,
+                residual_run: None,
+                residual_last_run: None,
             }),
             frames,
             version: env!("CARGO_PKG_VERSION"),
             ws_clients: std::sync::atomic::AtomicUsize::new(0),
             outbox: Arc::clone(&outbox),
+            alarm_log: Arc::new(alarm_log),
             commands: Mutex::new(commands),
             work: Notify::new(),
             lifecycle: lifecycle_tx,
@@ -213,6 +224,10 @@ impl Daemon {
             last_broadcast_tick: std::sync::atomic::AtomicU64::new(u64::MAX),
             setup,
         });
+        // A shelving recorded before the restart still expires by itself.
+        if let Some(s) = daemon.alarm_log.shelving_recorded() {
+            daemon.expire_at(s.until_unix_ms);
+        }
         let hub = spawn_hub(&daemon, samples, events).map_err(LoopStartError::Hub)?;
         *lock(&daemon.threads) = Threads {
             loop_thread: Some(loop_thread),

@@ -16,6 +16,7 @@ use motorlab_fdd::{AlarmConfig, EpisodeLog, Schedule};
 use motorlab_rt::{Command, CommandSender, LoopStatus, SendError, StopReason};
 use tokio::sync::{Notify, broadcast, mpsc};
 
+use crate::alarms::{AckError, AlarmLog, AlarmLogError, AlarmRecord, ConditionEnd, Shelving};
 use crate::frames;
 // In the model (the frames carry it too); here where the daemon keeps it.
 use crate::model::ExperimentState;
@@ -76,6 +77,36 @@ pub struct Live {
     pub(super) recent_cap: usize,
     /// Ticks drained from the loop and not yet handed to the recorder.
     pub(super) ticks: Vec<motorlab_rt::Sample>,
+    /// Whether an alarm raised now is latched (`[residual] latch`).
+    pub latch: bool,
+    /// The residual alarm's current run of raised ticks: its first tick and its
+    /// largest |r| (the episode's peak), and the run before it (an episode whose
+    /// clearing the hub handles after the samples that followed it).
+    pub(super) residual_run: Option<(u64, f64)>,
+    pub(super) residual_last_run: Option<(u64, f64)>,
+}
+
+impl Live {
+    /// The largest |r| of the residual episode raised at loop tick `raised_tick`,
+    /// as far as the samples handed on so far show it.
+    pub(super) fn residual_peak(&self, raised_tick: u64) -> Option<f64> {
+        [self.residual_run, self.residual_last_run]
+            .into_iter()
+            .flatten()
+            .find(|(start, _)| *start == raised_tick)
+            .map(|(_, peak)| peak)
+    }
+
+    /// Follows the residual alarm's runs of raised ticks, sample by sample.
+    pub(super) fn track_residual(&mut self, loop_tick: u64, out: &motorlab_fdd::TickOutput) {
+        let abs_r = if out.r.is_finite() { out.r.abs() } else { 0.0 };
+        match (out.residual_alarm.is_some(), self.residual_run.as_mut()) {
+            (true, Some((_, peak))) => *peak = peak.max(abs_r),
+            (true, None) => self.residual_run = Some((loop_tick, abs_r)),
+            (false, Some(_)) => self.residual_last_run = self.residual_run.take(),
+            (false, None) => {}
+        }
+    }
 }
 
 /// The running daemon's shared state.
@@ -108,6 +139,8 @@ pub struct Daemon {
     pub ws_clients: std::sync::atomic::AtomicUsize,
     /// The webhook outbox (in the same database).
     pub outbox: Arc<crate::webhook::Outbox>,
+    /// The alarm log (in the same database).
+    pub alarm_log: Arc<AlarmLog>,
     pub(crate) commands: Mutex<CommandSender>,
     pub(crate) work: Notify,
     pub(crate) lifecycle: mpsc::UnboundedSender<Lifecycle>,
@@ -323,29 +356,173 @@ impl Daemon {
     /// streams end: every WebSocket client gets what was sent before this, then a
     /// close (1001).
     pub fn close_alarms_and_streams(&self) {
-        let raised: Vec<frames::Raise> = {
+        let raised: Vec<(frames::Raise, Option<f64>)> = {
             let mut live = self.live();
-            live.raised_at
+            let raises: Vec<frames::Raise> = live
+                .raised_at
                 .iter_mut()
                 .filter_map(|slot| slot.take().and_then(|a| a.raise()))
+                .collect();
+            raises
+                .into_iter()
+                .map(|r| (r, live.residual_peak(r.tick)))
                 .collect()
         };
-        for raise in raised {
-            self.close_alarm(raise, frames::ClosedBy::Shutdown);
+        for (raise, peak) in raised {
+            self.close_alarm(raise, frames::ClosedBy::Shutdown, peak);
+        }
+        // Latched episodes whose condition ended end too: their receivers get the
+        // closing their latch held back.
+        for closing in self.alarm_log.end_held(crate::clock::now_ms_f64()) {
+            self.announce_end(closing);
         }
         // The end of the stream: an empty frame, the last one (see ws.rs).
         self.broadcast(String::new(), None);
     }
 
-    /// Closes the alarm raised as `raise` that no clearing will end: its frame and
-    /// its `alarm.cleared`, saying who closed it.
-    pub(super) fn close_alarm(&self, raise: frames::Raise, closed_by: frames::ClosedBy) {
+    /// Closes the alarm raised as `raise` that no clearing will end (`peak`: its
+    /// largest |r| seen): logged, then its frame and its `alarm.cleared`, saying
+    /// who closed it; a latched one is held open (a shutdown ends it all the same).
+    pub(super) fn close_alarm(
+        &self,
+        raise: frames::Raise,
+        closed_by: frames::ClosedBy,
+        peak: Option<f64>,
+    ) {
         let closing = frames::Alarm::closing(raise, closed_by, crate::clock::now_ms_f64());
-        let data = closing.data();
-        self.broadcast(frames::encode(&frames::Frame::Alarm(closing)), None);
-        if let Err(e) = self.outbox.enqueue("alarm.cleared", data) {
-            tracing::error!("an alarm's closing could not be queued for its webhooks: {e}");
+        let hold = closed_by != frames::ClosedBy::Shutdown;
+        self.condition_ended(closing, peak, hold);
+    }
+
+    /// The condition of an alarm ended (`clearing`: its clearing or closing):
+    /// logged first, then told.
+    pub(super) fn condition_ended(&self, clearing: frames::Alarm, peak: Option<f64>, hold: bool) {
+        match self.alarm_log.condition_ended(clearing, peak, hold) {
+            ConditionEnd::Ended(c) => self.announce_end(c),
+            // The stream hears that the condition ended; the receivers hear of the
+            // clearing when someone acknowledges it.
+            ConditionEnd::Latched(l) => {
+                self.broadcast(frames::encode(&frames::Frame::Alarm(l)), None);
+            }
         }
+    }
+
+    /// Sends the end of an alarm episode: its frame, and its `alarm.cleared` unless
+    /// it was raised while alarms were shelved.
+    pub(super) fn announce_end(&self, clearing: frames::Alarm) {
+        let data = clearing.data();
+        let shelved = clearing.shelved;
+        self.broadcast(frames::encode(&frames::Frame::Alarm(clearing)), None);
+        if !shelved && let Err(e) = self.outbox.enqueue("alarm.cleared", data) {
+            tracing::error!("an alarm's clearing could not be queued for its webhooks: {e}");
+        }
+    }
+
+    /// Acknowledges alarm episode `id` (who, why): logged, then its frame and its
+    /// `alarm.acknowledged`; a latched episode whose condition ended ends now.
+    /// Blocking (a commit).
+    pub fn acknowledge(
+        &self,
+        id: i64,
+        by: &str,
+        comment: Option<&str>,
+    ) -> Result<AlarmRecord, AckError> {
+        let acked = self
+            .alarm_log
+            .acknowledge(id, by, comment, crate::clock::now_ms_f64())?;
+        self.announce_ack(acked.clone());
+        Ok(acked.record)
+    }
+
+    /// Acknowledges every unacknowledged episode at once; see [`Daemon::acknowledge`].
+    pub fn acknowledge_all(
+        &self,
+        by: &str,
+        comment: Option<&str>,
+    ) -> Result<Vec<AlarmRecord>, AckError> {
+        let acked = self
+            .alarm_log
+            .acknowledge_all(by, comment, crate::clock::now_ms_f64())?;
+        Ok(acked
+            .into_iter()
+            .map(|a| {
+                let record = a.record.clone();
+                self.announce_ack(a);
+                record
+            })
+            .collect())
+    }
+
+    fn announce_ack(&self, acked: crate::alarms::Acked) {
+        let data = frames::acknowledged_data(&acked.record);
+        let shelved = acked.record.shelved;
+        let frame = frames::Frame::AlarmAcknowledged(frames::AlarmAcknowledged {
+            alarm: acked.record,
+        });
+        self.broadcast(frames::encode(&frame), None);
+        if !shelved && let Err(e) = self.outbox.enqueue("alarm.acknowledged", data) {
+            tracing::error!("an acknowledgement could not be queued for its webhooks: {e}");
+        }
+        if let Some(clearing) = acked.released {
+            self.announce_end(clearing);
+        }
+    }
+
+    /// Shelves alarms as `s` says (replacing a shelving in force), tells the
+    /// stream, and sees that it expires by itself. Blocking (a commit).
+    pub fn shelve(self: &Arc<Self>, s: Shelving) -> Result<Shelving, AlarmLogError> {
+        self.alarm_log.shelve(s.clone())?;
+        self.shelving_frame(Some(s.clone()));
+        self.expire_at(s.until_unix_ms);
+        Ok(s)
+    }
+
+    /// Ends the shelving in force now; `None` when there was none.
+    pub fn unshelve(&self) -> Result<Option<Shelving>, AlarmLogError> {
+        let ended = self.alarm_log.unshelve(crate::clock::now_ms_f64())?;
+        if ended.is_some() {
+            self.shelving_frame(None);
+        }
+        Ok(ended)
+    }
+
+    fn shelving_frame(&self, shelving: Option<Shelving>) {
+        let frame = frames::Frame::Shelving(frames::ShelvingFrame { shelving });
+        self.broadcast(frames::encode(&frame), None);
+    }
+
+    /// Ends the shelving due at `until_unix_ms` then, if it is still the one in
+    /// force (a task that holds no reference to the daemon: it may outlive it).
+    pub(crate) fn expire_at(self: &Arc<Self>, until_unix_ms: f64) {
+        let Ok(rt) = tokio::runtime::Handle::try_current() else {
+            return;
+        };
+        let weak = Arc::downgrade(self);
+        rt.spawn(async move {
+            loop {
+                let left_ms = until_unix_ms - crate::clock::now_ms_f64();
+                if left_ms <= 0.0 {
+                    break;
+                }
+                // Never more than a minute at once: a clock stepped forward is
+                // caught up within it.
+                let nap = std::time::Duration::from_secs_f64((left_ms / 1000.0).min(60.0));
+                tokio::time::sleep(nap + std::time::Duration::from_millis(1)).await;
+            }
+            let Some(d) = weak.upgrade() else { return };
+            let expired = tokio::task::spawn_blocking(move || {
+                let ended = d.alarm_log.expire(crate::clock::now_ms_f64());
+                match ended {
+                    Ok(Some(_)) => {
+                        tracing::info!("alarm shelving expired");
+                        d.shelving_frame(None);
+                    }
+                    Ok(None) => {}
+                    Err(e) => tracing::error!("an expired shelving could not be ended: {e}"),
+                }
+            });
+            let _ = expired.await;
+        });
     }
 
     /// Whether the hub has finished (the loop stopped and everything was handed on).
@@ -446,8 +623,12 @@ impl Daemon {
             experiment_id: live.current.as_ref().map(|c| c.id),
             backfill_s: BACKFILL_S,
             alarms: live.raised_at.iter().flatten().cloned().collect(),
+            shelving: None,
         };
         drop(live);
+        let mut hello = hello;
+        hello.alarms.extend(self.alarm_log.held_raises());
+        hello.shelving = self.alarm_log.shelving(crate::clock::now_ms_f64());
         frames::encode(&frames::Frame::Hello(hello))
     }
 }

@@ -65,6 +65,21 @@ pub struct Status<'a> {
     pub ws_clients: usize,
     /// The webhook outbox.
     pub webhooks: WebhookStatus,
+    /// The alarm log: episodes open and unacknowledged (added).
+    pub alarm_log: AlarmLogStatus,
+    /// The shelving in force, if any: who, why, until when (added).
+    pub shelving: Option<crate::alarms::Shelving>,
+}
+
+/// The alarm log in the status.
+#[derive(Debug, Serialize)]
+pub struct AlarmLogStatus {
+    /// Episodes open now (latched ones waiting for an acknowledgement included).
+    pub open: u64,
+    /// Episodes no one has acknowledged, open or ended.
+    pub unacknowledged: u64,
+    /// Episodes (or changes to them) waiting in memory for the storage.
+    pub unwritten: usize,
 }
 
 /// The card, in [`Status`].

@@ -17,6 +17,8 @@ pub struct ApiError {
     code: &'static str,
     message: String,
     field: Option<String>,
+    /// More of the answer beside the error's keys (a 409's record in force).
+    extra: serde_json::Map<String, serde_json::Value>,
 }
 
 impl ApiError {
@@ -27,7 +29,14 @@ impl ApiError {
             code,
             message: message.into(),
             field: None,
+            extra: serde_json::Map::new(),
         }
+    }
+
+    /// Adds `key: value` to the error's body (a 409 says what is in force).
+    pub fn with(mut self, key: &str, value: serde_json::Value) -> Self {
+        self.extra.insert(key.to_string(), value);
+        self
     }
 
     /// Its HTTP status.
@@ -64,6 +73,8 @@ struct Body<'a> {
     error: &'static str,
     message: &'a str,
     field: Option<&'a str>,
+    #[serde(flatten)]
+    extra: &'a serde_json::Map<String, serde_json::Value>,
 }
 
 impl ApiError {
@@ -72,6 +83,7 @@ impl ApiError {
             error: self.code,
             message: &self.message,
             field: self.field.as_deref(),
+            extra: &self.extra,
         }
     }
 

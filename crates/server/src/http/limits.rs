@@ -22,3 +22,13 @@ pub const MAX_UNIX_MS: f64 = 1e16;
 
 /// The most buckets a decimated range of samples may ask for.
 pub const MAX_POINTS: u32 = 100_000;
+
+/// Longest `by` of an acknowledgement or a shelving (characters).
+pub const MAX_BY_CHARS: usize = 64;
+/// Longest comment of an acknowledgement, or reason of a shelving (characters).
+pub const MAX_COMMENT_CHARS: usize = 1000;
+/// Longest shelving (s): a week. Alarms silenced for longer are a configuration
+/// to change, not a shelving.
+pub const MAX_SHELVE_S: f64 = 7.0 * 24.0 * 3600.0;
+/// Largest `limit` of the alarm list.
+pub const MAX_ALARMS_LIMIT: u32 = 500;

@@ -48,6 +48,7 @@ pub(super) async fn metrics(State(d): State<Arc<Daemon>>) -> Response {
             live.loop_stop.is_none(),
         )
     };
+    let (alarms_open, alarms_unacknowledged) = d.alarm_log.counts();
     let stats = d.outbox.stats();
     let pending = {
         let outbox = Arc::clone(&d.outbox);
@@ -88,6 +89,9 @@ pub(super) async fn metrics(State(d): State<Arc<Daemon>>) -> Response {
         m.gauge("motorlab_output_volts", "The voltage on the motor output.", st.output_v);
         m.gauge("motorlab_speed_rad_per_second", "The measured speed.", st.speed_rad_s);
         m.counter("motorlab_alarms_raised_total", "Alarms raised since start-up.", alarms as f64);
+        m.gauge("motorlab_alarms_open", "Alarm episodes open now (latched ones waiting for an acknowledgement included).", alarms_open as f64);
+        m.gauge("motorlab_alarms_unacknowledged", "Alarm episodes no one has acknowledged, open or ended.", alarms_unacknowledged as f64);
+        m.gauge("motorlab_alarms_shelved", "1 while alarms are shelved (no alarm webhooks).", flag(d.alarm_log.shelving(crate::clock::now_ms_f64()).is_some()));
         m.gauge("motorlab_experiments_queued", "Experiments waiting.", queued as f64);
         m.gauge("motorlab_ws_clients", "WebSocket clients connected.", d.ws_clients.load(Ordering::Relaxed) as f64);
         m.family("motorlab_webhook_deliveries_total", "counter", "Webhook deliveries by outcome since start-up.", &[

@@ -11,6 +11,7 @@
 //! state ([`AppState`], axum's `FromRef` substates), not in the core.
 
 pub mod access;
+pub mod alarms;
 pub mod answers;
 pub mod asyncapi;
 pub mod body;
@@ -27,6 +28,7 @@ pub mod rearm;
 pub mod residual;
 pub mod samples;
 pub mod serve;
+pub mod shelve;
 pub mod status;
 pub mod strict;
 pub mod ws;
@@ -104,6 +106,16 @@ pub fn app(d: Arc<Daemon>, web_dir: Option<std::path::PathBuf>) -> Router {
             )
             .route("/api/webhooks/deliveries", get(deliveries::list_deliveries))
             .route("/api/loop/start", axum::routing::post(rearm::start))
+            .route("/api/alarms", get(alarms::list))
+            .route("/api/alarms/ack", axum::routing::post(alarms::ack_all))
+            .route("/api/alarms/{id}", get(alarms::get))
+            .route("/api/alarms/{id}/ack", axum::routing::post(alarms::ack))
+            .route(
+                "/api/shelve",
+                get(shelve::get)
+                    .post(shelve::shelve)
+                    .delete(shelve::unshelve),
+            )
             // Unknown API paths are JSON errors, also when the dashboard's files are
             // served for everything else.
             .route(

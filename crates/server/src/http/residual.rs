@@ -31,7 +31,20 @@ pub(super) async fn scenarios() -> axum::Json<Vec<ScenarioView>> {
 }
 
 pub(super) async fn get_residual(State(d): State<Arc<Daemon>>) -> axum::Json<Value> {
-    axum::Json(motorlab_run::report::alarm_json(&d.live().alarm))
+    let (alarm, latch) = {
+        let live = d.live();
+        (live.alarm, live.latch)
+    };
+    axum::Json(view(&alarm, latch))
+}
+
+/// The settings as the API shows them: the band and counts, and the latch.
+fn view(alarm: &AlarmConfig, latch: bool) -> Value {
+    let mut v = motorlab_run::report::alarm_json(alarm);
+    if let Some(o) = v.as_object_mut() {
+        o.insert("latch".to_string(), Value::Bool(latch));
+    }
+    v
 }
 
 #[derive(Debug, Deserialize)]
@@ -42,6 +55,8 @@ struct ResidualBody {
     raise_after: Option<u32>,
     clear_after: Option<u32>,
     arm_after_s: Option<f64>,
+    /// Alarms raised from now on stay raised until acknowledged.
+    latch: Option<bool>,
 }
 
 pub(super) async fn put_residual(
@@ -60,7 +75,14 @@ pub(super) async fn put_residual(
         arm_after_s: b.arm_after_s.unwrap_or(old.arm_after_s),
     };
     set(&d, alarm)?;
-    Ok(axum::Json(motorlab_run::report::alarm_json(&alarm)))
+    let latch = {
+        let mut live = d.live();
+        if let Some(l) = b.latch {
+            live.latch = l;
+        }
+        live.latch
+    };
+    Ok(axum::Json(view(&alarm, latch)))
 }
 
 /// New alarm settings, checked (422 naming the setting) and made the loop's (503

@@ -12,8 +12,8 @@ use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 
 use super::answers::{
-    CardStatus, CurrentExperiment, Health, LoopView, RecorderStatus, Status, StorageStatus,
-    WebhookStatus,
+    AlarmLogStatus, CardStatus, CurrentExperiment, Health, LoopView, RecorderStatus, Status,
+    StorageStatus, WebhookStatus,
 };
 use crate::daemon::Daemon;
 
@@ -118,6 +118,15 @@ pub(super) async fn status(State(d): State<Arc<Daemon>>) -> Response {
             queue_depth,
             stats: d.outbox.stats(),
         },
+        alarm_log: {
+            let (open, unacknowledged) = d.alarm_log.counts();
+            AlarmLogStatus {
+                open,
+                unacknowledged,
+                unwritten: d.alarm_log.unwritten().0,
+            }
+        },
+        shelving: d.alarm_log.shelving(crate::clock::now_ms_f64()),
     })
     .into_response()
 }
