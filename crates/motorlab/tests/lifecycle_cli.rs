@@ -270,5 +270,29 @@ fn after_kill_9_the_next_start_closes_what_was_left_open() {
         assert_eq!(mine.len(), 1, "one end for {id}: {ends:?}");
         assert_eq!(mine[0]["closed_by"], "restart", "{mine:?}");
     }
+
+    // The alarm log kept the episode the dead daemon had open, closed now as
+    // interrupted, at the last tick it recorded; its closing names it.
+    let (status, page) = http(&p.base, "GET", "/api/alarms?state=interrupted", "");
+    assert_eq!(status, 200, "{page}");
+    let items = page["items"].as_array().unwrap();
+    assert_eq!(items.len(), 1, "{page}");
+    let a = &items[0];
+    assert_eq!(a["experiment_id"], running, "{a}");
+    assert_eq!(a["closed_by"], "restart", "{a}");
+    assert_eq!(a["acknowledged"], false, "{a}");
+    let ended = a["ended_unix_ms"].as_f64().unwrap();
+    assert!(ended >= a["raised_unix_ms"].as_f64().unwrap(), "{a}");
+    assert!(
+        ended as i64 <= started + (last_t_s * 1000.0).round() as i64 + 1000,
+        "{a}"
+    );
+    let closing = receiver
+        .of_type("alarm.cleared")
+        .into_iter()
+        .find(|c| c["closed_by"] == "restart")
+        .unwrap();
+    assert_eq!(closing["alarm_id"], a["id"], "{closing}");
+    assert_eq!(page["total"], 1);
     stop(p);
 }

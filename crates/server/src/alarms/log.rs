@@ -168,6 +168,26 @@ impl AlarmLog {
         })
     }
 
+    /// Limits the database file as the recorder's `[storage] max_bytes` does
+    /// (SQLite's `max_page_count` holds per connection): past it the log's writes
+    /// fail as on a full disk. Called again with a larger size, it lifts the limit.
+    pub fn limit_bytes(&self, max_bytes: u64) -> Result<(), AlarmLogError> {
+        let inner = lock(&self.inner);
+        let page: i64 = inner
+            .conn
+            .pragma_query_value(None, "page_size", |r| r.get(0))
+            .map_err(err(&self.path, "reading the page size"))?;
+        let pages = (max_bytes / page.max(512) as u64).max(1);
+        inner
+            .conn
+            .pragma_update(
+                None,
+                "max_page_count",
+                i64::try_from(pages).unwrap_or(i64::MAX),
+            )
+            .map_err(err(&self.path, "setting [storage] max_bytes"))
+    }
+
     /// Writes `record` (and the records waiting before it); on a refusal it waits
     /// in memory and is written later. Never fails: the episode goes on.
     fn write_or_keep(&self, inner: &mut Inner, record: &AlarmRecord) {
@@ -586,5 +606,163 @@ impl AlarmLog {
     /// The shelving recorded, in force or due to expire.
     pub fn shelving_recorded(&self) -> Option<Shelving> {
         lock(&self.shelving).clone()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::frames::AlarmName;
+
+    fn raise_frame(tick: u64) -> Alarm {
+        Alarm {
+            state: AlarmState::Raised,
+            kind: AlarmName::Residual,
+            tick: Some(tick),
+            experiment_tick: None,
+            t_s: Some(tick as f64 * 0.005),
+            side: Some(motorlab_fdd::Side::Upper),
+            residual: Some(0.5),
+            experiment_id: None,
+            unix_ms: 1.0e12 + tick as f64,
+            raised_tick: None,
+            raised_experiment_id: None,
+            raised_side: None,
+            closed_by: None,
+            alarm_id: None,
+            shelved: false,
+            latched: false,
+        }
+    }
+
+    const BAND: BandLimits = BandLimits {
+        lower: -0.1,
+        upper: 0.1,
+    };
+
+    fn page_count(path: &Path) -> u64 {
+        let c = Connection::open(path).unwrap();
+        c.pragma_query_value(None, "page_count", |r| r.get::<_, i64>(0))
+            .unwrap() as u64
+    }
+
+    /// A full disk holds back nothing of an episode: its id, its frame and its
+    /// changes go on, wait in memory, and are written once space returns; an
+    /// acknowledgement is refused whole instead, with nothing changed.
+    #[test]
+    fn a_full_disk_keeps_episodes_in_memory_and_refuses_acknowledgements() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("log.sqlite3");
+        let log = AlarmLog::open(&path).unwrap().log;
+        let mut first = raise_frame(10);
+        let a = log.raise(&mut first, BAND, false);
+        assert_eq!((a.id, first.alarm_id), (1, Some(1)));
+        // No page more than the file has now: new episodes fill the free space of
+        // the pages there are until a write is refused.
+        log.limit_bytes(page_count(&path) * 4096).unwrap();
+        let mut ids = Vec::new();
+        for tick in 0..2_000u64 {
+            let mut f = raise_frame(100 + tick);
+            ids.push(log.raise(&mut f, BAND, false).id);
+            if log.unwritten().0 > 0 {
+                break;
+            }
+        }
+        let (waiting, refused) = log.unwritten();
+        assert!(waiting > 0 && refused > 0, "the limit never bit");
+        // Ids went on regardless, one after the other.
+        assert_eq!(ids, (2..2 + ids.len() as i64).collect::<Vec<_>>());
+        let last = *ids.last().unwrap();
+        // The log still answers for the unwritten episode.
+        assert_eq!(log.get(last).unwrap().unwrap().id, last);
+        // An operator's acknowledgement is refused whole: nothing changed.
+        match log.acknowledge(1, "ana", Some("seen"), 2.0e12) {
+            Err(AckError::Storage(_)) => {}
+            other => panic!("{other:?}"),
+        }
+        assert!(!log.get(1).unwrap().unwrap().acknowledged);
+        assert_eq!(log.counts().1, 1 + ids.len() as u64);
+
+        // Space again: everything waiting is written, then the acknowledgement.
+        log.limit_bytes(1 << 30).unwrap();
+        log.retry();
+        assert_eq!(log.unwritten().0, 0);
+        let read = Connection::open(&path).unwrap();
+        assert_eq!(table::get(&read, last).unwrap().unwrap().id, last);
+        let acked = log.acknowledge(1, "ana", Some("seen"), 2.0e12).unwrap();
+        assert_eq!(acked.record.acknowledged_by.as_deref(), Some("ana"));
+        assert!(table::get(&read, 1).unwrap().unwrap().acknowledged);
+    }
+
+    /// A latched episode's clearing is held until the acknowledgement, and an
+    /// episode acknowledged while raised is not held when it clears.
+    #[test]
+    fn the_latch_holds_the_clearing_until_the_acknowledgement() {
+        let dir = tempfile::tempdir().unwrap();
+        let log = AlarmLog::open(&dir.path().join("log.sqlite3")).unwrap().log;
+        let mut raised = raise_frame(10);
+        let a = log.raise(&mut raised, BAND, true);
+        let mut clearing = raise_frame(50);
+        clearing.state = AlarmState::Cleared;
+        clearing.alarm_id = Some(a.id);
+        let ConditionEnd::Latched(l) = log.condition_ended(clearing.clone(), Some(0.7), true)
+        else {
+            panic!("not held")
+        };
+        assert_eq!(l.state, AlarmState::Latched);
+        assert_eq!(log.held_raises(), vec![raised.clone()]);
+        let r = log.get(a.id).unwrap().unwrap();
+        assert_eq!(
+            (r.state, r.cleared_tick, r.peak_abs_r),
+            (EpisodeState::Open, Some(50), Some(0.7))
+        );
+        let acked = log.acknowledge(a.id, "ana", None, 2.0e12).unwrap();
+        let released = acked.released.expect("the held clearing");
+        assert!(released.latched);
+        assert_eq!((released.tick, released.unix_ms), (Some(50), 2.0e12));
+        assert_eq!(acked.record.state, EpisodeState::Cleared);
+        assert_eq!(acked.record.ended_unix_ms, Some(2.0e12));
+        assert_eq!(log.counts(), (0, 0));
+
+        // Acknowledged while raised: its clearing ends it at once.
+        let mut second = raise_frame(60);
+        let b = log.raise(&mut second, BAND, true);
+        log.acknowledge(b.id, "ana", None, 2.0e12).unwrap();
+        let mut c = raise_frame(70);
+        c.state = AlarmState::Cleared;
+        c.alarm_id = Some(b.id);
+        assert!(matches!(
+            log.condition_ended(c, None, true),
+            ConditionEnd::Ended(_)
+        ));
+        assert_eq!(log.get(b.id).unwrap().unwrap().state, EpisodeState::Cleared);
+    }
+
+    /// A daemon that died with episodes open: the next open closes them as
+    /// interrupted, and the ids go on after the largest.
+    #[test]
+    fn episodes_open_at_a_crash_are_interrupted_at_the_next_open() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("log.sqlite3");
+        {
+            let log = AlarmLog::open(&path).unwrap().log;
+            log.raise(&mut raise_frame(1), BAND, false);
+            log.raise(&mut raise_frame(2), BAND, true);
+            // Dropped without any end: as a kill -9 leaves it.
+        }
+        let OpenedLog { log, interrupted } = AlarmLog::open(&path).unwrap();
+        assert_eq!(interrupted.len(), 2);
+        for r in &interrupted {
+            assert_eq!(r.state, EpisodeState::Interrupted);
+            assert_eq!(r.closed_by, Some(ClosedBy::Restart));
+            assert_eq!(
+                r.ended_unix_ms,
+                Some(r.raised_unix_ms),
+                "no recording: its raise"
+            );
+        }
+        assert_eq!(log.raise(&mut raise_frame(3), BAND, false).id, 3);
+        assert_eq!(log.counts(), (1, 3));
+        assert!(AlarmLog::open(&path).unwrap().interrupted.len() == 1);
     }
 }

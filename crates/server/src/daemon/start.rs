@@ -155,6 +155,9 @@ impl Daemon {
             log: alarm_log,
             interrupted,
         } = crate::alarms::AlarmLog::open(opened.store.path())?;
+        if let Some(max) = setup.config.storage.max_bytes {
+            alarm_log.limit_bytes(max)?;
+        }
         let now_ms = crate::clock::now_ms_f64();
         crate::daemon::closing::close_interrupted(&outbox, &interrupted, now_ms);
         crate::daemon::closing::close_alarms(&outbox, opened.store.path(), now_ms);
