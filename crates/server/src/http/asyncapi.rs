@@ -95,6 +95,12 @@ pub(super) fn alarm_event_data(state: &str) -> Value {
         &ALARM_OPTIONAL
     };
     fields["state"] = json!({"const": state});
+    if state == "cleared" {
+        // The closing at a start of an alarm a daemon from before the alarm log
+        // left raised names no episode.
+        fields["alarm_id"] = json!({"description": "The episode in the alarm log (GET /api/alarms/{id}); null only for the closing of an alarm raised by a daemon from before the alarm log.",
+            "type": ["integer", "null"], "minimum": 1});
+    }
     let required: Vec<String> = fields
         .as_object()
         .into_iter()

@@ -115,10 +115,39 @@ pub(super) fn shelving_or_null() -> Value {
     schema
 }
 
-/// A text field of a body: at least one character that is not white space, at
-/// most `max` characters (the daemon trims it first).
-fn text_field(max: u32, description: &str) -> Value {
-    json!({"type": "string", "minLength": 1, "maxLength": max, "pattern": "\\S", "description": description})
+/// White space as the daemon trims it (Rust's `str::trim`: Unicode White_Space),
+/// spelled out: a regex's `\s` differs from it (Python's takes U+001C..U+001F,
+/// ECMAScript's U+FEFF).
+const SPACE: &str = "\\t\\n\\u000b\\u000c\\r \\u0085\\u00a0\\u1680\\u2000-\\u200a\\u2028\\u2029\\u202f\\u205f\\u3000";
+
+/// A text of a body as the daemon reads it: trimmed of white space, then at most
+/// `max` characters (at least one unless `may_be_empty`, when an empty one counts
+/// as not given), and, when `one_line`, without a control character (a name).
+/// The pattern states exactly that, so that what the document calls valid is what
+/// the daemon accepts.
+fn text_pattern(max: u32, may_be_empty: bool, one_line: bool) -> String {
+    let space = format!("[{SPACE}]*");
+    // A character of the trimmed text, and one at its ends.
+    let (inner, edge) = if one_line {
+        (
+            "[^\\u0000-\\u001f\\u007f-\\u009f]".to_string(),
+            format!("[^\\u0000-\\u001f\\u007f-\\u009f{SPACE}]"),
+        )
+    } else {
+        ("[\\s\\S]".to_string(), format!("[^{SPACE}]"))
+    };
+    let core = format!("{edge}(?:{inner}{{0,{}}}{edge})?", max - 2);
+    let core = if may_be_empty {
+        format!("(?:{core})?")
+    } else {
+        core
+    };
+    format!("^{space}{core}{space}$")
+}
+
+/// A text field of a body (see [`text_pattern`]).
+fn text_field(max: u32, one_line: bool, description: &str) -> Value {
+    json!({"type": "string", "pattern": text_pattern(max, false, one_line), "description": description})
 }
 
 /// The webhook events (OpenAPI 3.1 `webhooks`): what the daemon POSTs to each
@@ -357,7 +386,8 @@ pub fn document(version: &str, limits: Limits) -> Value {
                         "upper": band,
                         "raise_after": count,
                         "clear_after": count,
-                        "arm_after_s": {"type": ["number", "null"], "minimum": 0, "maximum": L::MAX_ARM_AFTER_S}
+                        "arm_after_s": {"type": ["number", "null"], "minimum": 0, "maximum": L::MAX_ARM_AFTER_S},
+                        "latch": {"type": ["boolean", "null"], "description": "alarms raised from now on stay raised after their condition ends until acknowledged ([residual] latch); a PUT without it keeps it as it is"}
                     },
                     "additionalProperties": false
                 },
@@ -486,12 +516,14 @@ pub fn document(version: &str, limits: Limits) -> Value {
                     mutating_errors(&[("409", "the loop is already running, or a re-arm is under way"), ("503", "the card failed its self-check (the loop stays stopped), or the daemon is shutting down")]))}},
             "/api/openapi.json": {"get": {"summary": "This document", "responses": {"200": ok_json("OpenAPI 3.1", any.clone())}}},
             "/api/asyncapi.json": {"get": {"summary": "The WebSocket /ws's frames", "responses": {"200": ok_json("AsyncAPI 3.0", any.clone())}}},
-            "/metrics": {"get": {"summary": "Prometheus metrics (among them the gauges motorlab_alarms_open and motorlab_alarms_unacknowledged)", "responses": {
+            "/metrics": {"get": {"summary": "Prometheus metrics (among them the gauges motorlab_alarms_open, motorlab_alarms_unacknowledged and motorlab_alarms_shelved)", "responses": {
                 "200": {"description": "text format 0.0.4", "content": {"text/plain": {"schema": {"type": "string"}}}}
             }}}
         }
     });
     // Issue 15: the alarm log, acknowledgement, shelving.
+    const STORAGE: &str =
+        "the storage cannot take the change (a full disk): nothing changed (storage_unavailable)";
     let schemas = &mut doc["components"]["schemas"];
     schemas["AlarmRecord"] = alarm_record();
     schemas["AlarmDetail"] = {
@@ -518,8 +550,8 @@ pub fn document(version: &str, limits: Limits) -> Value {
         let mut schema = closed(
             &["by"],
             json!({
-                "by": text_field(64, "who acknowledges: 1 to 64 characters after trimming (422 naming by otherwise)"),
-                "comment": {"type": ["string", "null"], "maxLength": 1000, "description": "at most 1000 characters (422 naming comment otherwise)"}
+                "by": text_field(64, true, "who acknowledges: 1 to 64 characters after trimming white space, none of them a control character (422 naming by otherwise)"),
+            "comment": {"type": ["string", "null"], "pattern": text_pattern(1000, true, false), "description": "at most 1000 characters after trimming white space (422 naming comment otherwise); empty or null: none"}
             }),
         );
         schema["description"] = json!("Who acknowledges, and why.");
@@ -531,8 +563,8 @@ pub fn document(version: &str, limits: Limits) -> Value {
             json!({
                 "for_s": {"type": ["number", "null"], "exclusiveMinimum": 0, "maximum": MAX_SHELVE_S, "description": "shelve for this long (s), at most 7 days"},
                 "until_unix_ms": {"type": ["number", "null"], "description": "shelve until then (Unix ms): in the future, at most 7 days ahead (422 naming until_unix_ms otherwise)"},
-                "by": text_field(64, "who shelves: 1 to 64 characters after trimming"),
-                "reason": text_field(1000, "why: 1 to 1000 characters after trimming")
+                "by": text_field(64, true, "who shelves: 1 to 64 characters after trimming white space, none of them a control character (422 naming by otherwise)"),
+            "reason": text_field(1000, false, "why: 1 to 1000 characters after trimming white space (422 naming reason otherwise)")
             }),
         );
         // Exactly one of for_s and until_unix_ms (a null one is not given): 422
@@ -570,7 +602,8 @@ pub fn document(version: &str, limits: Limits) -> Value {
             {"name": "to_unix_ms", "in": "query", "schema": {"type": "number", "minimum": 0, "maximum": MAX_UNIX_MS}},
             {"name": "state", "in": "query", "schema": {"enum": ["open", "cleared", "interrupted"]}},
             {"name": "acknowledged", "in": "query", "schema": {"type": "boolean"}},
-            {"name": "experiment_id", "in": "query", "schema": {"type": "integer", "minimum": 1, "maximum": i64::MAX}}
+            {"name": "experiment_id", "in": "query", "schema": {"type": "integer", "minimum": i64::MIN, "maximum": i64::MAX},
+                "description": "only the episodes raised in this experiment (an id that is none selects none)"}
         ],
         "responses": {
             "200": ok_json("a page", json!({"$ref": "#/components/schemas/AlarmPage"})),
@@ -601,7 +634,7 @@ pub fn document(version: &str, limits: Limits) -> Value {
         "responses": merge(json!({
             "200": ok_json("acknowledged: its record", record()),
             "409": ok_json("already acknowledged: the first acknowledgement's record", json!({"$ref": "#/components/schemas/AlreadyAcknowledged"}))
-        }), mutating_errors(&[("400", "malformed JSON, or not an id"), ("404", "no such alarm"), ("413", "body too large"), ("422", "an invalid by or comment (named by field)")]))
+        }), mutating_errors(&[("400", "malformed JSON, or not an id"), ("404", "no such alarm"), ("413", "body too large"), ("422", "an invalid by or comment (named by field)"), ("507", STORAGE)]))
     }});
     paths["/api/alarms/ack"] = json!({"post": {
         "summary": "Acknowledge every unacknowledged alarm episode, open or ended, at once",
@@ -610,7 +643,7 @@ pub fn document(version: &str, limits: Limits) -> Value {
         "responses": merge(json!({
             "200": ok_json("the episodes acknowledged (none when there were none)", all_required(json!({
                 "acknowledged": {"type": "array", "items": record()}})))
-        }), mutating_errors(&[("400", "malformed JSON"), ("413", "body too large"), ("422", "an invalid by or comment (named by field)")]))
+        }), mutating_errors(&[("400", "malformed JSON"), ("413", "body too large"), ("422", "an invalid by or comment (named by field)"), ("507", STORAGE)]))
     }});
     paths["/api/shelve"] = json!({
         "get": {"summary": "The shelving in force", "responses": {
@@ -620,10 +653,10 @@ pub fn document(version: &str, limits: Limits) -> Value {
             "security": [{"bearer": []}],
             "requestBody": {"required": true, "content": {"application/json": {"schema": {"$ref": "#/components/schemas/ShelveRequest"}}}},
             "responses": merge(json!({"200": ok_json("shelved", shelving_ref.clone())}),
-                mutating_errors(&[("400", "malformed JSON"), ("413", "body too large"), ("422", "both or neither of for_s and until_unix_ms, a duration out of range, an until_unix_ms in the past or more than 7 days ahead, an invalid by or reason (named by field)")]))},
+                mutating_errors(&[("400", "malformed JSON"), ("413", "body too large"), ("422", "both or neither of for_s and until_unix_ms, a duration out of range, an until_unix_ms in the past or more than 7 days ahead, an invalid by or reason (named by field)"), ("507", STORAGE)]))},
         "delete": {"summary": "End the shelving", "security": [{"bearer": []}],
             "responses": merge(json!({"200": ok_json("the shelving ended", all_required(json!({"ended": shelving_ref}))) }),
-                mutating_errors(&[("404", "nothing is shelved")]))}
+                mutating_errors(&[("404", "nothing is shelved"), ("507", STORAGE)]))}
     });
     // GET /api/status: what issue 15 adds to it (the rest stays undescribed).
     doc["paths"]["/api/status"]["get"]["responses"]["200"] = ok_json(
@@ -633,8 +666,9 @@ pub fn document(version: &str, limits: Limits) -> Value {
             "required": ["alarm_log", "shelving"],
             "properties": {
                 "alarm_log": all_required(json!({
-                    "open": {"type": "integer", "minimum": 0, "description": "alarm episodes open"},
-                    "unacknowledged": {"type": "integer", "minimum": 0, "description": "alarm episodes not acknowledged, open or ended"}
+                    "open": {"type": "integer", "minimum": 0, "description": "alarm episodes open (latched ones awaiting their acknowledgement included)"},
+                    "unacknowledged": {"type": "integer", "minimum": 0, "description": "alarm episodes not acknowledged, open or ended"},
+                    "unwritten": {"type": "integer", "minimum": 0, "description": "episodes (or changes to them) waiting in memory for the storage (a full disk)"}
                 })),
                 "shelving": shelving_or_null()
             }
