@@ -1,16 +1,19 @@
-//! The webhook events against their description: every request a daemon sends to
-//! a `[[webhooks]]` endpoint in a run is what the `webhooks` section of its own
-//! `/api/openapi.json` says, body and headers, and its signature verifies.
+//! The OpenAPI document held to the daemon where schemathesis cannot reach: every
+//! request a daemon sends to a `[[webhooks]]` endpoint in a run is what the
+//! `webhooks` section of its own `/api/openapi.json` says, body and headers, and
+//! its signature verifies; and the alarm API's answers on an alarm that exists
+//! (listed, acknowledged twice, shelving started and ended) are what its responses
+//! say, each status documented.
 //!
 //! Key decision: the judge is independent of the daemon's code, as for the
 //! WebSocket frames (tests/asyncapi.rs): `jsonschema_rs` (the JSON Schema
 //! validator schemathesis brings, in the venv `cargo xtask setup` makes) checks
-//! each body against the schema of its event type with the document as its root,
-//! so `$ref`s resolve as a reader of the document resolves them, and each header
-//! against its parameter's schema. Every object of an event is closed: a field the
-//! document does not list fails.
+//! each body against its schema with the document as its root, so `$ref`s resolve
+//! as a reader of the document resolves them, and each header against its
+//! parameter's schema. Every object of an event and of an alarm answer is closed:
+//! a field the document does not list fails.
 //!
-//! The run: an alarm raised in monitoring by a band the noise leaves
+//! The webhook run: an alarm raised in monitoring by a band the noise leaves
 //! (`PUT /api/residual`), cleared by the band put back, acknowledged; an experiment
 //! whose sensor fault raises and clears an alarm, the bulk acknowledgement of it;
 //! an experiment stopped. A second daemon latches: its alarm's clearing waits for
@@ -188,9 +191,9 @@ for f in failures:
     print(f)
 "##;
 
-/// Every hook is valid against `doc`'s webhooks, and signed: fails naming each
-/// hook that is not.
-fn check(doc: &Value, hooks: &[Hook]) {
+/// Runs `script` on `doc` and `lines` (one JSON value a line) with the venv's
+/// python3: what it printed, asserted empty (each line a failure), with `what`.
+fn judge(script: &str, doc: &Value, lines: &[String], what: &str) {
     let probe = motorlab_testkit::tools::command("python3")
         .args(["-c", "import jsonschema_rs"])
         .output();
@@ -205,7 +208,26 @@ fn check(doc: &Value, hooks: &[Hook]) {
     let dir = tempfile::tempdir().unwrap();
     let doc_path = dir.path().join("openapi.json");
     std::fs::write(&doc_path, doc.to_string()).unwrap();
-    let hooks_path = dir.path().join("hooks.jsonl");
+    let lines_path = dir.path().join("lines.jsonl");
+    std::fs::write(&lines_path, lines.join("\n")).unwrap();
+    let out = motorlab_testkit::tools::command("python3")
+        .arg("-c")
+        .arg(script)
+        .arg(&doc_path)
+        .arg(&lines_path)
+        .output()
+        .expect("python3 runs");
+    let report = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success() && report.trim().is_empty(),
+        "{what} are not what the document says:\n{report}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// Every hook is valid against `doc`'s webhooks, and signed: fails naming each
+/// hook that is not.
+fn check(doc: &Value, hooks: &[Hook]) {
     let lines: Vec<String> = hooks
         .iter()
         .map(|h| {
@@ -217,20 +239,7 @@ fn check(doc: &Value, hooks: &[Hook]) {
             json!({"headers": headers, "body": String::from_utf8_lossy(&h.body)}).to_string()
         })
         .collect();
-    std::fs::write(&hooks_path, lines.join("\n")).unwrap();
-    let out = motorlab_testkit::tools::command("python3")
-        .arg("-c")
-        .arg(SCRIPT)
-        .arg(&doc_path)
-        .arg(&hooks_path)
-        .output()
-        .expect("python3 runs");
-    let report = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success() && report.trim().is_empty(),
-        "the webhook events are not what the document says:\n{report}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    judge(SCRIPT, doc, &lines, "the webhook events");
     // The signature the headers describe verifies, with the configured secret.
     let now = SystemTime::now()
         .duration_since(UNIX_EPOCH)
@@ -252,6 +261,201 @@ fn check(doc: &Value, hooks: &[Hook]) {
             h
         );
     }
+}
+
+/// Checks each answer against the response the document has for its operation
+/// and status (`{"path": template, "method", "status", "body"}` a line): one line
+/// per failure.
+const ANSWERS: &str = r##"
+import json, sys, urllib.parse
+import jsonschema_rs
+
+doc = json.load(open(sys.argv[1]))
+answers = [json.loads(l) for l in open(sys.argv[2]) if l.strip()]
+root = dict(doc)
+root["$schema"] = "https://json-schema.org/draft/2020-12/schema"
+
+def esc(p):
+    # A JSON pointer's token, in a URI fragment ({id} percent-encoded).
+    return urllib.parse.quote(p.replace("~", "~0").replace("/", "~1"), safe="~")
+
+failures = []
+for a in answers:
+    what = f"{a['method'].upper()} {a['path']} {a['status']}"
+    responses = doc["paths"].get(a["path"], {}).get(a["method"], {}).get("responses")
+    if responses is None:
+        failures.append(f"{what}: no such operation in the document")
+        continue
+    status = str(a["status"])
+    if status not in responses:
+        failures.append(f"{what}: status not documented (documented: {sorted(responses)})")
+        continue
+    schema = responses[status].get("content", {}).get("application/json", {}).get("schema")
+    if schema is None:
+        failures.append(f"{what}: no JSON schema for it")
+        continue
+    s = dict(root)
+    s["$ref"] = "#/paths/%s/%s/responses/%s/content/application~1json/schema" % (esc(a["path"]), a["method"], status)
+    for e in jsonschema_rs.validator_for(s).iter_errors(a["body"]):
+        failures.append(f"{what}: at /{'/'.join(map(str, e.instance_path))}: {e.message}: {json.dumps(a['body'])[:300]}")
+for f in failures:
+    print(f)
+"##;
+
+/// The answers of one daemon, kept to be judged against its document.
+struct Answers<'a> {
+    d: &'a common::Daemon,
+    token: Option<&'a str>,
+    kept: Vec<String>,
+}
+
+impl Answers<'_> {
+    /// `method path` (`template` is its path in the document) with `body`: its
+    /// status and answer, kept.
+    async fn send(
+        &mut self,
+        method: &str,
+        template: &str,
+        path: &str,
+        body: Option<Value>,
+    ) -> (u16, Value) {
+        let m = reqwest::Method::from_bytes(method.as_bytes()).unwrap();
+        let mut req = self.d.http.request(m, format!("{}{path}", self.d.base));
+        if let Some(t) = self.token {
+            req = req.bearer_auth(t);
+        }
+        if let Some(b) = body {
+            req = req
+                .header("content-type", "application/json")
+                .body(b.to_string());
+        }
+        let r = req.send().await.unwrap();
+        let status = r.status().as_u16();
+        let answer: Value = r.json().await.unwrap_or(Value::Null);
+        self.kept.push(
+            json!({"path": template, "method": method.to_lowercase(), "status": status,
+                "body": answer})
+            .to_string(),
+        );
+        (status, answer)
+    }
+}
+
+// The alarm API on an alarm that exists: what schemathesis, with none, does not
+// get to see.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_alarm_answers_are_in_the_document() {
+    const TOKEN: &str = "a-very-long-lab-token";
+    let d = common::daemon(&format!("[server]\ntoken = \"{TOKEN}\"")).await;
+    let (_, doc) = d.send("GET", "/api/openapi.json", None).await;
+    let mut a = Answers {
+        d: &d,
+        token: Some(TOKEN),
+        kept: Vec::new(),
+    };
+    let (_, shipped) = a.send("GET", "/api/residual", "/api/residual", None).await;
+    let (status, _) = a
+        .send("PUT", "/api/residual", "/api/residual", Some(narrow()))
+        .await;
+    assert_eq!(status, 200);
+    let first = d
+        .wait_status("/api/alarms", |_, p| p["total"].as_u64() > Some(0))
+        .await;
+    let id = first["items"][0]["id"].as_i64().unwrap();
+    let list = "/api/alarms";
+    let one = "/api/alarms/{id}";
+    let ack = "/api/alarms/{id}/ack";
+    for query in [
+        "",
+        "?state=open&acknowledged=false&from_unix_ms=0&to_unix_ms=1e13&limit=5&offset=0",
+        "?experiment_id=1",
+        "?state=nope",
+        "?limit=0",
+        "?acknowledged=maybe",
+    ] {
+        a.send("GET", list, &format!("{list}{query}"), None).await;
+    }
+    let (status, open) = a.send("GET", one, &format!("/api/alarms/{id}"), None).await;
+    assert_eq!(status, 200, "{open}");
+    a.send("GET", one, "/api/alarms/999999", None).await;
+    a.send("GET", "/api/status", "/api/status", None).await;
+
+    // Acknowledged while open, twice; refused ones.
+    let path = format!("/api/alarms/{id}/ack");
+    let (status, _) = a
+        .send(
+            "POST",
+            ack,
+            &path,
+            Some(json!({"by": "ana", "comment": "seen"})),
+        )
+        .await;
+    assert_eq!(status, 200);
+    let (status, again) = a.send("POST", ack, &path, Some(json!({"by": "bo"}))).await;
+    assert_eq!(status, 409, "{again}");
+    for body in [
+        json!({"by": "  "}),
+        json!({"comment": "x"}),
+        json!({"by": "ana", "comment": "x".repeat(1001)}),
+    ] {
+        let (status, e) = a.send("POST", ack, &path, Some(body)).await;
+        assert_eq!(status, 422, "{e}");
+    }
+    a.send(
+        "POST",
+        ack,
+        "/api/alarms/999999/ack",
+        Some(json!({"by": "ana"})),
+    )
+    .await;
+    a.send(
+        "POST",
+        "/api/alarms/ack",
+        "/api/alarms/ack",
+        Some(json!({"by": "ana"})),
+    )
+    .await;
+
+    // Shelved, shown, refused, ended.
+    let shelve = "/api/shelve";
+    let (status, s) = a
+        .send(
+            "POST",
+            shelve,
+            shelve,
+            Some(json!({"for_s": 600, "by": "ana", "reason": "bearing work"})),
+        )
+        .await;
+    assert_eq!(status, 200, "{s}");
+    a.send("GET", shelve, shelve, None).await;
+    a.send("GET", "/api/status", "/api/status", None).await;
+    for body in [
+        json!({"until_unix_ms": 1, "by": "ana", "reason": "r"}),
+        json!({"for_s": 1, "until_unix_ms": 1e13, "by": "ana", "reason": "r"}),
+        json!({"for_s": 1, "by": "ana"}),
+    ] {
+        let (status, e) = a.send("POST", shelve, shelve, Some(body)).await;
+        assert_eq!(status, 422, "{e}");
+    }
+    let (status, _) = a.send("DELETE", shelve, shelve, None).await;
+    assert_eq!(status, 200);
+    let (status, _) = a.send("DELETE", shelve, shelve, None).await;
+    assert_eq!(status, 404);
+    a.send("GET", shelve, shelve, None).await;
+
+    // The band put back: the episode ends, with its record's end.
+    let (status, _) = a
+        .send("PUT", "/api/residual", "/api/residual", Some(shipped))
+        .await;
+    assert_eq!(status, 200);
+    d.wait_status(&format!("/api/alarms/{id}"), |_, r| r["state"] == "cleared")
+        .await;
+    a.send("GET", one, &format!("/api/alarms/{id}"), None).await;
+    a.send("GET", list, "/api/alarms?state=cleared", None).await;
+
+    judge(ANSWERS, &doc, &a.kept, "the alarm API's answers");
+    println!("{} answers valid", a.kept.len());
+    d.server.shutdown().await.unwrap();
 }
 
 /// The default configuration (accelerated), with `[residual] latch = true` when
