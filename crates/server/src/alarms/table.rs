@@ -33,6 +33,8 @@ CREATE TABLE IF NOT EXISTS alarms (
     comment TEXT
 );
 CREATE INDEX IF NOT EXISTS alarms_by_time ON alarms (raised_unix_ms, id);
+-- A time range's episodes: those that end in it or later, the open ones last.
+CREATE INDEX IF NOT EXISTS alarms_by_end ON alarms (coalesce(ended_unix_ms, 1e300));
 -- What the header counts and a bulk acknowledgement takes.
 CREATE INDEX IF NOT EXISTS alarms_unacknowledged ON alarms (id) WHERE acknowledged_by IS NULL;
 CREATE TABLE IF NOT EXISTS shelvings (
@@ -54,9 +56,14 @@ const COLUMNS: &str = "id, kind, state, side, experiment_id, band_lower, band_up
 /// Writes `r` whole (a new episode, or any change to one).
 pub(super) fn upsert(conn: &Connection, r: &AlarmRecord) -> rusqlite::Result<()> {
     conn.prepare_cached(&format!(
-        "INSERT OR REPLACE INTO alarms ({COLUMNS})
+        // An update in place, not REPLACE's delete and insert: a third less work
+        // for the indexes (alarm_bench).
+        "INSERT INTO alarms ({COLUMNS})
          VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17,
-                 ?18, ?19, ?20)"
+                 ?18, ?19, ?20)
+         ON CONFLICT (id) DO UPDATE SET state = ?3, peak_abs_r = ?11, cleared_tick = ?12,
+             cleared_unix_ms = ?13, closed_by = ?14, ended_unix_ms = ?15,
+             acknowledged_by = ?18, acknowledged_unix_ms = ?19, comment = ?20"
     ))?
     .execute(params![
         r.id,
@@ -176,42 +183,48 @@ pub(super) fn list(
     limit: u32,
     offset: u32,
 ) -> rusqlite::Result<(Vec<AlarmRecord>, u64)> {
-    // NULL parameters select everything: one statement for every filter.
-    let clause = "WHERE (?1 IS NULL OR ended_unix_ms IS NULL OR ended_unix_ms >= ?1)
-          AND (?2 IS NULL OR raised_unix_ms <= ?2)
-          AND (?3 IS NULL OR state = ?3)
-          AND (?4 IS NULL OR (acknowledged_by IS NOT NULL) = ?4)
-          AND (?5 IS NULL OR experiment_id = ?5)";
-    let state = filter.state.map(EpisodeState::as_str);
+    // Only the conditions asked for, each as its index reads it: "the last 24 h"
+    // walks `alarms_by_end` from its start instead of counting the whole history.
+    let mut clause: Vec<&str> = Vec::new();
+    let mut args: Vec<rusqlite::types::Value> = Vec::new();
+    use rusqlite::types::Value as V;
+    if let Some(from) = filter.from_unix_ms {
+        clause.push("coalesce(ended_unix_ms, 1e300) >= ?");
+        args.push(V::Real(from));
+    }
+    if let Some(to) = filter.to_unix_ms {
+        clause.push("raised_unix_ms <= ?");
+        args.push(V::Real(to));
+    }
+    if let Some(state) = filter.state {
+        clause.push("state = ?");
+        args.push(V::Text(state.as_str().to_string()));
+    }
+    match filter.acknowledged {
+        Some(true) => clause.push("acknowledged_by IS NOT NULL"),
+        Some(false) => clause.push("acknowledged_by IS NULL"),
+        None => {}
+    }
+    if let Some(e) = filter.experiment_id {
+        clause.push("experiment_id = ?");
+        args.push(V::Integer(e));
+    }
+    let clause = if clause.is_empty() {
+        String::new()
+    } else {
+        format!("WHERE {}", clause.join(" AND "))
+    };
     let total: i64 = conn
         .prepare_cached(&format!("SELECT count(*) FROM alarms {clause}"))?
-        .query_row(
-            params![
-                filter.from_unix_ms,
-                filter.to_unix_ms,
-                state,
-                filter.acknowledged,
-                filter.experiment_id,
-            ],
-            |r| r.get(0),
-        )?;
+        .query_row(rusqlite::params_from_iter(args.iter()), |r| r.get(0))?;
+    args.push(V::Integer(i64::from(limit)));
+    args.push(V::Integer(i64::from(offset)));
     let mut stmt = conn.prepare_cached(&format!(
         "SELECT {COLUMNS} FROM alarms {clause}
-         ORDER BY raised_unix_ms DESC, id DESC LIMIT ?6 OFFSET ?7"
+         ORDER BY raised_unix_ms DESC, id DESC LIMIT ? OFFSET ?"
     ))?;
     let items = stmt
-        .query_map(
-            params![
-                filter.from_unix_ms,
-                filter.to_unix_ms,
-                state,
-                filter.acknowledged,
-                filter.experiment_id,
-                limit,
-                offset
-            ],
-            record,
-        )?
+        .query_map(rusqlite::params_from_iter(args.iter()), record)?
         .collect::<rusqlite::Result<Vec<_>>>()?;
     Ok((items, total as u64))
 }
