@@ -14,6 +14,12 @@ export class ApiError extends Error {
   }
 }
 
+/** An error for the form it belongs to, naming the field the daemon refused. */
+export function errorText(e) {
+  const msg = e instanceof Error ? e.message : String(e);
+  return e && e.field && !msg.includes(e.field) ? `${e.field}: ${msg}` : msg;
+}
+
 function readToken() {
   try {
     return sessionStorage.getItem(TOKEN_KEY);

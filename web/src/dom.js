@@ -40,3 +40,33 @@ export function clock(ms) {
   const p = (n, w = 2) => String(n).padStart(w, '0');
   return `${p(d.getHours())}:${p(d.getMinutes())}:${p(d.getSeconds())}.${p(d.getMilliseconds(), 3)}`;
 }
+
+/** A date and time for lists (history rows, shelving): "Dec 20, 14:05:30" in local time. */
+export function when(ms) {
+  if (typeof ms !== 'number' || !Number.isFinite(ms)) return '–';
+  const d = new Date(ms);
+  return d.toLocaleString(undefined, { month: 'short', day: 'numeric', hour: '2-digit', minute: '2-digit', second: '2-digit' });
+}
+
+// The operator's name for acknowledgements and shelving, kept across visits (unlike
+// the token, it is no secret): a lab PC is mostly one person's at a time.
+const NAME_KEY = 'motorlab.by';
+
+export function recallName() {
+  try {
+    return localStorage.getItem(NAME_KEY) ?? '';
+  } catch {
+    return ''; // storage disabled
+  }
+}
+
+/** Keeps the name, and fills it into the page's other name fields left empty. */
+export function rememberName(name) {
+  if (!name) return;
+  try {
+    localStorage.setItem(NAME_KEY, name);
+  } catch {
+    /* storage disabled */
+  }
+  for (const el of document.querySelectorAll('input.operator-name')) if (!el.value) el.value = name;
+}

@@ -1,7 +1,7 @@
 // Experiments: the paper's scenarios, the fault-schedule editor, the running one and
 // the queue, and the history with its scoring, CSV downloads and replays.
 import { api, attempt, notify } from './api.js';
-import { $, h, setText, fmt } from './dom.js';
+import { $, h, setText, fmt, when } from './dom.js';
 
 const PAGE = 20;
 const KINDS = ['abrupt', 'incipient', 'intermittent', 'disconnect'];
@@ -54,12 +54,6 @@ function scoreCells(score) {
       pulseText,
     );
   });
-}
-
-function when(ms) {
-  if (!Number.isFinite(ms)) return '–';
-  const d = new Date(ms);
-  return d.toLocaleString(undefined, { month: 'short', day: 'numeric', hour: '2-digit', minute: '2-digit', second: '2-digit' });
 }
 
 export function initExperiments({ onReplay, onSchedule }) {

@@ -49,6 +49,10 @@ export class LookBack {
     this.xmin = 0; // unix s
     this.xmax = 0;
     this.follow = null; // 3600 | 86400 while a window button follows the newest sample
+    // An alarm's context on screen: {id, band}. Its band (the one in force at the
+    // raise) is drawn instead of the current one while the look-back stays on it
+    // (panning and zooming around the episode included).
+    this.context = null;
     this.anchor = null; // {offsetMs: unix_ms of the ring's loop tick 0, approx}
     this.anchorBusy = false;
     this.status = null; // the daemon's last /api/status
@@ -142,7 +146,29 @@ export class LookBack {
     if (!this.anchor) this.anchor = { offsetMs: this.offsetMs(), approx: true };
     this.active = true;
     this.follow = null;
+    this.context = null;
     this.setRange(xmin, xmax);
+  }
+
+  /**
+   * An alarm episode's context: [fromMs, toMs] (its record's `context`), drawn
+   * with `band`, the band in force at its raise. A range shorter than the zoom's
+   * limit is widened around its middle.
+   */
+  showContext(fromMs, toMs, { id, band }) {
+    let xmin = fromMs / 1000;
+    let xmax = toMs / 1000;
+    const minSpan = MIN_PERIODS * this.stream.periodS;
+    if (xmax - xmin < minSpan) {
+      const c = (xmin + xmax) / 2;
+      xmin = c - minSpan / 2;
+      xmax = c + minSpan / 2;
+    }
+    this.enter(xmin, xmax);
+    // After enter(): the band must be in place before the view is asked for.
+    this.context = { id, band: band && Number.isFinite(band.lower) && Number.isFinite(band.upper) ? { lower: band.lower, upper: band.upper } : null };
+    this.version++;
+    this.onChange();
   }
 
   /** Back to live: nothing of the look-back is drawn or fetched any more. */
@@ -150,6 +176,7 @@ export class LookBack {
     if (!this.active) return;
     this.active = false;
     this.follow = null;
+    this.context = null;
     this.cancel();
     clearInterval(this.followTimer);
     this.followTimer = null;
@@ -164,6 +191,7 @@ export class LookBack {
     if (!this.anchor) this.anchor = { offsetMs: this.offsetMs(), approx: true };
     this.active = true;
     this.follow = w;
+    this.context = null; // the newest hour or day: today's band
     clearInterval(this.followTimer);
     this.followTimer = setInterval(() => this.followNewest(true), FOLLOW_MS[w] ?? 10_000);
     this.followNewest();
@@ -304,12 +332,18 @@ export class LookBack {
 
   // --- what to draw ---------------------------------------------------------------
 
+  /** The band drawn: an alarm context's own, else the current one (`live`). */
+  band(live) {
+    return this.context && this.context.band ? this.context.band : live;
+  }
+
   /**
    * The charts' view of the window. `live` gives the live view's pieces: band,
    * sideAt and overlays(xmin, xmax) (fault windows and start/end marks, loop s).
    */
   view(live) {
-    const base = { xmin: this.xmin, xmax: this.xmax, band: live.band, clock: true, periodS: this.stream.periodS };
+    const band = this.band(live.band);
+    const base = { xmin: this.xmin, xmax: this.xmax, band, clock: true, periodS: this.stream.periodS };
     if (this.source() === 'ring') {
       const shiftS = this.offsetMs() / 1000;
       const o = live.overlays(this.xmin - shiftS, this.xmax - shiftS);
@@ -325,9 +359,10 @@ export class LookBack {
     }
     const l = this.loaded;
     const empty = { x: [], y: [], yh: [], r: [], u: [], episodes: [], marks: [] };
-    if (l && (!l.columns || l.band !== live.band)) {
-      l.columns = fromBuckets(l.data, live.band);
-      l.band = live.band;
+    // The buckets' alarm sides are read against the band drawn.
+    if (l && (!l.columns || l.band !== band)) {
+      l.columns = fromBuckets(l.data, band);
+      l.band = band;
     }
     const columns = l ? l.columns : empty;
     const shown = this.visibleBuckets();

@@ -1,15 +1,17 @@
-// The dashboard: wires the stream, the charts, the alarm log, the status panel,
-// experiments and thresholds together. Drawing is driven by requestAnimationFrame
+// The dashboard: wires the stream, the charts, the alarms (live frames, the daemon's
+// history, shelving), the status panel, experiments and thresholds together. Drawing is driven by requestAnimationFrame
 // and throttled (never once per frame received): the stream only fills the ring.
 // Dragging or zooming the charts, or the 1 h / 24 h windows, leave the live view for
 // the look-back (lookback.js) until "Live" or a live window is pressed.
 import './style.css';
+import { initAlarms } from './alarms.js';
 import { api, attempt, notify } from './api.js';
 import { Charts } from './charts.js';
 import { $, h, setText, fmt, clock } from './dom.js';
 import { initExperiments, faultWindows } from './experiments.js';
 import { LookBack, LOOKBACK_WINDOWS, attachGestures } from './lookback.js';
 import { Stream, ringFromRecording } from './stream.js';
+import { initShelve } from './shelve.js';
 import { initThresholds } from './thresholds.js';
 
 const STATUS_EVERY_MS = 2000;
@@ -56,6 +58,13 @@ const thresholds = initThresholds({
   },
 });
 
+const alarms = initAlarms({
+  onContext: (a) => showAlarmContext(a),
+  onChanged: () => refreshStatus(),
+});
+
+const shelve = initShelve();
+
 const experiments = initExperiments({
   onReplay: (e) => attempt(() => startReplay(e)),
   onSchedule: (id, schedule) => noteSchedule(id, schedule),
@@ -72,6 +81,7 @@ const stream = new Stream({
   onHello: (f) => {
     if (f.band) thresholds.show(f.band);
     setText($('status-mode'), f.mode ?? '–');
+    if ('shelving' in f) shelve.show(f.shelving);
     // The alarms raised when this connection began, as their raise frames said
     // (frames missed while disconnected are not replayed).
     activeAlarms.clear();
@@ -85,6 +95,12 @@ const stream = new Stream({
     if (Number.isFinite(f.experiment_id)) fetchSchedule(f.experiment_id);
   },
   onAlarm: onAlarm,
+  // The log changed: the history and the header's count are asked again.
+  onAlarmAcknowledged: () => alarmLogChanged(),
+  onShelving: (f) => {
+    shelve.show(f.shelving);
+    alarmLogChanged();
+  },
   onExperiment: (f) => {
     if (!Number.isFinite(f.id)) return;
     fetchSchedule(f.id);
@@ -136,7 +152,26 @@ function fetchSchedule(id) {
 }
 
 // --- alarms --------------------------------------------------------------------
+/** A frame says the alarm log changed: the history and the count follow, debounced. */
+function alarmLogChanged() {
+  alarms.changed();
+  statusSoon();
+}
+
+let statusTimer = null;
+function statusSoon() {
+  clearTimeout(statusTimer);
+  statusTimer = setTimeout(refreshStatus, 250);
+}
+
 function onAlarm(f) {
+  alarmLogChanged();
+  // A latched episode's condition ended: it stays raised (banner, count) until
+  // acknowledged, when its clearing comes.
+  if (f.state === 'latched') {
+    if (f.kind === 'residual' || f.kind === 'measurement_invalid') logAlarm(f, f.kind);
+    return;
+  }
   // A frame without its state, kind or tick is not an alarm: no banner for it.
   if (f.state !== 'raised' && f.state !== 'cleared') return;
   if (f.kind !== 'residual' && f.kind !== 'measurement_invalid') return;
@@ -180,12 +215,13 @@ function sideText(side) {
 
 function logAlarm(f, kind) {
   const raised = f.state === 'raised';
+  const latched = f.state === 'latched';
   const where = Number.isFinite(f.experiment_id) ? `exp #${f.experiment_id} t = ${fmt(f.t_s, 3)} s` : `t = ${fmt(f.t_s, 3)} s`;
   const li = h(
     'li',
-    { 'data-testid': 'alarm-entry', 'data-state': f.state, 'data-kind': kind, class: raised ? 'raised' : 'cleared' },
+    { 'data-testid': 'alarm-entry', 'data-state': f.state, 'data-kind': kind, class: raised || latched ? 'raised' : 'cleared' },
     h('span', { class: 'when' }, clock(f.unix_ms)),
-    h('b', {}, raised ? '⚠ RAISED' : '✓ cleared'),
+    h('b', {}, raised ? '⚠ RAISED' : latched ? '⚠ latched, awaiting acknowledgement' : '✓ cleared'),
     h('span', {}, kind === 'measurement_invalid' ? 'measurement invalid' : 'residual'),
     raised && f.side ? h('span', { 'data-testid': 'alarm-side' }, sideText(f.side)) : null,
     h('span', {}, `r = ${fmt(f.residual, 4)}`),
@@ -194,7 +230,7 @@ function logAlarm(f, kind) {
   const log = $('alarm-log');
   log.prepend(li);
   while (log.childElementCount > ALARM_LOG_MAX) log.lastElementChild.remove();
-  $('alarm-log-empty').hidden = true;
+  $('alarm-live').hidden = false;
 }
 
 function updateBanner() {
@@ -218,12 +254,19 @@ function updateBanner() {
 
 // --- status ------------------------------------------------------------------
 async function refreshAll() {
-  await Promise.all([refreshStatus(), thresholds.refresh(), experiments.loadScenarios(), experiments.refreshHistory()]);
+  // On every (re)connection: what happened while the page was away is in the log.
+  await Promise.all([refreshStatus(), thresholds.refresh(), experiments.loadScenarios(), experiments.refreshHistory(), alarms.refresh()]);
 }
 
 let statusBusy = false;
+let statusAgain = false;
 async function refreshStatus() {
-  if (statusBusy) return;
+  // One request at a time; one asked for meanwhile (an acknowledgement moved the
+  // count) goes out after it, so the count is never left a change behind.
+  if (statusBusy) {
+    statusAgain = true;
+    return;
+  }
   statusBusy = true;
   try {
     status = await api('GET', '/api/status');
@@ -233,6 +276,10 @@ async function refreshStatus() {
     setText($('status-loop'), e.message);
   } finally {
     statusBusy = false;
+  }
+  if (statusAgain) {
+    statusAgain = false;
+    refreshStatus();
   }
 }
 
@@ -251,6 +298,8 @@ function showStatus(s) {
   const loopEl = $('status-loop');
   setText(loopEl, loop.running === false ? `STOPPED: ${loop.stop ?? 'unknown'}` : `running · tick ${loop.loop_tick ?? '–'}`);
   loopEl.classList.toggle('warn', loop.running === false);
+  alarms.noteStatus(s);
+  if ('shelving' in s) shelve.show(s.shelving);
   if (Number.isFinite(s.alarms_raised)) {
     countBase = s.alarms_raised;
     // The daemon's count holds the raises up to its last counted one; the loop may
@@ -275,6 +324,13 @@ setInterval(() => {
   }
   setText($('status-stream'), `${stream.reconnects} reconnects, ${stream.missed} ticks missed, ${stream.malformed} malformed frames`);
 }, STATUS_EVERY_MS);
+
+// --- an alarm's context ------------------------------------------------------------
+/** The samples around an alarm episode (its record's `context`), with its band. */
+function showAlarmContext(a) {
+  if (replay) exitReplay();
+  lookback.showContext(a.context.from_unix_ms, a.context.to_unix_ms, { id: a.id, band: a.band });
+}
 
 // --- replay --------------------------------------------------------------------
 async function startReplay(e) {
@@ -328,12 +384,14 @@ async function startReplay(e) {
   invalidate();
 }
 
-$('replay-exit').addEventListener('click', () => {
+function exitReplay() {
   replay = null;
   $('replay-banner').hidden = true;
   document.body.classList.remove('replaying');
   invalidate();
-});
+}
+
+$('replay-exit').addEventListener('click', exitReplay);
 
 // --- window selector, look-back --------------------------------------------------
 // 10 s / 60 s / 10 min are live windows; 1 h / 24 h look back, ending at the newest
@@ -362,6 +420,7 @@ function showWindowButtons() {
 
 function onLookbackChange() {
   showWindowButtons();
+  if (!lookback.context) alarms.deselect();
   invalidate();
 }
 
@@ -455,7 +514,9 @@ function lookbackLine() {
   let res = '';
   if (lookback.source() === 'ring') res = 'full resolution (live buffer)';
   else if (l) res = l.bucketMs <= l.periodS * 1000 * 1.001 ? 'full resolution' : `buckets of ${fmtBucket(l.bucketMs)}`;
-  return `look-back · ${from} – ${to}${res ? ` · ${res}` : ''}`;
+  const c = lookback.context;
+  const ctx = c ? ` · alarm #${c.id}${c.band ? `, its band ${fmt(c.band.lower, 4)} … ${fmt(c.band.upper, 4)} rad/s` : ''}` : '';
+  return `look-back${ctx} · ${from} – ${to}${res ? ` · ${res}` : ''}`;
 }
 
 /** A window's edge: the clock, with the date once the window reaches over a day boundary. */

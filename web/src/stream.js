@@ -87,8 +87,9 @@ export class Ring {
 
 /**
  * The connection. `handlers` (all optional): onState(state), onHello(frame),
- * onData() (new samples in the ring), onAlarm(frame), onExperiment(frame),
- * onGap(frame), onStopped(frame), onReset(), onNewExperiment(id).
+ * onData() (new samples in the ring), onAlarm(frame), onAlarmAcknowledged(frame),
+ * onShelving(frame), onExperiment(frame), onGap(frame), onStopped(frame), onReset(),
+ * onNewExperiment(id).
  */
 export class Stream {
   constructor(handlers = {}, capacity = RING_CAPACITY) {
@@ -213,6 +214,14 @@ export class Stream {
           break;
         case 'alarm':
           this.h.onAlarm?.(f);
+          break;
+        // The alarm log changed (an acknowledgement; shelving started, ended or
+        // expired): the page asks the daemon again, nothing is read here.
+        case 'alarm_acknowledged':
+          this.h.onAlarmAcknowledged?.(f);
+          break;
+        case 'shelving':
+          this.h.onShelving?.(f);
           break;
         case 'experiment':
           this.h.onExperiment?.(f);
