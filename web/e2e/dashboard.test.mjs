@@ -352,6 +352,100 @@ test('the abrupt scenario started from the page raises an alarm at its scheduled
   assert.deepEqual(errors, [], 'console errors');
 });
 
+/** Polls `fn` (async, in Node) until it returns a truthy value; fails after `ms` saying `what`. */
+async function poll(fn, what, ms = 30_000) {
+  const deadline = Date.now() + ms;
+  for (;;) {
+    const v = await fn();
+    if (v) return v;
+    assert.ok(Date.now() < deadline, `${what}: not within ${ms / 1000} s`);
+    await new Promise((r) => setTimeout(r, 100)); // the poll's interval, not a wait for the daemon
+  }
+}
+
+test('an alarm raised before the page opened is in its history, and acknowledging it there records the comment', async (t) => {
+  const d = await daemon(t);
+  const rest = browser.context.request;
+  // A band no residual fits in: monitoring raises an alarm at once, and it stays open.
+  const put = await rest.put(`${d.base}/api/residual`, { data: { lower: -1e-9, upper: 1e-9 } });
+  assert.equal(put.status(), 200, await put.text());
+  const alarm = await poll(async () => {
+    const r = await rest.get(`${d.base}/api/alarms?state=open`);
+    assert.equal(r.status(), 200, await r.text());
+    return (await r.json()).items.find((a) => a.kind === 'residual');
+  }, 'the daemon logs the alarm');
+
+  const { page, errors } = await open(t, d.base);
+  const row = page.locator(`[data-testid=alarm-row][data-alarm-id="${alarm.id}"]`);
+  await row.waitFor({ timeout: 20_000 });
+  assert.equal(await row.getAttribute('data-state'), 'open');
+  assert.equal(await row.getAttribute('data-acknowledged'), 'false');
+  assert.match(await row.textContent(), /residual/);
+  assert.ok(await page.isHidden('[data-testid=alarm-history-empty]'), 'the history is not said to be empty');
+  assert.doesNotMatch(await page.textContent('body'), /No alarm since this page opened/i, 'the old empty text is gone');
+  // The header counts what the daemon counts as unacknowledged.
+  const unack = async () => (await (await rest.get(`${d.base}/api/status`)).json()).alarm_log.unacknowledged;
+  const before = await unack();
+  assert.ok(before >= 1, `${before} unacknowledged`);
+  await until(page, (n) => document.querySelector('[data-testid=unack-count]').textContent === String(n), before);
+  await shot(page, '13-alarm-history.png');
+
+  // Acknowledged from its row, with a name and a comment.
+  const comment = 'bearing noise, checked from the dashboard';
+  await page.fill('[data-testid=alarm-ack-by]', 'e2e operator');
+  await row.locator('[data-testid=alarm-ack-comment]').fill(comment);
+  await row.locator('[data-testid=alarm-ack-button]').click();
+  await page.waitForSelector(`[data-testid=alarm-row][data-alarm-id="${alarm.id}"][data-acknowledged=true]`, { timeout: 20_000 });
+  const r = await rest.get(`${d.base}/api/alarms/${alarm.id}`);
+  assert.equal(r.status(), 200, await r.text());
+  const record = await r.json();
+  assert.equal(record.acknowledged, true);
+  assert.equal(record.acknowledged_by, 'e2e operator');
+  assert.equal(record.comment, comment);
+  assert.ok(Number.isFinite(record.acknowledged_unix_ms), `acknowledged at ${record.acknowledged_unix_ms}`);
+  assert.match(await row.textContent(), /e2e operator/);
+  assert.equal(await page.evaluate(() => localStorage.getItem('motorlab.by')), 'e2e operator');
+  // The count follows: one fewer than before (the episode stays open, not raised again).
+  await until(page, (n) => document.querySelector('[data-testid=unack-count]').textContent === String(n), before - 1);
+  assert.equal(await unack(), before - 1);
+
+  // Its row shows its context in the charts: the look-back over the record's range,
+  // with the band it was raised under (not the current one, were it changed).
+  await row.locator('td').first().click();
+  const shown = await until(page, (id) => {
+    const { lookback, charts } = window.__motorlab;
+    const v = charts.view;
+    return lookback.context?.id === id && lookback.shownState() === 'ready' && v.clock ? { band: v.band, xmin: v.xmin, xmax: v.xmax } : null;
+  }, alarm.id);
+  assert.deepEqual(shown.band, record.band);
+  assert.ok(Math.abs(shown.xmin * 1000 - record.context.from_unix_ms) < 1, `from ${shown.xmin * 1000}, context from ${record.context.from_unix_ms}`);
+  assert.match(await page.textContent('[data-testid=stream-status]'), new RegExp(`alarm #${alarm.id}`));
+  await shot(page, '14-alarm-context.png');
+  assert.deepEqual(errors, [], 'console errors');
+});
+
+test('shelving from the page is the daemon\'s, shown with who and why, and ended from the page', async (t) => {
+  const d = await daemon(t);
+  const rest = browser.context.request;
+  const { page, errors } = await open(t, d.base);
+  await page.selectOption('[data-testid=shelve-duration]', '900');
+  await page.fill('[data-testid=shelve-by]', 'e2e operator');
+  await page.fill('[data-testid=shelve-reason]', 'bench maintenance');
+  await page.click('[data-testid=shelve-submit]');
+  await page.waitForSelector('[data-testid=shelve-status][data-shelved=true]', { timeout: 20_000 });
+  const { shelving } = await (await rest.get(`${d.base}/api/shelve`)).json();
+  assert.equal(shelving.by, 'e2e operator');
+  assert.equal(shelving.reason, 'bench maintenance');
+  assert.ok(Math.abs(shelving.until_unix_ms - shelving.since_unix_ms - 900_000) < 1000, `shelved for ${(shelving.until_unix_ms - shelving.since_unix_ms) / 1000} s`);
+  assert.match(await page.textContent('[data-testid=shelve-status]'), /Shelved until .* by e2e operator: bench maintenance/);
+  assert.ok(await page.isVisible('[data-testid=shelved-pill]'));
+  await shot(page, '15-shelved.png');
+  await page.click('[data-testid=unshelve-button]');
+  await page.waitForSelector('[data-testid=shelve-status][data-shelved=false]', { timeout: 20_000 });
+  assert.equal((await (await rest.get(`${d.base}/api/shelve`)).json()).shelving, null);
+  assert.deepEqual(errors, [], 'console errors');
+});
+
 test('fault and start labels stay whole inside the plot, also when the window starts inside the fault', async (t) => {
   const d = await daemon(t);
   const { page, errors } = await open(t, d.base);
