@@ -193,9 +193,9 @@ export function initAlarms({ onContext, onChanged }) {
     if (!a || !a.context || !Number.isFinite(a.context.from_unix_ms) || !Number.isFinite(a.context.to_unix_ms)) {
       throw new Error(`alarm #${id}: the daemon gave no context range`);
     }
+    onContext(a); // first: entering the look-back deselects whatever was shown
     selected = id;
     for (const tr of $('alarm-rows').children) tr.classList.toggle('selected', Number(tr.dataset.alarmId) === id);
-    onContext(a);
   }
 
   /** The header's count of unacknowledged episodes, from the daemon's status. */

@@ -330,6 +330,8 @@ setInterval(() => {
 function showAlarmContext(a) {
   if (replay) exitReplay();
   lookback.showContext(a.context.from_unix_ms, a.context.to_unix_ms, { id: a.id, band: a.band });
+  // The rows are below the charts: a page scrolled down to them would not see it.
+  $('chart-speed').scrollIntoView({ block: 'nearest' });
 }
 
 // --- replay --------------------------------------------------------------------
