@@ -517,7 +517,9 @@ function lookbackLine() {
   if (lookback.source() === 'ring') res = 'full resolution (live buffer)';
   else if (l) res = l.bucketMs <= l.periodS * 1000 * 1.001 ? 'full resolution' : `buckets of ${fmtBucket(l.bucketMs)}`;
   const c = lookback.context;
-  const ctx = c ? ` · alarm #${c.id}${c.band ? `, its band ${fmt(c.band.lower, 4)} … ${fmt(c.band.upper, 4)} rad/s` : ''}` : '';
+  // Four significant digits, not four decimals: a band of ±1e-9 is not "0.0000".
+  const sig = (v) => String(+v.toPrecision(4));
+  const ctx = c ? ` · alarm #${c.id}${c.band ? `, its band ${sig(c.band.lower)} … ${sig(c.band.upper)} rad/s` : ''}` : '';
   return `look-back${ctx} · ${from} – ${to}${res ? ` · ${res}` : ''}`;
 }
 
