@@ -424,6 +424,31 @@ test('an alarm raised before the page opened is in its history, and acknowledgin
   assert.deepEqual(errors, [], 'console errors');
 });
 
+test('acknowledge all from the page acknowledges every unacknowledged alarm under the name given', async (t) => {
+  const d = await daemon(t);
+  const rest = browser.context.request;
+  const put = await rest.put(`${d.base}/api/residual`, { data: { lower: -1e-9, upper: 1e-9 } });
+  assert.equal(put.status(), 200, await put.text());
+  const unack = async () => (await (await rest.get(`${d.base}/api/status`)).json()).alarm_log.unacknowledged;
+  await poll(async () => (await unack()) >= 1, 'the daemon logs the alarm');
+  const { page, errors } = await open(t, d.base);
+  await page.waitForSelector('[data-testid=alarm-row][data-acknowledged=false]', { timeout: 20_000 });
+  // Without a name it is refused, and nothing changes.
+  await page.fill('[data-testid=alarm-ack-by]', '');
+  await page.click('[data-testid=alarm-ack-all]');
+  await poll(async () => /by is required/.test(await page.textContent('body')), 'the refusal is shown');
+  assert.ok((await unack()) >= 1);
+  await page.fill('[data-testid=alarm-ack-by]', 'night shift');
+  await page.click('[data-testid=alarm-ack-all]');
+  await poll(async () => (await unack()) === 0, 'every alarm acknowledged');
+  await until(page, () => document.querySelector('[data-testid=unack-count]').textContent === '0');
+  const { items } = await (await rest.get(`${d.base}/api/alarms?acknowledged=true`)).json();
+  assert.ok(items.length >= 1 && items.every((a) => a.acknowledged_by === 'night shift'), JSON.stringify(items));
+  await page.waitForSelector('[data-testid=alarm-row][data-acknowledged=true]', { timeout: 20_000 });
+  // The refused request is the browser's one logged line (a 422 resource load).
+  assert.deepEqual(errors.filter((e) => !/status of 422/.test(e)), [], 'console errors');
+});
+
 test('shelving from the page is the daemon\'s, shown with who and why, and ended from the page', async (t) => {
   const d = await daemon(t);
   const rest = browser.context.request;

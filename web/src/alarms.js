@@ -219,6 +219,26 @@ export function initAlarms({ onContext, onChanged }) {
     attempt(refresh);
   });
   byInput.addEventListener('change', () => rememberName(byInput.value.trim()));
+  // Every unacknowledged episode at once (POST /api/alarms/ack): the morning after a
+  // noisy night, one name for what the header counts.
+  const ackAll = $('alarm-ack-all');
+  ackAll.addEventListener('click', async () => {
+    ackAll.disabled = true;
+    try {
+      const by = byInput.value.trim();
+      const done = await api('POST', '/api/alarms/ack', { by });
+      rememberName(by);
+      const n = done && Array.isArray(done.acknowledged) ? done.acknowledged.length : 0;
+      notify(`${n} alarm${n === 1 ? '' : 's'} acknowledged as ${by}`, 'info');
+      onChanged();
+      await refresh();
+    } catch (err) {
+      notify(errorText(err));
+      if (err && err.field === 'by') byInput.focus();
+    } finally {
+      ackAll.disabled = false;
+    }
+  });
 
   return {
     refresh,
