@@ -103,6 +103,8 @@ async fn main() {
     for _ in 0..runs {
         let r = http
             .post(format!("{base}/api/experiments"))
+            // A body that is not declared JSON is refused (415).
+            .header("content-type", "application/json")
             .body(json!({"duration_s": schedule.duration_s, "faults": schedule.faults}).to_string())
             .send()
             .await
