@@ -19,22 +19,9 @@ use motorlab_server::frames::{Alarm, AlarmName, AlarmState};
 
 fn frame(tick: u64, unix_ms: f64) -> Alarm {
     Alarm {
-        state: AlarmState::Raised,
-        kind: AlarmName::Residual,
-        tick: Some(tick),
-        experiment_tick: None,
-        t_s: Some(tick as f64 * 0.005),
         side: Some(motorlab_fdd::Side::Upper),
         residual: Some(0.07),
-        experiment_id: None,
-        unix_ms,
-        raised_tick: None,
-        raised_experiment_id: None,
-        raised_side: None,
-        closed_by: None,
-        alarm_id: None,
-        shelved: false,
-        latched: false,
+        ..Alarm::transition(AlarmState::Raised, AlarmName::Residual, tick, unix_ms)
     }
 }
 

@@ -215,6 +215,29 @@ pub struct Raise {
 }
 
 impl Alarm {
+    /// A transition (`state`) of `kind` at loop tick `tick`, seen at `unix_ms`, with
+    /// every other field unset: the caller fills in what it knows.
+    pub fn transition(state: AlarmState, kind: AlarmName, tick: u64, unix_ms: f64) -> Alarm {
+        Alarm {
+            state,
+            kind,
+            tick: Some(tick),
+            experiment_tick: None,
+            t_s: None,
+            side: None,
+            residual: None,
+            experiment_id: None,
+            unix_ms,
+            raised_tick: None,
+            raised_experiment_id: None,
+            raised_side: None,
+            closed_by: None,
+            alarm_id: None,
+            shelved: false,
+            latched: false,
+        }
+    }
+
     /// The raise this alarm frame is, as the daemon keeps it; `None` for a
     /// clearing (or a raise without a tick, which the daemon never sends).
     pub fn raise(&self) -> Option<Raise> {

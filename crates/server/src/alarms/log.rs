@@ -616,22 +616,14 @@ mod tests {
 
     fn raise_frame(tick: u64) -> Alarm {
         Alarm {
-            state: AlarmState::Raised,
-            kind: AlarmName::Residual,
-            tick: Some(tick),
-            experiment_tick: None,
-            t_s: Some(tick as f64 * 0.005),
             side: Some(motorlab_fdd::Side::Upper),
             residual: Some(0.5),
-            experiment_id: None,
-            unix_ms: 1.0e12 + tick as f64,
-            raised_tick: None,
-            raised_experiment_id: None,
-            raised_side: None,
-            closed_by: None,
-            alarm_id: None,
-            shelved: false,
-            latched: false,
+            ..Alarm::transition(
+                AlarmState::Raised,
+                AlarmName::Residual,
+                tick,
+                1.0e12 + tick as f64,
+            )
         }
     }
 

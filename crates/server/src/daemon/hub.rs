@@ -236,22 +236,17 @@ fn handle_event(d: &Daemon, e: motorlab_rt::Event) -> bool {
                 None => e.loop_tick.saturating_sub(live.monitor_origin) as f64 * d.period_s,
             };
             let mut frame = frames::Alarm {
-                state,
-                kind: alarm.into(),
-                tick: Some(e.loop_tick),
                 experiment_tick: experiment.map(|_| tick),
                 t_s: Some(t_s),
                 side,
                 residual: Some(residual),
                 experiment_id: experiment,
-                unix_ms: crate::clock::now_ms_f64(),
-                raised_tick: None,
-                raised_experiment_id: None,
-                raised_side: None,
-                closed_by: None,
-                alarm_id: None,
-                shelved: false,
-                latched: false,
+                ..frames::Alarm::transition(
+                    state,
+                    alarm.into(),
+                    e.loop_tick,
+                    crate::clock::now_ms_f64(),
+                )
             };
             let peak_of = |live: &super::state::Live, raise: &frames::Raise| {
                 (raise.kind == frames::AlarmName::Residual)
