@@ -674,6 +674,15 @@ mod tests {
         }
         assert!(!log.get(1).unwrap().unwrap().acknowledged);
         assert_eq!(log.counts().1, 1 + ids.len() as u64);
+        // So is a shelving: none is in force.
+        let shelving = Shelving {
+            by: "ana".into(),
+            reason: "maintenance".into(),
+            since_unix_ms: 2.0e12,
+            until_unix_ms: 2.0e12 + 60e3,
+        };
+        assert!(log.shelve(shelving.clone()).is_err());
+        assert_eq!(log.shelving(2.0e12 + 1.0), None);
 
         // Space again: everything waiting is written, then the acknowledgement.
         log.limit_bytes(1 << 30).unwrap();
@@ -684,6 +693,9 @@ mod tests {
         let acked = log.acknowledge(1, "ana", Some("seen"), 2.0e12).unwrap();
         assert_eq!(acked.record.acknowledged_by.as_deref(), Some("ana"));
         assert!(table::get(&read, 1).unwrap().unwrap().acknowledged);
+        log.shelve(shelving.clone()).unwrap();
+        assert_eq!(log.shelving(2.0e12 + 1.0), Some(shelving.clone()));
+        assert_eq!(table::shelving(&read).unwrap(), Some(shelving));
     }
 
     /// A latched episode's clearing is held until the acknowledgement, and an

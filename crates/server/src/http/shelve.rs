@@ -13,7 +13,7 @@ use axum::http::StatusCode;
 use serde::{Deserialize, Serialize};
 
 use super::alarms::{text, who};
-use super::body::{blocking, parse_body};
+use super::body::parse_body;
 use super::error::{ApiError, ApiResult};
 use super::limits::MAX_SHELVE_S;
 use crate::alarms::Shelving;
@@ -81,13 +81,27 @@ fn shelving(body: &[u8], now_ms: f64) -> ApiResult<Shelving> {
     })
 }
 
+/// 507: the database did not take the change; nothing changed (the shelving in
+/// force is still the one there was).
+fn unwritten(e: crate::alarms::AlarmLogError) -> ApiError {
+    tracing::error!("a shelving could not be recorded: {e}");
+    ApiError::new(
+        StatusCode::INSUFFICIENT_STORAGE,
+        "storage_unavailable",
+        format!("the shelving could not be recorded, nothing changed: {e}"),
+    )
+}
+
 /// `POST /api/shelve`: shelves alarms, replacing a shelving in force.
 pub(super) async fn shelve(
     State(d): State<Arc<Daemon>>,
     body: Bytes,
 ) -> ApiResult<axum::Json<Shelving>> {
     let s = shelving(&body, crate::clock::now_ms_f64())?;
-    Ok(axum::Json(blocking(move || d.shelve(s)).await?))
+    let done = tokio::task::spawn_blocking(move || d.shelve(s))
+        .await
+        .map_err(ApiError::internal)?;
+    Ok(axum::Json(done.map_err(unwritten)?))
 }
 
 /// The shelving in force.
@@ -111,7 +125,10 @@ pub(super) struct Ended {
 
 /// `DELETE /api/shelve`: ends the shelving in force; 404 when none is.
 pub(super) async fn unshelve(State(d): State<Arc<Daemon>>) -> ApiResult<axum::Json<Ended>> {
-    match blocking(move || d.unshelve()).await? {
+    let done = tokio::task::spawn_blocking(move || d.unshelve())
+        .await
+        .map_err(ApiError::internal)?;
+    match done.map_err(unwritten)? {
         Some(ended) => Ok(axum::Json(Ended { ended })),
         None => Err(ApiError::not_found("alarms are not shelved")),
     }
