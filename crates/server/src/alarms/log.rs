@@ -674,15 +674,24 @@ mod tests {
         }
         assert!(!log.get(1).unwrap().unwrap().acknowledged);
         assert_eq!(log.counts().1, 1 + ids.len() as u64);
-        // So is a shelving: none is in force.
-        let shelving = Shelving {
+        // So is a shelving, once its table's pages are full too: the one in force
+        // stays the last one written.
+        let shelving = |n: usize| Shelving {
             by: "ana".into(),
-            reason: "maintenance".into(),
+            reason: format!("maintenance {n}"),
             since_unix_ms: 2.0e12,
             until_unix_ms: 2.0e12 + 60e3,
         };
-        assert!(log.shelve(shelving.clone()).is_err());
-        assert_eq!(log.shelving(2.0e12 + 1.0), None);
+        let refused = (0..1000)
+            .find(|&n| log.shelve(shelving(n)).is_err())
+            .expect("a shelving refused");
+        let in_force = refused.checked_sub(1).map(shelving);
+        assert_eq!(log.shelving(2.0e12 + 1.0), in_force);
+        assert_eq!(
+            table::shelving(&Connection::open(&path).unwrap()).unwrap(),
+            in_force
+        );
+        let shelving = shelving(refused);
 
         // Space again: everything waiting is written, then the acknowledgement.
         log.limit_bytes(1 << 30).unwrap();
