@@ -12,11 +12,9 @@
 
 use serde_json::{Value, json};
 
-/// A closed object: these properties, those of them required, nothing else.
-fn object<S: serde::Serialize>(required: &[S], properties: Value) -> Value {
-    json!({"type": "object", "required": required, "properties": properties,
-        "additionalProperties": false})
-}
+use super::schemas::{
+    ALARM_OPTIONAL, alarm_fields, alarm_record, closed as object, shelving_or_null,
+};
 
 /// A frame's payload: its `type` and its fields, all of them required but
 /// `optional`.
@@ -46,71 +44,6 @@ fn message(kind: &str, schema: &str, summary: &str) -> Value {
     })
 }
 
-/// The fields of an alarm frame only some of them carry: a closing's `closed_by`,
-/// a held clearing's `latched`.
-const ALARM_OPTIONAL: [&str; 2] = ["closed_by", "latched"];
-
-/// The alarm frame's fields (without `type`): also those of the raises in force
-/// in `hello`, and the data of the `alarm.raised` and `alarm.cleared` webhook
-/// events in the OpenAPI document.
-pub(super) fn alarm_fields() -> Value {
-    let tick_or_null = json!({"type": ["integer", "null"], "minimum": 0});
-    let id_or_null = json!({"type": ["integer", "null"], "minimum": 1});
-    let number = json!({"type": "number"});
-    let number_or_null = json!({"type": ["number", "null"]});
-    json!({
-        "state": {"description": "raised; cleared (the condition cleared, or the daemon closed the alarm: closed_by); latched: the condition of a latched episode ended (cleared, or closed by a reset) and the episode stays raised until it is acknowledged, when its clearing is sent (latched: true).",
-            "enum": ["raised", "cleared", "latched"]},
-        "kind": {"enum": ["residual", "measurement_invalid"]},
-        "tick": {"description": "The loop tick of the transition; null for a closing. For a raise, the tick of the sample it was raised at: the samples' alarm flag is set from that tick on.", "type": ["integer", "null"], "minimum": 0},
-        "experiment_tick": tick_or_null,
-        "t_s": number_or_null,
-        "side": {"description": "For a residual raise, the side of the band it left.", "enum": ["upper", "lower", null]},
-        "residual": number_or_null,
-        "experiment_id": id_or_null,
-        "unix_ms": number,
-        "raised_tick": {"description": "For a clearing, the loop tick of the raise it ends.", "type": ["integer", "null"], "minimum": 0},
-        "raised_experiment_id": id_or_null,
-        "raised_side": {"description": "For a clearing, the side of the raise it ends.", "enum": ["upper", "lower", null]},
-        "closed_by": {"description": "Only for an alarm that no clearing ended, closed by the daemon.", "enum": ["shutdown", "restart", "reset"]},
-        "alarm_id": {"description": "The episode in the alarm log (GET /api/alarms/{id}).", "type": "integer", "minimum": 1},
-        "shelved": {"description": "Alarms were shelved when this episode was raised: no alarm webhook is sent for it.", "type": "boolean"},
-        "latched": {"description": "Only on a clearing held by the latch until its acknowledgement (sent at the acknowledgement).", "const": true}
-    })
-}
-
-/// The data of an `alarm.raised` (`state` "raised") or `alarm.cleared` (`state`
-/// "cleared") webhook event: its alarm frame without `type`. A raise carries
-/// neither `closed_by` nor `latched`.
-pub(super) fn alarm_event_data(state: &str) -> Value {
-    let mut fields = alarm_fields();
-    let optional: &[&str] = if state == "raised" {
-        if let Some(f) = fields.as_object_mut() {
-            for k in ALARM_OPTIONAL {
-                f.remove(k);
-            }
-        }
-        &[]
-    } else {
-        &ALARM_OPTIONAL
-    };
-    fields["state"] = json!({"const": state});
-    if state == "cleared" {
-        // The closing at a start of an alarm a daemon from before the alarm log
-        // left raised names no episode.
-        fields["alarm_id"] = json!({"description": "The episode in the alarm log (GET /api/alarms/{id}); null only for the closing of an alarm raised by a daemon from before the alarm log.",
-            "type": ["integer", "null"], "minimum": 1});
-    }
-    let required: Vec<String> = fields
-        .as_object()
-        .into_iter()
-        .flat_map(|p| p.keys())
-        .filter(|k| !optional.contains(&k.as_str()))
-        .cloned()
-        .collect();
-    object(&required, fields)
-}
-
 /// The document.
 pub fn document(version: &str) -> Value {
     let tick = json!({"type": "integer", "minimum": 0});
@@ -135,7 +68,7 @@ pub fn document(version: &str) -> Value {
         }),
     );
     let alarm = frame("alarm", &ALARM_OPTIONAL, alarm_fields());
-    let shelving_or_null = super::openapi::shelving_or_null();
+    let shelving_or_null = shelving_or_null();
     // The raises in force in `hello`: an alarm frame without its type.
     let raises = {
         let fields = alarm_fields();
@@ -195,11 +128,7 @@ pub fn document(version: &str) -> Value {
         }),
     );
 
-    let alarm_acknowledged = frame(
-        "alarm_acknowledged",
-        &[],
-        json!({"alarm": super::openapi::alarm_record()}),
-    );
+    let alarm_acknowledged = frame("alarm_acknowledged", &[], json!({"alarm": alarm_record()}));
     let shelving = frame("shelving", &[], json!({"shelving": shelving_or_null}));
 
     let messages = [

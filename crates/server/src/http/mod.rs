@@ -27,6 +27,7 @@ pub mod openapi;
 pub mod rearm;
 pub mod residual;
 pub mod samples;
+pub mod schemas;
 pub mod serve;
 pub mod shelve;
 pub mod status;

@@ -4,12 +4,13 @@
 
 use serde_json::{Value, json};
 
-use super::limits::{MAX_POINTS, MAX_UNIX_MS};
-
-/// The largest `limit` of `GET /api/alarms`.
-const MAX_ALARMS_LIMIT: u32 = 500;
-/// The longest shelving (s): 7 days.
-const MAX_SHELVE_S: f64 = 7.0 * 86_400.0;
+use super::limits::{
+    MAX_ALARMS_LIMIT, MAX_BY_CHARS, MAX_COMMENT_CHARS, MAX_POINTS, MAX_SHELVE_S, MAX_UNIX_MS,
+};
+use super::schemas::{
+    alarm_event_data, alarm_record, alarm_record_fields, all_required, closed, shelving,
+    shelving_or_null,
+};
 
 fn error_response(description: &str) -> Value {
     json!({"description": description, "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Error"}}}})
@@ -31,88 +32,6 @@ fn page_params(max_limit: u32, default_limit: u32) -> Value {
         {"name": "limit", "in": "query", "schema": {"type": "integer", "minimum": 1, "maximum": max_limit, "default": default_limit}},
         {"name": "offset", "in": "query", "schema": {"type": "integer", "minimum": 0, "maximum": u32::MAX, "default": 0}}
     ])
-}
-
-/// A closed object: these properties, those of them required, nothing else.
-fn closed<S: serde::Serialize>(required: &[S], properties: Value) -> Value {
-    json!({"type": "object", "required": required, "properties": properties,
-        "additionalProperties": false})
-}
-
-/// A closed object whose properties are all required.
-fn all_required(properties: Value) -> Value {
-    let required: Vec<String> = properties
-        .as_object()
-        .into_iter()
-        .flat_map(|p| p.keys())
-        .cloned()
-        .collect();
-    closed(&required, properties)
-}
-
-/// The fields of an alarm episode as the alarm log keeps it (`AlarmRecord`).
-fn alarm_record_fields() -> Value {
-    let ms = json!({"type": "number", "description": "Unix ms"});
-    let ms_or_null = json!({"type": ["number", "null"], "description": "Unix ms"});
-    json!({
-        "id": {"type": "integer", "minimum": 1},
-        "kind": {"enum": ["residual", "measurement_invalid"]},
-        "state": {"description": "open until the episode ends; cleared once it ended (its condition cleared, it was closed by a reset or a shutdown, or a latched one was acknowledged after its condition ended); interrupted when the daemon died while it was open (closed at the next start, closed_by restart). A latched episode whose condition ended but which is not yet acknowledged is open, with cleared_unix_ms set.",
-            "enum": ["open", "cleared", "interrupted"]},
-        "side": {"description": "For a residual raise, the side of the band it left; else null.", "enum": ["upper", "lower", null]},
-        "experiment_id": {"type": ["integer", "null"], "minimum": 1},
-        "band": {"description": "The band in force at the raise (rad/s).",
-            "type": "object", "required": ["lower", "upper"], "additionalProperties": false,
-            "properties": {"lower": {"type": "number"}, "upper": {"type": "number"}}},
-        "raised_tick": {"description": "The loop tick of the raise.", "type": "integer", "minimum": 0},
-        "raised_unix_ms": ms,
-        "residual_at_raise": {"description": "rad/s; null when it was not a number.", "type": ["number", "null"]},
-        "peak_abs_r": {"description": "The largest |r| over the episode's raised ticks (so far, while it is open), rad/s; null for measurement_invalid.", "type": ["number", "null"], "minimum": 0},
-        "cleared_tick": {"description": "The loop tick at which the condition cleared (the residual came back); null while raised, and for a closing.", "type": ["integer", "null"], "minimum": 0},
-        "cleared_unix_ms": {"description": "When the condition ended: its clearing, or its closing (reset, shutdown, restart); null while it holds.", "type": ["number", "null"]},
-        "closed_by": {"description": "Set when no clearing ended the condition: a reset of the detector (a new band, an experiment's start), the daemon's shutdown, or its next start after it died.", "enum": ["reset", "shutdown", "restart", null]},
-        "ended_unix_ms": {"description": "When the episode ended; null while it is open. For a latched episode, the acknowledgement that released it.", "type": ["number", "null"]},
-        "latched": {"description": "[residual] latch was on at the raise: the episode stays open after its condition ends, until it is acknowledged.", "type": "boolean"},
-        "shelved": {"description": "Alarms were shelved at the raise: no alarm webhook is sent for this episode.", "type": "boolean"},
-        "acknowledged": {"type": "boolean"},
-        "acknowledged_by": {"type": ["string", "null"]},
-        "acknowledged_unix_ms": ms_or_null,
-        "comment": {"type": ["string", "null"]}
-    })
-}
-
-/// `AlarmRecord`: one alarm episode of the alarm log. Also the `alarm` of the
-/// WebSocket's `alarm_acknowledged` frame and the data of the `alarm.acknowledged`
-/// webhook event.
-pub(super) fn alarm_record() -> Value {
-    let mut schema = all_required(alarm_record_fields());
-    schema["description"] =
-        json!("One alarm episode, from its raise to its end (times in Unix ms).");
-    schema
-}
-
-/// `Shelving`: alarms shelved by whom, why, from when until when. Also in the
-/// WebSocket's `hello` and `shelving` frames.
-pub(super) fn shelving() -> Value {
-    let mut schema = all_required(json!({
-        "by": {"type": "string"},
-        "reason": {"type": "string"},
-        "since_unix_ms": {"type": "number", "description": "Unix ms"},
-        "until_unix_ms": {"type": "number", "description": "Unix ms: it ends by itself then"}
-    }));
-    schema["description"] = json!(
-        "Alarms are shelved: still detected, logged and streamed (shelved: true), but no alarm webhook is sent for an episode raised meanwhile. It survives a restart of the daemon."
-    );
-    schema
-}
-
-/// [`shelving`] or null (not shelved): one schema with the object's properties at
-/// its top, so that a reader of the document finds them without a `oneOf`.
-pub(super) fn shelving_or_null() -> Value {
-    let mut schema = shelving();
-    schema["type"] = json!(["object", "null"]);
-    schema["description"] = json!("The shelving in force; null when alarms are not shelved.");
-    schema
 }
 
 /// White space as the daemon trims it (Rust's `str::trim`: Unicode White_Space),
@@ -212,10 +131,10 @@ fn webhooks() -> Value {
     json!({
         "alarm.raised": event("alarm.raised",
             "An alarm was raised: its alarm frame without type. None for an episode raised while alarms are shelved.",
-            super::asyncapi::alarm_event_data("raised")),
+            alarm_event_data("raised")),
         "alarm.cleared": event("alarm.cleared",
             "An alarm cleared, or the daemon closed it (closed_by: a reset, its shutdown, its next start after it died): its alarm frame without type. A latched episode's clearing is sent at its acknowledgement (latched: true). None for an episode raised while alarms are shelved; one raised before the shelving still gets its clearing.",
-            super::asyncapi::alarm_event_data("cleared")),
+            alarm_event_data("cleared")),
         "alarm.acknowledged": event("alarm.acknowledged",
             "An alarm episode was acknowledged (POST /api/alarms/{id}/ack, or one per episode of POST /api/alarms/ack): its record. None for an episode raised while alarms are shelved.",
             alarm_record()),
@@ -550,8 +469,8 @@ pub fn document(version: &str, limits: Limits) -> Value {
         let mut schema = closed(
             &["by"],
             json!({
-                "by": text_field(64, true, "who acknowledges: 1 to 64 characters after trimming white space, none of them a control character (422 naming by otherwise)"),
-            "comment": {"type": ["string", "null"], "pattern": text_pattern(1000, true, false), "description": "at most 1000 characters after trimming white space (422 naming comment otherwise); empty or null: none"}
+                "by": text_field(MAX_BY_CHARS as u32, true, "who acknowledges: 1 to 64 characters after trimming white space, none of them a control character (422 naming by otherwise)"),
+            "comment": {"type": ["string", "null"], "pattern": text_pattern(MAX_COMMENT_CHARS as u32, true, false), "description": "at most 1000 characters after trimming white space (422 naming comment otherwise); empty or null: none"}
             }),
         );
         schema["description"] = json!("Who acknowledges, and why.");
@@ -563,8 +482,8 @@ pub fn document(version: &str, limits: Limits) -> Value {
             json!({
                 "for_s": {"type": ["number", "null"], "exclusiveMinimum": 0, "maximum": MAX_SHELVE_S, "description": "shelve for this long (s), at most 7 days"},
                 "until_unix_ms": {"type": ["number", "null"], "description": "shelve until then (Unix ms): in the future, at most 7 days ahead (422 naming until_unix_ms otherwise)"},
-                "by": text_field(64, true, "who shelves: 1 to 64 characters after trimming white space, none of them a control character (422 naming by otherwise)"),
-            "reason": text_field(1000, false, "why: 1 to 1000 characters after trimming white space (422 naming reason otherwise)")
+                "by": text_field(MAX_BY_CHARS as u32, true, "who shelves: 1 to 64 characters after trimming white space, none of them a control character (422 naming by otherwise)"),
+            "reason": text_field(MAX_COMMENT_CHARS as u32, false, "why: 1 to 1000 characters after trimming white space (422 naming reason otherwise)")
             }),
         );
         // Exactly one of for_s and until_unix_ms (a null one is not given): 422

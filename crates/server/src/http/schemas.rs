@@ -1,0 +1,156 @@
+//! The JSON schemas both documents share: an alarm episode ([`alarm_record`]), a
+//! shelving, and an alarm frame's fields, which are also the `alarm.raised` and
+//! `alarm.cleared` webhook data the OpenAPI document describes.
+//!
+//! Key decision: a leaf below [`super::openapi`] and [`super::asyncapi`], so that
+//! each type is described once and the two documents cannot disagree about it
+//! (nor import each other: a cycle).
+
+use serde_json::{Value, json};
+
+/// A closed object: these properties, those of them required, nothing else.
+pub(super) fn closed<S: serde::Serialize>(required: &[S], properties: Value) -> Value {
+    json!({"type": "object", "required": required, "properties": properties,
+        "additionalProperties": false})
+}
+
+/// A closed object whose properties are all required.
+pub(super) fn all_required(properties: Value) -> Value {
+    let required: Vec<String> = properties
+        .as_object()
+        .into_iter()
+        .flat_map(|p| p.keys())
+        .cloned()
+        .collect();
+    closed(&required, properties)
+}
+
+/// The fields of an alarm episode as the alarm log keeps it (`AlarmRecord`).
+pub(super) fn alarm_record_fields() -> Value {
+    let ms = json!({"type": "number", "description": "Unix ms"});
+    let ms_or_null = json!({"type": ["number", "null"], "description": "Unix ms"});
+    json!({
+        "id": {"type": "integer", "minimum": 1},
+        "kind": {"enum": ["residual", "measurement_invalid"]},
+        "state": {"description": "open until the episode ends; cleared once it ended (its condition cleared, it was closed by a reset or a shutdown, or a latched one was acknowledged after its condition ended); interrupted when the daemon died while it was open (closed at the next start, closed_by restart). A latched episode whose condition ended but which is not yet acknowledged is open, with cleared_unix_ms set.",
+            "enum": ["open", "cleared", "interrupted"]},
+        "side": {"description": "For a residual raise, the side of the band it left; else null.", "enum": ["upper", "lower", null]},
+        "experiment_id": {"type": ["integer", "null"], "minimum": 1},
+        "band": {"description": "The band in force at the raise (rad/s).",
+            "type": "object", "required": ["lower", "upper"], "additionalProperties": false,
+            "properties": {"lower": {"type": "number"}, "upper": {"type": "number"}}},
+        "raised_tick": {"description": "The loop tick of the raise.", "type": "integer", "minimum": 0},
+        "raised_unix_ms": ms,
+        "residual_at_raise": {"description": "rad/s; null when it was not a number.", "type": ["number", "null"]},
+        "peak_abs_r": {"description": "The largest |r| over the episode's raised ticks (so far, while it is open), rad/s; null for measurement_invalid.", "type": ["number", "null"], "minimum": 0},
+        "cleared_tick": {"description": "The loop tick at which the condition cleared (the residual came back); null while raised, and for a closing.", "type": ["integer", "null"], "minimum": 0},
+        "cleared_unix_ms": {"description": "When the condition ended: its clearing, or its closing (reset, shutdown, restart); null while it holds.", "type": ["number", "null"]},
+        "closed_by": {"description": "Set when no clearing ended the condition: a reset of the detector (a new band, an experiment's start), the daemon's shutdown, or its next start after it died.", "enum": ["reset", "shutdown", "restart", null]},
+        "ended_unix_ms": {"description": "When the episode ended; null while it is open. For a latched episode, the acknowledgement that released it.", "type": ["number", "null"]},
+        "latched": {"description": "[residual] latch was on at the raise: the episode stays open after its condition ends, until it is acknowledged.", "type": "boolean"},
+        "shelved": {"description": "Alarms were shelved at the raise: no alarm webhook is sent for this episode.", "type": "boolean"},
+        "acknowledged": {"type": "boolean"},
+        "acknowledged_by": {"type": ["string", "null"]},
+        "acknowledged_unix_ms": ms_or_null,
+        "comment": {"type": ["string", "null"]}
+    })
+}
+
+/// `AlarmRecord`: one alarm episode of the alarm log. Also the `alarm` of the
+/// WebSocket's `alarm_acknowledged` frame and the data of the `alarm.acknowledged`
+/// webhook event.
+pub(super) fn alarm_record() -> Value {
+    let mut schema = all_required(alarm_record_fields());
+    schema["description"] =
+        json!("One alarm episode, from its raise to its end (times in Unix ms).");
+    schema
+}
+
+/// `Shelving`: alarms shelved by whom, why, from when until when. Also in the
+/// WebSocket's `hello` and `shelving` frames.
+pub(super) fn shelving() -> Value {
+    let mut schema = all_required(json!({
+        "by": {"type": "string"},
+        "reason": {"type": "string"},
+        "since_unix_ms": {"type": "number", "description": "Unix ms"},
+        "until_unix_ms": {"type": "number", "description": "Unix ms: it ends by itself then"}
+    }));
+    schema["description"] = json!(
+        "Alarms are shelved: still detected, logged and streamed (shelved: true), but no alarm webhook is sent for an episode raised meanwhile. It survives a restart of the daemon."
+    );
+    schema
+}
+
+/// [`shelving`] or null (not shelved): one schema with the object's properties at
+/// its top, so that a reader of the document finds them without a `oneOf`.
+pub(super) fn shelving_or_null() -> Value {
+    let mut schema = shelving();
+    schema["type"] = json!(["object", "null"]);
+    schema["description"] = json!("The shelving in force; null when alarms are not shelved.");
+    schema
+}
+
+/// The fields of an alarm frame only some of them carry: a closing's `closed_by`,
+/// a held clearing's `latched`.
+pub(super) const ALARM_OPTIONAL: [&str; 2] = ["closed_by", "latched"];
+
+/// The alarm frame's fields (without `type`): also those of the raises in force
+/// in `hello`, and the data of the `alarm.raised` and `alarm.cleared` webhook
+/// events in the OpenAPI document.
+pub(super) fn alarm_fields() -> Value {
+    let tick_or_null = json!({"type": ["integer", "null"], "minimum": 0});
+    let id_or_null = json!({"type": ["integer", "null"], "minimum": 1});
+    let number = json!({"type": "number"});
+    let number_or_null = json!({"type": ["number", "null"]});
+    json!({
+        "state": {"description": "raised; cleared (the condition cleared, or the daemon closed the alarm: closed_by); latched: the condition of a latched episode ended (cleared, or closed by a reset) and the episode stays raised until it is acknowledged, when its clearing is sent (latched: true).",
+            "enum": ["raised", "cleared", "latched"]},
+        "kind": {"enum": ["residual", "measurement_invalid"]},
+        "tick": {"description": "The loop tick of the transition; null for a closing. For a raise, the tick of the sample it was raised at: the samples' alarm flag is set from that tick on.", "type": ["integer", "null"], "minimum": 0},
+        "experiment_tick": tick_or_null,
+        "t_s": number_or_null,
+        "side": {"description": "For a residual raise, the side of the band it left.", "enum": ["upper", "lower", null]},
+        "residual": number_or_null,
+        "experiment_id": id_or_null,
+        "unix_ms": number,
+        "raised_tick": {"description": "For a clearing, the loop tick of the raise it ends.", "type": ["integer", "null"], "minimum": 0},
+        "raised_experiment_id": id_or_null,
+        "raised_side": {"description": "For a clearing, the side of the raise it ends.", "enum": ["upper", "lower", null]},
+        "closed_by": {"description": "Only for an alarm that no clearing ended, closed by the daemon.", "enum": ["shutdown", "restart", "reset"]},
+        "alarm_id": {"description": "The episode in the alarm log (GET /api/alarms/{id}).", "type": "integer", "minimum": 1},
+        "shelved": {"description": "Alarms were shelved when this episode was raised: no alarm webhook is sent for it.", "type": "boolean"},
+        "latched": {"description": "Only on a clearing held by the latch until its acknowledgement (sent at the acknowledgement).", "const": true}
+    })
+}
+
+/// The data of an `alarm.raised` (`state` "raised") or `alarm.cleared` (`state`
+/// "cleared") webhook event: its alarm frame without `type`. A raise carries
+/// neither `closed_by` nor `latched`.
+pub(super) fn alarm_event_data(state: &str) -> Value {
+    let mut fields = alarm_fields();
+    let optional: &[&str] = if state == "raised" {
+        if let Some(f) = fields.as_object_mut() {
+            for k in ALARM_OPTIONAL {
+                f.remove(k);
+            }
+        }
+        &[]
+    } else {
+        &ALARM_OPTIONAL
+    };
+    fields["state"] = json!({"const": state});
+    if state == "cleared" {
+        // The closing at a start of an alarm a daemon from before the alarm log
+        // left raised names no episode.
+        fields["alarm_id"] = json!({"description": "The episode in the alarm log (GET /api/alarms/{id}); null only for the closing of an alarm raised by a daemon from before the alarm log.",
+            "type": ["integer", "null"], "minimum": 1});
+    }
+    let required: Vec<String> = fields
+        .as_object()
+        .into_iter()
+        .flat_map(|p| p.keys())
+        .filter(|k| !optional.contains(&k.as_str()))
+        .cloned()
+        .collect();
+    closed(&required, fields)
+}
