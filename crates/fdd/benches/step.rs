@@ -141,5 +141,49 @@ fn bench_replay(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, bench_step, bench_replay);
+/// Issue 16's sequential detectors on the same residual-sized signal, per tick:
+/// the CUSUM, the ramp GLR at a 400-tick window (2 s at 5 ms; its work is linear
+/// in the window), and both, beside the band's whole step above. Target: all
+/// detectors together at most 1 µs a tick.
+fn bench_sequential(c: &mut Criterion) {
+    let r: Vec<f64> = record(BATCH).iter().map(|y| (y - 4.76) * 0.5).collect();
+    let cusum_cfg = motorlab_fdd::CusumConfig {
+        sigma_rad_s: 0.005,
+        mean_rad_s: 0.0,
+        drift_k: 0.5,
+        threshold_h: 8.0,
+    };
+    let glr_cfg = motorlab_fdd::GlrRampConfig {
+        sigma_rad_s: 0.005,
+        mean_rad_s: 0.0,
+        window: 400,
+        threshold: 20.0,
+        clear_after: 20,
+    };
+    let mut group = c.benchmark_group("sequential");
+    group.throughput(Throughput::Elements(BATCH as u64));
+    group.bench_function("cusum", |b| {
+        let mut d = motorlab_fdd::Cusum::new(cusum_cfg, 0);
+        let mut k = 0_u64;
+        b.iter(|| {
+            for &x in &r {
+                black_box(d.update(k, black_box(x)));
+                k += 1;
+            }
+        })
+    });
+    group.bench_function("glr_ramp_400", |b| {
+        let mut d = motorlab_fdd::GlrRamp::new(glr_cfg, 0);
+        let mut k = 0_u64;
+        b.iter(|| {
+            for &x in &r {
+                black_box(d.update(k, black_box(x)));
+                k += 1;
+            }
+        })
+    });
+    group.finish();
+}
+
+criterion_group!(benches, bench_step, bench_replay, bench_sequential);
 criterion_main!(benches);

@@ -27,11 +27,13 @@
 
 pub mod calibrate;
 pub mod checkpoint;
+pub mod cusum;
 pub mod design;
 pub mod detector;
 pub mod discretize;
 pub mod error;
 pub mod fault;
+pub mod glr;
 pub mod injector;
 pub mod limits;
 pub mod motor;
@@ -43,11 +45,13 @@ pub mod score;
 
 pub use calibrate::{Calibrator, MIN_MARGIN_RAD_S, NoResidual, Proposal, propose};
 pub use checkpoint::{BadCheckpoint, DetectorState};
+pub use cusum::{Cusum, CusumConfig, CusumEdges, CusumError, Edge};
 pub use design::MotorDesign;
 pub use detector::{Detector, PeriodMismatch, TickOutput};
 pub use discretize::{DiscreteModel, zoh};
 pub use error::DesignError;
 pub use fault::{Fault, Pulse, Schedule, ScheduleError, Target, Window};
+pub use glr::{GlrError, GlrRamp, GlrRampConfig, RampEstimate};
 pub use injector::{ActuatorWindow, FaultInjector, FaultTruth, WindowOrigin};
 pub use motor::{ContinuousModel, MotorParams};
 pub use nalgebra::Complex;

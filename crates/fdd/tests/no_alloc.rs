@@ -101,3 +101,50 @@ fn detector_step_does_not_allocate() {
     assert!(raised >= 4 && invalid >= 4, "{raised} {invalid}");
     assert_eq!(n, 0, "Detector::step allocated {n} times");
 }
+
+/// The sequential detectors (issue 16) allocate their window once, at
+/// construction, and nothing per tick: through their arming, a ramp that raises
+/// and clears both, NaN residuals, and a full window.
+#[test]
+fn sequential_detectors_do_not_allocate_per_tick() {
+    let mut cusum = motorlab_fdd::Cusum::new(
+        motorlab_fdd::CusumConfig {
+            sigma_rad_s: 0.01,
+            mean_rad_s: 0.0,
+            drift_k: 0.5,
+            threshold_h: 8.0,
+        },
+        100,
+    );
+    let mut glr = motorlab_fdd::GlrRamp::new(
+        motorlab_fdd::GlrRampConfig {
+            sigma_rad_s: 0.01,
+            mean_rad_s: 0.0,
+            window: 400,
+            threshold: 20.0,
+            clear_after: 20,
+        },
+        100,
+    );
+    assert!(allocations_in(|| drop(black_box(vec![0_u8; 64]))) >= 1);
+    let (mut edges, mut transitions) = (0_u32, 0_u32);
+    let n = allocations_in(|| {
+        for k in 0..20_000_u64 {
+            // Noise-like, a ramp from 5 000 to 8 000, NaN every 997th tick.
+            let noise = 0.01 * (((k * 7919) % 1000) as f64 / 500.0 - 1.0);
+            let ramp = if (5_000..8_000).contains(&k) {
+                0.0002 * (k - 5_000) as f64
+            } else {
+                0.0
+            };
+            let r = if k % 997 == 0 { f64::NAN } else { noise + ramp };
+            edges += cusum.update(k, r).iter().flatten().count() as u32;
+            transitions += u32::from(glr.update(k, r).is_some());
+        }
+    });
+    assert_eq!(n, 0, "allocations in 20 000 ticks");
+    assert!(
+        edges >= 2 && transitions >= 2,
+        "{edges} {transitions}: both raised and cleared"
+    );
+}

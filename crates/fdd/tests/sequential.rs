@@ -1,0 +1,190 @@
+//! The sequential detectors of issue 16 (CUSUM, the ramp GLR) against values worked
+//! out by hand from their recursions, and their arming and NaN rules.
+
+use motorlab_fdd::{
+    Cusum, CusumConfig, CusumError, Edge, GlrError, GlrRamp, GlrRampConfig, Side, Transition,
+};
+
+const UNIT: CusumConfig = CusumConfig {
+    sigma_rad_s: 1.0,
+    mean_rad_s: 0.0,
+    drift_k: 0.5,
+    threshold_h: 2.0,
+};
+
+#[test]
+fn cusum_follows_its_recursion_capped_at_twice_the_threshold() {
+    let mut c = Cusum::new(UNIT, 0);
+    // g⁺ = min(4, max(0, g⁺ + z − 0.5)): 1, 2, 3 (raised: 3 > 2), then 4 (capped).
+    assert_eq!(c.update(0, 1.5), [None, None]);
+    assert_eq!(c.statistics(), [1.0, 0.0]);
+    assert_eq!(c.update(1, 1.5), [None, None]);
+    assert_eq!(c.statistics(), [2.0, 0.0], "2 is not above h");
+    assert_eq!(c.update(2, 1.5), [Some(Edge::Raised), None]);
+    assert_eq!(c.update(3, 1.5), [None, None]);
+    assert_eq!(c.statistics(), [4.0, 0.0], "capped at 2h");
+    // A step down: g⁺ = max(0, 4 − 5 − 0.5) = 0 clears the upper alarm, and
+    // g⁻ = min(4, 0 + 5 − 0.5) = 4 > 2 raises the lower one at the same tick.
+    assert_eq!(c.update(4, -5.0), [Some(Edge::Cleared), Some(Edge::Raised)]);
+    assert_eq!(c.statistics(), [0.0, 4.0]);
+    assert_eq!(c.sides().collect::<Vec<_>>(), vec![Side::Lower]);
+}
+
+#[test]
+fn both_sides_can_be_raised_at_once_for_a_large_step() {
+    // |z| > 3k: g⁻ passes h before g⁺ has drained from 2h.
+    let mut c = Cusum::new(UNIT, 0);
+    for t in 0..3 {
+        c.update(t, 2.5); // g⁺: 2, 4, 4
+    }
+    assert_eq!(c.raised(), [true, false]);
+    // z = −3: g⁺ = 4 − 3.5 = 0.5 (still raised), g⁻ = 2.5 (> 2: raised).
+    assert_eq!(c.update(3, -3.0), [None, Some(Edge::Raised)]);
+    assert_eq!(c.raised(), [true, true]);
+    assert_eq!(c.update(4, -3.0), [Some(Edge::Cleared), None]);
+}
+
+#[test]
+fn cusum_standardises_and_ignores_what_comes_before_arming_and_nan() {
+    let cfg = CusumConfig {
+        sigma_rad_s: 0.01,
+        mean_rad_s: 0.002,
+        ..UNIT
+    };
+    let mut c = Cusum::new(cfg, 10);
+    // Before its arming tick nothing accumulates, however large.
+    for t in 0..10 {
+        assert_eq!(c.update(t, 1.0), [None, None]);
+    }
+    assert_eq!(c.statistics(), [0.0, 0.0]);
+    // z = (0.017 − 0.002)/0.01 = 1.5: g⁺ = 1.
+    c.update(10, 0.017);
+    assert!(
+        (c.statistics()[0] - 1.0).abs() < 1e-12,
+        "{:?}",
+        c.statistics()
+    );
+    // A NaN leaves both sums as they were.
+    assert_eq!(c.update(11, f64::NAN), [None, None]);
+    assert!((c.statistics()[0] - 1.0).abs() < 1e-12);
+}
+
+#[test]
+fn cusum_settings_are_checked_naming_the_key() {
+    let bad = CusumConfig {
+        sigma_rad_s: 0.0,
+        ..UNIT
+    };
+    assert_eq!(bad.validate(), Err(CusumError::Sigma(0.0)));
+    assert_eq!(bad.validate().unwrap_err().field(), "sigma_rad_s");
+    let bad = CusumConfig {
+        threshold_h: f64::NAN,
+        ..UNIT
+    };
+    assert_eq!(bad.validate().unwrap_err().field(), "threshold_h");
+    let bad = CusumConfig {
+        drift_k: -1.0,
+        ..UNIT
+    };
+    assert_eq!(bad.validate().unwrap_err().field(), "drift_k");
+    assert_eq!(UNIT.validate(), Ok(()));
+}
+
+const RAMP: GlrRampConfig = GlrRampConfig {
+    sigma_rad_s: 1.0,
+    mean_rad_s: 0.0,
+    window: 3,
+    threshold: 10.0,
+    clear_after: 2,
+};
+
+#[test]
+fn the_ramp_glr_maximises_over_the_onsets_in_its_window() {
+    let mut g = GlrRamp::new(RAMP, 0);
+    // k = 0: one onset, S = 1·1, Σm² = 1: g = 1/2.
+    assert_eq!(g.update(0, 1.0), None);
+    let e = g.estimate().unwrap();
+    assert_eq!((e.g, e.onset_tick), (0.5, 0));
+    // k = 1: onset 0: S = 1 + 2·2 = 5, Σm² = 5, g = 2.5; onset 1: S = 2, g = 2.
+    g.update(1, 2.0);
+    let e = g.estimate().unwrap();
+    assert_eq!((e.g, e.onset_tick), (2.5, 0));
+    // k = 2: onset 0: S = 5 + 3·3 = 14, Σm² = 14, g = 7, slope 14/14 = 1;
+    // onset 1: S = 2 + 2·3 = 8, g = 6.4; onset 2: g = 4.5.
+    g.update(2, 3.0);
+    let e = g.estimate().unwrap();
+    assert_eq!((e.g, e.onset_tick, e.slope_rad_s_per_tick), (7.0, 0, 1.0));
+    assert_eq!(e.side, Side::Upper);
+    // k = 3: onset 0 has left the window (it would give S = 30, Σm² = 30, g = 15);
+    // onset 1: S = 8 + 3·4 = 20, Σm² = 14, g = 400/28 (raised: above 10).
+    assert_eq!(
+        g.update(3, 4.0),
+        Some(Transition::Raised(Some(Side::Upper)))
+    );
+    let e = g.estimate().unwrap();
+    assert_eq!(e.onset_tick, 1);
+    assert!((e.g - 400.0 / 28.0).abs() < 1e-12, "{e:?}");
+    assert!((e.slope_rad_s_per_tick - 20.0 / 14.0).abs() < 1e-12);
+}
+
+#[test]
+fn the_ramp_glr_clears_after_its_count_and_follows_a_ramp_down() {
+    let cfg = GlrRampConfig {
+        sigma_rad_s: 0.5,
+        window: 50,
+        threshold: 8.0,
+        ..RAMP
+    };
+    let mut g = GlrRamp::new(cfg, 5);
+    for t in 0..5 {
+        assert_eq!(g.update(t, -100.0), None, "not armed");
+    }
+    assert_eq!(g.estimate(), None);
+    // A ramp down of 0.05 rad/s a tick from tick 5: raised on its side.
+    let mut raised = None;
+    for t in 5..60u64 {
+        if let Some(tr) = g.update(t, -0.05 * (t - 4) as f64) {
+            raised = Some((t, tr));
+            break;
+        }
+    }
+    let (at, tr) = raised.expect("raised");
+    assert_eq!(tr, Transition::Raised(Some(Side::Lower)));
+    let e = g.estimate().unwrap();
+    assert_eq!(e.onset_tick, 5, "the onset estimate is the ramp's start");
+    assert!((e.slope_rad_s_per_tick + 0.05).abs() < 1e-9, "{e:?}");
+    // A NaN moves nothing; then back to 0: g decays below the threshold, and the
+    // alarm clears on the second tick at or below it.
+    let before = g.estimate();
+    assert_eq!(g.update(at + 1, f64::NAN), None);
+    assert_eq!(g.estimate(), before);
+    let mut cleared = None;
+    let mut below = 0;
+    for t in at + 2..at + 200 {
+        let tr = g.update(t, 0.0);
+        if g.estimate().unwrap().g <= 8.0 {
+            below += 1;
+        } else {
+            below = 0;
+        }
+        if let Some(tr) = tr {
+            cleared = Some(tr);
+            break;
+        }
+    }
+    assert_eq!(cleared, Some(Transition::Cleared));
+    assert_eq!(below, 2, "cleared after clear_after ticks at or below");
+}
+
+#[test]
+fn ramp_glr_settings_are_checked_naming_the_key() {
+    let bad = GlrRampConfig { window: 0, ..RAMP };
+    assert_eq!(bad.validate(), Err(GlrError::Window(0)));
+    assert_eq!(bad.validate().unwrap_err().field(), "window");
+    let bad = GlrRampConfig {
+        clear_after: 0,
+        ..RAMP
+    };
+    assert_eq!(bad.validate().unwrap_err().field(), "clear_after");
+    assert_eq!(RAMP.validate(), Ok(()));
+}
