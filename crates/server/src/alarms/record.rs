@@ -168,13 +168,6 @@ pub struct AlarmRecord {
     pub comment: Option<String>,
 }
 
-impl AlarmRecord {
-    /// Whether the condition has ended and only the latch holds the episode open.
-    pub fn held_by_latch(&self) -> bool {
-        self.state == EpisodeState::Open && self.cleared_unix_ms.is_some()
-    }
-}
-
 /// Alarms shelved: still detected, logged and streamed, but no alarm webhook is
 /// sent for an episode raised meanwhile.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -161,21 +161,6 @@ pub struct Filter {
     pub experiment_id: Option<i64>,
 }
 
-impl Filter {
-    /// Whether `r` is one of the episodes this selects (the table's clause, for a
-    /// record the log holds in memory).
-    pub fn selects(&self, r: &AlarmRecord) -> bool {
-        self.from_unix_ms
-            .is_none_or(|from| r.ended_unix_ms.is_none_or(|end| end >= from))
-            && self.to_unix_ms.is_none_or(|to| r.raised_unix_ms <= to)
-            && self.state.is_none_or(|s| r.state == s)
-            && self.acknowledged.is_none_or(|a| r.acknowledged == a)
-            && self
-                .experiment_id
-                .is_none_or(|e| r.experiment_id == Some(e))
-    }
-}
-
 /// The page of episodes `filter` selects, newest first, and how many it selects.
 pub(super) fn list(
     conn: &Connection,

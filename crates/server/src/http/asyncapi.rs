@@ -13,7 +13,7 @@
 use serde_json::{Value, json};
 
 use super::schemas::{
-    ALARM_OPTIONAL, alarm_fields, alarm_record, closed as object, shelving_or_null,
+    ALARM_OPTIONAL, alarm_fields, alarm_record, closed as object, required_but, shelving_or_null,
 };
 
 /// A frame's payload: its `type` and its fields, all of them required but
@@ -23,14 +23,7 @@ fn frame(kind: &str, optional: &[&str], fields: Value) -> Value {
     if let (Some(p), Some(f)) = (properties.as_object_mut(), fields.as_object()) {
         p.extend(f.clone());
     }
-    let required: Vec<String> = properties
-        .as_object()
-        .into_iter()
-        .flat_map(|p| p.keys())
-        .filter(|k| !optional.contains(&k.as_str()))
-        .cloned()
-        .collect();
-    object(&required, properties)
+    required_but(optional, properties)
 }
 
 /// The message of a frame type, in `components.messages`.
@@ -70,17 +63,7 @@ pub fn document(version: &str) -> Value {
     let alarm = frame("alarm", &ALARM_OPTIONAL, alarm_fields());
     let shelving_or_null = shelving_or_null();
     // The raises in force in `hello`: an alarm frame without its type.
-    let raises = {
-        let fields = alarm_fields();
-        let required: Vec<String> = fields
-            .as_object()
-            .into_iter()
-            .flat_map(|p| p.keys())
-            .filter(|k| !ALARM_OPTIONAL.contains(&k.as_str()))
-            .cloned()
-            .collect();
-        object(&required, fields)
-    };
+    let raises = required_but(&ALARM_OPTIONAL, alarm_fields());
     let hello = frame(
         "hello",
         &[],

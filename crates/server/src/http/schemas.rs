@@ -16,10 +16,16 @@ pub(super) fn closed<S: serde::Serialize>(required: &[S], properties: Value) -> 
 
 /// A closed object whose properties are all required.
 pub(super) fn all_required(properties: Value) -> Value {
+    required_but(&[], properties)
+}
+
+/// A closed object whose properties are all required but `optional`.
+pub(super) fn required_but(optional: &[&str], properties: Value) -> Value {
     let required: Vec<String> = properties
         .as_object()
         .into_iter()
         .flat_map(|p| p.keys())
+        .filter(|k| !optional.contains(&k.as_str()))
         .cloned()
         .collect();
     closed(&required, properties)
@@ -145,12 +151,5 @@ pub(super) fn alarm_event_data(state: &str) -> Value {
         fields["alarm_id"] = json!({"description": "The episode in the alarm log (GET /api/alarms/{id}); null only for the closing of an alarm raised by a daemon from before the alarm log.",
             "type": ["integer", "null"], "minimum": 1});
     }
-    let required: Vec<String> = fields
-        .as_object()
-        .into_iter()
-        .flat_map(|p| p.keys())
-        .filter(|k| !optional.contains(&k.as_str()))
-        .cloned()
-        .collect();
-    closed(&required, fields)
+    required_but(optional, fields)
 }
