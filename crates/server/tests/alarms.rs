@@ -105,10 +105,7 @@ async fn clear(api: &Api, id: i64) -> Value {
 }
 
 fn receiver_config(r: &Receiver) -> String {
-    r.config().replace(
-        "events = [\"alarm.raised\", \"alarm.cleared\", \"experiment.finished\"]",
-        "events = [\"alarm.raised\", \"alarm.cleared\", \"alarm.acknowledged\"]",
-    )
+    r.config_for(&["alarm.raised", "alarm.cleared", "alarm.acknowledged"])
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -19,17 +19,15 @@
 //! an experiment stopped. A second daemon latches: its alarm's clearing waits for
 //! the acknowledgement. Every wait is on a condition, bounded.
 
-use std::sync::{Arc, Mutex};
 use std::time::{SystemTime, UNIX_EPOCH};
 
-use axum::body::Bytes;
-use axum::http::HeaderMap;
 use serde_json::{Value, json};
 
 mod common;
+use common::Receiver;
 
 /// The Standard Webhooks example secret.
-const SECRET: &str = "whsec_MfKQ9r8GKYqrTwjUPD8ILPZIo2LaLaSw";
+const SECRET: &str = common::WEBHOOK_SECRET;
 /// Every event type, all subscribed.
 const EVENTS: [&str; 4] = [
     "alarm.raised",
@@ -39,111 +37,6 @@ const EVENTS: [&str; 4] = [
 ];
 const INSTALL: &str =
     "run `cargo xtask setup` (schemathesis==4.32.5 brings jsonschema_rs into target/xtask/venv)";
-
-/// One request the receiver got.
-#[derive(Debug, Clone)]
-struct Hook {
-    headers: Vec<(String, String)>,
-    body: Bytes,
-}
-
-impl Hook {
-    fn header(&self, name: &str) -> &str {
-        self.headers
-            .iter()
-            .find(|(n, _)| n == name)
-            .map_or("", |(_, v)| v.as_str())
-    }
-
-    fn json(&self) -> Value {
-        serde_json::from_slice(&self.body).unwrap_or(Value::Null)
-    }
-}
-
-/// A receiver on 127.0.0.1 that keeps every POST to `/hook`, headers and body as
-/// sent, and answers 204.
-struct Receiver {
-    url: String,
-    got: Arc<Mutex<Vec<Hook>>>,
-    task: tokio::task::JoinHandle<()>,
-}
-
-impl Receiver {
-    async fn start() -> Receiver {
-        let got: Arc<Mutex<Vec<Hook>>> = Arc::default();
-        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-        let addr = listener.local_addr().unwrap();
-        let kept = Arc::clone(&got);
-        let app = axum::Router::new().route(
-            "/hook",
-            axum::routing::post(move |headers: HeaderMap, body: Bytes| {
-                let kept = Arc::clone(&kept);
-                async move {
-                    let headers = headers
-                        .iter()
-                        .map(|(n, v)| {
-                            (n.as_str().to_string(), v.to_str().unwrap_or("").to_string())
-                        })
-                        .collect();
-                    kept.lock().unwrap().push(Hook { headers, body });
-                    axum::http::StatusCode::NO_CONTENT
-                }
-            }),
-        );
-        let task = tokio::spawn(async move {
-            let _ = axum::serve(listener, app).await;
-        });
-        Receiver {
-            url: format!("http://{addr}/hook"),
-            got,
-            task,
-        }
-    }
-
-    /// The `[[webhooks]]` entry that sends every event here.
-    fn config(&self) -> String {
-        let events: Vec<String> = EVENTS.iter().map(|e| format!("\"{e}\"")).collect();
-        format!(
-            "[[webhooks]]\nurl = \"{}\"\nsecret = \"{SECRET}\"\nevents = [{}]\n",
-            self.url,
-            events.join(", ")
-        )
-    }
-
-    fn hooks(&self) -> Vec<Hook> {
-        self.got.lock().unwrap().clone()
-    }
-
-    /// The bodies of type `kind` received so far.
-    fn of_type(&self, kind: &str) -> Vec<Value> {
-        self.hooks()
-            .iter()
-            .map(Hook::json)
-            .filter(|b| b["type"] == kind)
-            .collect()
-    }
-
-    /// Until a body satisfies `found` (≤ [`common::WAIT`], a failure bound): that
-    /// body's `data`.
-    async fn wait_for(&self, what: &str, found: impl Fn(&Value) -> bool) -> Value {
-        common::poll(what, common::WAIT, async || {
-            let hooks = self.hooks();
-            hooks
-                .iter()
-                .map(Hook::json)
-                .find(|b| found(b))
-                .map(|b| b["data"].clone())
-                .ok_or_else(|| format!("{} requests received", hooks.len()))
-        })
-        .await
-    }
-}
-
-impl Drop for Receiver {
-    fn drop(&mut self) {
-        self.task.abort();
-    }
-}
 
 /// Checks each hook against the document's `webhooks`, body and headers: one line
 /// per failure (empty when all are valid).
@@ -227,7 +120,7 @@ fn judge(script: &str, doc: &Value, lines: &[String], what: &str) {
 
 /// Every hook is valid against `doc`'s webhooks, and signed: fails naming each
 /// hook that is not.
-fn check(doc: &Value, hooks: &[Hook]) {
+fn check(doc: &Value, hooks: &[common::Hook]) {
     let lines: Vec<String> = hooks
         .iter()
         .map(|h| {
@@ -469,7 +362,7 @@ fn setup(receiver: &Receiver, latch: bool) -> motorlab_config::Setup {
     if latch {
         text = text.replacen("[residual]", "[residual]\nlatch = true", 1);
     }
-    motorlab_config::parse(&format!("{text}\n{}", receiver.config()), &path).unwrap()
+    motorlab_config::parse(&format!("{text}\n{}", receiver.config_for(&EVENTS)), &path).unwrap()
 }
 
 /// Sets the band, 200 asserted.
@@ -495,7 +388,7 @@ async fn every_webhook_the_daemon_sends_is_in_the_document() {
     // acknowledged.
     band(&d, &narrow()).await;
     let raised = rx
-        .wait_for("a raise in monitoring", |b| {
+        .wait_body("a raise in monitoring", |b| {
             b["type"] == "alarm.raised" && b["data"]["experiment_id"].is_null()
         })
         .await;
@@ -503,7 +396,7 @@ async fn every_webhook_the_daemon_sends_is_in_the_document() {
         .as_i64()
         .expect("the raise names its alarm");
     band(&d, &shipped).await;
-    rx.wait_for("its end", |b| {
+    rx.wait_body("its end", |b| {
         b["type"] == "alarm.cleared" && b["data"]["alarm_id"] == id
     })
     .await;
@@ -515,7 +408,7 @@ async fn every_webhook_the_daemon_sends_is_in_the_document() {
         )
         .await;
     assert_eq!(status, 200, "{record}");
-    rx.wait_for("its acknowledgement", |b| {
+    rx.wait_body("its acknowledgement", |b| {
         b["type"] == "alarm.acknowledged" && b["data"]["id"] == id
     })
     .await;
@@ -530,12 +423,12 @@ async fn every_webhook_the_daemon_sends_is_in_the_document() {
         .await;
     assert_eq!(e["state"], "finished", "{e}");
     let eid = e["id"].as_i64().unwrap();
-    rx.wait_for("the experiment's end", |b| {
+    rx.wait_body("the experiment's end", |b| {
         b["type"] == "experiment.finished" && b["data"]["id"] == eid
     })
     .await;
     let cleared = rx
-        .wait_for("the experiment's alarm cleared", |b| {
+        .wait_body("the experiment's alarm cleared", |b| {
             b["type"] == "alarm.cleared" && b["data"]["raised_experiment_id"] == eid
         })
         .await;
@@ -547,7 +440,7 @@ async fn every_webhook_the_daemon_sends_is_in_the_document() {
         )
         .await;
     assert_eq!(status, 200, "{all}");
-    rx.wait_for("the experiment's alarm acknowledged", |b| {
+    rx.wait_body("the experiment's alarm acknowledged", |b| {
         b["type"] == "alarm.acknowledged" && b["data"]["id"] == cleared["alarm_id"]
     })
     .await;
@@ -567,7 +460,7 @@ async fn every_webhook_the_daemon_sends_is_in_the_document() {
         .send("POST", &format!("/api/experiments/{lid}/stop"), None)
         .await;
     assert_eq!(status, 200, "{stop}");
-    rx.wait_for("the stopped experiment's end", |b| {
+    rx.wait_body("the stopped experiment's end", |b| {
         b["type"] == "experiment.finished" && b["data"]["id"] == lid
     })
     .await;
@@ -599,7 +492,7 @@ async fn a_latched_alarm_s_webhooks_are_in_the_document() {
     let (_, shipped) = d.send("GET", "/api/residual", None).await;
     band(&d, &narrow()).await;
     let raised = rx
-        .wait_for("a raise", |b| b["type"] == "alarm.raised")
+        .wait_body("a raise", |b| b["type"] == "alarm.raised")
         .await;
     let id = raised["alarm_id"]
         .as_i64()
@@ -624,12 +517,12 @@ async fn a_latched_alarm_s_webhooks_are_in_the_document() {
         .await;
     assert_eq!(status, 200, "{record}");
     let clearing = rx
-        .wait_for("the held clearing", |b| {
+        .wait_body("the held clearing", |b| {
             b["type"] == "alarm.cleared" && b["data"]["alarm_id"] == id
         })
         .await;
     assert_eq!(clearing["latched"], true, "{clearing}");
-    rx.wait_for("the acknowledgement", |b| {
+    rx.wait_body("the acknowledgement", |b| {
         b["type"] == "alarm.acknowledged" && b["data"]["id"] == id
     })
     .await;

@@ -260,56 +260,99 @@ pub async fn start_on(
     .await
 }
 
-/// A webhook receiver on 127.0.0.1 that records the body of every POST to `/hook`
-/// and answers 204.
+/// One request a [`Receiver`] got, headers and body as sent.
+#[derive(Debug, Clone)]
+pub struct Hook {
+    pub headers: Vec<(String, String)>,
+    pub body: axum::body::Bytes,
+}
+
+impl Hook {
+    /// The value of header `name` ("" when absent).
+    pub fn header(&self, name: &str) -> &str {
+        self.headers
+            .iter()
+            .find(|(n, _)| n == name)
+            .map_or("", |(_, v)| v.as_str())
+    }
+
+    /// The body as JSON (null when it is not).
+    pub fn json(&self) -> Value {
+        serde_json::from_slice(&self.body).unwrap_or(Value::Null)
+    }
+}
+
+/// The signing secret of [`Receiver::config`].
+pub const WEBHOOK_SECRET: &str = "whsec_MfKQ9r8GKYqrTwjUPD8ILPZIo2LaLaSw";
+
+/// A webhook receiver on 127.0.0.1 that keeps every POST to `/hook` (headers and
+/// body as sent) and answers 204.
 pub struct Receiver {
     pub url: String,
-    bodies: Arc<Mutex<Vec<Value>>>,
+    got: Arc<Mutex<Vec<Hook>>>,
     task: tokio::task::JoinHandle<()>,
 }
 
 impl Receiver {
     pub async fn start() -> Receiver {
-        let bodies = Arc::new(Mutex::new(Vec::new()));
+        let got: Arc<Mutex<Vec<Hook>>> = Arc::default();
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
         let addr = listener.local_addr().unwrap();
-        let kept = Arc::clone(&bodies);
+        let kept = Arc::clone(&got);
         let app = axum::Router::new().route(
             "/hook",
-            axum::routing::post(move |body: axum::body::Bytes| {
-                let kept = Arc::clone(&kept);
-                async move {
-                    if let Ok(v) = serde_json::from_slice::<Value>(&body) {
-                        kept.lock().unwrap().push(v);
+            axum::routing::post(
+                move |headers: axum::http::HeaderMap, body: axum::body::Bytes| {
+                    let kept = Arc::clone(&kept);
+                    async move {
+                        let headers = headers
+                            .iter()
+                            .map(|(n, v)| {
+                                (n.as_str().to_string(), v.to_str().unwrap_or("").to_string())
+                            })
+                            .collect();
+                        kept.lock().unwrap().push(Hook { headers, body });
+                        axum::http::StatusCode::NO_CONTENT
                     }
-                    axum::http::StatusCode::NO_CONTENT
-                }
-            }),
+                },
+            ),
         );
         let task = tokio::spawn(async move {
             let _ = axum::serve(listener, app).await;
         });
         Receiver {
             url: format!("http://{addr}/hook"),
-            bodies,
+            got,
             task,
         }
     }
 
-    /// The `[[webhooks]]` entry that sends every event here.
+    /// The `[[webhooks]]` entry that sends the raises, clearings and experiment
+    /// ends here.
     pub fn config(&self) -> String {
+        self.config_for(&["alarm.raised", "alarm.cleared", "experiment.finished"])
+    }
+
+    /// The `[[webhooks]]` entry that sends `events` here.
+    pub fn config_for(&self, events: &[&str]) -> String {
+        let events: Vec<String> = events.iter().map(|e| format!("\"{e}\"")).collect();
         format!(
-            "[[webhooks]]\nurl = \"{}\"\nsecret = \"whsec_MfKQ9r8GKYqrTwjUPD8ILPZIo2LaLaSw\"\nevents = [\"alarm.raised\", \"alarm.cleared\", \"experiment.finished\"]\n",
-            self.url
+            "[[webhooks]]\nurl = \"{}\"\nsecret = \"{WEBHOOK_SECRET}\"\nevents = [{}]\n",
+            self.url,
+            events.join(", ")
         )
+    }
+
+    /// Every request received so far, in order.
+    pub fn hooks(&self) -> Vec<Hook> {
+        self.got.lock().unwrap().clone()
     }
 
     /// The `data` of every event of type `kind` received so far.
     pub fn of_type(&self, kind: &str) -> Vec<Value> {
-        self.bodies
-            .lock()
-            .unwrap()
+        self.hooks()
             .iter()
+            .map(Hook::json)
             .filter(|b| b["type"] == kind)
             .map(|b| b["data"].clone())
             .collect()
@@ -329,8 +372,23 @@ impl Receiver {
             if done(self) {
                 Ok(())
             } else {
-                Err(format!("{:?}", self.bodies.lock().unwrap()))
+                Err(format!("{} requests received", self.hooks().len()))
             }
+        })
+        .await
+    }
+
+    /// Waits until a body satisfies `found` (≤ [`WAIT`], a failure bound): that
+    /// body's `data`.
+    pub async fn wait_body(&self, what: &str, found: impl Fn(&Value) -> bool) -> Value {
+        poll(what, WAIT, async || {
+            let hooks = self.hooks();
+            hooks
+                .iter()
+                .map(Hook::json)
+                .find(|b| found(b))
+                .map(|b| b["data"].clone())
+                .ok_or_else(|| format!("{} requests received", hooks.len()))
         })
         .await
     }
