@@ -373,6 +373,15 @@ async fn shelving_silences_the_webhooks_not_the_log_or_the_stream_and_ends_by_it
         f["type"] == "shelving" && f["shelving"] == s
     })
     .await;
+    // A client connecting now is told in its hello; /metrics says it too.
+    let (late, _late_ws) = watch(&api).await;
+    let hello = frame(&late, "hello", |f| f["type"] == "hello").await;
+    assert_eq!(hello["shelving"], s, "{hello}");
+    let metrics = api.text("/metrics").await;
+    assert!(
+        metrics.contains("\nmotorlab_alarms_shelved 1\n"),
+        "{metrics}"
+    );
     let quiet = raise(&api).await;
     let quiet_id = quiet["id"].as_i64().unwrap();
     assert_eq!(quiet["shelved"], true, "{quiet}");
@@ -403,6 +412,11 @@ async fn shelving_silences_the_webhooks_not_the_log_or_the_stream_and_ends_by_it
     })
     .await;
     assert!(motorlab_server::clock::now_ms_f64() >= until);
+    let metrics = api.text("/metrics").await;
+    assert!(
+        metrics.contains("\nmotorlab_alarms_shelved 0\n"),
+        "{metrics}"
+    );
     frame(&frames, "the shelving's end", |f| {
         f["type"] == "shelving" && f["shelving"].is_null()
     })
