@@ -166,14 +166,21 @@ fn drain_samples(
         }
         batch.samples.push(w);
     }
-    // The open residual episode's peak so far, for the API (the log's memory).
-    let peak = live.residual_run.and_then(|(start, peak)| {
-        live.raised_at[0]
-            .as_ref()
-            .filter(|a| a.tick == Some(start))
-            .and_then(|a| a.alarm_id)
-            .map(|id| (id, peak))
-    });
+    // The open residual episode's peak so far, for the API (the log's memory),
+    // handed on only when it grew: not a lock of the log every pass.
+    let peak = live
+        .residual_run
+        .and_then(|(start, peak)| {
+            live.raised_at[0]
+                .as_ref()
+                .filter(|a| a.tick == Some(start))
+                .and_then(|a| a.alarm_id)
+                .map(|id| (id, peak))
+        })
+        .filter(|p| live.noted_peak != Some(*p));
+    if peak.is_some() {
+        live.noted_peak = peak;
+    }
     drop(live);
     if let Some((id, peak)) = peak {
         d.alarm_log.note_peak(id, peak);

@@ -211,6 +211,7 @@ impl Daemon {
                 latch: setup.config.residual.latch,
                 residual_run: None,
                 residual_last_run: None,
+                noted_peak: None,
             }),
             frames,
             version: env!("CARGO_PKG_VERSION"),

@@ -84,6 +84,8 @@ pub struct Live {
     /// clearing the hub handles after the samples that followed it).
     pub(super) residual_run: Option<(u64, f64)>,
     pub(super) residual_last_run: Option<(u64, f64)>,
+    /// The last peak handed to the alarm log: its episode and value.
+    pub(super) noted_peak: Option<(i64, f64)>,
 }
 
 impl Live {
