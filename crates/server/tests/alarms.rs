@@ -132,6 +132,13 @@ async fn a_monitoring_alarm_is_listed_after_a_restart_with_its_samples() {
         Value::Null,
         "a real clearing: {cleared}"
     );
+    // The loop runs past the clearing before this daemon stops, so that ticks
+    // after it are recorded (the clearing is logged the moment it happens).
+    let after = cleared["cleared_tick"].as_u64().unwrap() + 10;
+    api.wait_for("ticks after the clearing", "/api/status", WAIT, |_, s| {
+        s["loop"]["loop_tick"].as_u64() > Some(after)
+    })
+    .await;
     let peak = cleared["peak_abs_r"].as_f64().unwrap();
     assert!(
         peak >= cleared["residual_at_raise"].as_f64().unwrap().abs() && peak > 1e-9,
