@@ -182,6 +182,30 @@ fn bench_sequential(c: &mut Criterion) {
             }
         })
     });
+    // The whole tick with every detector: observer, band, CUSUM, GLR, as the loop
+    // runs it; compare with `step/no_faults`, the band alone.
+    let dsn = design();
+    let y = record(BATCH);
+    let bank = motorlab_fdd::Sequential::new(
+        &[
+            motorlab_fdd::SequentialConfig::Cusum(cusum_cfg),
+            motorlab_fdd::SequentialConfig::GlrRamp(glr_cfg),
+        ],
+        0,
+    )
+    .expect("valid detectors");
+    let mut det = Detector::new(&dsn.observer, alarm()).with_sequential(bank);
+    det.start(FaultInjector::none()).expect("no faults");
+    group.bench_function("step_with_band_cusum_glr_400", |b| {
+        b.iter(|| {
+            let mut alarms = 0u32;
+            for &yk in &y {
+                let out = det.step(black_box(yk), black_box(6.0));
+                alarms += u32::from(out.alarm());
+            }
+            black_box(alarms)
+        })
+    });
     group.finish();
 }
 

@@ -103,6 +103,9 @@ pub struct Cusum {
     arm_tick: u64,
     /// `g⁺`, `g⁻` (σ).
     g: [f64; 2],
+    /// The tick after each sum was last 0 (the arming tick at first): where its
+    /// current climb began, the change-time estimate.
+    climb_from: [u64; 2],
     raised: [bool; 2],
 }
 
@@ -114,8 +117,20 @@ impl Cusum {
             config,
             arm_tick,
             g: [0.0; 2],
+            climb_from: [arm_tick; 2],
             raised: [false; 2],
         }
+    }
+
+    /// Back to the state at construction, armed from `arm_tick`: an experiment's
+    /// start.
+    pub fn reset(&mut self, arm_tick: u64) {
+        *self = Self::new(self.config, arm_tick);
+    }
+
+    /// Moves the arming tick (the arming delay changed live); the sums stand.
+    pub fn set_arm_tick(&mut self, arm_tick: u64) {
+        self.arm_tick = arm_tick;
     }
 
     /// Evaluates the residual `r` (rad/s) of tick `tick`: which alarms changed.
@@ -132,6 +147,9 @@ impl Cusum {
         for side in 0..2 {
             let g = (self.g[side] + steps[side]).max(0.0).min(cap);
             self.g[side] = g;
+            if g == 0.0 {
+                self.climb_from[side] = tick + 1;
+            }
             if !self.raised[side] && g > c.threshold_h {
                 self.raised[side] = true;
                 edges[side] = Some(Edge::Raised);
@@ -146,6 +164,12 @@ impl Cusum {
     /// `g⁺` and `g⁻` now (σ).
     pub fn statistics(&self) -> [f64; 2] {
         self.g
+    }
+
+    /// The change-time estimate of each side's current climb (upper, lower): the
+    /// tick after its sum was last 0, where the evidence began to add up.
+    pub fn onset_ticks(&self) -> [u64; 2] {
+        self.climb_from
     }
 
     /// Whether the upper, the lower alarm is raised.

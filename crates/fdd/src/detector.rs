@@ -10,11 +10,14 @@
 //! which is what makes them visible in the residual. A NaN or infinite `y_f[k]` never
 //! reaches the state: the observer predicts open loop and the "measurement invalid"
 //! alarm is raised instead. An invalid tick carries no information about the residual:
-//! it neither counts towards raising nor towards clearing the residual alarm. The step
-//! does not allocate (tests count allocations).
+//! it neither counts towards raising nor towards clearing the residual alarm. The
+//! sequential detectors ([`crate::sequential`]) evaluate the same `r[k]` right after
+//! the band, under the same arming. The step does not allocate (tests count
+//! allocations).
 
 use nalgebra::Vector1;
 
+use crate::sequential::{Sequential, SequentialAlarms};
 use crate::{
     AlarmConfig, DetectorState, FaultInjector, FaultTruth, InvalidAlarm, Observer, ObserverDesign,
     ResidualAlarm, Side, Transition,
@@ -45,6 +48,8 @@ pub struct TickOutput {
     pub residual_event: Option<Transition>,
     /// The measurement-invalid alarm changed at this tick.
     pub invalid_event: Option<Transition>,
+    /// The sequential detectors' alarms after and at this tick.
+    pub sequential: SequentialAlarms,
     /// What the scheduled faults did at this tick.
     pub truth: FaultTruth,
 }
@@ -53,7 +58,7 @@ impl TickOutput {
     /// Whether any alarm is raised after this tick.
     #[inline]
     pub fn alarm(&self) -> bool {
-        self.residual_alarm.is_some() || self.invalid_alarm
+        self.residual_alarm.is_some() || self.invalid_alarm || self.sequential.any()
     }
 
     /// Whether two outputs are the same bit for bit: floats compared by their bit
@@ -73,6 +78,7 @@ impl TickOutput {
             && a.invalid_alarm == b.invalid_alarm
             && a.residual_event == b.residual_event
             && a.invalid_event == b.invalid_event
+            && a.sequential == b.sequential
             && a.truth.active == b.truth.active
             && f(a.truth.sensor_offset, b.truth.sensor_offset)
             && a.truth.sensor_disconnected == b.truth.sensor_disconnected
@@ -99,6 +105,7 @@ pub struct Detector {
     observer: Observer<2, 1>,
     residual: ResidualAlarm,
     invalid: InvalidAlarm,
+    sequential: Sequential,
     faults: FaultInjector,
     period_s: f64,
     tick: u64,
@@ -112,10 +119,28 @@ impl Detector {
             observer: Observer::new(design),
             residual: ResidualAlarm::new(alarm, period_s),
             invalid: InvalidAlarm::new(alarm.clear_after),
+            sequential: Sequential::none(),
             faults: FaultInjector::none(),
             period_s,
             tick: 0,
         }
+    }
+
+    /// This detector with sequential detectors beside the band, armed as the band
+    /// is. Built once, before a run: their windows are allocated in `sequential`.
+    pub fn with_sequential(mut self, mut sequential: Sequential) -> Self {
+        sequential.set_arm_tick(self.arm_tick());
+        self.sequential = sequential;
+        self
+    }
+
+    /// The sequential detectors.
+    pub fn sequential(&self) -> &Sequential {
+        &self.sequential
+    }
+
+    fn arm_tick(&self) -> u64 {
+        crate::first_tick_at_or_after(self.residual.config().arm_after_s, self.period_s)
     }
 
     /// Restarts from rest at tick 0 with these faults: observer `x̂ = 0`, alarms cleared.
@@ -134,6 +159,7 @@ impl Detector {
         self.observer.reset();
         self.residual.reset();
         self.invalid.reset();
+        self.sequential.reset(self.arm_tick());
         self.tick = 0;
         Ok(())
     }
@@ -161,6 +187,7 @@ impl Detector {
     pub fn set_alarm_config(&mut self, alarm: AlarmConfig) {
         self.residual.set_config(alarm, self.period_s);
         self.invalid.set_clear_after(alarm.clear_after);
+        self.sequential.set_arm_tick(self.arm_tick());
     }
 
     /// The alarm settings in force.
@@ -207,6 +234,7 @@ impl Detector {
             (y_hat, f64::NAN, None)
         };
         let invalid_event = self.invalid.update(valid);
+        let sequential = self.sequential.update(k, r);
         self.tick = k + 1;
         TickOutput {
             tick: k,
@@ -220,6 +248,7 @@ impl Detector {
             invalid_alarm: self.invalid.active(),
             residual_event,
             invalid_event,
+            sequential,
             truth,
         }
     }
@@ -245,7 +274,9 @@ impl Detector {
         }
     }
 
-    /// A detector of `design` in `state`, with no faults scheduled: the next
+    /// A detector of `design` in `state`, with no faults scheduled and no sequential
+    /// detectors (a checkpoint holds the band's state only: a GLR's window is
+    /// not a few numbers; their alarms are in the alarm log): the next
     /// [`Detector::step_with`] continues where the one that took the checkpoint
     /// left off, bit for bit.
     pub fn resume(design: &ObserverDesign<2, 1>, state: &DetectorState) -> Self {
@@ -268,6 +299,7 @@ impl Detector {
                 state.valid,
                 state.invalid_active,
             )),
+            sequential: Sequential::none(),
             faults: FaultInjector::none(),
             period_s,
             tick: state.tick,
@@ -317,6 +349,7 @@ impl Detector {
             observer: Observer::new(&design),
             residual: ResidualAlarm::new(alarm, period_s),
             invalid: InvalidAlarm::new(1),
+            sequential: Sequential::none(),
             faults: FaultInjector::none(),
             period_s,
             tick: 0,

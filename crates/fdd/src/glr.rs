@@ -10,13 +10,18 @@
 //! onset estimate, and `Σ mᵢ zᵢ / Σ mᵢ²` the least-squares slope (σ per tick).
 //!
 //! Key decision: **each onset keeps its own running sum** `S = Σ mᵢ zᵢ`, updated
-//! `S += L·z` each tick, in a ring of `window` slots allocated once: no allocation
-//! per tick, `O(window)` work, and no prefix sums that grow with the run and lose
-//! precision after days of monitoring. An onset's length `L` is its place in the
-//! ring (the newest has 1), and `1 / (2 Σ mᵢ²)` (with `Σ mᵢ² = L(L+1)(2L+1)/6`) is
-//! a table made with the ring, so the scan is multiplications on two contiguous
-//! runs of memory (criterion: `sequential/glr_ramp_400`). Raised at the first tick with `g > threshold` (its side the
-//! sign of the maximising sum), cleared after `clear_after` consecutive ticks with
+//! `S += L·z` each tick (`L` the onset's length so far), in a buffer allocated
+//! once: no allocation per tick, `O(window)` work, and no prefix sums that grow
+//! with the run and lose precision after days of monitoring. The live onsets are
+//! one contiguous run, oldest first (the buffer holds two windows and moves the
+//! live run back to its front when it reaches the end, once a window of ticks), so
+//! the lengths and `1 / (2 Σ mᵢ²)` (with `Σ mᵢ² = L(L+1)(2L+1)/6`) are read from
+//! two tables in the same order, and the tick's work is a plain maximum the
+//! compiler vectorises. **Which onset maximises is found only when asked**
+//! ([`GlrRamp::estimate`]) or at a raise (the side is the sign of its sum): the
+//! same products over the same sums, so it finds the very maximum the tick saw
+//! (criterion: `sequential/glr_ramp_400`). Raised at the first tick with
+//! `g > threshold`, cleared after `clear_after` consecutive ticks with
 //! `g ≤ threshold`. A NaN residual is skipped: no onset starts there and no sum
 //! moves.
 
@@ -122,38 +127,61 @@ fn sum_of_squares(l: f64) -> f64 {
 pub struct GlrRamp {
     config: GlrRampConfig,
     arm_tick: u64,
-    /// The onsets in the window, a ring: their tick and sum `S`.
+    /// The onsets' ticks and sums `S`, two windows long; the live ones are
+    /// `start..end`, oldest first.
     onset: Box<[u64]>,
     sum: Box<[f64]>,
-    /// `1 / (2 Σ_{n=1}^{L} n²)` at index `L − 1`.
-    inv_two_sq: Box<[f64]>,
-    /// The oldest onset's slot and how many are kept.
-    first: usize,
-    kept: usize,
-    best: Option<RampEstimate>,
+    /// At index `window − L`: `L` and `1 / (2 Σ_{n=1}^{L} n²)`, so that the live
+    /// onsets (lengths `kept … 1`) read `window − kept ..` in their own order.
+    length_rev: Box<[f64]>,
+    inv_two_sq_rev: Box<[f64]>,
+    start: usize,
+    end: usize,
+    /// `g` at the last tick evaluated.
+    g: Option<f64>,
     raised: Option<Side>,
     below: u32,
 }
 
 impl GlrRamp {
     /// A ramp GLR armed from tick `arm_tick` on (settings checked by the caller
-    /// with [`GlrRampConfig::validate`]). Its window is allocated here, once.
+    /// with [`GlrRampConfig::validate`]). Its buffers are allocated here, once.
     pub fn new(config: GlrRampConfig, arm_tick: u64) -> Self {
         let n = config.window.clamp(1, MAX_WINDOW);
+        let length_rev: Box<[f64]> = (0..n).map(|i| (n - i) as f64).collect();
+        let inv_two_sq_rev = length_rev
+            .iter()
+            .map(|&l| 1.0 / (2.0 * sum_of_squares(l)))
+            .collect();
         Self {
             config,
             arm_tick,
-            onset: vec![0; n].into_boxed_slice(),
-            sum: vec![0.0; n].into_boxed_slice(),
-            inv_two_sq: (1..=n)
-                .map(|l| 1.0 / (2.0 * sum_of_squares(l as f64)))
-                .collect(),
-            first: 0,
-            kept: 0,
-            best: None,
+            onset: vec![0; 2 * n].into_boxed_slice(),
+            sum: vec![0.0; 2 * n].into_boxed_slice(),
+            length_rev,
+            inv_two_sq_rev,
+            start: 0,
+            end: 0,
+            g: None,
             raised: None,
             below: 0,
         }
+    }
+
+    /// Back to the state at construction (no onsets, cleared), armed from
+    /// `arm_tick`: an experiment's start. Allocates nothing.
+    pub fn reset(&mut self, arm_tick: u64) {
+        self.arm_tick = arm_tick;
+        self.start = 0;
+        self.end = 0;
+        self.g = None;
+        self.raised = None;
+        self.below = 0;
+    }
+
+    /// Moves the arming tick (the arming delay changed live); the state stands.
+    pub fn set_arm_tick(&mut self, arm_tick: u64) {
+        self.arm_tick = arm_tick;
     }
 
     /// Evaluates the residual `r` (rad/s) of tick `tick`: the alarm's transition,
@@ -163,60 +191,39 @@ impl GlrRamp {
         if tick < self.arm_tick || r.is_nan() {
             return None;
         }
-        let n = self.onset.len();
-        // Onsets older than the window leave; a full ring gives up its oldest.
+        let n = self.length_rev.len();
+        // Onsets older than the window leave; a full window gives up its oldest.
         let oldest = (tick + 1).saturating_sub(n as u64);
-        while self.kept > 0 && self.onset[self.first] < oldest {
-            self.first = (self.first + 1) % n;
-            self.kept -= 1;
+        while self.start < self.end && self.onset[self.start] < oldest {
+            self.start += 1;
         }
-        if self.kept == n {
-            self.first = (self.first + 1) % n;
-            self.kept -= 1;
+        if self.end - self.start == n {
+            self.start += 1;
         }
-        let slot = (self.first + self.kept) % n;
-        self.onset[slot] = tick;
-        self.sum[slot] = 0.0;
-        self.kept += 1;
+        if self.end == self.onset.len() {
+            self.onset.copy_within(self.start..self.end, 0);
+            self.sum.copy_within(self.start..self.end, 0);
+            self.end -= self.start;
+            self.start = 0;
+        }
+        self.onset[self.end] = tick;
+        self.sum[self.end] = 0.0;
+        self.end += 1;
 
         let z = (r - self.config.mean_rad_s) / self.config.sigma_rad_s;
-        // The ring as its two contiguous runs, oldest first: the i-th oldest onset
-        // has length kept − i.
-        let kept = self.kept;
-        let end = self.first + kept;
-        let (a, b) = if end <= n {
-            (self.first..end, 0..0)
-        } else {
-            (self.first..n, 0..end - n)
-        };
-        let mut best_g = f64::NEG_INFINITY;
-        let mut best = (slot, 1_usize);
-        let mut l = kept;
-        for run in [a, b] {
-            for s in run {
-                let sum = self.sum[s] + l as f64 * z;
-                self.sum[s] = sum;
-                let g = sum * sum * self.inv_two_sq[l - 1];
-                if g > best_g {
-                    best_g = g;
-                    best = (s, l);
-                }
-                l -= 1;
-            }
-        }
-        let (best_slot, best_l) = best;
-        let sum = self.sum[best_slot];
-        let side = if sum < 0.0 { Side::Lower } else { Side::Upper };
-        self.best = Some(RampEstimate {
-            g: best_g,
-            onset_tick: self.onset[best_slot],
-            slope_rad_s_per_tick: self.config.sigma_rad_s * sum / sum_of_squares(best_l as f64),
-            side,
-        });
+        let from = n - (self.end - self.start);
+        let g = scan(
+            &mut self.sum[self.start..self.end],
+            &self.length_rev[from..],
+            &self.inv_two_sq_rev[from..],
+            z,
+        );
+        self.g = Some(g);
 
-        let over = best_g > self.config.threshold;
+        let over = g > self.config.threshold;
         match self.raised {
             None if over => {
+                let side = self.estimate().map_or(Side::Upper, |e| e.side);
                 self.raised = Some(side);
                 self.below = 0;
                 Some(Transition::Raised(Some(side)))
@@ -239,9 +246,37 @@ impl GlrRamp {
         }
     }
 
-    /// The best ramp at the last tick evaluated (none before the first).
+    /// `g` at the last tick evaluated (none before the first).
+    pub fn statistic(&self) -> Option<f64> {
+        self.g
+    }
+
+    /// The best ramp at the last tick evaluated (none before the first): a scan
+    /// of the window, the first (oldest) onset among equals.
     pub fn estimate(&self) -> Option<RampEstimate> {
-        self.best
+        self.g?;
+        let n = self.length_rev.len();
+        let from = n - (self.end - self.start);
+        let mut best: Option<(f64, usize)> = None;
+        for (i, (&s, &inv)) in self.sum[self.start..self.end]
+            .iter()
+            .zip(&self.inv_two_sq_rev[from..])
+            .enumerate()
+        {
+            let g = s * s * inv;
+            if best.is_none_or(|(b, _)| g > b) {
+                best = Some((g, i));
+            }
+        }
+        let (g, i) = best?;
+        let sum = self.sum[self.start + i];
+        let l = self.length_rev[from + i];
+        Some(RampEstimate {
+            g,
+            onset_tick: self.onset[self.start + i],
+            slope_rad_s_per_tick: self.config.sigma_rad_s * sum / sum_of_squares(l),
+            side: if sum < 0.0 { Side::Lower } else { Side::Upper },
+        })
     }
 
     /// The side of the raised alarm, if raised.
@@ -253,4 +288,36 @@ impl GlrRamp {
     pub fn config(&self) -> &GlrRampConfig {
         &self.config
     }
+}
+
+/// `S += L·z` for every onset and the largest `S²/(2 Σ m²)`: four running maxima
+/// (lanes the compiler keeps in vector registers) instead of one chain.
+#[inline]
+fn scan(sum: &mut [f64], length: &[f64], inv_two_sq: &[f64], z: f64) -> f64 {
+    const LANES: usize = 4;
+    let mut m = [f64::NEG_INFINITY; LANES];
+    let mut sums = sum.chunks_exact_mut(LANES);
+    let mut lengths = length.chunks_exact(LANES);
+    let mut invs = inv_two_sq.chunks_exact(LANES);
+    for ((s, l), inv) in (&mut sums).zip(&mut lengths).zip(&mut invs) {
+        for lane in 0..LANES {
+            let v = s[lane] + l[lane] * z;
+            s[lane] = v;
+            let g = v * v * inv[lane];
+            m[lane] = if g > m[lane] { g } else { m[lane] };
+        }
+    }
+    for ((s, l), inv) in sums
+        .into_remainder()
+        .iter_mut()
+        .zip(lengths.remainder())
+        .zip(invs.remainder())
+    {
+        let v = *s + l * z;
+        *s = v;
+        let g = v * v * inv;
+        m[0] = if g > m[0] { g } else { m[0] };
+    }
+    m.into_iter()
+        .fold(f64::NEG_INFINITY, |a, b| if b > a { b } else { a })
 }

@@ -9,6 +9,8 @@
 //! - [`observer`]: observability, pole placement (s- or z-plane), the gain `L`, the
 //!   sensor-bias gain `g`, and the observer step;
 //! - [`residual`]: the threshold band and the alarm state machines;
+//! - [`cusum`], [`glr`]: sequential detectors beside the band (a two-sided CUSUM,
+//!   a ramp GLR), run together by [`sequential`] on the same residual;
 //! - [`fault`]: fault models and schedules; [`scenario`]: the paper's five runs;
 //! - [`limits`]: the physical bounds of every number; [`output`]: the voltage a
 //!   schedule commands, checked against the card's range before it runs;
@@ -42,6 +44,7 @@ pub mod output;
 pub mod residual;
 pub mod scenario;
 pub mod score;
+pub mod sequential;
 
 pub use calibrate::{Calibrator, MIN_MARGIN_RAD_S, NoResidual, Proposal, propose};
 pub use checkpoint::{BadCheckpoint, DetectorState};
@@ -64,6 +67,10 @@ pub use residual::{
 };
 pub use scenario::{Scenario, UnknownScenario};
 pub use score::{AlarmEpisode, AlarmKind, EpisodeLog, FaultScore, Score, WindowScore, score};
+pub use sequential::{
+    AlarmSource, MAX_SEQUENTIAL, Sequential, SequentialAlarms, SequentialConfig, SequentialError,
+    SequentialEvent,
+};
 
 /// The first tick `k` with `k·period_s ≥ t_s` (ticks count from 0).
 ///

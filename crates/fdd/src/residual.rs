@@ -14,7 +14,7 @@ use thiserror::Error;
 use crate::limits::{MAX_ALARM_TICKS, MAX_ARM_AFTER_S, MAX_BAND_RAD_S};
 
 /// Which side of the band a residual sample is on.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Side {
     /// `r > upper`.

@@ -10,7 +10,9 @@
 //!   false alarm.
 //!
 //! Both alarm kinds (residual and measurement-invalid) count: either one tells the
-//! operator that something is wrong.
+//! operator that something is wrong. Each detector is scored on its own episodes
+//! plus the measurement-invalid ones ([`EpisodeLog::episodes_of`]): the band's
+//! score is the paper's, whatever else runs beside it.
 
 use serde::Serialize;
 
@@ -33,6 +35,9 @@ pub struct AlarmEpisode {
     pub kind: AlarmKind,
     /// For residual alarms, the side of the sample that raised it.
     pub side: Option<Side>,
+    /// The sequential detector's place in the list, or `None` for the band's and
+    /// the measurement-invalid alarm.
+    pub detector: Option<u8>,
     /// The raising tick.
     pub start_tick: u64,
     /// The clearing tick, or `None` while still raised.
@@ -51,6 +56,8 @@ pub struct EpisodeLog {
     episodes: Vec<AlarmEpisode>,
     open_residual: Option<usize>,
     open_invalid: Option<usize>,
+    sequential: Vec<AlarmEpisode>,
+    open_sequential: [Option<usize>; 2 * crate::MAX_SEQUENTIAL],
 }
 
 impl EpisodeLog {
@@ -65,7 +72,7 @@ impl EpisodeLog {
             Self::apply(
                 &mut self.episodes,
                 &mut self.open_residual,
-                AlarmKind::Residual,
+                (AlarmKind::Residual, None),
                 out.tick,
                 t,
             );
@@ -74,9 +81,19 @@ impl EpisodeLog {
             Self::apply(
                 &mut self.episodes,
                 &mut self.open_invalid,
-                AlarmKind::MeasurementInvalid,
+                (AlarmKind::MeasurementInvalid, None),
                 out.tick,
                 t,
+            );
+        }
+        for e in out.sequential.events() {
+            let slot = 2 * usize::from(e.index) + usize::from(e.side == Side::Lower);
+            Self::apply(
+                &mut self.sequential,
+                &mut self.open_sequential[slot],
+                (AlarmKind::Residual, Some(e.index)),
+                out.tick,
+                e.transition(),
             );
         }
     }
@@ -84,7 +101,7 @@ impl EpisodeLog {
     fn apply(
         episodes: &mut Vec<AlarmEpisode>,
         open: &mut Option<usize>,
-        kind: AlarmKind,
+        (kind, detector): (AlarmKind, Option<u8>),
         tick: u64,
         t: Transition,
     ) {
@@ -94,6 +111,7 @@ impl EpisodeLog {
                 episodes.push(AlarmEpisode {
                     kind,
                     side,
+                    detector,
                     start_tick: tick,
                     end_tick: None,
                 });
@@ -106,9 +124,32 @@ impl EpisodeLog {
         }
     }
 
-    /// The episodes so far, in the order they were raised.
+    /// The band's and the measurement-invalid alarm's episodes so far, in the
+    /// order they were raised: the paper's alarms.
     pub fn episodes(&self) -> &[AlarmEpisode] {
         &self.episodes
+    }
+
+    /// The sequential detectors' episodes so far, in the order they were raised.
+    pub fn sequential_episodes(&self) -> &[AlarmEpisode] {
+        &self.sequential
+    }
+
+    /// What one detector is scored on: its residual episodes (`None`: the band's)
+    /// and the measurement-invalid ones, in the order they were raised.
+    pub fn episodes_of(&self, detector: Option<u8>) -> Vec<AlarmEpisode> {
+        let Some(index) = detector else {
+            return self.episodes.clone();
+        };
+        let mut all: Vec<AlarmEpisode> = self
+            .episodes
+            .iter()
+            .filter(|e| e.kind == AlarmKind::MeasurementInvalid)
+            .chain(self.sequential.iter().filter(|e| e.detector == Some(index)))
+            .copied()
+            .collect();
+        all.sort_by_key(|e| e.start_tick);
+        all
     }
 }
 

@@ -73,11 +73,33 @@ fn detector_step_does_not_allocate() {
     let design = paper_design();
     let schedule = busy_schedule();
     let ticks = schedule.ticks(TS);
-    let mut det = Detector::new(&design.observer, alarm(-0.05, 0.05, 2, 3, 0.5));
+    // The band and, beside it, a CUSUM and a ramp GLR (issue 16): their windows
+    // are allocated here, before the count.
+    let sequential = motorlab_fdd::Sequential::new(
+        &[
+            motorlab_fdd::SequentialConfig::Cusum(motorlab_fdd::CusumConfig {
+                sigma_rad_s: 0.005,
+                mean_rad_s: 0.0,
+                drift_k: 0.5,
+                threshold_h: 8.0,
+            }),
+            motorlab_fdd::SequentialConfig::GlrRamp(motorlab_fdd::GlrRampConfig {
+                sigma_rad_s: 0.005,
+                mean_rad_s: 0.0,
+                window: 400,
+                threshold: 20.0,
+                clear_after: 20,
+            }),
+        ],
+        0,
+    )
+    .unwrap();
+    let mut det =
+        Detector::new(&design.observer, alarm(-0.05, 0.05, 2, 3, 0.5)).with_sequential(sequential);
     det.start(FaultInjector::new(&schedule.faults, TS)).unwrap();
     let m = *design.discrete();
     let mut x = nalgebra::Vector2::<f64>::zeros();
-    let (mut raised, mut invalid) = (0_u32, 0_u32);
+    let (mut raised, mut invalid, mut sequential_events) = (0_u32, 0_u32, 0_u32);
 
     assert!(
         allocations_in(|| drop(black_box(vec![0_u8; 64]))) >= 1,
@@ -96,9 +118,14 @@ fn detector_step_does_not_allocate() {
             x = m.Ad * x + m.Bd * out.u_applied;
             raised += u32::from(out.residual_event.is_some());
             invalid += u32::from(out.invalid_event.is_some());
+            sequential_events += out.sequential.events().count() as u32;
         }
     });
     assert!(raised >= 4 && invalid >= 4, "{raised} {invalid}");
+    assert!(
+        sequential_events >= 4,
+        "{sequential_events} sequential edges"
+    );
     assert_eq!(n, 0, "Detector::step allocated {n} times");
 }
 

@@ -12,6 +12,7 @@ fn residual(start_tick: u64, end_tick: Option<u64>) -> AlarmEpisode {
     AlarmEpisode {
         kind: AlarmKind::Residual,
         side: Some(Side::Upper),
+        detector: None,
         start_tick,
         end_tick,
     }
@@ -48,6 +49,7 @@ fn tick(
         invalid_alarm: false,
         residual_event,
         invalid_event,
+        sequential: Default::default(),
         truth: FaultTruth::default(),
     }
 }
@@ -71,18 +73,21 @@ fn episode_log_collects_episodes() {
             AlarmEpisode {
                 kind: AlarmKind::Residual,
                 side: Some(Side::Lower),
+                detector: None,
                 start_tick: 10,
                 end_tick: Some(15)
             },
             AlarmEpisode {
                 kind: AlarmKind::MeasurementInvalid,
                 side: None,
+                detector: None,
                 start_tick: 12,
                 end_tick: Some(20)
             },
             AlarmEpisode {
                 kind: AlarmKind::Residual,
                 side: Some(Side::Upper),
+                detector: None,
                 start_tick: 20,
                 end_tick: None
             },
@@ -172,6 +177,7 @@ fn invalid_alarm_detects() {
     let ep = AlarmEpisode {
         kind: AlarmKind::MeasurementInvalid,
         side: None,
+        detector: None,
         start_tick: 601,
         end_tick: Some(602),
     };

@@ -1,8 +1,13 @@
 //! The sequential detectors of issue 16 (CUSUM, the ramp GLR) against values worked
-//! out by hand from their recursions, and their arming and NaN rules.
+//! out by hand from their recursions, and their arming and NaN rules; then the bank
+//! of them inside the detector's tick, beside the band.
+
+mod util;
 
 use motorlab_fdd::{
-    Cusum, CusumConfig, CusumError, Edge, GlrError, GlrRamp, GlrRampConfig, Side, Transition,
+    Cusum, CusumConfig, CusumError, Detector, Edge, EpisodeLog, Fault, FaultInjector, GlrError,
+    GlrRamp, GlrRampConfig, Schedule, Sequential, SequentialConfig, Side, Target, TickOutput,
+    Transition,
 };
 
 const UNIT: CusumConfig = CusumConfig {
@@ -187,4 +192,167 @@ fn ramp_glr_settings_are_checked_naming_the_key() {
     };
     assert_eq!(bad.validate().unwrap_err().field(), "clear_after");
     assert_eq!(RAMP.validate(), Ok(()));
+}
+
+// ---- The bank beside the band, inside the detector's tick ----
+
+/// Deterministic noise of standard deviation about `std` (a sum of 12 uniforms from
+/// a 64-bit LCG): the runs below are the same on every machine.
+struct Noise(u64);
+impl Noise {
+    fn next(&mut self, std: f64) -> f64 {
+        let mut s = 0.0;
+        for _ in 0..12 {
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            s += (self.0 >> 11) as f64 / (1u64 << 53) as f64;
+        }
+        (s - 6.0) * std
+    }
+}
+
+fn bank() -> Sequential {
+    Sequential::new(
+        &[
+            SequentialConfig::Cusum(CusumConfig {
+                sigma_rad_s: 0.005,
+                mean_rad_s: 0.0,
+                drift_k: 0.5,
+                threshold_h: 10.0,
+            }),
+            SequentialConfig::GlrRamp(GlrRampConfig {
+                sigma_rad_s: 0.005,
+                mean_rad_s: 0.0,
+                window: 400,
+                threshold: 25.0,
+                clear_after: 20,
+            }),
+        ],
+        0,
+    )
+    .unwrap()
+}
+
+/// The paper's motor at 6 V from rest with noise, through `det`, for `schedule`.
+fn run(det: &mut Detector, schedule: &Schedule, seed: u64) -> Vec<TickOutput> {
+    let design = util::paper_design();
+    let m = *design.discrete();
+    det.start(FaultInjector::new(&schedule.faults, util::TS))
+        .unwrap();
+    let mut x = nalgebra::Vector2::<f64>::zeros();
+    let mut noise = Noise(seed);
+    (0..schedule.ticks(util::TS))
+        .map(|_| {
+            let y = (m.C * x)[0] + noise.next(0.005);
+            let out = det.step(y, 6.0);
+            x = m.Ad * x + m.Bd * out.u_applied;
+            out
+        })
+        .collect()
+}
+
+fn ramp(start_s: f64, slope_per_s: f64) -> Schedule {
+    let s = Schedule {
+        duration_s: 6.0,
+        voltage_v: Some(6.0),
+        faults: vec![Fault::Incipient {
+            target: Target::Sensor,
+            start_s,
+            end_s: None,
+            slope_per_s,
+        }],
+    };
+    s.validate(util::TS).unwrap();
+    s
+}
+
+// The band's alarms, the estimate and the residual are the same bit for bit with
+// sequential detectors beside it: the paper's runs are unchanged.
+#[test]
+fn sequential_detectors_leave_the_band_unchanged() {
+    let design = util::paper_design();
+    let band = util::alarm(-0.05, 0.05, 2, 20, 0.0);
+    let schedule = ramp(3.0, 0.12);
+    let plain = run(&mut Detector::new(&design.observer, band), &schedule, 7);
+    let both = run(
+        &mut Detector::new(&design.observer, band).with_sequential(bank()),
+        &schedule,
+        7,
+    );
+    assert!(both.iter().any(|o| o.sequential.any()), "the bank raised");
+    for (a, b) in plain.iter().zip(&both) {
+        assert!(a.sequential == Default::default());
+        let mut b = *b;
+        b.sequential = a.sequential;
+        assert!(a.same_bits(&b), "tick {}", a.tick);
+    }
+}
+
+// On the paper's incipient fault the GLR's upper alarm comes before the band's, its
+// episode is in the log under its own index, and its onset estimate is near 3 s.
+#[test]
+fn the_glr_sees_the_papers_ramp_before_the_band() {
+    let design = util::paper_design();
+    let mut det = Detector::new(&design.observer, util::alarm(-0.05, 0.05, 2, 20, 0.0))
+        .with_sequential(bank());
+    let mut log = EpisodeLog::new();
+    let mut onset = None;
+    for out in run(&mut det, &ramp(3.0, 0.12), 11) {
+        log.record(&out);
+        if out
+            .sequential
+            .events()
+            .any(|e| e.index == 1 && e.edge == Edge::Raised)
+        {
+            onset = onset.or(Some(out.tick));
+        }
+    }
+    let band = log.episodes_of(None);
+    let glr = log.episodes_of(Some(1));
+    assert_eq!(glr.len(), 1, "{glr:?}");
+    assert_eq!(glr[0].side, Some(Side::Upper));
+    assert_eq!(glr[0].detector, Some(1));
+    assert!(
+        glr[0].start_tick >= 600,
+        "no alarm before the fault: {glr:?}"
+    );
+    assert!(
+        glr[0].start_tick + 10 < band[0].start_tick,
+        "the GLR at tick {}, the band at {}",
+        glr[0].start_tick,
+        band[0].start_tick
+    );
+    assert!(onset.is_some());
+}
+
+// `[residual] arm_after_s` arms the bank too; an experiment's start puts it back to
+// rest, its raised alarms cleared.
+#[test]
+fn the_bank_is_armed_with_the_band_and_reset_at_a_start() {
+    let design = util::paper_design();
+    let schedule = Schedule {
+        duration_s: 2.0,
+        voltage_v: Some(6.0),
+        faults: vec![Fault::Abrupt {
+            target: Target::Sensor,
+            start_s: 0.1,
+            end_s: None,
+            magnitude: 0.5,
+        }],
+    };
+    let mut det = Detector::new(&design.observer, util::alarm(-0.05, 0.05, 2, 20, 1.0))
+        .with_sequential(bank());
+    let outs = run(&mut det, &schedule, 3);
+    let first = outs.iter().find(|o| o.sequential.any()).map(|o| o.tick);
+    assert_eq!(
+        first,
+        Some(200),
+        "raised at the arming tick, 1 s = tick 200"
+    );
+    assert!(outs.last().unwrap().sequential.is_raised(0, Side::Upper));
+    det.start(FaultInjector::none()).unwrap();
+    let out = det.step(0.0, 0.0);
+    assert_eq!(out.sequential, Default::default(), "back to rest");
 }

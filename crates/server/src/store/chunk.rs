@@ -32,8 +32,10 @@ use crate::model::{SampleRow, TickRow};
 pub const CHUNK_S: f64 = 60.0;
 /// Seconds of loop time a summary block covers.
 pub const BLOCK_S: f64 = 1.0;
-/// The codec's version, the body's first byte.
-const VERSION: u8 = 1;
+/// The codec's version, the body's first byte. Version 2 adds a column of the
+/// sequential detectors' raised alarms (their state is not in a checkpoint, so
+/// they are kept, not recomputed); version 1 chunks decode with none.
+const VERSION: u8 = 2;
 const MODE_REPLAY: u8 = 0;
 const MODE_RAW: u8 = 1;
 /// zstd's level: 3 (its default) compresses a chunk of 12,000 ticks in well under
@@ -221,6 +223,8 @@ pub struct Open {
     sensor_disconnected: Vec<bool>,
     actuator_offset: Vec<f64>,
     actuator_disconnected: Vec<bool>,
+    /// [`motorlab_fdd::SequentialAlarms::raised`] per tick.
+    sequential: Vec<u64>,
     blocks: Vec<Block>,
 }
 
@@ -254,6 +258,7 @@ impl Open {
             sensor_disconnected: Vec::with_capacity(capacity),
             actuator_offset: Vec::with_capacity(capacity),
             actuator_disconnected: Vec::with_capacity(capacity),
+            sequential: Vec::with_capacity(capacity),
             blocks: Vec::new(),
         }
     }
@@ -306,6 +311,7 @@ impl Open {
             open.sensor_disconnected.push(r.sensor_disconnected);
             open.actuator_offset.push(r.actuator_offset);
             open.actuator_disconnected.push(r.actuator_disconnected);
+            open.sequential.push(0);
             open.summarise(r);
             open.head.ticks += 1;
         }
@@ -329,9 +335,12 @@ impl Open {
                 return false;
             }
             // A tick that does not reproduce closes the chunk: the replay is not
-            // used again, so its advanced state needs no undoing.
+            // used again, so its advanced state needs no undoing. The sequential
+            // detectors' alarms are a column of their own, not replayed.
             let out = det.step_with(s.measured_rad_s, s.u_command_v, s.out.truth);
-            if !out.same_bits(&s.out) {
+            let mut want = s.out;
+            want.sequential = out.sequential;
+            if !out.same_bits(&want) {
                 return false;
             }
         }
@@ -358,6 +367,7 @@ impl Open {
         self.sensor_disconnected.push(t.sensor_disconnected);
         self.actuator_offset.push(t.actuator_offset);
         self.actuator_disconnected.push(t.actuator_disconnected);
+        self.sequential.push(u64::from(s.out.sequential.raised));
         self.summarise(row);
         self.head.ticks += 1;
     }
@@ -408,6 +418,7 @@ impl Open {
         put_bools(&mut body, &self.sensor_disconnected);
         put_f64s(&mut body, &self.actuator_offset);
         put_bools(&mut body, &self.actuator_disconnected);
+        put_u64s(&mut body, &self.sequential);
         if let Some(raw) = &self.raw {
             put_u64s(&mut body, &raw.tick);
             put_f64s(&mut body, &raw.t_s);
@@ -727,7 +738,7 @@ pub fn decode(
     let body = decompress(data).map_err(fail)?;
     let mut r = Reader { rest: &body, n: 0 };
     let version = r.u8().map_err(fail)?;
-    if version != VERSION {
+    if !(1..=VERSION).contains(&version) {
         return Err(fail(format!(
             "written by codec version {version}, this motorlab reads {VERSION}"
         )));
@@ -760,6 +771,11 @@ pub fn decode(
     })()
     .map_err(fail)?;
     let (u_command, measured, missed, active, s_off, s_disc, a_off, a_disc) = cols;
+    let sequential = if version >= 2 {
+        r.u64s().map_err(fail)?
+    } else {
+        vec![0; n]
+    };
     let row = |i: usize, out: &TickOutput| TickRow {
         unix_ms: tick_unix_ms(
             seg.started_unix_ms,
@@ -799,7 +815,8 @@ pub fn decode(
         })?;
         let mut det = Detector::resume(design, &state);
         for i in 0..n {
-            let out = det.step_with(measured[i], u_command[i], truth(i));
+            let mut out = det.step_with(measured[i], u_command[i], truth(i));
+            out.sequential.raised = sequential[i] as u8;
             if !f(&row(i, &out)) {
                 return Ok(false);
             }
@@ -834,6 +851,10 @@ pub fn decode(
                 invalid_alarm: false,
                 residual_event: None,
                 invalid_event: None,
+                sequential: motorlab_fdd::SequentialAlarms {
+                    raised: sequential[i] as u8,
+                    ..Default::default()
+                },
                 truth: truth(i),
             },
         );
