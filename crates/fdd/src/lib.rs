@@ -10,7 +10,8 @@
 //!   sensor-bias gain `g`, and the observer step;
 //! - [`residual`]: the threshold band and the alarm state machines;
 //! - [`cusum`], [`glr`]: sequential detectors beside the band (a two-sided CUSUM,
-//!   a ramp GLR), run together by [`sequential`] on the same residual;
+//!   a ramp GLR), run together by [`sequential`] on the same residual; [`arl`]: a
+//!   CUSUM's threshold for a target time between false alarms;
 //! - [`fault`]: fault models and schedules; [`scenario`]: the paper's five runs;
 //! - [`limits`]: the physical bounds of every number; [`output`]: the voltage a
 //!   schedule commands, checked against the card's range before it runs;
@@ -27,6 +28,7 @@
 
 #![forbid(unsafe_code)]
 
+pub mod arl;
 pub mod calibrate;
 pub mod checkpoint;
 pub mod cusum;
@@ -46,6 +48,7 @@ pub mod scenario;
 pub mod score;
 pub mod sequential;
 
+pub use arl::{ArlCalibration, ArlError, cusum_threshold_for_arl0, residual_noise_gain};
 pub use calibrate::{Calibrator, MIN_MARGIN_RAD_S, NoResidual, Proposal, propose};
 pub use checkpoint::{BadCheckpoint, DetectorState};
 pub use cusum::{Cusum, CusumConfig, CusumEdges, CusumError, Edge};

@@ -356,3 +356,75 @@ fn the_bank_is_armed_with_the_band_and_reset_at_a_start() {
     let out = det.step(0.0, 0.0);
     assert_eq!(out.sequential, Default::default(), "back to rest");
 }
+
+// ---- arl0_h: the threshold for a target time between false alarms ----
+
+/// Alarms (raises, both sides) of a CUSUM at `threshold_h` on `hours` of the
+/// paper's motor at 6 V with white sensor noise of σ = 0.005 rad/s, the CUSUM's σ
+/// measured on that residual as a user would.
+fn false_alarms(threshold_h: f64, hours: f64, seed: u64) -> (u64, f64) {
+    let design = util::paper_design();
+    let m = *design.discrete();
+    let ticks = (hours * 3600.0 / util::TS) as u64;
+    let sigma = 0.005 * motorlab_fdd::residual_noise_gain(&design.observer);
+    let bank = Sequential::new(
+        &[SequentialConfig::Cusum(CusumConfig {
+            sigma_rad_s: sigma,
+            mean_rad_s: 0.0,
+            drift_k: 0.5,
+            threshold_h,
+        })],
+        0,
+    )
+    .unwrap();
+    let mut det =
+        Detector::new(&design.observer, util::alarm(-1.0, 1.0, 1, 1, 0.0)).with_sequential(bank);
+    let mut x = nalgebra::Vector2::<f64>::zeros();
+    let mut noise = Noise(seed);
+    let (mut alarms, mut sum_sq) = (0, 0.0);
+    // 20 s from rest first: the start-up transient is not in the count.
+    let settle = 4000;
+    for k in 0..settle + ticks {
+        let y = (m.C * x)[0] + noise.next(0.005);
+        let out = det.step(y, 6.0);
+        x = m.Ad * x + m.Bd * out.u_applied;
+        if k >= settle {
+            alarms += out.sequential.rose.count_ones() as u64;
+            sum_sq += out.r * out.r;
+        }
+    }
+    (alarms, (sum_sq / ticks as f64).sqrt())
+}
+
+// The calibrated threshold raises at the target rate on an independent run (another
+// noise generator, the whole detector): 1 alarm per 36 s asked, 8 hours measured
+// (800 expected): within ±20 % (the count's own spread is ±3.5 %).
+#[test]
+fn an_arl0_h_threshold_raises_at_its_target_rate() {
+    let design = util::paper_design();
+    let target_h = 0.01;
+    let cal = motorlab_fdd::cusum_threshold_for_arl0(&design.observer, 0.5, target_h).unwrap();
+    let hours = 8.0;
+    let (alarms, sigma) = false_alarms(cal.threshold_h, hours, 5);
+    let expected = hours / target_h;
+    eprintln!(
+        "arl0_h {target_h}: h = {:.3} σ, {alarms} alarms in {hours} h (expected {expected}); residual σ {sigma:.5}; ladder {:?}",
+        cal.threshold_h, cal.measured
+    );
+    assert!(
+        (sigma / (0.005 * motorlab_fdd::residual_noise_gain(&design.observer)) - 1.0).abs() < 0.01,
+        "the residual's σ is the noise gain's: {sigma}"
+    );
+    let ratio = alarms as f64 / expected;
+    assert!(
+        (0.8..=1.2).contains(&ratio),
+        "{alarms} alarms, {ratio:.2} of the target"
+    );
+    // A longer target is a higher threshold, by the fit's slope.
+    let longer = motorlab_fdd::cusum_threshold_for_arl0(&design.observer, 0.5, 10.0).unwrap();
+    assert!(longer.threshold_h > cal.threshold_h + 1.0, "{longer:?}");
+    assert!(
+        motorlab_fdd::cusum_threshold_for_arl0(&design.observer, 0.5, -1.0).is_err()
+            && motorlab_fdd::cusum_threshold_for_arl0(&design.observer, f64::NAN, 1.0).is_err()
+    );
+}

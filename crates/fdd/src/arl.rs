@@ -1,0 +1,200 @@
+//! A CUSUM's threshold for a target mean time between false alarms (`arl0_h`).
+//!
+//! The textbook formulas for the average run length (Siegmund's, Brook & Evans's
+//! Markov chain) assume independent samples. The residual is not: it is the
+//! measurement noise filtered by the observer, `r[k] = C·e[k] + v[k]`,
+//! `e[k+1] = (Ad − L·C)·e[k] − L·v[k]`, whose low frequencies the observer partly
+//! tracks (a constant shows as `g·f`). On the default design its sums wander
+//! about half as far as independent samples of the same σ would, so a threshold
+//! from the independent formula raises several times less often than asked.
+//!
+//! Key decision: **calibrate on the design's own residual noise, by simulation,
+//! and extrapolate the tail**. A seeded run of white noise through that filter,
+//! standardised by its exact σ (the `sigma_rad_s` a user measures on the fault-free
+//! residual), drives a ladder of CUSUMs at thresholds 1 σ apart, each with its own
+//! cap and clearing rule, counting their raises. Where a ladder step raises often
+//! enough to be measured, `ln(mean ticks between alarms)` is close to linear in
+//! `h` (it is asymptotically, for any drift); the fit over the measured steps is
+//! solved for the target. Deterministic (a fixed seed): the same design and
+//! target give the same `h` on every machine. Its assumption is white sensor noise;
+//! a bench with other noise measures its own rate (`motorlab evaluate`, or the
+//! REST calibration's `far_per_h` on recorded residuals).
+
+use thiserror::Error;
+
+use crate::ObserverDesign;
+
+/// Ticks of simulated residual the calibration runs.
+pub const CALIBRATION_TICKS: u64 = 4_000_000;
+/// A ladder step counts in the fit once it raised at least this often.
+const MIN_ALARMS: u64 = 40;
+/// The thresholds tried (σ): 1, 2, …
+const LADDER: usize = 14;
+
+/// A target the calibration cannot meet.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum ArlError {
+    /// `arl0_h` is not a positive finite number.
+    #[error("arl0_h = {0}: must be a finite number of hours greater than 0")]
+    Target(f64),
+    /// `drift_k` is negative or not finite.
+    #[error("drift_k = {0}: must be a finite number of at least 0 (in σ)")]
+    Drift(f64),
+    /// Too few ladder steps raised often enough to fit (a drift so large the sums
+    /// hardly ever climb).
+    #[error(
+        "drift_k = {drift_k}: the CUSUM raises too rarely on fault-free noise to calibrate (give threshold_h instead)"
+    )]
+    TooRare {
+        /// The drift.
+        drift_k: f64,
+    },
+}
+
+/// A calibrated threshold and how it was found.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ArlCalibration {
+    /// The threshold `h` (σ).
+    pub threshold_h: f64,
+    /// The measured ladder: `(h, mean ticks between alarms)` for each step that
+    /// raised often enough.
+    pub measured: Vec<(f64, f64)>,
+    /// The fit `ln(ticks between alarms) = intercept + slope·h`.
+    pub intercept: f64,
+    /// Its slope (per σ).
+    pub slope: f64,
+}
+
+/// SplitMix64 and Box–Muller: a generator this crate owns, so that a calibration
+/// never changes with a dependency's version.
+struct Gauss {
+    state: u64,
+    spare: Option<f64>,
+}
+
+impl Gauss {
+    fn uniform(&mut self) -> f64 {
+        self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+        // In (0, 1]: never 0, whose logarithm Box–Muller would take.
+        ((z >> 11) + 1) as f64 / (1_u64 << 53) as f64
+    }
+
+    fn next(&mut self) -> f64 {
+        if let Some(s) = self.spare.take() {
+            return s;
+        }
+        let (u1, u2) = (self.uniform(), self.uniform());
+        let radius = (-2.0 * u1.ln()).sqrt();
+        let angle = std::f64::consts::TAU * u2;
+        self.spare = Some(radius * angle.sin());
+        radius * angle.cos()
+    }
+}
+
+/// The residual's σ for unit white measurement noise: `√(Σ fᵢ²)` over the impulse
+/// response of noise to residual, summed until its terms vanish.
+pub fn residual_noise_gain(design: &ObserverDesign<2, 1>) -> f64 {
+    let m = &design.model;
+    let a_l = m.Ad - design.gain * m.C;
+    // The impulse: r[0] = 1, then r[i] = C·A_L^(i−1)·(−L).
+    let mut e = -design.gain;
+    let mut sum = 1.0;
+    for _ in 0..100_000 {
+        let r = (m.C * e)[0];
+        sum += r * r;
+        if r.abs() < 1e-15 && e.norm() < 1e-15 {
+            break;
+        }
+        e = a_l * e;
+    }
+    sum.sqrt()
+}
+
+/// The threshold `h` (σ) at which a two-sided CUSUM of drift `drift_k` on the
+/// design's fault-free residual raises once every `arl0_h` hours on average (both
+/// sides together), at loop period `design.model.period_s`.
+pub fn cusum_threshold_for_arl0(
+    design: &ObserverDesign<2, 1>,
+    drift_k: f64,
+    arl0_h: f64,
+) -> Result<ArlCalibration, ArlError> {
+    if !(arl0_h.is_finite() && arl0_h > 0.0) {
+        return Err(ArlError::Target(arl0_h));
+    }
+    if !(drift_k.is_finite() && drift_k >= 0.0) {
+        return Err(ArlError::Drift(drift_k));
+    }
+    let m = &design.model;
+    let a_l = m.Ad - design.gain * m.C;
+    let l = design.gain;
+    let sigma = residual_noise_gain(design);
+    let h: [f64; LADDER] = std::array::from_fn(|i| (i + 1) as f64);
+    let mut g = [[0.0_f64; 2]; LADDER];
+    let mut raised = [[false; 2]; LADDER];
+    let mut alarms = [0_u64; LADDER];
+    let mut noise = Gauss {
+        state: 0x6D6F_746F_726C_6162, // "motorlab"
+        spare: None,
+    };
+    let mut e = nalgebra::Vector2::<f64>::zeros();
+    for _ in 0..CALIBRATION_TICKS {
+        let v = noise.next();
+        let z = ((m.C * e)[0] + v) / sigma;
+        e = a_l * e - l * v;
+        let steps = [z - drift_k, -z - drift_k];
+        for i in 0..LADDER {
+            let cap = 2.0 * h[i];
+            for side in 0..2 {
+                let s = (g[i][side] + steps[side]).clamp(0.0, cap);
+                g[i][side] = s;
+                if !raised[i][side] && s > h[i] {
+                    raised[i][side] = true;
+                    alarms[i] += 1;
+                } else if raised[i][side] && s == 0.0 {
+                    raised[i][side] = false;
+                }
+            }
+        }
+    }
+    let measured: Vec<(f64, f64)> = (0..LADDER)
+        .filter(|&i| alarms[i] >= MIN_ALARMS)
+        .map(|i| (h[i], CALIBRATION_TICKS as f64 / alarms[i] as f64))
+        .collect();
+    // The tail: the highest steps measured, where the line holds best.
+    let tail = &measured[measured.len().saturating_sub(4)..];
+    if tail.len() < 2 {
+        return Err(ArlError::TooRare { drift_k });
+    }
+    let n = tail.len() as f64;
+    let mean_h = tail.iter().map(|p| p.0).sum::<f64>() / n;
+    let mean_y = tail.iter().map(|p| p.1.ln()).sum::<f64>() / n;
+    let sxx: f64 = tail.iter().map(|p| (p.0 - mean_h).powi(2)).sum();
+    let sxy: f64 = tail
+        .iter()
+        .map(|p| (p.0 - mean_h) * (p.1.ln() - mean_y))
+        .sum();
+    let slope = sxy / sxx;
+    let intercept = mean_y - slope * mean_h;
+    let target_ticks = arl0_h * 3600.0 / m.period_s;
+    // Inside the measured range, interpolate between the two steps around it.
+    let threshold_h = match measured
+        .windows(2)
+        .find(|w| w[0].1 <= target_ticks && target_ticks <= w[1].1)
+    {
+        Some(w) => {
+            let (a, b) = (w[0], w[1]);
+            a.0 + (target_ticks.ln() - a.1.ln()) / (b.1.ln() - a.1.ln()) * (b.0 - a.0)
+        }
+        None => (target_ticks.ln() - intercept) / slope,
+    };
+    Ok(ArlCalibration {
+        threshold_h: threshold_h.max(f64::MIN_POSITIVE),
+        measured,
+        intercept,
+        slope,
+    })
+}
