@@ -4,9 +4,11 @@
 //! Markov chain) assume independent samples. The residual is not: it is the
 //! measurement noise filtered by the observer, `r[k] = C·e[k] + v[k]`,
 //! `e[k+1] = (Ad − L·C)·e[k] − L·v[k]`, whose low frequencies the observer partly
-//! tracks (a constant shows as `g·f`). On the default design its sums wander
-//! about half as far as independent samples of the same σ would, so a threshold
-//! from the independent formula raises several times less often than asked.
+//! tracks (a constant shows as `g·f`), so its sums wander less far than
+//! independent samples of the same σ would. On the default design, with drift
+//! 0.5 σ, `h = 6.34 σ` raises once every 36 s (the test below measures it);
+//! Siegmund's approximation for independent samples says every 9 s, so a
+//! threshold taken from it would raise about 4 times less often than asked.
 //!
 //! Key decision: **calibrate on the design's own residual noise, by simulation,
 //! and extrapolate the tail**. A seeded run of white noise through that filter,
