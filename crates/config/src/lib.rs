@@ -31,7 +31,7 @@ mod validate;
 use std::path::{Path, PathBuf};
 
 pub use motorlab_daq::CardSetup;
-use motorlab_fdd::{AlarmConfig, MotorDesign};
+use motorlab_fdd::{AlarmConfig, ArlCalibration, MotorDesign, SequentialConfig};
 pub use sections::*;
 use validate::validate;
 
@@ -56,9 +56,55 @@ pub struct Setup {
     pub design: MotorDesign,
     /// The residual alarm.
     pub alarm: AlarmConfig,
+    /// The sequential detectors, in `[[detectors]]` order.
+    pub detectors: Vec<DetectorSetup>,
     /// The card.
     pub card: CardSetup,
 }
+
+/// One validated `[[detectors]]` entry.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DetectorSetup {
+    /// Its name on its alarms.
+    pub name: String,
+    /// Its settings, thresholds resolved.
+    pub config: SequentialConfig,
+    /// For a CUSUM given `arl0_h`: the target and the calibration that turned it
+    /// into `threshold_h`.
+    pub calibration: Option<(f64, ArlCalibration)>,
+}
+
+impl Setup {
+    /// The sequential detectors' settings, in order.
+    pub fn sequential_configs(&self) -> Vec<SequentialConfig> {
+        self.detectors.iter().map(|d| d.config).collect()
+    }
+
+    /// The sequential detectors, built (their windows allocated) for one loop.
+    pub fn sequential(&self) -> motorlab_fdd::Sequential {
+        // Every entry was checked when the setup was made (each `validate`d, at
+        // most MAX_SEQUENTIAL of them), so this cannot be refused.
+        motorlab_fdd::Sequential::new(&self.sequential_configs(), 0).unwrap_or_default()
+    }
+
+    /// The name of the detector behind an alarm: `band`, `validity` (the
+    /// measurement-invalid alarm) or a `[[detectors]]` name.
+    pub fn detector_name(&self, source: motorlab_fdd::AlarmSource) -> &str {
+        match source {
+            motorlab_fdd::AlarmSource::Band => BAND,
+            motorlab_fdd::AlarmSource::Validity => VALIDITY,
+            motorlab_fdd::AlarmSource::Sequential { index, .. } => self
+                .detectors
+                .get(usize::from(index))
+                .map_or("unknown", |d| d.name.as_str()),
+        }
+    }
+}
+
+/// The band's name on its alarms (the paper's detector).
+pub const BAND: &str = "band";
+/// The measurement-invalid alarm's detector name.
+pub const VALIDITY: &str = "validity";
 
 impl Setup {
     /// The same configuration at another loop period (for `loop-bench --period-s`):
@@ -76,16 +122,17 @@ impl Setup {
             });
         }
         config.loop_.period_s = period_s;
-        let (design, alarm, card) = validate(&config).map_err(|message| ConfigError {
+        let v = validate(&config).map_err(|message| ConfigError {
             file: self.source.display().to_string(),
             message,
         })?;
         Ok(Setup {
             source: self.source.clone(),
             config,
-            design,
-            alarm,
-            card,
+            design: v.design,
+            alarm: v.alarm,
+            detectors: v.detectors,
+            card: v.card,
         })
     }
 }
@@ -106,13 +153,14 @@ pub fn parse(text: &str, source: &Path) -> Result<Setup, ConfigError> {
         message,
     };
     let config: Config = toml::from_str(text).map_err(|e| err(toml_message(&e)))?;
-    let setup = validate(&config).map_err(err)?;
+    let v = validate(&config).map_err(err)?;
     Ok(Setup {
         source: source.to_path_buf(),
         config,
-        design: setup.0,
-        alarm: setup.1,
-        card: setup.2,
+        design: v.design,
+        alarm: v.alarm,
+        detectors: v.detectors,
+        card: v.card,
     })
 }
 

@@ -26,6 +26,9 @@ pub struct Config {
     pub observer: ObserverSection,
     /// `[residual]`: the band and the alarm counts.
     pub residual: ResidualSection,
+    /// `[[detectors]]`: sequential detectors beside the band.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub detectors: Vec<DetectorSection>,
     /// `[scoring]`: how runs are scored against their schedule.
     #[serde(default)]
     pub scoring: ScoringSection,
@@ -310,6 +313,64 @@ pub struct ResidualSection {
 
 fn one() -> u32 {
     1
+}
+
+/// `[[detectors]]`: one sequential detector, run beside the band on the same
+/// residual at every tick, with alarm episodes of its own (named by `name`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum DetectorSection {
+    /// `kind = "cusum"`: a two-sided CUSUM on the standardised residual.
+    Cusum {
+        /// The detector's name on its alarms.
+        name: String,
+        /// The residual's fault-free standard deviation (rad/s).
+        sigma_rad_s: f64,
+        /// The residual's fault-free mean (rad/s; default 0).
+        #[serde(default)]
+        mean_rad_s: f64,
+        /// The drift `k` (σ; default 0.5).
+        #[serde(default = "half")]
+        drift_k: f64,
+        /// The threshold `h` (σ); or give `arl0_h`.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        threshold_h: Option<f64>,
+        /// The target mean time between false alarms (hours), calibrated into `h`
+        /// on the design's residual noise.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        arl0_h: Option<f64>,
+    },
+    /// `kind = "glr-ramp"`: the likelihood ratio of a ramp with an unknown onset.
+    GlrRamp {
+        /// The detector's name on its alarms.
+        name: String,
+        /// The residual's fault-free standard deviation (rad/s).
+        sigma_rad_s: f64,
+        /// The residual's fault-free mean (rad/s; default 0).
+        #[serde(default)]
+        mean_rad_s: f64,
+        /// Onsets considered: the last `window` ticks.
+        window: usize,
+        /// The threshold on the statistic.
+        threshold: f64,
+        /// Consecutive ticks at or below the threshold that clear the alarm
+        /// (default: `[residual] clear_after`).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        clear_after: Option<u32>,
+    },
+}
+
+impl DetectorSection {
+    /// Its name.
+    pub fn name(&self) -> &str {
+        match self {
+            Self::Cusum { name, .. } | Self::GlrRamp { name, .. } => name,
+        }
+    }
+}
+
+fn half() -> f64 {
+    0.5
 }
 
 /// `[scoring]`.

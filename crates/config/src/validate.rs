@@ -119,7 +119,130 @@ fn validate_daemon(c: &Config) -> Result<(), String> {
     Ok(())
 }
 
-pub(crate) fn validate(c: &Config) -> Result<(MotorDesign, AlarmConfig, CardSetup), String> {
+/// What validation derives from a file.
+pub(crate) struct Validated {
+    pub(crate) design: MotorDesign,
+    pub(crate) alarm: AlarmConfig,
+    pub(crate) detectors: Vec<crate::DetectorSetup>,
+    pub(crate) card: CardSetup,
+}
+
+/// The most characters in a detector's name.
+const MAX_DETECTOR_NAME: usize = 32;
+
+/// Checks `[[detectors]]` and resolves their thresholds (an `arl0_h` is
+/// calibrated on the design).
+fn validate_detectors(
+    c: &Config,
+    design: &MotorDesign,
+) -> Result<Vec<crate::DetectorSetup>, String> {
+    use motorlab_fdd::{CusumConfig, GlrRampConfig, SequentialConfig};
+    if c.detectors.len() > motorlab_fdd::MAX_SEQUENTIAL {
+        return Err(format!(
+            "detectors: {} are listed; at most {} may run beside the band",
+            c.detectors.len(),
+            motorlab_fdd::MAX_SEQUENTIAL
+        ));
+    }
+    let mut out: Vec<crate::DetectorSetup> = Vec::new();
+    for (i, d) in c.detectors.iter().enumerate() {
+        let name = d.name();
+        let at = format!("detectors[{i}] ({name:?})");
+        let ok_name = !name.is_empty()
+            && name.chars().count() <= MAX_DETECTOR_NAME
+            && name
+                .chars()
+                .all(|ch| ch.is_ascii_alphanumeric() || ch == '-' || ch == '_');
+        if !ok_name {
+            return Err(format!(
+                "detectors[{i}].name = {name:?}: must be 1 to {MAX_DETECTOR_NAME} letters, digits, '-' or '_'"
+            ));
+        }
+        if name == crate::BAND || name == crate::VALIDITY {
+            return Err(format!(
+                "detectors[{i}].name = {name:?}: reserved for the band's own alarms; choose another"
+            ));
+        }
+        if out.iter().any(|o| o.name == name) {
+            return Err(format!(
+                "detectors[{i}].name = {name:?}: another detector has this name"
+            ));
+        }
+        let (config, calibration) = match *d {
+            DetectorSection::Cusum {
+                sigma_rad_s,
+                mean_rad_s,
+                drift_k,
+                threshold_h,
+                arl0_h,
+                ..
+            } => {
+                let mut config = CusumConfig {
+                    sigma_rad_s,
+                    mean_rad_s,
+                    drift_k,
+                    threshold_h: 1.0,
+                };
+                // The other settings first: a calibration runs on a valid drift.
+                config.validate().map_err(|e| format!("{at}.{e}"))?;
+                let calibration = match (threshold_h, arl0_h) {
+                    (Some(h), None) => {
+                        config.threshold_h = h;
+                        None
+                    }
+                    (None, Some(target)) => {
+                        let cal = motorlab_fdd::cusum_threshold_for_arl0(
+                            &design.observer,
+                            drift_k,
+                            target,
+                        )
+                        .map_err(|e| format!("{at}.{e}"))?;
+                        config.threshold_h = cal.threshold_h;
+                        Some((target, cal))
+                    }
+                    (Some(_), Some(_)) => {
+                        return Err(format!(
+                            "{at}: both threshold_h and arl0_h are given; give exactly one"
+                        ));
+                    }
+                    (None, None) => {
+                        return Err(format!(
+                            "{at}: neither threshold_h nor arl0_h is given; give exactly one"
+                        ));
+                    }
+                };
+                config.validate().map_err(|e| format!("{at}.{e}"))?;
+                (SequentialConfig::Cusum(config), calibration)
+            }
+            DetectorSection::GlrRamp {
+                sigma_rad_s,
+                mean_rad_s,
+                window,
+                threshold,
+                clear_after,
+                ..
+            } => {
+                let config = GlrRampConfig {
+                    sigma_rad_s,
+                    mean_rad_s,
+                    window,
+                    threshold,
+                    clear_after: clear_after.unwrap_or(c.residual.clear_after),
+                };
+                config.validate().map_err(|e| format!("{at}.{e}"))?;
+                (SequentialConfig::GlrRamp(config), None)
+            }
+        };
+        out.push(crate::DetectorSetup {
+            name: name.to_string(),
+            config,
+            calibration,
+        });
+    }
+    Ok(out)
+}
+
+pub(crate) fn validate(c: &Config) -> Result<Validated, String> {
     validate_daemon(c)?;
     let period_s = c.loop_.period_s;
     if !(period_s.is_finite() && period_s > 0.0 && period_s <= 1.0) {
@@ -196,7 +319,13 @@ pub(crate) fn validate(c: &Config) -> Result<(MotorDesign, AlarmConfig, CardSetu
         }
         CardKind::Comedi => CardSetup::Comedi(comedi_setup(c.card.comedi.as_ref())?),
     };
-    Ok((design, alarm, card))
+    let detectors = validate_detectors(c, &design)?;
+    Ok(Validated {
+        design,
+        alarm,
+        detectors,
+        card,
+    })
 }
 
 fn validate_loop(l: &LoopSection, kind: CardKind) -> Result<(), String> {

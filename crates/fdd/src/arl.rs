@@ -6,7 +6,7 @@
 //! `e[k+1] = (Ad − L·C)·e[k] − L·v[k]`, whose low frequencies the observer partly
 //! tracks (a constant shows as `g·f`), so its sums wander less far than
 //! independent samples of the same σ would. On the default design, with drift
-//! 0.5 σ, `h = 6.34 σ` raises once every 36 s (the test below measures it);
+//! 0.5 σ, `h = 6.34 σ` raises once every 36 s (tests/sequential.rs measures it);
 //! Siegmund's approximation for independent samples says every 9 s, so a
 //! threshold taken from it would raise about 4 times less often than asked.
 //!

@@ -9,7 +9,7 @@ use std::fmt;
 
 use motorlab_daq::{DaqError, VoltRange};
 use motorlab_fdd::{
-    AlarmConfig, AlarmKind, CommandRange, DetectorState, FaultInjector, OutputLimits, Schedule,
+    AlarmConfig, AlarmSource, CommandRange, DetectorState, FaultInjector, OutputLimits, Schedule,
     ScheduleError, TickOutput, Transition,
 };
 
@@ -132,8 +132,9 @@ pub struct Event {
 pub enum EventKind {
     /// An alarm was raised or cleared.
     Alarm {
-        /// Which alarm.
-        alarm: AlarmKind,
+        /// Which alarm: the band's, the measurement-invalid one, or one side of a
+        /// sequential detector ([`AlarmSource::kind`] its kind).
+        source: AlarmSource,
         /// Raised (with the side, for the residual alarm) or cleared.
         transition: Transition,
         /// The experiment, if one runs.

@@ -17,7 +17,7 @@ use std::sync::Arc;
 use std::{fmt, io, thread};
 
 use motorlab_daq::{Daq, DaqError, VoltRange};
-use motorlab_fdd::{AlarmKind, FaultInjector};
+use motorlab_fdd::{AlarmSource, FaultInjector};
 use rtrb::{Consumer, Producer, RingBuffer};
 
 use crate::clock::Clock;
@@ -391,13 +391,18 @@ impl<D: Daq, C: Clock> RtLoop<D, C> {
         if self.samples.push(sample).is_err() {
             self.status.sample_dropped();
         }
-        for (alarm, transition) in [
-            (AlarmKind::Residual, out.residual_event),
-            (AlarmKind::MeasurementInvalid, out.invalid_event),
-        ] {
+        let band = [
+            (AlarmSource::Band, out.residual_event),
+            (AlarmSource::Validity, out.invalid_event),
+        ];
+        let sequential = out
+            .sequential
+            .events()
+            .map(|e| (e.source(), Some(e.transition())));
+        for (source, transition) in band.into_iter().chain(sequential) {
             if let Some(transition) = transition {
                 self.publish(EventKind::Alarm {
-                    alarm,
+                    source,
                     transition,
                     experiment,
                     tick: out.tick,

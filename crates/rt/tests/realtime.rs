@@ -6,7 +6,7 @@ mod util;
 
 use motorlab_daq::SimCard;
 use motorlab_fdd::{
-    AlarmKind, Detector, MotorDesign, Pole, PoleSpec, Scenario, Schedule, Side, Transition,
+    AlarmSource, Detector, MotorDesign, Pole, PoleSpec, Scenario, Schedule, Side, Transition,
 };
 use motorlab_rt::{
     Command, Control, Event, EventKind, ExperimentStart, LoopConfig, ManualClock, MonotonicClock,
@@ -380,7 +380,7 @@ fn an_experiment_runs_then_the_loop_returns_to_monitoring() {
     assert!(matches!(kinds[0], EventKind::ExperimentStarted { id: 1 }));
     assert!(kinds.iter().any(|k| matches!(
         k,
-        EventKind::Alarm { alarm: AlarmKind::Residual, transition: Transition::Raised(Some(Side::Upper)), experiment: Some(1), t_s, .. } if *t_s == 3.0
+        EventKind::Alarm { source: AlarmSource::Band, transition: Transition::Raised(Some(Side::Upper)), experiment: Some(1), t_s, .. } if *t_s == 3.0
     )));
     assert!(
         kinds

@@ -12,12 +12,13 @@ use motorlab_fdd::{AlarmConfig, Detector};
 use motorlab_rt::Engine;
 
 /// The engine of `setup` on `card`: the designed observer, the alarm settings
-/// `alarm` (the configuration's when `None`), the configured channels and
-/// tachogenerator gain.
+/// `alarm` (the configuration's when `None`), the `[[detectors]]` beside the band,
+/// the configured channels and tachogenerator gain.
 pub fn engine<D: Daq>(setup: &Setup, card: D, alarm: Option<AlarmConfig>) -> Engine<D> {
     Engine::new(
         card,
-        Detector::new(&setup.design.observer, alarm.unwrap_or(setup.alarm)),
+        Detector::new(&setup.design.observer, alarm.unwrap_or(setup.alarm))
+            .with_sequential(setup.sequential()),
         setup.card.channels(),
         setup.card.tach_v_per_rad_s(),
     )

@@ -23,7 +23,9 @@ use motorlab_fdd::Side;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
-pub use crate::alarms::record::{AlarmName, AlarmRecord, BandLimits, ClosedBy, Shelving};
+pub use crate::alarms::record::{
+    AlarmName, AlarmRecord, BandLimits, ClosedBy, DetectorName, Shelving,
+};
 use crate::model::{ExperimentState, Mode};
 
 /// One frame of the stream: its `type` and its fields.
@@ -155,6 +157,10 @@ pub struct Alarm {
     pub state: AlarmState,
     /// Which alarm.
     pub kind: AlarmName,
+    /// The detector behind it: `band`, `validity` or a `[[detectors]]` name
+    /// (added; a daemon before it had only the band's and validity's).
+    #[serde(default)]
+    pub detector: DetectorName,
     /// The loop tick of the transition, `null` for a closing. For a raise, the
     /// tick of the sample it was raised at: the samples' `alarm` flag is set from
     /// that tick on.
@@ -202,6 +208,8 @@ pub struct Alarm {
 pub struct Raise {
     /// Which alarm.
     pub kind: AlarmName,
+    /// The detector behind it.
+    pub detector: DetectorName,
     /// The loop tick of the raise.
     pub tick: u64,
     /// The experiment in progress at the raise.
@@ -221,6 +229,7 @@ impl Alarm {
         Alarm {
             state,
             kind,
+            detector: DetectorName::of_kind(kind),
             tick: Some(tick),
             experiment_tick: None,
             t_s: None,
@@ -244,6 +253,7 @@ impl Alarm {
         match (self.state, self.tick) {
             (AlarmState::Raised, Some(tick)) => Some(Raise {
                 kind: self.kind,
+                detector: self.detector,
                 tick,
                 experiment_id: self.experiment_id,
                 side: self.side,
@@ -260,6 +270,7 @@ impl Alarm {
         Alarm {
             state: AlarmState::Cleared,
             kind: raise.kind,
+            detector: raise.detector,
             tick: None,
             experiment_tick: None,
             t_s: None,
@@ -375,6 +386,7 @@ mod tests {
         Alarm {
             state: AlarmState::Raised,
             kind: AlarmName::Residual,
+            detector: DetectorName::BAND,
             tick: Some(1200),
             experiment_tick: Some(200),
             t_s: Some(1.0),
@@ -397,7 +409,7 @@ mod tests {
     #[test]
     fn frames_are_the_json_they_replaced() {
         let a = raise();
-        let before = json!({"type": "alarm", "state": "raised", "kind": "residual",
+        let before = json!({"type": "alarm", "state": "raised", "kind": "residual", "detector": "band",
             "tick": 1200, "experiment_tick": 200, "t_s": 1.0, "side": "upper",
             "residual": 0.5, "experiment_id": 3, "unix_ms": 1.5e12, "raised_tick": null,
             "raised_experiment_id": null, "raised_side": null,
@@ -465,7 +477,7 @@ mod tests {
         let c = Alarm::closing(r, ClosedBy::Shutdown, 2.0).data();
         assert_eq!(
             c,
-            json!({"state": "cleared", "kind": "residual", "tick": null,
+            json!({"state": "cleared", "kind": "residual", "detector": "band", "tick": null,
                 "experiment_tick": null, "t_s": null, "side": null, "residual": null,
                 "experiment_id": 3, "unix_ms": 2.0, "raised_tick": 1200,
                 "raised_experiment_id": 3, "raised_side": "upper", "closed_by": "shutdown",

@@ -136,6 +136,7 @@ impl AlarmLog {
     pub fn open(db_path: &Path) -> Result<OpenedLog, AlarmLogError> {
         let conn = connect(db_path)?;
         conn.execute_batch(table::SCHEMA)
+            .and_then(|()| table::migrate(&conn))
             .map_err(err(db_path, "creating the alarm tables"))?;
         let interrupted = table::close_interrupted(&conn).map_err(err(
             db_path,
@@ -259,6 +260,7 @@ impl AlarmLog {
         let record = AlarmRecord {
             id,
             kind: frame.kind,
+            detector: frame.detector,
             state: EpisodeState::Open,
             side: frame.side,
             experiment_id: frame.experiment_id,

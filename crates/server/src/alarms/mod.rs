@@ -19,5 +19,7 @@ pub mod table;
 
 pub use error::AlarmLogError;
 pub use log::{AckError, Acked, AlarmLog, ConditionEnd, OpenedLog};
-pub use record::{AlarmName, AlarmRecord, BandLimits, ClosedBy, EpisodeState, Shelving};
+pub use record::{
+    AlarmName, AlarmRecord, BandLimits, ClosedBy, DetectorName, EpisodeState, Shelving,
+};
 pub use table::Filter;

@@ -46,6 +46,94 @@ impl From<motorlab_fdd::AlarmKind> for AlarmName {
     }
 }
 
+/// The detector behind an alarm: `band` (the paper's), `validity` (the
+/// measurement-invalid alarm) or a `[[detectors]]` name (at most
+/// [`DetectorName::MAX_LEN`] ASCII letters, digits, `-`, `_`, as the configuration
+/// checks). A fixed-size copyable value, so a raise the daemon keeps stays `Copy`.
+#[derive(Clone, Copy, PartialEq, Eq, Hash)]
+pub struct DetectorName {
+    len: u8,
+    bytes: [u8; DetectorName::MAX_LEN],
+}
+
+impl DetectorName {
+    /// The longest name.
+    pub const MAX_LEN: usize = 32;
+    /// The band's alarms.
+    pub const BAND: DetectorName = DetectorName::from_ascii(b"band");
+    /// The measurement-invalid alarm.
+    pub const VALIDITY: DetectorName = DetectorName::from_ascii(b"validity");
+
+    const fn from_ascii(s: &[u8]) -> DetectorName {
+        let mut bytes = [0; DetectorName::MAX_LEN];
+        let mut i = 0;
+        while i < s.len() && i < DetectorName::MAX_LEN {
+            bytes[i] = s[i];
+            i += 1;
+        }
+        DetectorName {
+            len: i as u8,
+            bytes,
+        }
+    }
+
+    /// `s` as a name, if it is one (1 to [`DetectorName::MAX_LEN`] ASCII letters,
+    /// digits, `-`, `_`).
+    pub fn new(s: &str) -> Option<DetectorName> {
+        let ok = !s.is_empty()
+            && s.len() <= DetectorName::MAX_LEN
+            && s.bytes()
+                .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_');
+        ok.then(|| DetectorName::from_ascii(s.as_bytes()))
+    }
+
+    /// The detector of an alarm kind's own alarms: the band's or validity.
+    pub fn of_kind(kind: AlarmName) -> DetectorName {
+        match kind {
+            AlarmName::Residual => DetectorName::BAND,
+            AlarmName::MeasurementInvalid => DetectorName::VALIDITY,
+        }
+    }
+
+    /// The name.
+    pub fn as_str(&self) -> &str {
+        // Only ever made from ASCII (`new`, the constants).
+        std::str::from_utf8(&self.bytes[..usize::from(self.len)]).unwrap_or_default()
+    }
+}
+
+impl std::fmt::Debug for DetectorName {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{:?}", self.as_str())
+    }
+}
+
+impl std::fmt::Display for DetectorName {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl Serialize for DetectorName {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.as_str())
+    }
+}
+
+impl<'de> Deserialize<'de> for DetectorName {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let s = String::deserialize(d)?;
+        DetectorName::new(&s)
+            .ok_or_else(|| serde::de::Error::custom(format!("{s:?} is not a detector name")))
+    }
+}
+
+impl Default for DetectorName {
+    fn default() -> Self {
+        DetectorName::BAND
+    }
+}
+
 /// Who ended an alarm's condition when no clearing did.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -126,6 +214,8 @@ pub struct AlarmRecord {
     pub id: i64,
     /// Which alarm.
     pub kind: AlarmName,
+    /// The detector that raised it.
+    pub detector: DetectorName,
     /// Where it is in its life.
     pub state: EpisodeState,
     /// For a residual raise, the side of the band it left.

@@ -30,7 +30,8 @@ CREATE TABLE IF NOT EXISTS alarms (
     shelved INTEGER NOT NULL,
     acknowledged_by TEXT,
     acknowledged_unix_ms REAL,
-    comment TEXT
+    comment TEXT,
+    detector TEXT NOT NULL DEFAULT 'band'
 );
 CREATE INDEX IF NOT EXISTS alarms_by_time ON alarms (raised_unix_ms, id);
 -- A time range's episodes: those that end in it or later, the open ones last.
@@ -51,7 +52,24 @@ CREATE TABLE IF NOT EXISTS shelvings (
 
 const COLUMNS: &str = "id, kind, state, side, experiment_id, band_lower, band_upper, raised_tick,
     raised_unix_ms, residual_at_raise, peak_abs_r, cleared_tick, cleared_unix_ms, closed_by,
-    ended_unix_ms, latched, shelved, acknowledged_by, acknowledged_unix_ms, comment";
+    ended_unix_ms, latched, shelved, acknowledged_by, acknowledged_unix_ms, comment, detector";
+
+/// Adds what a later daemon keeps to a table an earlier one made: the `detector`
+/// (issue 16; before it, every alarm was the band's or validity's).
+pub(super) fn migrate(conn: &Connection) -> rusqlite::Result<()> {
+    let has_detector = conn
+        .prepare("SELECT 1 FROM pragma_table_info('alarms') WHERE name = 'detector'")?
+        .exists([])?;
+    if !has_detector {
+        conn.execute_batch(
+            "BEGIN;
+             ALTER TABLE alarms ADD COLUMN detector TEXT NOT NULL DEFAULT 'band';
+             UPDATE alarms SET detector = 'validity' WHERE kind = 'measurement_invalid';
+             COMMIT;",
+        )?;
+    }
+    Ok(())
+}
 
 /// Writes `r` whole (a new episode, or any change to one).
 pub(super) fn upsert(conn: &Connection, r: &AlarmRecord) -> rusqlite::Result<()> {
@@ -60,7 +78,7 @@ pub(super) fn upsert(conn: &Connection, r: &AlarmRecord) -> rusqlite::Result<()>
         // for the indexes (alarm_bench).
         "INSERT INTO alarms ({COLUMNS})
          VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17,
-                 ?18, ?19, ?20)
+                 ?18, ?19, ?20, ?21)
          ON CONFLICT (id) DO UPDATE SET state = ?3, peak_abs_r = ?11, cleared_tick = ?12,
              cleared_unix_ms = ?13, closed_by = ?14, ended_unix_ms = ?15,
              acknowledged_by = ?18, acknowledged_unix_ms = ?19, comment = ?20"
@@ -86,6 +104,7 @@ pub(super) fn upsert(conn: &Connection, r: &AlarmRecord) -> rusqlite::Result<()>
         r.acknowledged_by,
         r.acknowledged_unix_ms,
         r.comment,
+        r.detector.as_str(),
     ])?;
     Ok(())
 }
@@ -104,9 +123,11 @@ fn record(row: &Row<'_>) -> rusqlite::Result<AlarmRecord> {
     let side: Option<String> = row.get(3)?;
     let closed_by: Option<String> = row.get(13)?;
     let acknowledged_by: Option<String> = row.get(17)?;
+    let detector: String = row.get(20)?;
     Ok(AlarmRecord {
         id: row.get(0)?,
         kind: AlarmName::parse(&kind).ok_or_else(|| bad(1, "kind"))?,
+        detector: super::record::DetectorName::new(&detector).ok_or_else(|| bad(20, "detector"))?,
         state: EpisodeState::parse(&state).ok_or_else(|| bad(2, "state"))?,
         side: match side.as_deref() {
             None => None,

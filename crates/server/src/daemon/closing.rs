@@ -124,6 +124,7 @@ pub fn close_interrupted(outbox: &Outbox, interrupted: &[AlarmRecord], unix_ms: 
         }
         let raise = Raise {
             kind: r.kind,
+            detector: r.detector,
             tick: r.raised_tick,
             experiment_id: r.experiment_id,
             side: r.side,

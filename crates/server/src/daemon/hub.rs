@@ -11,7 +11,7 @@ use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
-use motorlab_fdd::{AlarmKind, Transition};
+use motorlab_fdd::Transition;
 use motorlab_rt::{EventKind, Sample, StopReason};
 
 use crate::frames;
@@ -133,7 +133,7 @@ fn drain_samples(
         {
             c.episodes.record(&s.out);
         }
-        live.track_residual(s.loop_tick, &s.out);
+        live.track_runs(s.loop_tick, &s.out);
         live.ticks.push(s);
         let w = WireSample {
             loop_tick: s.loop_tick,
@@ -166,23 +166,27 @@ fn drain_samples(
         }
         batch.samples.push(w);
     }
-    // The open residual episode's peak so far, for the API (the log's memory),
+    // Each open residual episode's peak so far, for the API (the log's memory),
     // handed on only when it grew: not a lock of the log every pass.
-    let peak = live
-        .residual_run
-        .and_then(|(start, peak)| {
-            live.raised_at[0]
-                .as_ref()
-                .filter(|a| a.tick == Some(start))
-                .and_then(|a| a.alarm_id)
-                .map(|id| (id, peak))
-        })
-        .filter(|p| live.noted_peak != Some(*p));
-    if peak.is_some() {
-        live.noted_peak = peak;
+    let mut peaks: Vec<(i64, f64)> = Vec::new();
+    for i in 0..live.runs.len() {
+        let run = live.runs[i];
+        let peak = run
+            .current
+            .and_then(|(start, peak)| {
+                live.raised(run.source)
+                    .filter(|a| a.tick == Some(start))
+                    .and_then(|a| a.alarm_id)
+                    .map(|id| (id, peak))
+            })
+            .filter(|p| run.noted != Some(*p));
+        if let Some(p) = peak {
+            live.runs[i].noted = Some(p);
+            peaks.push(p);
+        }
     }
     drop(live);
-    if let Some((id, peak)) = peak {
+    for (id, peak) in peaks {
         d.alarm_log.note_peak(id, peak);
     }
     d.alarm_log.retry();
@@ -224,7 +228,7 @@ fn flush_rows(d: &Daemon) {
 fn handle_event(d: &Daemon, e: motorlab_rt::Event) -> bool {
     match e.kind {
         EventKind::Alarm {
-            alarm,
+            source,
             transition,
             experiment,
             tick,
@@ -232,7 +236,8 @@ fn handle_event(d: &Daemon, e: motorlab_rt::Event) -> bool {
             residual,
         } => {
             let experiment = experiment.map(|id| id as i64);
-            let slot = usize::from(alarm == AlarmKind::MeasurementInvalid);
+            let detector = frames::DetectorName::new(d.setup.detector_name(source))
+                .unwrap_or(frames::DetectorName::BAND);
             let (state, side) = match transition {
                 Transition::Raised(side) => (frames::AlarmState::Raised, side),
                 Transition::Cleared => (frames::AlarmState::Cleared, None),
@@ -248,24 +253,22 @@ fn handle_event(d: &Daemon, e: motorlab_rt::Event) -> bool {
                 side,
                 residual: Some(residual),
                 experiment_id: experiment,
+                detector,
                 ..frames::Alarm::transition(
                     state,
-                    alarm.into(),
+                    source.kind().into(),
                     e.loop_tick,
                     crate::clock::now_ms_f64(),
                 )
             };
-            let peak_of = |live: &super::state::Live, raise: &frames::Raise| {
-                (raise.kind == frames::AlarmName::Residual)
-                    .then(|| live.residual_peak(raise.tick))
-                    .flatten()
-            };
+            let peak_of =
+                |live: &super::state::Live, raise: &frames::Raise| live.peak(source, raise.tick);
             match transition {
                 Transition::Raised(_) => {
                     // A raise never cleared (the detector restarted: an experiment's
                     // start, a re-arm) is closed before the new one.
-                    let superseded = live.raised_at[slot]
-                        .take()
+                    let superseded = live
+                        .take_raised(source)
                         .and_then(|a| a.raise())
                         .map(|r| (r, peak_of(&live, &r)));
                     let band = crate::alarms::BandLimits {
@@ -284,7 +287,7 @@ fn handle_event(d: &Daemon, e: motorlab_rt::Event) -> bool {
                         let mut live = d.live();
                         live.alarms_raised += 1;
                         live.last_raise_tick = Some(e.loop_tick);
-                        live.raised_at[slot] = Some(frame.clone());
+                        live.raised_at.push((source, frame.clone()));
                     }
                     let data = frame.data();
                     let shelved = frame.shelved;
@@ -297,7 +300,7 @@ fn handle_event(d: &Daemon, e: motorlab_rt::Event) -> bool {
                 // An alarm raised in an experiment may clear after it ended.
                 Transition::Cleared => {
                     let mut peak = None;
-                    if let Some(raised) = live.raised_at[slot].take() {
+                    if let Some(raised) = live.take_raised(source) {
                         frame.raised_tick = raised.tick;
                         frame.raised_experiment_id = raised.experiment_id;
                         frame.raised_side = raised.side;

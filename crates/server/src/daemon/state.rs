@@ -12,7 +12,7 @@ use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 
 use motorlab_config::Setup;
 use motorlab_daq::{Card, CardInfo};
-use motorlab_fdd::{AlarmConfig, EpisodeLog, Schedule};
+use motorlab_fdd::{AlarmConfig, AlarmSource, EpisodeLog, Schedule, Side};
 use motorlab_rt::{Command, CommandSender, LoopStatus, SendError, StopReason};
 use tokio::sync::{Notify, broadcast, mpsc};
 
@@ -70,44 +70,96 @@ pub struct Live {
     /// Why the loop stopped, once it has.
     pub loop_stop: Option<String>,
     pub(crate) monitor_origin: u64,
-    /// The raise frame of each alarm (residual, invalid) in force: its clearing
-    /// names the raise it ends, and `hello` tells a new client.
-    pub(super) raised_at: [Option<frames::Alarm>; 2],
+    /// The raise frame of each alarm in force, by its source (the band, validity,
+    /// a sequential detector's side): its clearing names the raise it ends, and
+    /// `hello` tells a new client.
+    pub(super) raised_at: Vec<(AlarmSource, frames::Alarm)>,
     pub(super) recent: VecDeque<WireSample>,
     pub(super) recent_cap: usize,
     /// Ticks drained from the loop and not yet handed to the recorder.
     pub(super) ticks: Vec<motorlab_rt::Sample>,
     /// Whether an alarm raised now is latched (`[residual] latch`).
     pub latch: bool,
-    /// The residual alarm's current run of raised ticks: its first tick and its
-    /// largest |r| (the episode's peak), and the run before it (an episode whose
-    /// clearing the hub handles after the samples that followed it).
-    pub(super) residual_run: Option<(u64, f64)>,
-    pub(super) residual_last_run: Option<(u64, f64)>,
+    /// Each residual alarm's runs of raised ticks (the band's, and each side of
+    /// each sequential detector's), for the episodes' peaks.
+    pub(super) runs: Vec<Run>,
+}
+
+/// One residual alarm's runs of raised ticks: the current one's first tick and
+/// largest |r| (the episode's peak), and the run before it (an episode whose
+/// clearing the hub handles after the samples that followed it).
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Run {
+    pub(super) source: AlarmSource,
+    pub(super) current: Option<(u64, f64)>,
+    pub(super) last: Option<(u64, f64)>,
     /// The last peak handed to the alarm log: its episode and value.
-    pub(super) noted_peak: Option<(i64, f64)>,
+    pub(super) noted: Option<(i64, f64)>,
+}
+
+impl Run {
+    /// The runs a loop with `sequential` detectors keeps.
+    pub(super) fn all(sequential: usize) -> Vec<Run> {
+        let sides = (0..sequential.min(motorlab_fdd::MAX_SEQUENTIAL) as u8).flat_map(|index| {
+            [Side::Upper, Side::Lower].map(|side| AlarmSource::Sequential { index, side })
+        });
+        std::iter::once(AlarmSource::Band)
+            .chain(sides)
+            .map(|source| Run {
+                source,
+                current: None,
+                last: None,
+                noted: None,
+            })
+            .collect()
+    }
 }
 
 impl Live {
-    /// The largest |r| of the residual episode raised at loop tick `raised_tick`,
-    /// as far as the samples handed on so far show it.
-    pub(super) fn residual_peak(&self, raised_tick: u64) -> Option<f64> {
-        [self.residual_run, self.residual_last_run]
-            .into_iter()
+    /// The largest |r| of the episode of `source` raised at loop tick
+    /// `raised_tick`, as far as the samples handed on so far show it.
+    pub(super) fn peak(&self, source: AlarmSource, raised_tick: u64) -> Option<f64> {
+        self.runs
+            .iter()
+            .filter(|r| r.source == source)
+            .flat_map(|r| [r.current, r.last])
             .flatten()
             .find(|(start, _)| *start == raised_tick)
             .map(|(_, peak)| peak)
     }
 
-    /// Follows the residual alarm's runs of raised ticks, sample by sample.
-    pub(super) fn track_residual(&mut self, loop_tick: u64, out: &motorlab_fdd::TickOutput) {
+    /// Follows every residual alarm's runs of raised ticks, sample by sample.
+    pub(super) fn track_runs(&mut self, loop_tick: u64, out: &motorlab_fdd::TickOutput) {
         let abs_r = if out.r.is_finite() { out.r.abs() } else { 0.0 };
-        match (out.residual_alarm.is_some(), self.residual_run.as_mut()) {
-            (true, Some((_, peak))) => *peak = peak.max(abs_r),
-            (true, None) => self.residual_run = Some((loop_tick, abs_r)),
-            (false, Some(_)) => self.residual_last_run = self.residual_run.take(),
-            (false, None) => {}
+        for run in &mut self.runs {
+            let raised = match run.source {
+                AlarmSource::Band => out.residual_alarm.is_some(),
+                AlarmSource::Sequential { index, side } => {
+                    out.sequential.is_raised(usize::from(index), side)
+                }
+                AlarmSource::Validity => false,
+            };
+            match (raised, run.current.as_mut()) {
+                (true, Some((_, peak))) => *peak = peak.max(abs_r),
+                (true, None) => run.current = Some((loop_tick, abs_r)),
+                (false, Some(_)) => run.last = run.current.take(),
+                (false, None) => {}
+            }
         }
+    }
+
+    /// The raise in force of `source`, taken out.
+    pub(super) fn take_raised(&mut self, source: AlarmSource) -> Option<frames::Alarm> {
+        let i = self.raised_at.iter().position(|(s, _)| *s == source)?;
+        Some(self.raised_at.swap_remove(i).1)
+    }
+
+    /// The raise in force of `source`.
+    pub(super) fn raised(&self, source: AlarmSource) -> Option<&frames::Alarm> {
+        self.raised_at
+            .iter()
+            .find(|(s, _)| *s == source)
+            .map(|(_, a)| a)
     }
 }
 
@@ -360,14 +412,13 @@ impl Daemon {
     pub fn close_alarms_and_streams(&self) {
         let raised: Vec<(frames::Raise, Option<f64>)> = {
             let mut live = self.live();
-            let raises: Vec<frames::Raise> = live
-                .raised_at
-                .iter_mut()
-                .filter_map(|slot| slot.take().and_then(|a| a.raise()))
+            let raises: Vec<(AlarmSource, frames::Raise)> = std::mem::take(&mut live.raised_at)
+                .into_iter()
+                .filter_map(|(source, a)| a.raise().map(|r| (source, r)))
                 .collect();
             raises
                 .into_iter()
-                .map(|r| (r, live.residual_peak(r.tick)))
+                .map(|(source, r)| (r, live.peak(source, r.tick)))
                 .collect()
         };
         for (raise, peak) in raised {
@@ -624,7 +675,7 @@ impl Daemon {
             mode: live.mode,
             experiment_id: live.current.as_ref().map(|c| c.id),
             backfill_s: BACKFILL_S,
-            alarms: live.raised_at.iter().flatten().cloned().collect(),
+            alarms: live.raised_at.iter().map(|(_, a)| a.clone()).collect(),
             shelving: None,
         };
         drop(live);

@@ -38,6 +38,7 @@ pub(super) fn alarm_record_fields() -> Value {
     json!({
         "id": {"type": "integer", "minimum": 1},
         "kind": {"enum": ["residual", "measurement_invalid"]},
+        "detector": {"description": "The detector that raised it: band (the paper's threshold band on the residual), validity (the measurement-invalid alarm) or the name of a [[detectors]] entry (a CUSUM, a ramp GLR).", "type": "string", "pattern": "^[A-Za-z0-9_-]{1,32}$"},
         "state": {"description": "open until the episode ends; cleared once it ended (its condition cleared, it was closed by a reset or a shutdown, or a latched one was acknowledged after its condition ended); interrupted when the daemon died while it was open (closed at the next start, closed_by restart). A latched episode whose condition ended but which is not yet acknowledged is open, with cleared_unix_ms set.",
             "enum": ["open", "cleared", "interrupted"]},
         "side": {"description": "For a residual raise, the side of the band it left; else null.", "enum": ["upper", "lower", null]},
@@ -112,6 +113,7 @@ pub(super) fn alarm_fields() -> Value {
         "state": {"description": "raised; cleared (the condition cleared, or the daemon closed the alarm: closed_by); latched: the condition of a latched episode ended (cleared, or closed by a reset) and the episode stays raised until it is acknowledged, when its clearing is sent (latched: true).",
             "enum": ["raised", "cleared", "latched"]},
         "kind": {"enum": ["residual", "measurement_invalid"]},
+        "detector": {"description": "The detector that raised it: band (the paper's threshold band on the residual), validity (the measurement-invalid alarm) or the name of a [[detectors]] entry (a CUSUM, a ramp GLR).", "type": "string", "pattern": "^[A-Za-z0-9_-]{1,32}$"},
         "tick": {"description": "The loop tick of the transition; null for a closing. For a raise, the tick of the sample it was raised at: the samples' alarm flag is set from that tick on.", "type": ["integer", "null"], "minimum": 0},
         "experiment_tick": tick_or_null,
         "t_s": number_or_null,
