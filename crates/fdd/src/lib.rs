@@ -16,6 +16,8 @@
 //!   recompute the estimate, the residual and the alarms;
 //! - [`detector`]: one tick (fault → observer → residual → alarm), the code the
 //!   real-time loop and every offline run share;
+//! - [`diagnosis`]: each alarm episode's fault kind, target, onset, size and
+//!   confidence, from a bank of fault signatures fitted to the whitened residual;
 //! - [`score`](mod@score): detection delays and false alarms against a schedule;
 //! - [`calibrate`]: the band proposed from fault-free runs' residuals.
 //!
@@ -30,6 +32,7 @@ pub mod checkpoint;
 pub mod cusum;
 pub mod design;
 pub mod detector;
+pub mod diagnosis;
 pub mod discretize;
 pub mod error;
 pub mod fault;
@@ -48,6 +51,10 @@ pub use checkpoint::{BadCheckpoint, DetectorState};
 pub use cusum::{Cusum, CusumConfig, CusumEdges, CusumError, Edge};
 pub use design::MotorDesign;
 pub use detector::{Detector, PeriodMismatch, TickOutput};
+pub use diagnosis::{
+    DiagnosedKind, DiagnosedTarget, Diagnoser, Diagnosis, DiagnosisConfig, DiagnosisError,
+    DiagnosisTick,
+};
 pub use discretize::{DiscreteModel, zoh};
 pub use error::DesignError;
 pub use fault::{Fault, Pulse, Schedule, ScheduleError, Target, Window};
