@@ -38,12 +38,20 @@
 //! | sensor pulse      | sensor step at `j` minus one at the end `j₂`      |
 //! | actuator pulse    | actuator step at `j` minus one at `j₂`            |
 //!
+//! Three nuisance regressors are projected out of every fit: a constant and the two
+//! modes of the motor's free response, `C·Adᵏ`. They absorb the observer's error
+//! at the window's start (the whitening starts from `d = 0`, not from the truth) and
+//! a steady residual offset, which model mismatch gives on a real bench (the paper's
+//! band is [−0.15, −0.06]): a constant `r` whitens to a constant plus a free
+//! response, exactly their span. Every size and RSS below is of `Pw` and `Pt`,
+//! `P` the projection away from them.
+//!
 //! For each hypothesis and each onset `j` from [`DiagnosisConfig::min_history_s`]
 //! after the window's start to the raise, the size is `θ = ⟨w,t⟩/⟨t,t⟩` and
 //! `RSS = ‖w‖² − ⟨w,t⟩²/⟨t,t⟩` (sums over valid ticks); the best onset is kept. A
 //! pulse searches its onset likewise and its end over the rest of the window,
 //! leaving at least [`DiagnosisConfig::pulse_min_after_s`] after it. The noise
-//! variance `σ²` is the best fit's `RSS/(n − 3)` (floored at
+//! variance `σ²` is the best fit's `RSS/(n − 6)` (floored at
 //! [`DiagnosisConfig::min_sigma_rad_s`]²), and each hypothesis scores the
 //! log-likelihood `ℓ = −RSS/(2σ²)` (in nats), less
 //! [`DiagnosisConfig::pulse_margin_nats`] for a pulse (its end is one more searched
@@ -51,9 +59,10 @@
 //!
 //! The decision, in order:
 //!
-//! 1. **unknown** if there are fewer than 8 valid ticks, or if the best hypothesis
-//!    explains less than [`DiagnosisConfig::min_evidence_nats`] over "no fault",
-//!    `(‖w‖² − RSS)/(2σ²)` (fault-free noise: nothing to diagnose), or if it leaves
+//! 1. **unknown** if there are fewer than 16 valid ticks (or the nuisance cannot
+//!    be fitted), or if the best hypothesis explains less than
+//!    [`DiagnosisConfig::min_evidence_nats`] over "no fault", `(‖w‖² − RSS)/(2σ²)`
+//!    (fault-free noise: nothing to diagnose), or if it leaves
 //!    a misfit after its onset: the mean square of what it leaves there above
 //!    [`DiagnosisConfig::max_misfit_ratio`] times the noise variance estimated
 //!    independently of any fit (robustly, from the median absolute second
@@ -84,9 +93,9 @@
 //! is why the diagnosis waits [`DiagnosisConfig::after_raise_s`] after the raise.
 //!
 //! Not on the real-time path: `diagnose` allocates a few vectors of the window's
-//! length and does `O(n²)` work on them (`n` = ticks in the window, 501 by default).
+//! length and does `O(n²)` work on them (`n` = ticks in the window, 601 by default).
 
-use nalgebra::{Matrix1x2, Matrix2, Vector2};
+use nalgebra::{Matrix1x2, Matrix2, Matrix3, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -97,7 +106,10 @@ use crate::ObserverDesign;
 pub const MAX_WINDOW_S: f64 = 60.0;
 
 /// Fewer valid ticks than this in the window, and the diagnosis is `unknown`.
-const MIN_VALID_TICKS: usize = 8;
+const MIN_VALID_TICKS: usize = 16;
+
+/// Parameters a fit estimates: onset, end and size, and the three of the nuisance.
+const PARAMETERS: usize = 6;
 
 /// How many ticks before an onset the sensor's reading is averaged over, for the
 /// disconnect test.
@@ -213,14 +225,17 @@ impl Diagnosis {
 #[serde(deny_unknown_fields)]
 pub struct DiagnosisConfig {
     /// History kept before the raise (s). Long enough to hold the onset of the
-    /// slowest fault the band catches: a 0.06 rad/s-per-s sensor ramp crosses the
-    /// paper's ±0.05 band about 1.6 s after its onset, so 2 s by default.
+    /// slowest fault the band catches, plus `min_history_s`: a 0.06 rad/s-per-s
+    /// sensor ramp crosses the paper's ±0.05 band about 1.6 s after its onset, so
+    /// 2.5 s by default.
     pub before_s: f64,
     /// How long after the raise the diagnosis waits for data (s); 0.5 s by default,
     /// a few of the motor's and the observer's time constants (module doc).
     pub after_raise_s: f64,
     /// The earliest onset considered is this long after the window's first tick
-    /// (s), so that an onset has history to stand out from; 0.05 s by default.
+    /// (s), so that an onset has history to stand out from and the nuisance (the
+    /// residual's offset, the observer's initial error) is pinned down before it;
+    /// 0.25 s by default.
     pub min_history_s: f64,
     /// A pulse must end at least this long before the window's last tick (s), so
     /// that its end is seen; 0.05 s by default.
@@ -250,9 +265,9 @@ pub struct DiagnosisConfig {
 impl Default for DiagnosisConfig {
     fn default() -> Self {
         Self {
-            before_s: 2.0,
+            before_s: 2.5,
             after_raise_s: 0.5,
-            min_history_s: 0.05,
+            min_history_s: 0.25,
             pulse_min_after_s: 0.05,
             pulse_margin_nats: 10.0,
             ambiguity_nats: 3.0,
@@ -395,11 +410,35 @@ struct Fit {
     rss: f64,
 }
 
-/// The correlations of `w` with one signature at every onset: `num[j] = ⟨w, t_j⟩`,
-/// `den[j] = ⟨t_j, t_j⟩`, over valid ticks.
+/// The correlations of `w` with one signature at every onset, over valid ticks:
+/// `num[j] = ⟨Pw, t_j⟩` (with the nuisance projected out), `den[j] = ⟨t_j, t_j⟩`
+/// and `nt[j] = Nᵀ·t_j`, `u[j] = G⁻¹·nt[j]`, `q[j] = nt[j]ᵀ·u[j]`, so that
+/// `⟨Pt_j, Pt_j⟩ = den[j] − q[j]`.
 struct Scan {
     num: Vec<f64>,
     den: Vec<f64>,
+    nt: Vec<[f64; 3]>,
+    u: Vec<[f64; 3]>,
+    q: Vec<f64>,
+}
+
+/// The nuisance of a window: `N`'s Gram matrix inverted, `G⁻¹ = (NᵀN)⁻¹`, and
+/// `Nᵀ·w`.
+struct Nuisance {
+    g_inv: Matrix3<f64>,
+    nw: Vector3<f64>,
+}
+
+impl Nuisance {
+    /// `⟨Pw, t⟩` from `⟨w, t⟩` and `Nᵀt`.
+    fn num(&self, num: f64, nt: &Vector3<f64>) -> f64 {
+        num - self.nw.dot(&(self.g_inv * nt))
+    }
+
+    /// `⟨Pt, Pt⟩` from `⟨t, t⟩` and `Nᵀt`.
+    fn den(&self, den: f64, nt: &Vector3<f64>) -> f64 {
+        den - nt.dot(&(self.g_inv * nt))
+    }
 }
 
 /// The diagnoser of one design: built once, its signatures precomputed.
@@ -420,6 +459,8 @@ pub struct Diagnoser {
     sensor_ramp: Vec<f64>,
     actuator_step: Vec<f64>,
     actuator_ramp: Vec<f64>,
+    /// The nuisance regressors at each tick of the window: `[1, C·Adⁱ]`.
+    nuisance: Vec<[f64; 3]>,
 }
 
 impl Diagnoser {
@@ -445,6 +486,14 @@ impl Diagnoser {
                 .collect()
         };
         let ramp = |m: usize| m as f64 * period_s;
+        let mut power = Matrix1x2::new(c[0], c[1]);
+        let nuisance = (0..len)
+            .map(|_| {
+                let row = [1.0, power[0], power[1]];
+                power *= ad;
+                row
+            })
+            .collect();
         Self {
             config,
             period_s,
@@ -459,6 +508,7 @@ impl Diagnoser {
             sensor_ramp: (0..len).map(ramp).collect(),
             actuator_step: motor(&|_| 1.0),
             actuator_ramp: motor(&ramp),
+            nuisance,
         }
     }
 
@@ -527,15 +577,29 @@ impl Diagnoser {
         if n_valid < MIN_VALID_TICKS {
             return None;
         }
-        let energy: f64 = w.iter().map(|x| x * x).sum();
+        // The nuisance: a constant and the free response from an unknown state.
+        let mut gram = Matrix3::zeros();
+        let mut nw = Vector3::zeros();
+        for (i, (&wi, &vi)) in w.iter().zip(&valid).enumerate() {
+            if vi {
+                let row = Vector3::from(self.nuisance[i]);
+                gram += row * row.transpose();
+                nw += row * wi;
+            }
+        }
+        let g_inv = gram.try_inverse()?;
+        let nuisance = Nuisance { g_inv, nw };
+        let raw_energy: f64 = w.iter().map(|x| x * x).sum();
+        let energy = nuisance.den(raw_energy, &nw);
         // Onsets with some history before them, up to the raise.
         let lo = self.min_history.min(raise);
         let hi = raise;
 
-        let sensor_step = self.scan(&w, &valid, &self.sensor_step, lo);
-        let actuator_step = self.scan(&w, &valid, &self.actuator_step, lo);
-        let sensor_ramp = self.scan(&w, &valid, &self.sensor_ramp, lo);
-        let actuator_ramp = self.scan(&w, &valid, &self.actuator_ramp, lo);
+        let scan = |signature: &[f64]| self.scan(&w, &valid, signature, &nuisance, lo);
+        let sensor_step = scan(&self.sensor_step);
+        let actuator_step = scan(&self.actuator_step);
+        let sensor_ramp = scan(&self.sensor_ramp);
+        let actuator_ramp = scan(&self.actuator_ramp);
         let best = |h: Hypothesis, s: &Scan| best_onset(h, s, energy, lo, hi);
         let mut fits: Vec<Fit> = [
             best(Hypothesis::SensorStep, &sensor_step),
@@ -555,14 +619,16 @@ impl Diagnoser {
             ),
         ];
         for (pulse, scan, signature) in pulses {
-            fits.extend(self.best_pulse(pulse, &w, &valid, scan, signature, energy, lo, hi));
+            fits.extend(self.best_pulse(
+                pulse, &w, &valid, scan, signature, &nuisance, energy, lo, hi,
+            ));
         }
         let best_rss = fits.iter().map(|f| f.rss).fold(f64::INFINITY, f64::min);
         if !best_rss.is_finite() {
             return None;
         }
         let floor = cfg.min_sigma_rad_s * cfg.min_sigma_rad_s;
-        let sigma2 = (best_rss / (n_valid - 3) as f64).max(floor);
+        let sigma2 = (best_rss / (n_valid - PARAMETERS) as f64).max(floor);
         let score = |f: &Fit| {
             -f.rss / (2.0 * sigma2)
                 - if f.hypothesis.is_pulse() {
@@ -582,7 +648,7 @@ impl Diagnoser {
             return None;
         }
         let noise2 = robust_variance(&w, &valid).max(floor);
-        if self.misfit(&w, &valid, &top) > cfg.max_misfit_ratio * noise2 {
+        if self.misfit(&w, &valid, &nuisance, &top) > cfg.max_misfit_ratio * noise2 {
             return Some(Diagnosis::unknown(top.onset as u64));
         }
 
@@ -645,23 +711,45 @@ impl Diagnoser {
         (w, valid)
     }
 
-    /// `⟨w, t_j⟩` and `⟨t_j, t_j⟩` for every onset `j ≥ lo` (0 below).
-    fn scan(&self, w: &[f64], valid: &[bool], signature: &[f64], lo: usize) -> Scan {
+    /// The correlations of [`Scan`] for every onset `j ≥ lo` (0 below).
+    fn scan(
+        &self,
+        w: &[f64],
+        valid: &[bool],
+        signature: &[f64],
+        nuisance: &Nuisance,
+        lo: usize,
+    ) -> Scan {
         let n = w.len();
-        let mut num = vec![0.0; n];
-        let mut den = vec![0.0; n];
+        let mut out = Scan {
+            num: vec![0.0; n],
+            den: vec![0.0; n],
+            nt: vec![[0.0; 3]; n],
+            u: vec![[0.0; 3]; n],
+            q: vec![0.0; n],
+        };
         for j in lo..n {
             let (mut a, mut b) = (0.0, 0.0);
-            for ((&wi, &vi), &ti) in w[j..].iter().zip(&valid[j..]).zip(signature) {
+            let mut nt = [0.0; 3];
+            let ticks = w[j..].iter().zip(&valid[j..]).zip(&self.nuisance[j..n]);
+            for (((&wi, &vi), row), &ti) in ticks.zip(signature) {
                 if vi {
                     a += wi * ti;
                     b += ti * ti;
+                    nt[0] += row[0] * ti;
+                    nt[1] += row[1] * ti;
+                    nt[2] += row[2] * ti;
                 }
             }
-            num[j] = a;
-            den[j] = b;
+            let nt_v = Vector3::from(nt);
+            let u = nuisance.g_inv * nt_v;
+            out.num[j] = a - nuisance.nw.dot(&u);
+            out.den[j] = b;
+            out.nt[j] = nt;
+            out.u[j] = u.into();
+            out.q[j] = nt_v.dot(&u);
         }
-        Scan { num, den }
+        out
     }
 
     /// The best pulse of a target: any onset in `lo..=hi`, any end after it that
@@ -678,6 +766,7 @@ impl Diagnoser {
         valid: &[bool],
         step: &Scan,
         signature: &[f64],
+        nuisance: &Nuisance,
         energy: f64,
         lo: usize,
         hi: usize,
@@ -708,7 +797,10 @@ impl Diagnoser {
             let j_hi = hi.min(last_end - d);
             for j in lo..=j_hi {
                 let j2 = j + d;
-                let tt = den(j) - 2.0 * prefix[n - j2] + den(j2);
+                // (nt_j − nt_j2)ᵀ·G⁻¹·(nt_j − nt_j2), G⁻¹ symmetric.
+                let (a, b) = (&step.nt[j], &step.u[j2]);
+                let q = step.q[j] + step.q[j2] - 2.0 * (a[0] * b[0] + a[1] * b[1] + a[2] * b[2]);
+                let tt = den(j) - 2.0 * prefix[n - j2] + den(j2) - q;
                 if tt <= 0.0 {
                     continue;
                 }
@@ -720,16 +812,18 @@ impl Diagnoser {
             }
         }
         let (j, j2, _) = best?;
-        self.refit(hypothesis, w, valid, energy, j, Some(j2))
+        self.refit(hypothesis, w, valid, nuisance, energy, j, Some(j2))
     }
 
     /// A hypothesis fitted exactly at onset `j` (and end, for a pulse) over the
     /// valid ticks.
+    #[allow(clippy::too_many_arguments)]
     fn refit(
         &self,
         hypothesis: Hypothesis,
         w: &[f64],
         valid: &[bool],
+        nuisance: &Nuisance,
         energy: f64,
         onset: usize,
         end: Option<usize>,
@@ -741,14 +835,17 @@ impl Diagnoser {
             theta: 0.0,
             rss: energy,
         };
-        let (mut num, mut den) = (0.0, 0.0);
+        let (mut num, mut den, mut nt) = (0.0, 0.0, Vector3::zeros());
         for i in onset..w.len() {
             if valid[i] {
                 let t = self.signature_at(&fit, i);
                 num += w[i] * t;
                 den += t * t;
+                nt += Vector3::from(self.nuisance[i]) * t;
             }
         }
+        let num = nuisance.num(num, &nt);
+        let den = nuisance.den(den, &nt);
         if den <= 0.0 {
             return None;
         }
@@ -758,11 +855,24 @@ impl Diagnoser {
     }
 
     /// The best fit's mean square misfit from its onset on.
-    fn misfit(&self, w: &[f64], valid: &[bool], fit: &Fit) -> f64 {
+    fn misfit(&self, w: &[f64], valid: &[bool], nuisance: &Nuisance, fit: &Fit) -> f64 {
+        // The nuisance's share given the fault: β = G⁻¹·(Nᵀw − θ·Nᵀt).
+        let mut nt = Vector3::zeros();
+        for (i, _) in valid
+            .iter()
+            .enumerate()
+            .skip(fit.onset)
+            .filter(|(_, v)| **v)
+        {
+            nt += Vector3::from(self.nuisance[i]) * self.signature_at(fit, i);
+        }
+        let beta = nuisance.g_inv * (nuisance.nw - nt * fit.theta);
         let (mut sum, mut count) = (0.0, 0usize);
         for i in fit.onset..w.len() {
             if valid[i] {
-                let e = w[i] - fit.theta * self.signature_at(fit, i);
+                let e = w[i]
+                    - Vector3::from(self.nuisance[i]).dot(&beta)
+                    - fit.theta * self.signature_at(fit, i);
                 sum += e * e;
                 count += 1;
             }
@@ -834,7 +944,7 @@ impl Diagnoser {
 fn best_onset(h: Hypothesis, s: &Scan, energy: f64, lo: usize, hi: usize) -> Option<Fit> {
     let mut best: Option<Fit> = None;
     for j in lo..=hi.min(s.num.len().saturating_sub(1)) {
-        let den = s.den[j];
+        let den = s.den[j] - s.q[j];
         if den <= 0.0 {
             continue;
         }

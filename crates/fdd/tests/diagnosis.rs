@@ -11,7 +11,7 @@
 //! - An actuator step `a` settles `r` at 0.408·a (the observer's error dynamics):
 //!   0.2 V crosses 0.05 after ~0.07 s, 1 V after ~0.02 s; 0.2, 0.5, −1 V.
 //! - A sensor ramp `s` grows `r` as ≈ 0.49·s·t: 0.06 rad/s per s crosses after
-//!   ~1.6 s (the slowest: why the history kept is 2 s), 0.24 after ~0.35 s.
+//!   ~1.6 s (the slowest: why the history kept is 2.5 s), 0.24 after ~0.35 s.
 //! - An actuator ramp `b` grows `r` as ≈ 0.408·b·(t − 0.07 s): 0.2 V/s crosses
 //!   after ~0.7 s, 1 V/s after ~0.2 s; 0.2, 0.5, −1 V per s.
 //! - Pulses of 0.25 s (at 3 s and 6 s, two episodes a run): sensor 0.15, 0.3,
@@ -295,6 +295,99 @@ fn invalid_ticks_are_skipped() {
     assert!((dx.magnitude.unwrap() - 0.5).abs() < 1e-9, "{dx:?}");
 }
 
+// A steady residual offset, as model mismatch gives on the bench (the paper's band
+// is [−0.15, −0.06]), does not disturb the diagnosis: the nuisance absorbs it. Here
+// a sensor bias of −0.2 rad/s from the start holds r at g·(−0.2) ≈ −0.1 rad/s, the
+// band is moved to sit around it, and a fault comes at 3 s.
+#[test]
+fn a_steady_residual_offset_is_absorbed() {
+    let design = paper_design();
+    let m = *design.discrete();
+    let d = diagnoser();
+    let mut alarm = band_alarm();
+    alarm.band = Band {
+        lower: -0.1 - 0.05,
+        upper: -0.1 + 0.05,
+    };
+    alarm.arm_after_s = 1.0;
+    let bias = Fault::Abrupt {
+        target: Target::Sensor,
+        start_s: 0.0,
+        end_s: None,
+        magnitude: -0.2,
+    };
+    let cases = [
+        (
+            Fault::Abrupt {
+                target: Target::Sensor,
+                start_s: ONSET_S,
+                end_s: None,
+                magnitude: 0.3,
+            },
+            DiagnosedKind::Abrupt,
+            DiagnosedTarget::Sensor,
+        ),
+        (
+            Fault::Abrupt {
+                target: Target::Actuator,
+                start_s: ONSET_S,
+                end_s: None,
+                magnitude: 0.5,
+            },
+            DiagnosedKind::Abrupt,
+            DiagnosedTarget::Actuator,
+        ),
+        (
+            Fault::Incipient {
+                target: Target::Actuator,
+                start_s: ONSET_S,
+                end_s: None,
+                slope_per_s: 0.5,
+            },
+            DiagnosedKind::Incipient,
+            DiagnosedTarget::Actuator,
+        ),
+    ];
+    for (fault, kind, target) in cases {
+        for seed in 0..5 {
+            let mut det = Detector::new(&design.observer, alarm);
+            det.start(FaultInjector::new(&[bias.clone(), fault.clone()], TS))
+                .unwrap();
+            let normal = Normal::new(0.0, NOISE_RAD_S).unwrap();
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let mut x = nalgebra::Vector2::zeros();
+            let mut run = Run {
+                ticks: Vec::new(),
+                raises: Vec::new(),
+            };
+            for k in 0..(DURATION_S / TS) as u64 {
+                let out = det.step((m.C * x)[0] + normal.sample(&mut rng), VOLTAGE_V);
+                x = m.Ad * x + m.Bd * out.u_applied;
+                run.ticks.push(DiagnosisTick {
+                    r: out.r,
+                    y: out.y,
+                    y_hat: out.y_hat,
+                    u_command_v: VOLTAGE_V,
+                });
+                if let Some(Transition::Raised(_)) = out.residual_event {
+                    run.raises.push(k);
+                }
+            }
+            assert!(run.raises[0] >= ONSET_TICK, "{:?}: {:?}", fault, run.raises);
+            let dx = diagnose(&d, &run, run.raises[0]);
+            assert_eq!(
+                (dx.kind, dx.target),
+                (kind, target),
+                "{fault:?} seed {seed}: {dx:?}"
+            );
+            assert!(dx.onset_tick.abs_diff(ONSET_TICK) <= 10, "{dx:?}");
+            let want = size_of(&fault);
+            let got = dx.magnitude.or(dx.slope_per_s).unwrap();
+            assert!((got - want).abs() <= 0.05 * want.abs(), "{got} vs {want}");
+        }
+    }
+}
+
 #[test]
 fn settings_are_checked_naming_the_key() {
     let ok = DiagnosisConfig::default();
@@ -328,7 +421,7 @@ fn settings_are_checked_naming_the_key() {
     };
     assert_eq!(bad.validate().unwrap_err().field(), "min_history_s");
     let d = Diagnoser::new(&paper_design().observer, ok);
-    assert_eq!((d.ticks_before(), d.ticks_after()), (400, 100));
+    assert_eq!((d.ticks_before(), d.ticks_after()), (500, 100));
 }
 
 #[test]
