@@ -9,7 +9,10 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use motorlab_config::{CardSetup, Setup};
 use motorlab_daq::{Daq, SimCard};
-use motorlab_fdd::{AlarmEpisode, EpisodeLog, Scenario, Schedule, Score, score};
+use motorlab_fdd::{
+    AlarmEpisode, Diagnoser, DiagnosisConfig, DiagnosisTick, EpisodeLog, Scenario, Schedule, Score,
+    score,
+};
 use motorlab_rt::{card_limits, prepare, run_prepared};
 use serde_json::{Value, json};
 
@@ -34,8 +37,14 @@ pub struct Outcome {
     /// The voltage applied: the schedule's, else `[loop] voltage_v`.
     pub voltage_v: f64,
     pub ticks: u64,
+    /// The band's and the measurement-invalid alarm's episodes.
     pub episodes: Vec<AlarmEpisode>,
+    /// The band's score.
     pub score: Score,
+    /// Every detector's episodes.
+    pub log: EpisodeLog,
+    /// Each tick as the diagnosis reads it.
+    pub ticks_seen: Vec<DiagnosisTick>,
 }
 
 /// Runs `schedule` on the simulated card of `setup`; `on_tick` sees every tick.
@@ -64,8 +73,17 @@ pub fn simulate(
     )?;
     let voltage_v = prepared.voltage_v();
     let mut log = EpisodeLog::new();
+    let mut ticks_seen = Vec::new();
     let ticks = run_prepared(&mut engine, prepared, |out| {
         log.record(out);
+        ticks_seen.push(DiagnosisTick {
+            r: out.r,
+            y: out.y,
+            y_hat: out.y_hat,
+            // The observer was fed the command, before any actuator fault: the
+            // experiment's constant voltage.
+            u_command_v: voltage_v,
+        });
         on_tick(out);
     })?;
     let period_s = setup.design.period_s();
@@ -80,6 +98,8 @@ pub fn simulate(
         ticks,
         episodes: log.episodes().to_vec(),
         score,
+        log,
+        ticks_seen,
     })
 }
 
@@ -135,7 +155,7 @@ pub fn run(args: &Args) -> Result<()> {
     if args.json {
         println!(
             "{}",
-            report_json(name, period_s, voltage_v, &schedule, &outcome)
+            report_json(&setup, name, period_s, voltage_v, &schedule, &outcome)
         );
     } else {
         print!(
@@ -148,6 +168,7 @@ pub fn run(args: &Args) -> Result<()> {
 
 /// The JSON object of `simulate --json`: the scenario's name and the run's scoring.
 pub fn report_json(
+    setup: &Setup,
     scenario: Option<&str>,
     period_s: f64,
     voltage_v: f64,
@@ -163,6 +184,38 @@ pub fn report_json(
         &o.score,
     );
     v["scenario"] = json!(scenario);
+    let names: Vec<String> = setup.detectors.iter().map(|d| d.name.clone()).collect();
+    v["detectors"] = motorlab_run::report::detectors_json(
+        period_s,
+        schedule,
+        &o.log,
+        &names,
+        setup.config.scoring.settle_s,
+    );
+    // Each alarm's diagnosis, from the ticks around its raise.
+    let diagnoser = Diagnoser::new(&setup.design.observer, DiagnosisConfig::default());
+    let diagnose = |alarm: &mut Value| {
+        let Some(raise) = alarm["start_tick"].as_u64() else {
+            return;
+        };
+        if alarm["kind"] != "residual" {
+            return;
+        }
+        let first = raise.saturating_sub(diagnoser.ticks_before() as u64);
+        let last = (raise + diagnoser.ticks_after() as u64 + 1).min(o.ticks_seen.len() as u64);
+        let window = &o.ticks_seen[first as usize..last.max(first) as usize];
+        alarm["diagnosis"] = json!(diagnoser.diagnose(first, window, raise, None));
+    };
+    if let Some(alarms) = v["alarms"].as_array_mut() {
+        alarms.iter_mut().for_each(diagnose);
+    }
+    if let Some(detectors) = v["detectors"].as_object_mut() {
+        for d in detectors.values_mut() {
+            if let Some(alarms) = d["alarms"].as_array_mut() {
+                alarms.iter_mut().for_each(diagnose);
+            }
+        }
+    }
     v
 }
 

@@ -61,7 +61,50 @@ pub fn episode_json(e: &AlarmEpisode, period_s: f64) -> Value {
         "end_s": e.end_tick.map(|t| t as f64 * period_s),
         "side": e.side.map(|s| s.as_str()),
         "kind": e.kind,
+        "detector": match (e.detector, e.kind) {
+            (Some(_), _) => "sequential",
+            (None, motorlab_fdd::AlarmKind::Residual) => "band",
+            (None, motorlab_fdd::AlarmKind::MeasurementInvalid) => "validity",
+        },
     })
+}
+
+/// Each `[[detectors]]` entry's scoring of a run, by name (`names` in list
+/// order): its alarms with the measurement-invalid ones (either tells the operator
+/// that something is wrong), the detection of each fault and its false alarms, as
+/// [`scoring_json`] gives the band's.
+pub fn detectors_json(
+    period_s: f64,
+    schedule: &Schedule,
+    log: &motorlab_fdd::EpisodeLog,
+    names: &[String],
+    settle_s: f64,
+) -> Value {
+    let mut out = serde_json::Map::new();
+    for (i, name) in names.iter().enumerate() {
+        let episodes = log.episodes_of(Some(i as u8));
+        let score = motorlab_fdd::score(schedule, period_s, &episodes, settle_s);
+        let alarms: Vec<Value> = episodes
+            .iter()
+            .map(|e| {
+                let mut v = episode_json(e, period_s);
+                if e.detector.is_some() {
+                    v["detector"] = json!(name);
+                }
+                v
+            })
+            .collect();
+        out.insert(
+            name.clone(),
+            json!({
+                "alarms": alarms,
+                "faults": score.faults,
+                "false_alarms": score.false_alarms,
+                "false_alarm_starts_s": score.false_alarm_starts_s,
+            }),
+        );
+    }
+    Value::Object(out)
 }
 
 /// `period_s, ticks, voltage_v, schedule, alarms, faults, false_alarms,

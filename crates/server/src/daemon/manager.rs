@@ -130,20 +130,23 @@ async fn run_experiment(d: &Daemon, q: Queued, lifecycle: &mut mpsc::UnboundedRe
         Outcome::Finished(ticks) => {
             let scoring = {
                 let live = d.live();
-                let episodes = live
+                let log = live
                     .current
                     .as_ref()
-                    .map(|c| c.episodes.episodes().to_vec())
+                    .map(|c| c.episodes.clone())
                     .unwrap_or_default();
-                let score = motorlab_fdd::score(
-                    &schedule,
-                    d.period_s,
-                    &episodes,
-                    d.setup.config.scoring.settle_s,
+                drop(live);
+                let episodes = log.episodes();
+                let settle_s = d.setup.config.scoring.settle_s;
+                let score = motorlab_fdd::score(&schedule, d.period_s, episodes, settle_s);
+                let mut v = motorlab_run::report::scoring_json(
+                    d.period_s, ticks, voltage_v, &schedule, episodes, &score,
                 );
-                motorlab_run::report::scoring_json(
-                    d.period_s, ticks, voltage_v, &schedule, &episodes, &score,
-                )
+                let names: Vec<String> = d.setup.detectors.iter().map(|x| x.name.clone()).collect();
+                v["detectors"] = motorlab_run::report::detectors_json(
+                    d.period_s, &schedule, &log, &names, settle_s,
+                );
+                v
             };
             d.recorder.score(id, scoring.clone());
             pending_score = Some(scoring);

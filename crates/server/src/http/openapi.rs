@@ -116,7 +116,15 @@ fn webhooks() -> Value {
         "alarms": {"type": "array", "items": {"type": "object"}},
         "faults": {"type": "array", "items": {"type": "object"}},
         "false_alarms": {"type": "integer", "minimum": 0},
-        "false_alarm_starts_s": {"type": "array", "items": {"type": "number"}}
+        "false_alarm_starts_s": {"type": "array", "items": {"type": "number"}},
+        "detectors": {"type": "object",
+            "description": "Each [[detectors]] entry's scoring by its name: its alarms with the measurement-invalid ones, the detection of each fault, its false alarms (the fields above are the band's).",
+            "additionalProperties": all_required(json!({
+                "alarms": {"type": "array", "items": {"type": "object"}},
+                "faults": {"type": "array", "items": {"type": "object"}},
+                "false_alarms": {"type": "integer", "minimum": 0},
+                "false_alarm_starts_s": {"type": "array", "items": {"type": "number"}}
+            }))}
     }));
     let finished = {
         let fields = json!({

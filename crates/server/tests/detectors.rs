@@ -1,0 +1,158 @@
+//! Sequential detectors beside the band (issue 16), as a user of the daemon sees
+//! them, on real sockets of 127.0.0.1: a `[[detectors]]` ramp GLR raises on the
+//! paper's incipient fault before the band does, and its alarm says so everywhere
+//! an alarm is told: the stream's frame, the webhook, the alarm log and the
+//! experiment's score. Every wait is for a condition (a final state, a webhook).
+
+use std::sync::{Arc, Mutex};
+
+use futures_util::StreamExt;
+use serde_json::{Value, json};
+use tokio_tungstenite::tungstenite::Message;
+
+mod common;
+use common::{Receiver, WAIT, poll};
+
+/// A ramp GLR and a CUSUM tuned for the default configuration's noise.
+const DETECTORS: &str = r#"
+[[detectors]]
+kind = "glr-ramp"
+name = "ramp"
+sigma_rad_s = 0.005
+window = 200
+threshold = 20.0
+
+[[detectors]]
+kind = "cusum"
+name = "cusum"
+sigma_rad_s = 0.005
+threshold_h = 12.5
+"#;
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_ramp_glr_raises_before_the_band_and_every_alarm_names_its_detector() {
+    let receiver = Receiver::start().await;
+    let d = common::daemon(&format!("{}\n{DETECTORS}", receiver.config())).await;
+    let api = d.api();
+    let url = api.base.replacen("http://", "ws://", 1) + "/ws";
+    let (mut ws, _) = tokio_tungstenite::connect_async(url).await.unwrap();
+    // The raises, as they arrive (samples frames are skipped).
+    let kept: Arc<Mutex<Vec<Value>>> = Arc::default();
+    let into = Arc::clone(&kept);
+    let reader = tokio::spawn(async move {
+        while let Some(Ok(m)) = ws.next().await {
+            if let Message::Text(t) = m {
+                let v: Value = serde_json::from_str(&t).unwrap();
+                if v["type"] == "alarm" && v["state"] == "raised" {
+                    into.lock().unwrap().push(v);
+                }
+            }
+        }
+    });
+
+    let done = d
+        .run(json!({"duration_s": 5.0, "faults": [
+            {"kind": "incipient", "target": "sensor", "start_s": 2.0, "slope_per_s": 0.12}
+        ]}))
+        .await;
+    assert_eq!(done["state"], "finished", "{done}");
+
+    // The stream: a raise of each detector, the GLR's first.
+    let raises: Vec<Value> = poll("a raise from the band and the ramp GLR", WAIT, async || {
+        let raises = kept.lock().unwrap().clone();
+        let names: Vec<&str> = raises
+            .iter()
+            .filter_map(|r| r["detector"].as_str())
+            .collect();
+        if names.contains(&"band") && names.contains(&"ramp") {
+            Ok(raises)
+        } else {
+            Err(format!("{raises:?}"))
+        }
+    })
+    .await;
+    reader.abort();
+    let tick_of = |name: &str| {
+        raises
+            .iter()
+            .find(|r| r["detector"] == name)
+            .and_then(|r| r["experiment_tick"].as_u64())
+            .unwrap()
+    };
+    let (ramp, band) = (tick_of("ramp"), tick_of("band"));
+    assert!(
+        ramp >= 400,
+        "no GLR alarm before the fault's onset at tick 400: {ramp}"
+    );
+    assert!(ramp < band, "the GLR at tick {ramp}, the band at {band}");
+
+    // The score: the band's fields as before, each detector's under its name.
+    let score = &done["score"];
+    let delay = |v: &Value| v["faults"][0]["delay_s"].as_f64().unwrap();
+    assert!(delay(&score["detectors"]["ramp"]) < delay(score), "{score}");
+    assert!(
+        score["detectors"]["cusum"]["faults"][0]["delay_s"].is_number(),
+        "{score}"
+    );
+
+    // The alarm log and the webhooks name the detector too.
+    let (status, page) = api.get("/api/alarms?limit=500").await;
+    assert_eq!(status, 200);
+    let logged: Vec<&str> = page["items"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|a| a["detector"].as_str())
+        .collect();
+    assert!(
+        logged.contains(&"ramp") && logged.contains(&"band"),
+        "{page}"
+    );
+    receiver
+        .wait_body("the GLR's alarm.raised", |b| {
+            b["type"] == "alarm.raised" && b["data"]["detector"] == "ramp"
+        })
+        .await;
+}
+
+// A broken `[[detectors]]` entry is refused at load with one message naming the
+// entry and the key.
+#[test]
+fn a_broken_detector_entry_is_named() {
+    let cases = [
+        (
+            "[[detectors]]\nkind = \"glr-ramp\"\nname = \"r\"\nsigma_rad_s = 0.005\nwindow = 0\nthreshold = 20.0\n",
+            "detectors[0] (\"r\").window = 0",
+        ),
+        (
+            "[[detectors]]\nkind = \"cusum\"\nname = \"c\"\nsigma_rad_s = 0.005\n",
+            "detectors[0] (\"c\"): neither threshold_h nor arl0_h",
+        ),
+        (
+            "[[detectors]]\nkind = \"cusum\"\nname = \"band\"\nsigma_rad_s = 0.005\nthreshold_h = 5.0\n",
+            "detectors[0].name = \"band\": reserved",
+        ),
+        (
+            "[[detectors]]\nkind = \"cusum\"\nname = \"c\"\nsigma_rad_s = -1.0\nthreshold_h = 5.0\n",
+            "detectors[0] (\"c\").sigma_rad_s = -1",
+        ),
+        (
+            "[[detectors]]\nkind = \"cusum\"\nname = \"c\"\nsigma_rad_s = 0.005\narl0_h = 0.0\n",
+            "detectors[0] (\"c\").arl0_h = 0",
+        ),
+        (
+            "[[detectors]]\nkind = \"wavelet\"\nname = \"w\"\n",
+            "unknown variant `wavelet`",
+        ),
+    ];
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/default.toml");
+    let base = std::fs::read_to_string(&path).unwrap();
+    for (extra, want) in cases {
+        let err = motorlab_config::parse(&format!("{base}\n{extra}"), &path).unwrap_err();
+        assert!(
+            err.message.contains(want),
+            "{want:?} not in {:?}",
+            err.message
+        );
+    }
+}
