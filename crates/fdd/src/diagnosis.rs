@@ -229,8 +229,14 @@ pub struct DiagnosisConfig {
     /// sensor ramp crosses the paper's ±0.05 band about 1.6 s after its onset, so
     /// 2.5 s by default.
     pub before_s: f64,
-    /// How long after the raise the diagnosis waits for data (s); 0.5 s by default,
-    /// a few of the motor's and the observer's time constants (module doc).
+    /// How long after the raise the diagnosis waits for data (s); 1.5 s by default.
+    /// A few of the motor's and the observer's time constants (module doc) tell an
+    /// actuator step from a sensor ramp; a sequential detector raises on a slow
+    /// sensor ramp so early (0.1 s after its onset for the paper's) that its bend
+    /// against an actuator ramp needs longer: `motorlab evaluate` measured the
+    /// paper's ramp ambiguous in 40–50 % of a GLR's and a CUSUM's alarms at 0.5 s,
+    /// 15 % at 1.5 s (and 1.0 s ends on a 1 s disconnect's reconnection, which no
+    /// signature fits).
     pub after_raise_s: f64,
     /// The earliest onset considered is this long after the window's first tick
     /// (s), so that an onset has history to stand out from and the nuisance (the
@@ -266,7 +272,7 @@ impl Default for DiagnosisConfig {
     fn default() -> Self {
         Self {
             before_s: 2.5,
-            after_raise_s: 0.5,
+            after_raise_s: 1.5,
             min_history_s: 0.25,
             pulse_min_after_s: 0.05,
             pulse_margin_nats: 10.0,

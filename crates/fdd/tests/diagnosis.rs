@@ -421,7 +421,7 @@ fn settings_are_checked_naming_the_key() {
     };
     assert_eq!(bad.validate().unwrap_err().field(), "min_history_s");
     let d = Diagnoser::new(&paper_design().observer, ok);
-    assert_eq!((d.ticks_before(), d.ticks_after()), (500, 100));
+    assert_eq!((d.ticks_before(), d.ticks_after()), (500, 300));
 }
 
 #[test]

@@ -5,6 +5,7 @@
 
 mod bench;
 mod daemon;
+mod evaluate;
 mod model;
 mod simulate;
 
@@ -54,6 +55,31 @@ enum Command {
         /// Write every tick to this CSV file: t_s,u_v,y,y_hat,r,alarm.
         #[arg(long)]
         csv: Option<PathBuf>,
+    },
+    /// Evaluate every detector of a configuration on its simulated card: false
+    /// alarms per hour on fault-free noise, then a grid of faults (each kind, on the
+    /// sensor and the actuator, at several sizes) with detection delays and the
+    /// diagnosis of each alarm against the truth. Seeded Monte Carlo on every core.
+    Evaluate {
+        /// Configuration file (TOML).
+        #[arg(long, short)]
+        config: PathBuf,
+        /// Seeds per scenario of the grid.
+        #[arg(long, default_value_t = 20)]
+        runs: usize,
+        /// The first noise seed (runs use seed, seed + 1, …).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Hours of fault-free monitoring simulated for the false-alarm rates.
+        #[arg(long, default_value_t = 10.0)]
+        hours: f64,
+        /// Print one JSON object instead of text.
+        #[arg(long)]
+        json: bool,
+        /// Write SVG figures into this directory: delay against fault size, the
+        /// trade-off of delay against false alarms, the confusion matrices.
+        #[arg(long)]
+        plot: Option<PathBuf>,
     },
     /// Validate a configuration file and explain what it sets up.
     CheckConfig {
@@ -128,6 +154,21 @@ fn main() -> ExitCode {
             schedule,
             json,
             csv,
+        }),
+        Command::Evaluate {
+            config,
+            runs,
+            seed,
+            hours,
+            json,
+            plot,
+        } => evaluate::run(&evaluate::Args {
+            config,
+            runs,
+            seed,
+            hours,
+            json,
+            plot,
         }),
         Command::CheckConfig { file } => model::check_config(&file),
         Command::Run {
