@@ -1,20 +1,22 @@
 //! `motorlab evaluate` as a user runs it: a small seeded evaluation of the default
-//! configuration with a ramp GLR and a CUSUM beside the band, its JSON read back as
-//! a tool would, its SVG figures, and its reproducibility.
+//! configuration with a ramp GLR, a CUSUM and a CUSUM given `arl0_h` beside the
+//! band, its JSON read back as a tool would, its SVG figures, and its
+//! reproducibility.
 
 mod util;
 
 use serde_json::Value;
 use util::{fails, ok_json, repo};
 
-/// The default configuration with two detectors, as a file.
+/// The default configuration with three detectors, one calibrated from `arl0_h`,
+/// as a file.
 fn config(dir: &std::path::Path) -> std::path::PathBuf {
     let base = std::fs::read_to_string(repo("config/default.toml")).unwrap();
     let path = dir.join("detectors.toml");
     std::fs::write(
         &path,
         format!(
-            "{base}\n[[detectors]]\nkind = \"glr-ramp\"\nname = \"ramp\"\nsigma_rad_s = 0.005\nwindow = 200\nthreshold = 20.0\n\n[[detectors]]\nkind = \"cusum\"\nname = \"cusum\"\nsigma_rad_s = 0.005\narl0_h = 100.0\n"
+            "{base}\n[[detectors]]\nkind = \"glr-ramp\"\nname = \"ramp\"\nsigma_rad_s = 0.005\nwindow = 200\nthreshold = 20.0\n\n[[detectors]]\nkind = \"cusum\"\nname = \"cusum\"\nsigma_rad_s = 0.005\nthreshold_h = 12.5\n\n[[detectors]]\nkind = \"cusum\"\nname = \"arl\"\nsigma_rad_s = 0.005\narl0_h = 100.0\n"
         ),
     )
     .unwrap();
@@ -40,7 +42,7 @@ fn an_evaluation_reports_every_detector_on_every_scenario_with_figures() {
     let cfg = config(dir.path());
     let plots = dir.path().join("plots");
     let v = evaluate(&cfg, Some(&plots));
-    let names = ["band", "ramp", "cusum"];
+    let names = ["band", "ramp", "cusum", "arl"];
 
     // The false-alarm side: every detector, its rate from the hours measured; the
     // CUSUM's threshold calibrated from its arl0_h.

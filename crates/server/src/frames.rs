@@ -48,6 +48,8 @@ pub enum Frame {
     AlarmAcknowledged(AlarmAcknowledged),
     /// Shelving started, was replaced, ended or expired.
     Shelving(ShelvingFrame),
+    /// An alarm episode was diagnosed.
+    AlarmDiagnosed(AlarmDiagnosed),
 }
 
 impl Frame {
@@ -62,11 +64,12 @@ impl Frame {
             Frame::Stopped(_) => "stopped",
             Frame::AlarmAcknowledged(_) => "alarm_acknowledged",
             Frame::Shelving(_) => "shelving",
+            Frame::AlarmDiagnosed(_) => "alarm_diagnosed",
         }
     }
 
     /// Every `type` a frame can have: what the AsyncAPI document must describe.
-    pub const TYPES: [&'static str; 8] = [
+    pub const TYPES: [&'static str; 9] = [
         "hello",
         "samples",
         "alarm",
@@ -75,6 +78,7 @@ impl Frame {
         "stopped",
         "alarm_acknowledged",
         "shelving",
+        "alarm_diagnosed",
     ];
 }
 
@@ -298,6 +302,14 @@ impl Alarm {
 /// also the data of the `alarm.acknowledged` webhook event.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct AlarmAcknowledged {
+    /// The episode as the log has it now.
+    pub alarm: AlarmRecord,
+}
+
+/// `alarm_diagnosed`: an alarm episode's diagnosis was made (once the samples
+/// after its raise were in): its record in the alarm log, `diagnosis` set.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct AlarmDiagnosed {
     /// The episode as the log has it now.
     pub alarm: AlarmRecord,
 }

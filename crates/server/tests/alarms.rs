@@ -151,7 +151,13 @@ async fn a_monitoring_alarm_is_listed_after_a_restart_with_its_samples() {
         .await
         .unwrap();
     let api = Api::of(&server);
-    let listed = alarms(&api, "?state=cleared").await;
+    let mut listed = alarms(&api, "?state=cleared").await;
+    // Its diagnosis may have come after the read above (it waits for the samples
+    // after the raise, or for the stop): the rest is as it was.
+    let mut cleared = cleared.clone();
+    for a in listed.iter_mut().chain([&mut cleared]) {
+        a.as_object_mut().unwrap().remove("diagnosis");
+    }
     assert_eq!(listed, vec![cleared.clone()], "after the restart");
     let (status, one) = api.get(&format!("/api/alarms/{id}")).await;
     assert_eq!(status, 200, "{one}");

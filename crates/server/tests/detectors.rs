@@ -2,7 +2,8 @@
 //! them, on real sockets of 127.0.0.1: a `[[detectors]]` ramp GLR raises on the
 //! paper's incipient fault before the band does, and its alarm says so everywhere
 //! an alarm is told: the stream's frame, the webhook, the alarm log and the
-//! experiment's score. Every wait is for a condition (a final state, a webhook).
+//! experiment's score; each residual alarm is diagnosed. Every wait is for a
+//! condition (a final state, a frame, a webhook).
 
 use std::sync::{Arc, Mutex};
 
@@ -14,7 +15,7 @@ mod common;
 use common::{Receiver, WAIT, poll};
 
 /// A ramp GLR and a CUSUM tuned for the default configuration's noise.
-const DETECTORS: &str = r#"
+pub const DETECTORS: &str = r#"
 [[detectors]]
 kind = "glr-ramp"
 name = "ramp"
@@ -43,7 +44,9 @@ async fn a_ramp_glr_raises_before_the_band_and_every_alarm_names_its_detector() 
         while let Some(Ok(m)) = ws.next().await {
             if let Message::Text(t) = m {
                 let v: Value = serde_json::from_str(&t).unwrap();
-                if v["type"] == "alarm" && v["state"] == "raised" {
+                if (v["type"] == "alarm" && v["state"] == "raised")
+                    || v["type"] == "alarm_diagnosed"
+                {
                     into.lock().unwrap().push(v);
                 }
             }
@@ -59,7 +62,13 @@ async fn a_ramp_glr_raises_before_the_band_and_every_alarm_names_its_detector() 
 
     // The stream: a raise of each detector, the GLR's first.
     let raises: Vec<Value> = poll("a raise from the band and the ramp GLR", WAIT, async || {
-        let raises = kept.lock().unwrap().clone();
+        let raises: Vec<Value> = kept
+            .lock()
+            .unwrap()
+            .iter()
+            .filter(|f| f["type"] == "alarm")
+            .cloned()
+            .collect();
         let names: Vec<&str> = raises
             .iter()
             .filter_map(|r| r["detector"].as_str())
@@ -71,7 +80,29 @@ async fn a_ramp_glr_raises_before_the_band_and_every_alarm_names_its_detector() 
         }
     })
     .await;
+    // Each residual alarm is diagnosed once the samples after its raise are in:
+    // the GLR's says a sensor ramp (or cannot tell sensor from actuator), since
+    // when, and how steep.
+    let ramp_id = raises.iter().find(|r| r["detector"] == "ramp").unwrap()["alarm_id"].clone();
+    let diagnosed = poll("the GLR's alarm diagnosed", WAIT, async || {
+        kept.lock()
+            .unwrap()
+            .iter()
+            .find(|f| f["type"] == "alarm_diagnosed" && f["alarm"]["id"] == ramp_id)
+            .cloned()
+            .ok_or_else(|| "not yet".to_string())
+    })
+    .await;
     reader.abort();
+    let x = &diagnosed["alarm"]["diagnosis"];
+    assert_eq!(x["kind"], "incipient", "{diagnosed}");
+    assert!(x["target"] == "sensor" || x["target"] == "ambiguous", "{x}");
+    let slope = x["slope_per_s"].as_f64().unwrap();
+    if x["target"] == "sensor" {
+        assert!((slope - 0.12).abs() < 0.03, "{x}");
+    }
+    let before = x["onset_before_raise_s"].as_f64().unwrap();
+    assert!((0.0..0.5).contains(&before), "{x}");
     let tick_of = |name: &str| {
         raises
             .iter()
@@ -139,6 +170,10 @@ fn a_broken_detector_entry_is_named() {
         (
             "[[detectors]]\nkind = \"cusum\"\nname = \"c\"\nsigma_rad_s = 0.005\narl0_h = 0.0\n",
             "detectors[0] (\"c\").arl0_h = 0",
+        ),
+        (
+            "[[detectors]]\nkind = \"cusum\"\nname = \"c\"\nsigma_rad_s = 0.005\nthreshold_h = 5.0\n[[detectors]]\nkind = \"cusum\"\nname = \"c\"\nsigma_rad_s = 0.005\nthreshold_h = 6.0\n",
+            "detectors[1].name = \"c\": another detector has this name",
         ),
         (
             "[[detectors]]\nkind = \"wavelet\"\nname = \"w\"\n",

@@ -26,7 +26,7 @@ use rusqlite::Connection;
 use crate::frames::{Alarm, AlarmState, ClosedBy};
 
 use super::error::{AlarmLogError, err};
-use super::record::{AlarmRecord, BandLimits, EpisodeState, Shelving};
+use super::record::{AlarmDiagnosis, AlarmRecord, BandLimits, EpisodeState, Shelving};
 use super::table::{self, Filter};
 
 /// Longest wait for the database lock (the recorder and the outbox share the file).
@@ -261,6 +261,7 @@ impl AlarmLog {
             id,
             kind: frame.kind,
             detector: frame.detector,
+            diagnosis: None,
             state: EpisodeState::Open,
             side: frame.side,
             experiment_id: frame.experiment_id,
@@ -298,6 +299,30 @@ impl AlarmLog {
         if let Some(o) = inner.open.iter_mut().find(|o| o.record.id == id) {
             o.record.peak_abs_r = Some(o.record.peak_abs_r.map_or(peak, |p| p.max(peak)));
         }
+    }
+
+    /// Episode `id` was diagnosed: the record, open (in memory, then written) or
+    /// ended (read back and written), with its diagnosis; `None` when the log has
+    /// no such episode. A write the disk refuses waits in memory, as a raise's.
+    pub fn diagnose(&self, id: i64, diagnosis: AlarmDiagnosis) -> Option<AlarmRecord> {
+        let mut inner = lock(&self.inner);
+        let found = inner
+            .open
+            .iter()
+            .map(|o| &o.record)
+            .chain(inner.unwritten.iter())
+            .find(|r| r.id == id)
+            .cloned();
+        let mut record = match found {
+            Some(r) => r,
+            None => table::get(&inner.conn, id).ok().flatten()?,
+        };
+        record.diagnosis = Some(diagnosis);
+        if let Some(o) = inner.open.iter_mut().find(|o| o.record.id == id) {
+            o.record.diagnosis = Some(diagnosis);
+        }
+        self.write_or_keep(&mut inner, &record);
+        Some(record)
     }
 
     /// The condition of the episode whose raise `clearing` ends has ended (its

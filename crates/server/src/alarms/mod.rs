@@ -20,6 +20,7 @@ pub mod table;
 pub use error::AlarmLogError;
 pub use log::{AckError, Acked, AlarmLog, ConditionEnd, OpenedLog};
 pub use record::{
-    AlarmName, AlarmRecord, BandLimits, ClosedBy, DetectorName, EpisodeState, Shelving,
+    AlarmDiagnosis, AlarmName, AlarmRecord, BandLimits, ClosedBy, DetectorName, EpisodeState,
+    Shelving,
 };
 pub use table::Filter;

@@ -207,6 +207,29 @@ pub struct BandLimits {
     pub upper: f64,
 }
 
+/// What a residual alarm looks like: the diagnosis of its episode
+/// ([`motorlab_fdd::Diagnoser`]), made once the samples after its raise are in.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct AlarmDiagnosis {
+    /// `abrupt`, `incipient`, `intermittent`, `disconnect` or `unknown`.
+    pub kind: motorlab_fdd::DiagnosedKind,
+    /// `sensor`, `actuator` or `ambiguous` (the two explanations fit about equally).
+    pub target: motorlab_fdd::DiagnosedTarget,
+    /// The loop tick the fault began at, as estimated.
+    pub onset_tick: u64,
+    /// The same instant (Unix ms).
+    pub onset_unix_ms: f64,
+    /// How long before the raise it began (s).
+    pub onset_before_raise_s: f64,
+    /// The step's size: rad/s on the sensor, V on the actuator (abrupt,
+    /// intermittent, disconnect).
+    pub magnitude: Option<f64>,
+    /// The ramp's slope per second (incipient).
+    pub slope_per_s: Option<f64>,
+    /// The posterior of this explanation among those tried, in [0, 1].
+    pub confidence: f64,
+}
+
 /// One alarm episode: from its raise to its end, with its acknowledgement.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct AlarmRecord {
@@ -216,6 +239,10 @@ pub struct AlarmRecord {
     pub kind: AlarmName,
     /// The detector that raised it.
     pub detector: DetectorName,
+    /// Its diagnosis, once made (residual alarms; `null` before and for an invalid
+    /// measurement).
+    #[serde(default)]
+    pub diagnosis: Option<AlarmDiagnosis>,
     /// Where it is in its life.
     pub state: EpisodeState,
     /// For a residual raise, the side of the band it left.

@@ -31,7 +31,9 @@ CREATE TABLE IF NOT EXISTS alarms (
     acknowledged_by TEXT,
     acknowledged_unix_ms REAL,
     comment TEXT,
-    detector TEXT NOT NULL DEFAULT 'band'
+    detector TEXT NOT NULL DEFAULT 'band',
+    -- The episode's diagnosis as JSON (AlarmDiagnosis), once made.
+    diagnosis TEXT
 );
 CREATE INDEX IF NOT EXISTS alarms_by_time ON alarms (raised_unix_ms, id);
 -- A time range's episodes: those that end in it or later, the open ones last.
@@ -52,7 +54,8 @@ CREATE TABLE IF NOT EXISTS shelvings (
 
 const COLUMNS: &str = "id, kind, state, side, experiment_id, band_lower, band_upper, raised_tick,
     raised_unix_ms, residual_at_raise, peak_abs_r, cleared_tick, cleared_unix_ms, closed_by,
-    ended_unix_ms, latched, shelved, acknowledged_by, acknowledged_unix_ms, comment, detector";
+    ended_unix_ms, latched, shelved, acknowledged_by, acknowledged_unix_ms, comment, detector,
+    diagnosis";
 
 /// Adds what a later daemon keeps to a table an earlier one made: the `detector`
 /// (issue 16; before it, every alarm was the band's or validity's).
@@ -65,6 +68,7 @@ pub(super) fn migrate(conn: &Connection) -> rusqlite::Result<()> {
             "BEGIN;
              ALTER TABLE alarms ADD COLUMN detector TEXT NOT NULL DEFAULT 'band';
              UPDATE alarms SET detector = 'validity' WHERE kind = 'measurement_invalid';
+             ALTER TABLE alarms ADD COLUMN diagnosis TEXT;
              COMMIT;",
         )?;
     }
@@ -78,10 +82,11 @@ pub(super) fn upsert(conn: &Connection, r: &AlarmRecord) -> rusqlite::Result<()>
         // for the indexes (alarm_bench).
         "INSERT INTO alarms ({COLUMNS})
          VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17,
-                 ?18, ?19, ?20, ?21)
+                 ?18, ?19, ?20, ?21, ?22)
          ON CONFLICT (id) DO UPDATE SET state = ?3, peak_abs_r = ?11, cleared_tick = ?12,
              cleared_unix_ms = ?13, closed_by = ?14, ended_unix_ms = ?15,
-             acknowledged_by = ?18, acknowledged_unix_ms = ?19, comment = ?20"
+             acknowledged_by = ?18, acknowledged_unix_ms = ?19, comment = ?20,
+             diagnosis = ?22"
     ))?
     .execute(params![
         r.id,
@@ -105,6 +110,9 @@ pub(super) fn upsert(conn: &Connection, r: &AlarmRecord) -> rusqlite::Result<()>
         r.acknowledged_unix_ms,
         r.comment,
         r.detector.as_str(),
+        r.diagnosis
+            .as_ref()
+            .and_then(|d| serde_json::to_string(d).ok()),
     ])?;
     Ok(())
 }
@@ -124,10 +132,15 @@ fn record(row: &Row<'_>) -> rusqlite::Result<AlarmRecord> {
     let closed_by: Option<String> = row.get(13)?;
     let acknowledged_by: Option<String> = row.get(17)?;
     let detector: String = row.get(20)?;
+    let diagnosis: Option<String> = row.get(21)?;
     Ok(AlarmRecord {
         id: row.get(0)?,
         kind: AlarmName::parse(&kind).ok_or_else(|| bad(1, "kind"))?,
         detector: super::record::DetectorName::new(&detector).ok_or_else(|| bad(20, "detector"))?,
+        diagnosis: match diagnosis {
+            None => None,
+            Some(d) => Some(serde_json::from_str(&d).map_err(|_| bad(21, "diagnosis"))?),
+        },
         state: EpisodeState::parse(&state).ok_or_else(|| bad(2, "state"))?,
         side: match side.as_deref() {
             None => None,

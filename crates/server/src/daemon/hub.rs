@@ -7,11 +7,12 @@
 //! frames and experiment transitions. It never waits on a client; it waits on the
 //! recorder only for an accelerated (`pace = "free"`) loop, which then waits too.
 
+use std::collections::VecDeque;
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
-use motorlab_fdd::Transition;
+use motorlab_fdd::{Diagnoser, DiagnosisConfig, DiagnosisTick, Transition};
 use motorlab_rt::{EventKind, Sample, StopReason};
 
 use crate::frames;
@@ -33,6 +34,136 @@ struct Batch {
     samples: Vec<WireSample>,
     first_seen: Instant,
     first_unix_ms: f64,
+}
+
+/// A diagnosis to make: a residual episode's raise and the ticks around it.
+struct Job {
+    alarm_id: i64,
+    raise_tick: u64,
+    raised_unix_ms: f64,
+    first_tick: u64,
+    ticks: Vec<DiagnosisTick>,
+}
+
+/// Diagnoses waiting for more samples after their raise, and the recent ticks
+/// they are made from (the hub's own: no lock).
+struct Diagnoses {
+    ticks_before: u64,
+    ticks_after: u64,
+    recent: VecDeque<(u64, DiagnosisTick)>,
+    waiting: Vec<(i64, u64, f64)>,
+    jobs: Option<std::sync::mpsc::SyncSender<Job>>,
+    worker: Option<std::thread::JoinHandle<()>>,
+}
+
+/// Diagnoses queued for the worker at most; one more is dropped (its episode
+/// keeps `diagnosis: null`) rather than wait.
+const DIAGNOSES_QUEUED: usize = 64;
+
+impl Diagnoses {
+    /// The diagnosis worker, a thread of its own: a diagnosis takes milliseconds,
+    /// and the hub must not wait for it.
+    fn start(d: &Arc<Daemon>) -> Diagnoses {
+        let diagnoser = Diagnoser::new(&d.setup.design.observer, DiagnosisConfig::default());
+        let (ticks_before, ticks_after) = (
+            diagnoser.ticks_before() as u64,
+            diagnoser.ticks_after() as u64,
+        );
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Job>(DIAGNOSES_QUEUED);
+        let dw = Arc::clone(d);
+        let worker = std::thread::Builder::new()
+            .name("motorlab-diagnosis".to_string())
+            .spawn(move || {
+                for job in rx {
+                    diagnose(&dw, &diagnoser, job);
+                }
+            })
+            .map_err(|e| {
+                tracing::error!("the alarm diagnosis cannot start: {e}; alarms keep diagnosis null")
+            })
+            .ok();
+        Diagnoses {
+            ticks_before,
+            ticks_after,
+            recent: VecDeque::with_capacity((ticks_before + ticks_after + 2) as usize),
+            waiting: Vec::new(),
+            jobs: worker.as_ref().map(|_| tx),
+            worker,
+        }
+    }
+
+    fn keep(&mut self, loop_tick: u64, t: DiagnosisTick) {
+        if self.recent.len() as u64 > self.ticks_before + self.ticks_after {
+            self.recent.pop_front();
+        }
+        self.recent.push_back((loop_tick, t));
+    }
+
+    /// Hands over each diagnosis whose ticks after the raise are in (all of them
+    /// once the loop stopped, with what there is).
+    fn hand_over(&mut self, loop_stopped: bool) {
+        let newest = self.recent.back().map(|(k, _)| *k);
+        let (before, after) = (self.ticks_before, self.ticks_after);
+        let recent = &self.recent;
+        let jobs = &self.jobs;
+        self.waiting
+            .retain(|&(alarm_id, raise_tick, raised_unix_ms)| {
+                if !loop_stopped && newest.is_none_or(|n| n < raise_tick + after) {
+                    return true;
+                }
+                let lo = raise_tick.saturating_sub(before);
+                let window: Vec<(u64, DiagnosisTick)> = recent
+                    .iter()
+                    .filter(|(k, _)| (lo..=raise_tick + after).contains(k))
+                    .copied()
+                    .collect();
+                // Consecutive ticks only: a missed period would shift every signature.
+                let consecutive = window.windows(2).all(|w| w[1].0 == w[0].0 + 1);
+                if let (Some(tx), Some(first), true) = (jobs, window.first(), consecutive) {
+                    let job = Job {
+                        alarm_id,
+                        raise_tick,
+                        raised_unix_ms,
+                        first_tick: first.0,
+                        ticks: window.iter().map(|(_, t)| *t).collect(),
+                    };
+                    if tx.try_send(job).is_err() {
+                        tracing::warn!(
+                            "alarm {alarm_id}: the diagnosis worker is behind; no diagnosis"
+                        );
+                    }
+                }
+                false
+            });
+    }
+
+    /// Stops the worker after what it was given.
+    fn finish(&mut self) {
+        self.jobs = None;
+        if let Some(w) = self.worker.take() {
+            let _ = w.join();
+        }
+    }
+}
+
+/// Makes `job`'s diagnosis, logs it, and tells the stream.
+fn diagnose(d: &Daemon, diagnoser: &Diagnoser, job: Job) {
+    let x = diagnoser.diagnose(job.first_tick, &job.ticks, job.raise_tick, None);
+    let before_s = job.raise_tick.saturating_sub(x.onset_tick) as f64 * d.period_s;
+    let diagnosis = crate::alarms::AlarmDiagnosis {
+        kind: x.kind,
+        target: x.target,
+        onset_tick: x.onset_tick,
+        onset_unix_ms: job.raised_unix_ms - before_s * 1000.0,
+        onset_before_raise_s: before_s,
+        magnitude: x.magnitude,
+        slope_per_s: x.slope_per_s,
+        confidence: x.confidence,
+    };
+    if let Some(alarm) = d.alarm_log.diagnose(job.alarm_id, diagnosis) {
+        let frame = frames::Frame::AlarmDiagnosed(frames::AlarmDiagnosed { alarm });
+        d.broadcast(frames::encode(&frame), None);
+    }
 }
 
 /// Starts the hub thread on a loop's rings.
@@ -58,6 +189,7 @@ fn hub(
         first_unix_ms: 0.0,
     };
     let mut loop_stopped = false;
+    let mut diagnoses = Diagnoses::start(&d);
     loop {
         // A pass takes what the rings hold now and no more: an accelerated loop
         // refills its ring as fast as the hub empties it, and an unbounded drain
@@ -67,13 +199,14 @@ fn hub(
         // recorded before it is finished.
         let events_now = events.slots();
         let samples_now = samples.slots();
-        drain_samples(&d, &mut samples, &mut batch, samples_now);
+        drain_samples(&d, &mut samples, &mut batch, samples_now, &mut diagnoses);
         for _ in 0..events_now {
             let Ok(e) = events.pop() else { break };
-            if handle_event(&d, e) {
+            if handle_event(&d, e, &mut diagnoses) {
                 loop_stopped = true;
             }
         }
+        diagnoses.hand_over(loop_stopped);
         if !batch.samples.is_empty() && (batch.first_seen.elapsed() >= FRAME_EVERY || loop_stopped)
         {
             flush_batch(&d, &mut batch);
@@ -99,11 +232,14 @@ fn hub(
                             safe_state: None,
                         },
                     },
+                    &mut diagnoses,
                 );
                 loop_stopped = true;
             }
         }
         if loop_stopped && samples.is_empty() && events.is_empty() {
+            diagnoses.hand_over(true);
+            diagnoses.finish();
             d.hub_done.store(true, Ordering::Release);
             d.work.notify_one();
             return;
@@ -118,6 +254,7 @@ fn drain_samples(
     samples: &mut rtrb::Consumer<Sample>,
     batch: &mut Batch,
     count: usize,
+    diagnoses: &mut Diagnoses,
 ) {
     let period_s = d.period_s;
     let mut live = d.live();
@@ -134,6 +271,15 @@ fn drain_samples(
             c.episodes.record(&s.out);
         }
         live.track_runs(s.loop_tick, &s.out);
+        diagnoses.keep(
+            s.loop_tick,
+            DiagnosisTick {
+                r: s.out.r,
+                y: s.out.y,
+                y_hat: s.out.y_hat,
+                u_command_v: s.u_command_v,
+            },
+        );
         live.ticks.push(s);
         let w = WireSample {
             loop_tick: s.loop_tick,
@@ -225,7 +371,7 @@ fn flush_rows(d: &Daemon) {
 }
 
 /// Handles one loop event; true when the loop has stopped.
-fn handle_event(d: &Daemon, e: motorlab_rt::Event) -> bool {
+fn handle_event(d: &Daemon, e: motorlab_rt::Event, diagnoses: &mut Diagnoses) -> bool {
     match e.kind {
         EventKind::Alarm {
             source,
@@ -283,6 +429,11 @@ fn handle_event(d: &Daemon, e: motorlab_rt::Event) -> bool {
                     }
                     // Logged (on disk) before anyone is told.
                     d.alarm_log.raise(&mut frame, band, latch);
+                    if source.kind() == motorlab_fdd::AlarmKind::Residual
+                        && let Some(id) = frame.alarm_id
+                    {
+                        diagnoses.waiting.push((id, e.loop_tick, frame.unix_ms));
+                    }
                     {
                         let mut live = d.live();
                         live.alarms_raised += 1;

@@ -112,6 +112,7 @@ pub fn document(version: &str) -> Value {
     );
 
     let alarm_acknowledged = frame("alarm_acknowledged", &[], json!({"alarm": alarm_record()}));
+    let alarm_diagnosed = frame("alarm_diagnosed", &[], json!({"alarm": alarm_record()}));
     let shelving = frame("shelving", &[], json!({"shelving": shelving_or_null}));
 
     let messages = [
@@ -140,6 +141,11 @@ pub fn document(version: &str) -> Value {
             "Shelving",
             "Alarms shelved (started or replaced), or unshelved (ended or expired: null).",
         ),
+        (
+            "alarm_diagnosed",
+            "AlarmDiagnosed",
+            "A residual alarm episode diagnosed (kind, target, onset, size, confidence), once the samples after its raise are in: its record in the alarm log.",
+        ),
         ("experiment", "Experiment", "An experiment changed state."),
         ("gap", "Gap", "Ticks this client will not get."),
         ("stopped", "Stopped", "The real-time loop stopped."),
@@ -153,7 +159,7 @@ pub fn document(version: &str) -> Value {
         "info": {
             "title": "motorlab live stream",
             "version": version,
-            "description": "The daemon's WebSocket /ws: JSON text frames, one message per frame, told apart by `type`: hello, samples, alarm, alarm_acknowledged, shelving, experiment, gap, stopped. On connect a client gets hello, then a backfill (samples, with a gap first when ?since_tick asks for more than is kept), then live frames. Compatibility is additive: fields may be added, none is removed or renamed. The REST API is described in /api/openapi.json; the same Host and Origin rules apply."
+            "description": "The daemon's WebSocket /ws: JSON text frames, one message per frame, told apart by `type`: hello, samples, alarm, alarm_acknowledged, alarm_diagnosed, shelving, experiment, gap, stopped. On connect a client gets hello, then a backfill (samples, with a gap first when ?since_tick asks for more than is kept), then live frames. Compatibility is additive: fields may be added, none is removed or renamed. The REST API is described in /api/openapi.json; the same Host and Origin rules apply."
         },
         "defaultContentType": "application/json",
         "channels": {
@@ -190,6 +196,7 @@ pub fn document(version: &str) -> Value {
                 "Samples": samples,
                 "Alarm": alarm,
                 "AlarmAcknowledged": alarm_acknowledged,
+                "AlarmDiagnosed": alarm_diagnosed,
                 "Shelving": shelving,
                 "Experiment": experiment,
                 "Gap": gap,
