@@ -47,6 +47,29 @@ pub struct Outcome {
     pub ticks_seen: Vec<DiagnosisTick>,
 }
 
+/// Runs `schedule` on `card` with `setup`'s engine and detectors, through the start
+/// the daemon makes (every instant's command within the card's range and `[loop]
+/// max_voltage_v`); `sink` sees every tick and the voltage commanded. The voltage
+/// and the ticks run.
+pub fn run_on(
+    setup: &Setup,
+    card: SimCard,
+    schedule: &Schedule,
+    mut sink: impl FnMut(&motorlab_fdd::TickOutput, f64),
+) -> Result<(f64, u64)> {
+    let mut engine = motorlab_run::engine(setup, card, None);
+    let range = engine.card().output_range(engine.channels().motor)?;
+    let prepared = prepare(
+        schedule,
+        setup.config.loop_.voltage_v,
+        setup.design.period_s(),
+        card_limits(range, setup.config.loop_.max_voltage_v),
+    )?;
+    let voltage_v = prepared.voltage_v();
+    let ticks = run_prepared(&mut engine, prepared, |out| sink(out, voltage_v))?;
+    Ok((voltage_v, ticks))
+}
+
 /// Runs `schedule` on the simulated card of `setup`; `on_tick` sees every tick.
 pub fn simulate(
     setup: &Setup,
@@ -61,20 +84,9 @@ pub fn simulate(
         );
     };
     let card = SimCard::new(sim.clone()).context("card.sim")?;
-    let mut engine = motorlab_run::engine(setup, card, None);
-    // The start the daemon makes: every instant's command within the card's range
-    // and `[loop] max_voltage_v`.
-    let range = engine.card().output_range(engine.channels().motor)?;
-    let prepared = prepare(
-        schedule,
-        setup.config.loop_.voltage_v,
-        setup.design.period_s(),
-        card_limits(range, setup.config.loop_.max_voltage_v),
-    )?;
-    let voltage_v = prepared.voltage_v();
     let mut log = EpisodeLog::new();
     let mut ticks_seen = Vec::new();
-    let ticks = run_prepared(&mut engine, prepared, |out| {
+    let (voltage_v, ticks) = run_on(setup, card, schedule, |out, voltage_v| {
         log.record(out);
         ticks_seen.push(DiagnosisTick {
             r: out.r,

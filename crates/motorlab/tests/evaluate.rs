@@ -59,13 +59,13 @@ fn an_evaluation_reports_every_detector_on_every_scenario_with_figures() {
             d["false_alarms"].as_f64().unwrap() / v["hours"].as_f64().unwrap()
         );
     }
-    assert_eq!(v["detectors"]["cusum"]["calibration"]["arl0_h"], 100.0);
-    assert!(
-        v["detectors"]["cusum"]["calibration"]["threshold_h"]
-            .as_f64()
-            .unwrap()
-            > 10.0
-    );
+    // The plain CUSUM's threshold is what arl0_h = 100 calibrates to.
+    assert_eq!(v["detectors"]["arl"]["calibration"]["arl0_h"], 100.0);
+    let h = v["detectors"]["arl"]["calibration"]["threshold_h"]
+        .as_f64()
+        .unwrap();
+    assert!((h - 12.5).abs() < 0.05, "{h}");
+    assert!(v["detectors"]["cusum"]["calibration"].is_null());
 
     // The trade-off ladders: step 1.0 is the configured detector, so it counts what
     // the detector itself counted on the same residual.
@@ -128,7 +128,7 @@ fn an_evaluation_reports_every_detector_on_every_scenario_with_figures() {
     let tradeoff = std::fs::read_to_string(plots.join("tradeoff.svg")).unwrap();
     assert_eq!(
         tradeoff.matches("<polyline").count(),
-        3,
+        4,
         "a line per detector"
     );
 }

@@ -27,12 +27,11 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use anyhow::{Context, Result, bail};
 use motorlab_config::{CardSetup, Setup};
-use motorlab_daq::{Daq, SimCard};
+use motorlab_daq::SimCard;
 use motorlab_fdd::{
     Diagnoser, Diagnosis, DiagnosisConfig, DiagnosisTick, EpisodeLog, Fault, Pulse, Schedule,
     Target, Transition, first_tick_at_or_after, score,
 };
-use motorlab_rt::{card_limits, prepare, run_prepared};
 use serde::Serialize;
 use serde_json::{Value, json};
 
@@ -161,19 +160,10 @@ fn run_one(
     setup: &Setup,
     seed: u64,
     schedule: &Schedule,
-    mut sink: impl FnMut(&motorlab_fdd::TickOutput, f64),
+    sink: impl FnMut(&motorlab_fdd::TickOutput, f64),
 ) -> Result<()> {
     let (s, card) = seeded(setup, seed)?;
-    let mut engine = motorlab_run::engine(&s, card, None);
-    let range = engine.card().output_range(engine.channels().motor)?;
-    let prepared = prepare(
-        schedule,
-        s.config.loop_.voltage_v,
-        s.design.period_s(),
-        card_limits(range, s.config.loop_.max_voltage_v),
-    )?;
-    let u = prepared.voltage_v();
-    run_prepared(&mut engine, prepared, |out| sink(out, u))?;
+    crate::simulate::run_on(&s, card, schedule, sink)?;
     Ok(())
 }
 
