@@ -166,37 +166,69 @@ pub fn cusum_threshold_for_arl0(
         .filter(|&i| alarms[i] >= MIN_ALARMS)
         .map(|i| (h[i], CALIBRATION_TICKS as f64 / alarms[i] as f64))
         .collect();
-    // The tail: the highest steps measured, where the line holds best.
-    let tail = &measured[measured.len().saturating_sub(4)..];
-    if tail.len() < 2 {
-        return Err(ArlError::TooRare { drift_k });
-    }
-    let n = tail.len() as f64;
-    let mean_h = tail.iter().map(|p| p.0).sum::<f64>() / n;
-    let mean_y = tail.iter().map(|p| p.1.ln()).sum::<f64>() / n;
-    let sxx: f64 = tail.iter().map(|p| (p.0 - mean_h).powi(2)).sum();
-    let sxy: f64 = tail
-        .iter()
-        .map(|p| (p.0 - mean_h) * (p.1.ln() - mean_y))
-        .sum();
-    let slope = sxy / sxx;
-    let intercept = mean_y - slope * mean_h;
     let target_ticks = arl0_h * 3600.0 / m.period_s;
-    // Inside the measured range, interpolate between the two steps around it.
-    let threshold_h = match measured
-        .windows(2)
-        .find(|w| w[0].1 <= target_ticks && target_ticks <= w[1].1)
-    {
-        Some(w) => {
-            let (a, b) = (w[0], w[1]);
-            a.0 + (target_ticks.ln() - a.1.ln()) / (b.1.ln() - a.1.ln()) * (b.0 - a.0)
-        }
-        None => (target_ticks.ln() - intercept) / slope,
+    let Some(fit) = tail_fit(&measured, target_ticks) else {
+        return Err(ArlError::TooRare { drift_k });
     };
+    let (threshold_h, intercept, slope) = (fit.threshold, fit.intercept, fit.slope);
     Ok(ArlCalibration {
         threshold_h: threshold_h.max(f64::MIN_POSITIVE),
         measured,
         intercept,
         slope,
+    })
+}
+
+/// A line through the tail of a measured ladder, and the threshold it gives.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct TailFit {
+    /// The ladder variable at the target (the threshold, or what stands for it).
+    pub(crate) threshold: f64,
+    /// `ln(ticks between alarms) = intercept + slope·x`.
+    pub(crate) intercept: f64,
+    pub(crate) slope: f64,
+    /// The target lies beyond the measured steps: the line, not the data, gave it.
+    pub(crate) extrapolated: bool,
+}
+
+/// Fits `ln(ticks between alarms)` linear in the ladder variable over the last
+/// (highest) four `measured` steps, `(x, ticks between alarms)` in increasing `x`,
+/// and solves it for `target_ticks`; inside the measured range it interpolates
+/// between the two steps around the target instead. `None` with fewer than two
+/// steps, or a line that does not rise.
+pub(crate) fn tail_fit(measured: &[(f64, f64)], target_ticks: f64) -> Option<TailFit> {
+    let tail = &measured[measured.len().saturating_sub(4)..];
+    if tail.len() < 2 {
+        return None;
+    }
+    let n = tail.len() as f64;
+    let mean_x = tail.iter().map(|p| p.0).sum::<f64>() / n;
+    let mean_y = tail.iter().map(|p| p.1.ln()).sum::<f64>() / n;
+    let sxx: f64 = tail.iter().map(|p| (p.0 - mean_x).powi(2)).sum();
+    let sxy: f64 = tail
+        .iter()
+        .map(|p| (p.0 - mean_x) * (p.1.ln() - mean_y))
+        .sum();
+    let slope = sxy / sxx;
+    if !(slope.is_finite() && slope > 0.0) {
+        return None;
+    }
+    let intercept = mean_y - slope * mean_x;
+    let inside = measured
+        .windows(2)
+        .find(|w| w[0].1 <= target_ticks && target_ticks <= w[1].1);
+    let (threshold, extrapolated) = match inside {
+        Some(w) => {
+            let (a, b) = (w[0], w[1]);
+            let f = (target_ticks.ln() - a.1.ln()) / (b.1.ln() - a.1.ln()).max(f64::MIN_POSITIVE);
+            (a.0 + f * (b.0 - a.0), false)
+        }
+        None => ((target_ticks.ln() - intercept) / slope, true),
+    };
+    Some(TailFit {
+        threshold,
+        intercept,
+        slope,
+        extrapolated,
     })
 }

@@ -22,7 +22,8 @@
 //! - [`diagnosis`]: each alarm episode's fault kind, target, onset, size and
 //!   confidence, from a bank of fault signatures fitted to the whitened residual;
 //! - [`score`](mod@score): detection delays and false alarms against a schedule;
-//! - [`calibrate`]: the band proposed from fault-free runs' residuals.
+//! - [`calibrate`]: the band proposed from fault-free runs' residuals; [`far`]: the
+//!   band's or a CUSUM's threshold for a target false-alarm rate from them.
 //!
 //! Key design decision: this crate is pure — no I/O, no threads, no clock — and the
 //! per-tick step allocates nothing, so the same code runs on the real-time thread, in
@@ -39,6 +40,7 @@ pub mod detector;
 pub mod diagnosis;
 pub mod discretize;
 pub mod error;
+pub mod far;
 pub mod fault;
 pub mod glr;
 pub mod injector;
@@ -63,6 +65,7 @@ pub use diagnosis::{
 };
 pub use discretize::{DiscreteModel, zoh};
 pub use error::DesignError;
+pub use far::{FarError, FarProposal, FarStep, band_for_far, cusum_for_far};
 pub use fault::{Fault, Pulse, Schedule, ScheduleError, Target, Window};
 pub use glr::{GlrError, GlrRamp, GlrRampConfig, RampEstimate};
 pub use injector::{ActuatorWindow, FaultInjector, FaultTruth, WindowOrigin};

@@ -1,9 +1,13 @@
 //! Threshold calibration: the band proposed from fault-free residuals. The small
 //! cases are computed by hand with binary-exact numbers (so `==` is the right
 //! comparison); the property checks that the band holds every counted residual with
-//! the margin, whatever the samples.
+//! the margin, whatever the samples. Then `far_per_h`: a band or a CUSUM threshold
+//! for a target false-alarm rate, checked on fresh runs of the same noise.
 
-use motorlab_fdd::{Calibrator, MIN_MARGIN_RAD_S, NoResidual, Proposal, propose};
+use motorlab_fdd::{
+    AlarmConfig, Band, Calibrator, MIN_MARGIN_RAD_S, NoResidual, Proposal, ResidualAlarm,
+    Transition, propose,
+};
 use proptest::prelude::*;
 
 #[test]
@@ -130,4 +134,135 @@ proptest! {
             }
         }
     }
+}
+
+// ---- far_per_h: a threshold for a target false-alarm rate ----
+
+/// Deterministic Gaussian noise (Box–Muller over a 64-bit LCG), independent of
+/// the generator `arl0_h` calibrates with.
+struct Gauss(u64);
+impl Gauss {
+    fn uniform(&mut self) -> f64 {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((self.0 >> 11) + 1) as f64 / (1u64 << 53) as f64
+    }
+    fn next(&mut self) -> f64 {
+        let (a, b) = (self.uniform(), self.uniform());
+        (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
+    }
+}
+
+/// `n` runs of `ticks` residuals: white noise of σ 0.005 about 0.001 rad/s.
+fn runs(seed: u64, n: usize, ticks: usize) -> Vec<Vec<f64>> {
+    let mut g = Gauss(seed);
+    (0..n)
+        .map(|_| (0..ticks).map(|_| 0.001 + 0.005 * g.next()).collect())
+        .collect()
+}
+
+const TS: f64 = 0.005;
+
+// The band proposed for a rate raises at that rate on fresh runs of the same
+// noise: 20 runs of 600 s (the most a REST calibration records) calibrate for 30
+// alarms an hour, which 10 fresh hours measure within ±30 % (300 expected). The
+// spreads: the fresh count's ±6 %, the calibration's ±10 % (about 100 alarms at
+// the rate asked in its 3.3 h): ±30 % is 2.5 of their combined σ.
+#[test]
+fn a_band_for_a_false_alarm_rate_raises_at_it() {
+    let p = motorlab_fdd::band_for_far(&runs(1, 20, 120_000), TS, 2, 20, 30.0).unwrap();
+    let (lower, upper) = (p.lower.unwrap(), p.upper.unwrap());
+    assert!(
+        (p.mean_rad_s - 0.001).abs() < 1e-4 && (p.sigma_rad_s - 0.005).abs() < 1e-4,
+        "{p:?}"
+    );
+    assert!(
+        ((lower + upper) / 2.0 - p.mean_rad_s).abs() < 1e-12,
+        "about the mean"
+    );
+    let hours = 10.0;
+    let fresh = runs(2, 1, (hours * 3600.0 / TS) as usize);
+    let mut band = ResidualAlarm::new(
+        AlarmConfig {
+            band: Band { lower, upper },
+            raise_after: 2,
+            clear_after: 20,
+            arm_after_s: 0.0,
+        },
+        TS,
+    );
+    let raised = fresh[0]
+        .iter()
+        .enumerate()
+        .filter(|(k, r)| matches!(band.update(*k as u64, **r), Some(Transition::Raised(_))))
+        .count();
+    let ratio = raised as f64 / (30.0 * hours);
+    eprintln!(
+        "band ±{:.5} about {:.5}: {raised} in {hours} h ({ratio:.2} of the rate asked); {p:?}",
+        (upper - lower) / 2.0,
+        p.mean_rad_s
+    );
+    assert!((0.7..=1.3).contains(&ratio), "{raised} alarms");
+    // A rarer rate is a wider band, found by the tail's line.
+    let rare = motorlab_fdd::band_for_far(&runs(1, 20, 120_000), TS, 2, 20, 0.01).unwrap();
+    assert!(
+        rare.extrapolated && rare.upper.unwrap() > upper + 0.002,
+        "{rare:?}"
+    );
+}
+
+// Likewise a CUSUM's h, both sides together, within the same ±30 %.
+#[test]
+fn a_cusum_for_a_false_alarm_rate_raises_at_it() {
+    let p = motorlab_fdd::cusum_for_far(&runs(3, 20, 120_000), TS, 0.5, 30.0).unwrap();
+    let h = p.threshold_h.unwrap();
+    let hours = 10.0;
+    let fresh = runs(4, 1, (hours * 3600.0 / TS) as usize);
+    let mut c = motorlab_fdd::Cusum::new(
+        motorlab_fdd::CusumConfig {
+            sigma_rad_s: p.sigma_rad_s,
+            mean_rad_s: p.mean_rad_s,
+            drift_k: 0.5,
+            threshold_h: h,
+        },
+        0,
+    );
+    let raised: usize = fresh[0]
+        .iter()
+        .enumerate()
+        .map(|(k, r)| {
+            c.update(k as u64, *r)
+                .iter()
+                .filter(|e| **e == Some(motorlab_fdd::Edge::Raised))
+                .count()
+        })
+        .sum();
+    let ratio = raised as f64 / (30.0 * hours);
+    eprintln!("cusum h = {h:.3}: {raised} in {hours} h ({ratio:.2}); {p:?}");
+    assert!((0.7..=1.3).contains(&ratio), "{raised} alarms");
+}
+
+// What cannot be measured says so, naming why.
+#[test]
+fn a_rate_that_cannot_be_measured_is_refused() {
+    use motorlab_fdd::FarError;
+    assert_eq!(
+        motorlab_fdd::band_for_far(&runs(1, 1, 100), TS, 2, 20, -1.0),
+        Err(FarError::Target(-1.0))
+    );
+    assert_eq!(
+        motorlab_fdd::band_for_far(&[vec![0.01; 1000]], TS, 1, 1, 1.0),
+        Err(FarError::Constant)
+    );
+    assert_eq!(
+        motorlab_fdd::band_for_far(&[], TS, 1, 1, 1.0),
+        Err(FarError::NoResidual)
+    );
+    // 50 samples hold no rate at all.
+    assert!(matches!(
+        motorlab_fdd::cusum_for_far(&runs(1, 1, 50), TS, 0.5, 1.0),
+        Err(FarError::TooFew { samples: 50 })
+    ));
 }
