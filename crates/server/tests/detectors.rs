@@ -191,3 +191,96 @@ fn a_broken_detector_entry_is_named() {
         );
     }
 }
+
+// A calibration for a false-alarm rate: the band for 60 alarms an hour, measured
+// on the runs and applied on request; a CUSUM's threshold_h for the same rate,
+// which is the configuration's to hold (apply says so); and one clear error for
+// each way of asking wrongly.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_calibration_for_a_false_alarm_rate_proposes_the_band_and_a_cusum_threshold() {
+    let d = common::daemon(DETECTORS).await;
+    let finished = async |body: Value| {
+        let (status, cal) = d.send("POST", "/api/calibrations", Some(body)).await;
+        assert_eq!(status, 201, "{cal}");
+        let id = cal["id"].as_u64().unwrap();
+        d.wait_status(&format!("/api/calibrations/{id}"), |_, c| {
+            c["state"] != "running"
+        })
+        .await
+    };
+
+    // One long run: the simulated card restarts its noise with every experiment, so
+    // more runs would repeat the same samples.
+    let band = finished(json!({"runs": 1, "duration_s": 600, "far_per_h": 60.0})).await;
+    assert_eq!(band["state"], "finished", "{band}");
+    assert_eq!(
+        (&band["method"], &band["detector"]),
+        (&json!("far_per_h"), &json!("band"))
+    );
+    let p = &band["proposal"];
+    let (lo, hi) = (p["lower"].as_f64().unwrap(), p["upper"].as_f64().unwrap());
+    let (mean, sigma) = (
+        p["mean_rad_s"].as_f64().unwrap(),
+        p["sigma_rad_s"].as_f64().unwrap(),
+    );
+    assert!((sigma - 0.005).abs() < 0.0005, "the simulated noise: {p}");
+    assert!(
+        ((lo + hi) / 2.0 - mean).abs() < 1e-12,
+        "about the mean: {p}"
+    );
+    // 60 an hour (one per 12,000 ticks) is a band of about 2.5 σ on this noise with
+    // two samples outside to raise: each sample is out with probability ~1.3 %.
+    assert!(
+        (2.0 * sigma..3.5 * sigma).contains(&((hi - lo) / 2.0)),
+        "{p}"
+    );
+    assert!(!p["measured"].as_array().unwrap().is_empty(), "{p}");
+    let id = band["id"].as_u64().unwrap();
+    let (status, applied) = d
+        .send("POST", &format!("/api/calibrations/{id}/apply"), None)
+        .await;
+    assert_eq!(status, 200, "{applied}");
+    let (_, residual) = d.send("GET", "/api/residual", None).await;
+    assert_eq!(
+        (residual["lower"].as_f64(), residual["upper"].as_f64()),
+        (Some(lo), Some(hi))
+    );
+
+    let cusum =
+        finished(json!({"runs": 1, "duration_s": 600, "far_per_h": 60.0, "detector": "cusum"}))
+            .await;
+    assert_eq!(cusum["state"], "finished", "{cusum}");
+    let h = cusum["proposal"]["threshold_h"].as_f64().unwrap();
+    assert!((3.0..12.0).contains(&h), "{cusum}");
+    let id = cusum["id"].as_u64().unwrap();
+    let (status, err) = d
+        .send("POST", &format!("/api/calibrations/{id}/apply"), None)
+        .await;
+    assert_eq!(
+        (status, err["error"].as_str()),
+        (409, Some("not_live")),
+        "{err}"
+    );
+    assert!(
+        err["message"].as_str().unwrap().contains("threshold_h"),
+        "{err}"
+    );
+
+    for (body, field) in [
+        (json!({"far_per_h": 1.0, "margin": 0.2}), "far_per_h"),
+        (json!({"far_per_h": 0.0}), "far_per_h"),
+        (json!({"far_per_h": 1.0, "detector": "ramp"}), "detector"),
+        (json!({"far_per_h": 1.0, "detector": "nosuch"}), "detector"),
+        (json!({"detector": "band"}), "detector"),
+    ] {
+        let (status, err) = d
+            .send("POST", "/api/calibrations", Some(body.clone()))
+            .await;
+        assert_eq!(
+            (status, err["field"].as_str()),
+            (422, Some(field)),
+            "{body}: {err}"
+        );
+    }
+    d.server.shutdown().await.unwrap();
+}

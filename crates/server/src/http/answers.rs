@@ -288,16 +288,43 @@ pub struct CalibrationView {
     pub experiments: Vec<i64>,
     /// Seconds left out at the start of each run.
     pub settle_s: f64,
-    /// The margin, as a fraction of the residual's range.
+    /// The margin, as a fraction of the residual's range (the paper's method).
     pub margin: f64,
-    /// The proposed band, once finished.
-    pub proposal: Option<motorlab_fdd::Proposal>,
+    /// `extremes` (the paper's: extremes plus a margin) or `far_per_h`.
+    pub method: &'static str,
+    /// For `far_per_h`: the rate aimed at (per hour).
+    pub far_per_h: Option<f64>,
+    /// What is calibrated: `band`, or a CUSUM's name.
+    pub detector: String,
+    /// The proposal, once finished: the band (`lower`, `upper`), or a CUSUM's
+    /// `threshold_h` with the residual's `mean_rad_s` and `sigma_rad_s`.
+    pub proposal: Option<ProposalView>,
     /// Why there is none, once failed.
     pub error: Option<String>,
     /// Whether it was applied.
     pub applied: bool,
     /// Where to apply it.
     pub links: CalibrationLinks,
+}
+
+/// A calibration's proposal, by its method.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(untagged)]
+pub enum ProposalView {
+    /// The paper's: the extremes plus a margin.
+    Extremes(motorlab_fdd::Proposal),
+    /// For a false-alarm rate.
+    Far(motorlab_fdd::FarProposal),
+}
+
+impl ProposalView {
+    /// The proposed band, if it is one.
+    pub fn band(&self) -> Option<(f64, f64)> {
+        match self {
+            ProposalView::Extremes(p) => Some((p.lower, p.upper)),
+            ProposalView::Far(p) => p.lower.zip(p.upper),
+        }
+    }
 }
 
 /// A [`CalibrationView`]'s links.

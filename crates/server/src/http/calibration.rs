@@ -1,8 +1,9 @@
 //! Threshold calibration, the paper's method: run N fault-free experiments, take the
 //! residual's extremes once each run has settled, and propose a band that holds them
-//! with a margin. Applying the proposal is a separate, explicit request. The maths
-//! is `motorlab_fdd::calibrate`'s; this module runs the experiments and serves the
-//! result.
+//! with a margin; or, given `far_per_h`, the band or a CUSUM's threshold for that
+//! false-alarm rate, measured on the runs. Applying the proposal is a separate,
+//! explicit request. The maths is `motorlab_fdd::calibrate`'s and
+//! `motorlab_fdd::far`'s; this module runs the experiments and serves the result.
 //!
 //! Calibrations live in memory (a restart forgets them; their experiments and
 //! samples are recorded like any other), in [`Calibrations`]: a substate of the
@@ -19,7 +20,7 @@ use axum::response::{IntoResponse, Response};
 use motorlab_fdd::{AlarmConfig, Band, Calibrator, Schedule};
 use serde::Deserialize;
 
-use super::answers::{Applied, CalibrationLinks, CalibrationView};
+use super::answers::{Applied, CalibrationLinks, CalibrationView, ProposalView};
 use super::body::{blocking, parse_body};
 use super::error::ApiError;
 use crate::daemon::Daemon;
@@ -36,8 +37,18 @@ pub struct Calibration {
     experiments: Vec<i64>,
     settle_s: f64,
     margin: f64,
-    result: Option<Result<Proposal, String>>,
+    far: Option<Far>,
+    result: Option<Result<ProposalView, String>>,
     applied: bool,
+}
+
+/// A calibration for a false-alarm rate: of the band, or of the CUSUM at
+/// `cusum` (its place in `[[detectors]]`, and its drift).
+#[derive(Debug, Clone)]
+struct Far {
+    far_per_h: f64,
+    detector: String,
+    cusum: Option<f64>,
 }
 
 /// The calibrations of this run, and the next id: the router's substate.
@@ -80,6 +91,10 @@ struct Request {
     settle_s: Option<f64>,
     /// The margin on each side, as a fraction of the residual's range (default 0.25).
     margin: Option<f64>,
+    /// A false-alarm rate to calibrate for instead (per hour).
+    far_per_h: Option<f64>,
+    /// With `far_per_h`: `band` (default) or a CUSUM's name.
+    detector: Option<String>,
 }
 
 fn invalid(field: &str, message: String) -> ApiError {
@@ -98,6 +113,8 @@ pub async fn create(
             duration_s: None,
             settle_s: None,
             margin: None,
+            far_per_h: None,
+            detector: None,
         }
     } else {
         parse_body(&body)?
@@ -131,6 +148,51 @@ pub async fn create(
             format!("margin = {margin}: must be 0..=10"),
         ));
     }
+    let far = match (r.far_per_h, r.detector) {
+        (None, None) => None,
+        (None, Some(_)) => {
+            return Err(invalid(
+                "detector",
+                "detector is for a far_per_h calibration; give far_per_h too".to_string(),
+            ));
+        }
+        (Some(_), _) if r.margin.is_some() => {
+            return Err(invalid(
+                "far_per_h",
+                "far_per_h and margin are two methods; give one".to_string(),
+            ));
+        }
+        (Some(far_per_h), detector) => {
+            if !(far_per_h.is_finite() && far_per_h > 0.0 && far_per_h <= 3600.0) {
+                return Err(invalid(
+                    "far_per_h",
+                    format!("far_per_h = {far_per_h}: must be above 0 and at most 3600 per hour"),
+                ));
+            }
+            let detector = detector.unwrap_or_else(|| motorlab_config::BAND.to_string());
+            let cusum = if detector == motorlab_config::BAND {
+                None
+            } else {
+                let found = d.setup.detectors.iter().find(|x| x.name == detector);
+                match found.map(|x| x.config) {
+                    Some(motorlab_fdd::SequentialConfig::Cusum(c)) => Some(c.drift_k),
+                    _ => {
+                        return Err(invalid(
+                            "detector",
+                            format!(
+                                "detector = {detector:?}: far_per_h calibrates the band or a [[detectors]] CUSUM"
+                            ),
+                        ));
+                    }
+                }
+            };
+            Some(Far {
+                far_per_h,
+                detector,
+                cusum,
+            })
+        }
+    };
     if d.live().loop_stop.is_some() {
         return Err(ApiError::new(
             StatusCode::CONFLICT,
@@ -161,6 +223,7 @@ pub async fn create(
         experiments,
         settle_s,
         margin,
+        far,
         result: None,
         applied: false,
     });
@@ -184,8 +247,9 @@ async fn view(d: &Arc<Daemon>, cals: &Calibrations, id: u64) -> Result<Calibrati
     if cal.result.is_none() {
         let d2 = Arc::clone(d);
         let (ids, settle_s, margin) = (cal.experiments.clone(), cal.settle_s, cal.margin);
+        let far = cal.far.clone();
         let outcome = blocking(move || {
-            Ok::<_, std::convert::Infallible>(evaluate(&d2, &ids, settle_s, margin))
+            Ok::<_, std::convert::Infallible>(evaluate(&d2, &ids, settle_s, margin, far.as_ref()))
         })
         .await?;
         if let Some(result) = outcome {
@@ -197,7 +261,7 @@ async fn view(d: &Arc<Daemon>, cals: &Calibrations, id: u64) -> Result<Calibrati
     }
     let (state, proposal, error) = match &cal.result {
         None => ("running", None, None),
-        Some(Ok(p)) => ("finished", Some(*p), None),
+        Some(Ok(p)) => ("finished", Some(p.clone()), None),
         Some(Err(e)) => ("failed", None, Some(e.clone())),
     };
     Ok(CalibrationView {
@@ -206,6 +270,15 @@ async fn view(d: &Arc<Daemon>, cals: &Calibrations, id: u64) -> Result<Calibrati
         experiments: cal.experiments,
         settle_s: cal.settle_s,
         margin: cal.margin,
+        method: if cal.far.is_some() {
+            "far_per_h"
+        } else {
+            "extremes"
+        },
+        far_per_h: cal.far.as_ref().map(|f| f.far_per_h),
+        detector: cal
+            .far
+            .map_or_else(|| motorlab_config::BAND.to_string(), |f| f.detector),
         proposal,
         error,
         applied: cal.applied,
@@ -221,7 +294,8 @@ fn evaluate(
     ids: &[i64],
     settle_s: f64,
     margin: f64,
-) -> Option<Result<Proposal, String>> {
+    far: Option<&Far>,
+) -> Option<Result<ProposalView, String>> {
     let mut rows = Vec::new();
     for &id in ids {
         let row = match d.store.get(id) {
@@ -242,6 +316,33 @@ fn evaluate(
         }
         rows.push(id);
     }
+    if let Some(far) = far {
+        // Every run's settled residual (20 runs of 600 s at most: 19 MB).
+        let mut runs = Vec::with_capacity(rows.len());
+        for id in rows {
+            match d.store.samples(id) {
+                Ok(s) => runs.push(
+                    s.iter()
+                        .filter(|s| s.t_s >= settle_s && s.r.is_finite())
+                        .map(|s| s.r)
+                        .collect::<Vec<f64>>(),
+                ),
+                Err(e) => return Some(Err(e.to_string())),
+            }
+        }
+        let a = d.live().alarm;
+        let proposal = match far.cusum {
+            None => motorlab_fdd::band_for_far(
+                &runs,
+                d.period_s,
+                a.raise_after,
+                a.clear_after,
+                far.far_per_h,
+            ),
+            Some(drift_k) => motorlab_fdd::cusum_for_far(&runs, d.period_s, drift_k, far.far_per_h),
+        };
+        return Some(proposal.map(ProposalView::Far).map_err(|e| e.to_string()));
+    }
     // One run's samples in memory at a time.
     let mut calibrator = Calibrator::new(settle_s, margin);
     for id in rows {
@@ -253,7 +354,12 @@ fn evaluate(
             calibrator.add(s.t_s, s.r);
         }
     }
-    Some(calibrator.proposal().map_err(|e| e.to_string()))
+    Some(
+        calibrator
+            .proposal()
+            .map(ProposalView::Extremes)
+            .map_err(|e| e.to_string()),
+    )
 }
 
 /// `GET /api/calibrations/{id}`.
@@ -284,7 +390,20 @@ pub async fn apply(
             ),
         ));
     };
-    let (lower, upper) = (p.lower, p.upper);
+    let Some((lower, upper)) = p.band() else {
+        let h = match &p {
+            ProposalView::Far(f) => f.threshold_h.unwrap_or(f64::NAN),
+            ProposalView::Extremes(_) => f64::NAN,
+        };
+        return Err(ApiError::new(
+            StatusCode::CONFLICT,
+            "not_live",
+            format!(
+                "calibration {id} proposes threshold_h = {h:.3} for detector {:?}: a detector's settings are the configuration's; write it in its [[detectors]] entry and restart",
+                v.detector
+            ),
+        ));
+    };
     let old = d.live().alarm;
     let alarm = AlarmConfig {
         band: Band { lower, upper },

@@ -320,12 +320,14 @@ pub fn document(version: &str, limits: Limits) -> Value {
                 },
                 "CalibrationRequest": {
                     "type": "object",
-                    "description": "settle_s must be below duration_s; the daemon refuses others with 422.",
+                    "description": "settle_s must be below duration_s; the daemon refuses others with 422. Without far_per_h, the paper's method: the band holds the settled residual's extremes with a margin. With far_per_h, the band (detector \"band\") or a CUSUM's threshold_h (detector: its [[detectors]] name) for that many false alarms an hour, measured on the runs at a ladder of thresholds and the tail extrapolated; give margin or far_per_h, not both. A CUSUM's proposal is for the configuration (apply refuses it: a detector's settings are the file's).",
                     "properties": {
                         "runs": {"type": ["integer", "null"], "minimum": 1, "maximum": 20, "default": 5},
                         "duration_s": {"type": ["number", "null"], "minimum": 1, "maximum": 600, "default": 10},
                         "settle_s": {"type": ["number", "null"], "minimum": 0, "description": "default: the band's arm_after_s, at least 1 s"},
-                        "margin": {"type": ["number", "null"], "minimum": 0, "maximum": 10, "default": 0.25}
+                        "margin": {"type": ["number", "null"], "minimum": 0, "maximum": 10, "default": 0.25},
+                        "far_per_h": {"type": ["number", "null"], "exclusiveMinimum": 0, "maximum": 3600, "description": "the false alarms an hour the proposal aims at"},
+                        "detector": {"type": ["string", "null"], "default": "band", "description": "with far_per_h: band, or a [[detectors]] CUSUM's name"}
                     },
                     "additionalProperties": false
                 }
