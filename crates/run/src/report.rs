@@ -51,21 +51,23 @@ pub fn alarm_json(a: &AlarmConfig) -> Value {
     })
 }
 
-/// One alarm episode: start and end in seconds, the side, the kind, and the tick
-/// that raised it (the tick of its first flagged sample, so a client finds the
-/// episode by it instead of rounding a time).
-pub fn episode_json(e: &AlarmEpisode, period_s: f64) -> Value {
+/// One alarm episode: start and end in seconds, the side, the kind, the tick that
+/// raised it (the tick of its first flagged sample, so a client finds the episode
+/// by it instead of rounding a time), and its detector: `band` or `validity` for
+/// the paper's own alarms, else the name of its `[[detectors]]` entry in `names`.
+pub fn episode_json(e: &AlarmEpisode, period_s: f64, names: &[String]) -> Value {
+    let detector = match (e.detector, e.kind) {
+        (Some(i), _) => names.get(usize::from(i)).map_or("unknown", String::as_str),
+        (None, motorlab_fdd::AlarmKind::Residual) => "band",
+        (None, motorlab_fdd::AlarmKind::MeasurementInvalid) => "validity",
+    };
     json!({
         "start_tick": e.start_tick,
         "start_s": e.start_tick as f64 * period_s,
         "end_s": e.end_tick.map(|t| t as f64 * period_s),
         "side": e.side.map(|s| s.as_str()),
         "kind": e.kind,
-        "detector": match (e.detector, e.kind) {
-            (Some(_), _) => "sequential",
-            (None, motorlab_fdd::AlarmKind::Residual) => "band",
-            (None, motorlab_fdd::AlarmKind::MeasurementInvalid) => "validity",
-        },
+        "detector": detector,
     })
 }
 
@@ -86,13 +88,7 @@ pub fn detectors_json(
         let score = motorlab_fdd::score(schedule, period_s, &episodes, settle_s);
         let alarms: Vec<Value> = episodes
             .iter()
-            .map(|e| {
-                let mut v = episode_json(e, period_s);
-                if e.detector.is_some() {
-                    v["detector"] = json!(name);
-                }
-                v
-            })
+            .map(|e| episode_json(e, period_s, names))
             .collect();
         out.insert(
             name.clone(),
@@ -122,7 +118,7 @@ pub fn scoring_json(
         "ticks": ticks,
         "voltage_v": voltage_v,
         "schedule": schedule,
-        "alarms": episodes.iter().map(|e| episode_json(e, period_s)).collect::<Vec<_>>(),
+        "alarms": episodes.iter().map(|e| episode_json(e, period_s, &[])).collect::<Vec<_>>(),
         "faults": score.faults,
         "false_alarms": score.false_alarms,
         "false_alarm_starts_s": score.false_alarm_starts_s,
