@@ -123,6 +123,27 @@ fn explain(s: &Setup) -> String {
         "residual: band [{}, {}] rad/s; raise after {} tick(s) outside, clear after {} inside; armed from {} s",
         a.band.lower, a.band.upper, a.raise_after, a.clear_after, a.arm_after_s
     );
+    for det in &s.detectors {
+        let line = match det.config {
+            motorlab_fdd::SequentialConfig::Cusum(c) => format!(
+                "two-sided CUSUM on (r - {}) / {} rad/s, drift {} σ, threshold {:.3} σ{}",
+                c.mean_rad_s,
+                c.sigma_rad_s,
+                c.drift_k,
+                c.threshold_h,
+                det.calibration
+                    .as_ref()
+                    .map_or(String::new(), |(target, _)| format!(
+                        " (calibrated for a false alarm every {target} h on average)"
+                    ))
+            ),
+            motorlab_fdd::SequentialConfig::GlrRamp(g) => format!(
+                "ramp GLR on (r - {}) / {} rad/s over the last {} ticks, threshold {}, clear after {} tick(s)",
+                g.mean_rad_s, g.sigma_rad_s, g.window, g.threshold, g.clear_after
+            ),
+        };
+        let _ = writeln!(out, "detector {:?}: {line}", det.name);
+    }
     let _ = writeln!(
         out,
         "scoring: settling allowance {} s after each fault",

@@ -410,3 +410,41 @@ fn check_config_counts_motorlab_token_as_a_token() {
         "{with}"
     );
 }
+
+// check-config explains each [[detectors]] entry, with the threshold an arl0_h
+// calibrated to.
+#[test]
+fn check_config_explains_the_detectors() {
+    let dir = tempfile::tempdir().unwrap();
+    let base = std::fs::read_to_string(repo("config/default.toml")).unwrap();
+    let path = write(
+        dir.path(),
+        "d.toml",
+        &format!(
+            "{base}\n[[detectors]]\nkind = \"glr-ramp\"\nname = \"ramp\"\nsigma_rad_s = 0.005\nwindow = 200\nthreshold = 20.0\n\n[[detectors]]\nkind = \"cusum\"\nname = \"slow\"\nsigma_rad_s = 0.005\narl0_h = 100.0\n"
+        ),
+    );
+    let out = motorlab(&["check-config", &path]);
+    assert!(out.status.success());
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(
+        text.contains("detector \"ramp\": ramp GLR on (r - 0) / 0.005 rad/s over the last 200 ticks, threshold 20"),
+        "{text}"
+    );
+    let line = text
+        .lines()
+        .find(|l| l.starts_with("detector \"slow\""))
+        .unwrap();
+    assert!(
+        line.contains("calibrated for a false alarm every 100 h"),
+        "{line}"
+    );
+    let h: f64 = line
+        .split("threshold ")
+        .nth(1)
+        .and_then(|t| t.split(' ').next())
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!((h - 12.5).abs() < 0.05, "{line}");
+}
