@@ -43,6 +43,18 @@ pub enum FarError {
         "the residual does not vary: no rate can be measured (calibrate with a margin instead)"
     )]
     Constant,
+    /// The threshold the rate needs is not a usable one: beyond the band's limit
+    /// ([`crate::limits::MAX_BAND_RAD_S`]) or not a number (a rate so low the
+    /// tail's line runs off).
+    #[error(
+        "far_per_h = {far_per_h}: the threshold it needs ({threshold}) is beyond what the runs can support; ask for a higher rate"
+    )]
+    Beyond {
+        /// The rate asked.
+        far_per_h: f64,
+        /// The threshold the line gave (the band's half-width in rad/s, or h).
+        threshold: f64,
+    },
     /// Too few false alarms at any measured step to fit the tail.
     #[error(
         "the runs hold too few false alarms to measure a rate ({samples} samples): record more or longer runs"
@@ -167,6 +179,12 @@ pub fn band_for_far(
             (c / sigma).powi(2)
         })?;
     let c = sigma * threshold.max(0.0).sqrt();
+    if !(c.is_finite() && (mean.abs() + c) <= crate::limits::MAX_BAND_RAD_S) {
+        return Err(FarError::Beyond {
+            far_per_h,
+            threshold: c,
+        });
+    }
     Ok(FarProposal {
         far_per_h,
         lower: Some(mean - c),
@@ -218,6 +236,12 @@ pub fn cusum_for_far(
         }
     }
     let (h, extrapolated, measured) = solve(&hs, &alarms, samples, period_s, far_per_h, |h| h)?;
+    if !(h.is_finite() && h > 0.0 && h <= crate::limits::MAX_BAND_RAD_S) {
+        return Err(FarError::Beyond {
+            far_per_h,
+            threshold: h,
+        });
+    }
     Ok(FarProposal {
         far_per_h,
         lower: None,

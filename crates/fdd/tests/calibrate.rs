@@ -260,6 +260,12 @@ fn a_rate_that_cannot_be_measured_is_refused() {
         motorlab_fdd::band_for_far(&[], TS, 1, 1, 1.0),
         Err(FarError::NoResidual)
     );
+    // A rate so low (the smallest float) that the tail's line runs off to an
+    // infinite band is refused, not proposed.
+    assert!(matches!(
+        motorlab_fdd::band_for_far(&runs(1, 2, 20_000), TS, 2, 20, 5e-324),
+        Err(FarError::Beyond { .. })
+    ));
     // 50 samples hold no rate at all.
     assert!(matches!(
         motorlab_fdd::cusum_for_far(&runs(1, 1, 50), TS, 0.5, 1.0),

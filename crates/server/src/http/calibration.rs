@@ -163,10 +163,10 @@ pub async fn create(
             ));
         }
         (Some(far_per_h), detector) => {
-            if !(far_per_h.is_finite() && far_per_h > 0.0 && far_per_h <= 3600.0) {
+            if !(far_per_h.is_finite() && (1e-6..=3600.0).contains(&far_per_h)) {
                 return Err(invalid(
                     "far_per_h",
-                    format!("far_per_h = {far_per_h}: must be above 0 and at most 3600 per hour"),
+                    format!("far_per_h = {far_per_h}: must be 1e-6 to 3600 false alarms per hour"),
                 ));
             }
             let detector = detector.unwrap_or_else(|| motorlab_config::BAND.to_string());

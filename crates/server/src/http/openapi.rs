@@ -326,7 +326,7 @@ pub fn document(version: &str, limits: Limits) -> Value {
                         "duration_s": {"type": ["number", "null"], "minimum": 1, "maximum": 600, "default": 10},
                         "settle_s": {"type": ["number", "null"], "minimum": 0, "description": "default: the band's arm_after_s, at least 1 s"},
                         "margin": {"type": ["number", "null"], "minimum": 0, "maximum": 10, "default": 0.25},
-                        "far_per_h": {"type": ["number", "null"], "exclusiveMinimum": 0, "maximum": 3600, "description": "the false alarms an hour the proposal aims at"},
+                        "far_per_h": {"type": ["number", "null"], "minimum": 1e-6, "maximum": 3600, "description": "the false alarms an hour the proposal aims at; a rate the runs cannot support (a band beyond the limits) fails the calibration, saying so"},
                         "detector": {"type": ["string", "null"], "default": "band", "description": "with far_per_h: band, or a [[detectors]] CUSUM's name"}
                     },
                     "additionalProperties": false
