@@ -25,6 +25,7 @@
 use thiserror::Error;
 
 use crate::ObserverDesign;
+use crate::cusum::CusumConfig;
 
 /// Ticks of simulated residual the calibration runs.
 pub const CALIBRATION_TICKS: u64 = 4_000_000;
@@ -135,33 +136,28 @@ pub fn cusum_threshold_for_arl0(
     let l = design.gain;
     let sigma = residual_noise_gain(design);
     let h: [f64; LADDER] = std::array::from_fn(|i| (i + 1) as f64);
-    let mut g = [[0.0_f64; 2]; LADDER];
-    let mut raised = [[false; 2]; LADDER];
-    let mut alarms = [0_u64; LADDER];
+    let configs: Vec<CusumConfig> = h
+        .iter()
+        .map(|&threshold_h| CusumConfig {
+            sigma_rad_s: sigma,
+            mean_rad_s: 0.0,
+            drift_k,
+            threshold_h,
+        })
+        .collect();
     let mut noise = Gauss {
         state: 0x6D6F_746F_726C_6162, // "motorlab"
         spare: None,
     };
     let mut e = nalgebra::Vector2::<f64>::zeros();
-    for _ in 0..CALIBRATION_TICKS {
+    // The design's fault-free residual for unit white sensor noise.
+    let residual = (0..CALIBRATION_TICKS).map(|_| {
         let v = noise.next();
-        let z = ((m.C * e)[0] + v) / sigma;
+        let r = (m.C * e)[0] + v;
         e = a_l * e - l * v;
-        let steps = [z - drift_k, -z - drift_k];
-        for i in 0..LADDER {
-            let cap = 2.0 * h[i];
-            for side in 0..2 {
-                let s = (g[i][side] + steps[side]).clamp(0.0, cap);
-                g[i][side] = s;
-                if !raised[i][side] && s > h[i] {
-                    raised[i][side] = true;
-                    alarms[i] += 1;
-                } else if raised[i][side] && s == 0.0 {
-                    raised[i][side] = false;
-                }
-            }
-        }
-    }
+        r
+    });
+    let alarms = crate::cusum::count_raises(&configs, residual);
     let measured: Vec<(f64, f64)> = (0..LADDER)
         .filter(|&i| alarms[i] >= MIN_ALARMS)
         .map(|i| (h[i], CALIBRATION_TICKS as f64 / alarms[i] as f64))

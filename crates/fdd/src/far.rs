@@ -22,7 +22,7 @@ use serde::Serialize;
 use thiserror::Error;
 
 use crate::arl::tail_fit;
-use crate::cusum::{Cusum, CusumConfig, Edge};
+use crate::cusum::CusumConfig;
 use crate::residual::{AlarmConfig, Band, ResidualAlarm, Transition};
 
 /// A ladder step counts in the fit once it raised at least this often.
@@ -209,30 +209,20 @@ pub fn cusum_for_far(
     check(far_per_h)?;
     let (mean, sigma, samples) = stats(runs)?;
     let hs: Vec<f64> = (1..=14).map(f64::from).collect();
+    let configs: Vec<CusumConfig> = hs
+        .iter()
+        .map(|&threshold_h| CusumConfig {
+            sigma_rad_s: sigma,
+            mean_rad_s: mean,
+            drift_k,
+            threshold_h,
+        })
+        .collect();
     let mut alarms = vec![0_u64; hs.len()];
     for run in runs {
-        let mut sums: Vec<Cusum> = hs
-            .iter()
-            .map(|&threshold_h| {
-                Cusum::new(
-                    CusumConfig {
-                        sigma_rad_s: sigma,
-                        mean_rad_s: mean,
-                        drift_k,
-                        threshold_h,
-                    },
-                    0,
-                )
-            })
-            .collect();
-        for (k, &r) in run.iter().enumerate() {
-            for (i, c) in sums.iter_mut().enumerate() {
-                alarms[i] += c
-                    .update(k as u64, r)
-                    .iter()
-                    .filter(|e| **e == Some(Edge::Raised))
-                    .count() as u64;
-            }
+        let counted = crate::cusum::count_raises(&configs, run.iter().copied());
+        for (a, n) in alarms.iter_mut().zip(counted) {
+            *a += n;
         }
     }
     let (h, extrapolated, measured) = solve(&hs, &alarms, samples, period_s, far_per_h, |h| h)?;
