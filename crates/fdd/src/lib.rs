@@ -21,6 +21,7 @@
 //!   real-time loop and every offline run share;
 //! - [`diagnosis`]: each alarm episode's fault kind, target, onset, size and
 //!   confidence, from a bank of fault signatures fitted to the whitened residual;
+//!   [`window`]: the ticks around each raise it reads, collected as a run goes;
 //! - [`score`](mod@score): detection delays and false alarms against a schedule;
 //! - [`calibrate`]: the band proposed from fault-free runs' residuals; [`far`]: the
 //!   band's or a CUSUM's threshold for a target false-alarm rate from them.
@@ -52,6 +53,7 @@ pub mod residual;
 pub mod scenario;
 pub mod score;
 pub mod sequential;
+pub mod window;
 
 pub use arl::{ArlCalibration, ArlError, cusum_threshold_for_arl0, residual_noise_gain};
 pub use calibrate::{Calibrator, MIN_MARGIN_RAD_S, NoResidual, Proposal, propose};
@@ -84,6 +86,7 @@ pub use sequential::{
     AlarmSource, MAX_SEQUENTIAL, Sequential, SequentialAlarms, SequentialConfig, SequentialError,
     SequentialEvent,
 };
+pub use window::{DiagnosisWindow, DiagnosisWindows};
 
 /// The first tick `k` with `k·period_s ≥ t_s` (ticks count from 0).
 ///

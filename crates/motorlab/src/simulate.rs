@@ -10,8 +10,8 @@ use anyhow::{Context, Result, bail};
 use motorlab_config::{CardSetup, Setup};
 use motorlab_daq::{Daq, SimCard};
 use motorlab_fdd::{
-    AlarmEpisode, Diagnoser, DiagnosisConfig, DiagnosisTick, EpisodeLog, Scenario, Schedule, Score,
-    score,
+    AlarmEpisode, Diagnoser, DiagnosisConfig, DiagnosisTick, DiagnosisWindow, DiagnosisWindows,
+    EpisodeLog, Scenario, Schedule, Score, Transition, score,
 };
 use motorlab_rt::{card_limits, prepare, run_prepared};
 use serde_json::{Value, json};
@@ -43,8 +43,8 @@ pub struct Outcome {
     pub score: Score,
     /// Every detector's episodes.
     pub log: EpisodeLog,
-    /// Each tick as the diagnosis reads it.
-    pub ticks_seen: Vec<DiagnosisTick>,
+    /// The ticks around each residual raise, by its tick, for the diagnosis.
+    pub windows: Vec<DiagnosisWindow<u64>>,
 }
 
 /// Runs `schedule` on `card` with `setup`'s engine and detectors, through the start
@@ -85,19 +85,30 @@ pub fn simulate(
     };
     let card = SimCard::new(sim.clone()).context("card.sim")?;
     let mut log = EpisodeLog::new();
-    let mut ticks_seen = Vec::new();
+    let mut collect = DiagnosisWindows::new(&diagnoser(setup));
+    let mut windows = Vec::new();
     let (voltage_v, ticks) = run_on(setup, card, schedule, |out, voltage_v| {
         log.record(out);
-        ticks_seen.push(DiagnosisTick {
-            r: out.r,
-            y: out.y,
-            y_hat: out.y_hat,
-            // The observer was fed the command, before any actuator fault: the
-            // experiment's constant voltage.
-            u_command_v: voltage_v,
-        });
+        collect.keep(
+            out.tick,
+            DiagnosisTick {
+                r: out.r,
+                y: out.y,
+                y_hat: out.y_hat,
+                // The observer was fed the command, before any actuator fault: the
+                // experiment's constant voltage.
+                u_command_v: voltage_v,
+            },
+        );
+        // Every residual raise (the band's, any detector's) of this tick: one
+        // window, whichever raised.
+        if matches!(out.residual_event, Some(Transition::Raised(_))) || out.sequential.rose != 0 {
+            collect.raised(out.tick, out.tick);
+        }
+        windows.extend(collect.ready(false));
         on_tick(out);
     })?;
+    windows.extend(collect.ready(true));
     let period_s = setup.design.period_s();
     let score = score(
         schedule,
@@ -111,8 +122,13 @@ pub fn simulate(
         episodes: log.episodes().to_vec(),
         score,
         log,
-        ticks_seen,
+        windows,
     })
+}
+
+/// The diagnoser of `setup`'s design, as the daemon makes it.
+fn diagnoser(setup: &Setup) -> Diagnoser {
+    Diagnoser::new(&setup.design.observer, DiagnosisConfig::default())
 }
 
 /// `motorlab simulate`.
@@ -204,19 +220,23 @@ pub fn report_json(
         &names,
         setup.config.scoring.settle_s,
     );
-    // Each alarm's diagnosis, from the ticks around its raise.
-    let diagnoser = Diagnoser::new(&setup.design.observer, DiagnosisConfig::default());
+    // Each residual alarm's diagnosis, from the ticks around its raise.
+    let diagnoser = diagnoser(setup);
+    let diagnoses: Vec<(u64, Value)> = o
+        .windows
+        .iter()
+        .map(|w| {
+            let x = diagnoser.diagnose(w.first_tick, &w.ticks, w.raise_tick, None);
+            (w.key, json!(x))
+        })
+        .collect();
     let diagnose = |alarm: &mut Value| {
-        let Some(raise) = alarm["start_tick"].as_u64() else {
-            return;
-        };
-        if alarm["kind"] != "residual" {
-            return;
+        let raise = alarm["start_tick"].as_u64();
+        if alarm["kind"] == "residual"
+            && let Some((_, x)) = diagnoses.iter().find(|(k, _)| Some(*k) == raise)
+        {
+            alarm["diagnosis"] = x.clone();
         }
-        let first = raise.saturating_sub(diagnoser.ticks_before() as u64);
-        let last = (raise + diagnoser.ticks_after() as u64 + 1).min(o.ticks_seen.len() as u64);
-        let window = &o.ticks_seen[first as usize..last.max(first) as usize];
-        alarm["diagnosis"] = json!(diagnoser.diagnose(first, window, raise, None));
     };
     if let Some(alarms) = v["alarms"].as_array_mut() {
         alarms.iter_mut().for_each(diagnose);

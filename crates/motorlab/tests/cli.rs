@@ -448,3 +448,41 @@ fn check_config_explains_the_detectors() {
         .unwrap();
     assert!((h - 12.5).abs() < 0.05, "{line}");
 }
+
+// simulate --json with detectors: each detector's scoring under its name, and every
+// residual alarm diagnosed from the ticks around its raise (the paper's ramp: an
+// incipient fault, on the sensor or too early to tell from the actuator).
+#[test]
+fn simulate_json_scores_each_detector_and_diagnoses_every_alarm() {
+    let dir = tempfile::tempdir().unwrap();
+    let base = std::fs::read_to_string(repo("config/default.toml")).unwrap();
+    let path = write(
+        dir.path(),
+        "d.toml",
+        &format!(
+            "{base}\n[[detectors]]\nkind = \"glr-ramp\"\nname = \"ramp\"\nsigma_rad_s = 0.005\nwindow = 200\nthreshold = 20.0\n"
+        ),
+    );
+    let v = ok_json(&[
+        "simulate",
+        "--config",
+        &path,
+        "--scenario",
+        "incipient",
+        "--json",
+    ]);
+    let band = delay(&v, 0);
+    let ramp = v["detectors"]["ramp"]["faults"][0]["delay_s"]
+        .as_f64()
+        .unwrap();
+    assert!(ramp < band, "the GLR {ramp} s, the band {band} s");
+    let mut alarms: Vec<&Value> = v["alarms"].as_array().unwrap().iter().collect();
+    alarms.extend(v["detectors"]["ramp"]["alarms"].as_array().unwrap());
+    assert_eq!(alarms.len(), 2, "{v}");
+    for a in alarms {
+        let x = &a["diagnosis"];
+        assert_eq!(x["kind"], "incipient", "{a}");
+        assert!(x["target"] == "sensor" || x["target"] == "ambiguous", "{a}");
+        assert!(x["onset_tick"].as_u64().unwrap() <= a["start_tick"].as_u64().unwrap());
+    }
+}

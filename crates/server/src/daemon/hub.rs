@@ -7,12 +7,13 @@
 //! frames and experiment transitions. It never waits on a client; it waits on the
 //! recorder only for an accelerated (`pace = "free"`) loop, which then waits too.
 
-use std::collections::VecDeque;
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
-use motorlab_fdd::{Diagnoser, DiagnosisConfig, DiagnosisTick, Transition};
+use motorlab_fdd::{
+    Diagnoser, DiagnosisConfig, DiagnosisTick, DiagnosisWindow, DiagnosisWindows, Transition,
+};
 use motorlab_rt::{EventKind, Sample, StopReason};
 
 use crate::frames;
@@ -36,22 +37,13 @@ struct Batch {
     first_unix_ms: f64,
 }
 
-/// A diagnosis to make: a residual episode's raise and the ticks around it.
-struct Job {
-    alarm_id: i64,
-    raise_tick: u64,
-    raised_unix_ms: f64,
-    first_tick: u64,
-    ticks: Vec<DiagnosisTick>,
-}
+/// A diagnosis to make: a residual episode's raise (its id, when the daemon saw
+/// it) and the ticks around it.
+type Job = DiagnosisWindow<(i64, f64)>;
 
-/// Diagnoses waiting for more samples after their raise, and the recent ticks
-/// they are made from (the hub's own: no lock).
+/// The diagnoses waiting for their ticks, and the worker that makes them.
 struct Diagnoses {
-    ticks_before: u64,
-    ticks_after: u64,
-    recent: VecDeque<(u64, DiagnosisTick)>,
-    waiting: Vec<(i64, u64, f64)>,
+    windows: DiagnosisWindows<(i64, f64)>,
     jobs: Option<std::sync::mpsc::SyncSender<Job>>,
     worker: Option<std::thread::JoinHandle<()>>,
 }
@@ -65,10 +57,7 @@ impl Diagnoses {
     /// and the hub must not wait for it.
     fn start(d: &Arc<Daemon>) -> Diagnoses {
         let diagnoser = Diagnoser::new(&d.setup.design.observer, DiagnosisConfig::default());
-        let (ticks_before, ticks_after) = (
-            diagnoser.ticks_before() as u64,
-            diagnoser.ticks_after() as u64,
-        );
+        let windows = DiagnosisWindows::new(&diagnoser);
         let (tx, rx) = std::sync::mpsc::sync_channel::<Job>(DIAGNOSES_QUEUED);
         let dw = Arc::clone(d);
         let worker = std::thread::Builder::new()
@@ -83,58 +72,23 @@ impl Diagnoses {
             })
             .ok();
         Diagnoses {
-            ticks_before,
-            ticks_after,
-            recent: VecDeque::with_capacity((ticks_before + ticks_after + 2) as usize),
-            waiting: Vec::new(),
+            windows,
             jobs: worker.as_ref().map(|_| tx),
             worker,
         }
     }
 
-    fn keep(&mut self, loop_tick: u64, t: DiagnosisTick) {
-        if self.recent.len() as u64 > self.ticks_before + self.ticks_after {
-            self.recent.pop_front();
-        }
-        self.recent.push_back((loop_tick, t));
-    }
-
     /// Hands over each diagnosis whose ticks after the raise are in (all of them
     /// once the loop stopped, with what there is).
     fn hand_over(&mut self, loop_stopped: bool) {
-        let newest = self.recent.back().map(|(k, _)| *k);
-        let (before, after) = (self.ticks_before, self.ticks_after);
-        let recent = &self.recent;
-        let jobs = &self.jobs;
-        self.waiting
-            .retain(|&(alarm_id, raise_tick, raised_unix_ms)| {
-                if !loop_stopped && newest.is_none_or(|n| n < raise_tick + after) {
-                    return true;
-                }
-                let lo = raise_tick.saturating_sub(before);
-                let window: Vec<(u64, DiagnosisTick)> = recent
-                    .iter()
-                    .filter(|(k, _)| (lo..=raise_tick + after).contains(k))
-                    .copied()
-                    .collect();
-                // Consecutive ticks only: a missed period would shift every signature.
-                let consecutive = window.windows(2).all(|w| w[1].0 == w[0].0 + 1);
-                if let (Some(tx), Some(first), true) = (jobs, window.first(), consecutive) {
-                    let job = Job {
-                        alarm_id,
-                        raise_tick,
-                        raised_unix_ms,
-                        first_tick: first.0,
-                        ticks: window.iter().map(|(_, t)| *t).collect(),
-                    };
-                    if tx.try_send(job).is_err() {
-                        tracing::warn!(
-                            "alarm {alarm_id}: the diagnosis worker is behind; no diagnosis"
-                        );
-                    }
-                }
-                false
-            });
+        for job in self.windows.ready(loop_stopped) {
+            let id = job.key.0;
+            if let Some(tx) = &self.jobs
+                && tx.try_send(job).is_err()
+            {
+                tracing::warn!("alarm {id}: the diagnosis worker is behind; no diagnosis");
+            }
+        }
     }
 
     /// Stops the worker after what it was given.
@@ -148,19 +102,20 @@ impl Diagnoses {
 
 /// Makes `job`'s diagnosis, logs it, and tells the stream.
 fn diagnose(d: &Daemon, diagnoser: &Diagnoser, job: Job) {
+    let (alarm_id, raised_unix_ms) = job.key;
     let x = diagnoser.diagnose(job.first_tick, &job.ticks, job.raise_tick, None);
     let before_s = job.raise_tick.saturating_sub(x.onset_tick) as f64 * d.period_s;
     let diagnosis = crate::alarms::AlarmDiagnosis {
         kind: x.kind,
         target: x.target,
         onset_tick: x.onset_tick,
-        onset_unix_ms: job.raised_unix_ms - before_s * 1000.0,
+        onset_unix_ms: raised_unix_ms - before_s * 1000.0,
         onset_before_raise_s: before_s,
         magnitude: x.magnitude,
         slope_per_s: x.slope_per_s,
         confidence: x.confidence,
     };
-    if let Some(alarm) = d.alarm_log.diagnose(job.alarm_id, diagnosis) {
+    if let Some(alarm) = d.alarm_log.diagnose(alarm_id, diagnosis) {
         let frame = frames::Frame::AlarmDiagnosed(frames::AlarmDiagnosed { alarm });
         d.broadcast(frames::encode(&frame), None);
     }
@@ -271,7 +226,7 @@ fn drain_samples(
             c.episodes.record(&s.out);
         }
         live.track_runs(s.loop_tick, &s.out);
-        diagnoses.keep(
+        diagnoses.windows.keep(
             s.loop_tick,
             DiagnosisTick {
                 r: s.out.r,
@@ -432,7 +387,7 @@ fn handle_event(d: &Daemon, e: motorlab_rt::Event, diagnoses: &mut Diagnoses) ->
                     if source.kind() == motorlab_fdd::AlarmKind::Residual
                         && let Some(id) = frame.alarm_id
                     {
-                        diagnoses.waiting.push((id, e.loop_tick, frame.unix_ms));
+                        diagnoses.windows.raised((id, frame.unix_ms), e.loop_tick);
                     }
                     {
                         let mut live = d.live();

@@ -1,0 +1,184 @@
+//! The ticks around each alarm's raise, collected as a run goes for its
+//! diagnosis ([`crate::diagnosis`]).
+//!
+//! Key decision: **a ring of the last ticks, not the run.** A diagnosis needs
+//! [`Diagnoser::ticks_before`] ticks before a raise and [`Diagnoser::ticks_after`]
+//! after it, so the collector keeps that many and hands over each raise's window
+//! once its last tick is in (or, at the end, with what there is). The daemon's hub
+//! and `motorlab simulate` collect the same way, and a day-long run holds seconds
+//! of ticks, not the day. Not for the real-time thread: a window is a fresh vector.
+
+use std::collections::VecDeque;
+
+use crate::diagnosis::{Diagnoser, DiagnosisTick};
+
+/// One raise's ticks, ready for [`Diagnoser::diagnose`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct DiagnosisWindow<K> {
+    /// What the caller registered the raise as.
+    pub key: K,
+    /// The raising tick.
+    pub raise_tick: u64,
+    /// The window's first tick.
+    pub first_tick: u64,
+    /// Consecutive ticks from `first_tick`.
+    pub ticks: Vec<DiagnosisTick>,
+}
+
+/// The recent ticks and the raises waiting for theirs.
+#[derive(Debug, Clone)]
+pub struct DiagnosisWindows<K> {
+    before: u64,
+    after: u64,
+    recent: VecDeque<(u64, DiagnosisTick)>,
+    waiting: Vec<(K, u64)>,
+}
+
+impl<K: Copy> DiagnosisWindows<K> {
+    /// A collector for `diagnoser`'s windows.
+    pub fn new(diagnoser: &Diagnoser) -> Self {
+        let (before, after) = (
+            diagnoser.ticks_before() as u64,
+            diagnoser.ticks_after() as u64,
+        );
+        Self {
+            before,
+            after,
+            recent: VecDeque::with_capacity((before + after + 2) as usize),
+            waiting: Vec::new(),
+        }
+    }
+
+    /// Tick `tick` (ticks come in increasing order; a gap is a missed period).
+    pub fn keep(&mut self, tick: u64, t: DiagnosisTick) {
+        if self.recent.len() as u64 > self.before + self.after {
+            self.recent.pop_front();
+        }
+        self.recent.push_back((tick, t));
+    }
+
+    /// An alarm raised at `raise_tick`, known to the caller as `key`.
+    pub fn raised(&mut self, key: K, raise_tick: u64) {
+        self.waiting.push((key, raise_tick));
+    }
+
+    /// The windows whose ticks after the raise are all in; every waiting one with
+    /// what there is when `end` (the run or the loop stopped). A window with a
+    /// missed period in it is dropped, not handed over: a gap would shift every
+    /// signature.
+    pub fn ready(&mut self, end: bool) -> Vec<DiagnosisWindow<K>> {
+        let newest = self.recent.back().map(|(k, _)| *k);
+        let (before, after) = (self.before, self.after);
+        let recent = &self.recent;
+        let mut out = Vec::new();
+        self.waiting.retain(|&(key, raise_tick)| {
+            if !end && newest.is_none_or(|n| n < raise_tick + after) {
+                return true;
+            }
+            let span = raise_tick.saturating_sub(before)..=raise_tick + after;
+            let window: Vec<(u64, DiagnosisTick)> = recent
+                .iter()
+                .filter(|(k, _)| span.contains(k))
+                .copied()
+                .collect();
+            let consecutive = window.windows(2).all(|w| w[1].0 == w[0].0 + 1);
+            if let (Some(first), true) = (window.first(), consecutive) {
+                out.push(DiagnosisWindow {
+                    key,
+                    raise_tick,
+                    first_tick: first.0,
+                    ticks: window.iter().map(|(_, t)| *t).collect(),
+                });
+            }
+            false
+        });
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::DiagnosisConfig;
+
+    fn tick(r: f64) -> DiagnosisTick {
+        DiagnosisTick {
+            r,
+            y: 0.0,
+            y_hat: 0.0,
+            u_command_v: 6.0,
+        }
+    }
+
+    fn collector() -> (DiagnosisWindows<&'static str>, u64, u64) {
+        let d = Diagnoser::new(
+            &crate::MotorDesign::new(
+                crate::MotorParams::PAPER,
+                0.005,
+                &crate::PoleSpec::S(vec![crate::Pole::Real(-15.0), crate::Pole::Real(-115.0)]),
+            )
+            .unwrap()
+            .observer,
+            DiagnosisConfig::default(),
+        );
+        let (b, a) = (d.ticks_before() as u64, d.ticks_after() as u64);
+        (DiagnosisWindows::new(&d), b, a)
+    }
+
+    // A raise's window is handed over once its last tick is in, holding exactly the
+    // ticks around it; the ring never holds more than one window's worth.
+    #[test]
+    fn a_window_is_handed_over_when_its_ticks_after_the_raise_are_in() {
+        let (mut w, before, after) = collector();
+        let raise = before + 100;
+        for k in 0..raise + after {
+            w.keep(k, tick(k as f64));
+            if k == raise {
+                w.raised("a", raise);
+            }
+            assert!(
+                w.ready(false).is_empty(),
+                "not before tick {}",
+                raise + after
+            );
+        }
+        w.keep(raise + after, tick((raise + after) as f64));
+        let got = w.ready(false);
+        assert_eq!(got.len(), 1);
+        let g = &got[0];
+        assert_eq!(
+            (g.key, g.raise_tick, g.first_tick),
+            ("a", raise, raise - before)
+        );
+        assert_eq!(g.ticks.len() as u64, before + after + 1);
+        assert!(
+            g.ticks
+                .iter()
+                .enumerate()
+                .all(|(i, t)| t.r == (g.first_tick + i as u64) as f64)
+        );
+        assert!(w.recent.len() as u64 <= before + after + 1);
+        assert!(w.ready(true).is_empty(), "handed over once");
+    }
+
+    // At the end a waiting raise gets what there is; a missed period inside a
+    // window drops it.
+    #[test]
+    fn the_end_hands_over_what_there_is_and_a_gap_drops_a_window() {
+        let (mut w, _, after) = collector();
+        for k in 0..10 {
+            w.keep(k, tick(0.0));
+        }
+        w.raised("short", 5);
+        assert!(w.ready(false).is_empty());
+        let got = w.ready(true);
+        assert_eq!((got.len(), got[0].ticks.len()), (1, 10));
+
+        let (mut w, _, _) = collector();
+        for k in (0..50).chain(60..60 + after + 10) {
+            w.keep(k, tick(0.0));
+        }
+        w.raised("gap", 55);
+        assert!(w.ready(true).is_empty(), "ticks 50..60 are missing");
+    }
+}
