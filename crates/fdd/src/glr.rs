@@ -28,6 +28,7 @@
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
+use crate::cusum::Edge;
 use crate::residual::{Side, Transition};
 
 /// The largest window (ticks): 20 s at 5 ms. The work per tick is linear in it.
@@ -139,8 +140,8 @@ pub struct GlrRamp {
     end: usize,
     /// `g` at the last tick evaluated.
     g: Option<f64>,
-    raised: Option<Side>,
-    below: u32,
+    hold: Hysteresis,
+    side: Side,
 }
 
 impl GlrRamp {
@@ -163,8 +164,8 @@ impl GlrRamp {
             start: 0,
             end: 0,
             g: None,
-            raised: None,
-            below: 0,
+            hold: Hysteresis::new(config.threshold, config.clear_after),
+            side: Side::Upper,
         }
     }
 
@@ -175,8 +176,7 @@ impl GlrRamp {
         self.start = 0;
         self.end = 0;
         self.g = None;
-        self.raised = None;
-        self.below = 0;
+        self.hold = Hysteresis::new(self.config.threshold, self.config.clear_after);
     }
 
     /// Moves the arming tick (the arming delay changed live); the state stands.
@@ -220,29 +220,12 @@ impl GlrRamp {
         );
         self.g = Some(g);
 
-        let over = g > self.config.threshold;
-        match self.raised {
-            None if over => {
-                let side = self.estimate().map_or(Side::Upper, |e| e.side);
-                self.raised = Some(side);
-                self.below = 0;
-                Some(Transition::Raised(Some(side)))
+        match self.hold.update(g)? {
+            Edge::Raised => {
+                self.side = self.estimate().map_or(Side::Upper, |e| e.side);
+                Some(Transition::Raised(Some(self.side)))
             }
-            None => None,
-            Some(_) if over => {
-                self.below = 0;
-                None
-            }
-            Some(_) => {
-                self.below += 1;
-                if self.below >= self.config.clear_after {
-                    self.raised = None;
-                    self.below = 0;
-                    Some(Transition::Cleared)
-                } else {
-                    None
-                }
-            }
+            Edge::Cleared => Some(Transition::Cleared),
         }
     }
 
@@ -281,7 +264,7 @@ impl GlrRamp {
 
     /// The side of the raised alarm, if raised.
     pub fn raised(&self) -> Option<Side> {
-        self.raised
+        self.hold.raised().then_some(self.side)
     }
 
     /// The settings.
@@ -320,4 +303,58 @@ fn scan(sum: &mut [f64], length: &[f64], inv_two_sq: &[f64], z: f64) -> f64 {
     }
     m.into_iter()
         .fold(f64::NEG_INFINITY, |a, b| if b > a { b } else { a })
+}
+
+/// The GLR's alarm rule on its statistic: raised at the first value above
+/// `threshold`, cleared after `clear_after` consecutive values at or below it. Its
+/// own type, so that a ladder of thresholds on one statistic
+/// (`motorlab evaluate`) applies the very rule the detector does.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Hysteresis {
+    threshold: f64,
+    clear_after: u32,
+    raised: bool,
+    below: u32,
+}
+
+impl Hysteresis {
+    /// Cleared, at `threshold` with `clear_after` (at least 1 is taken).
+    pub fn new(threshold: f64, clear_after: u32) -> Self {
+        Self {
+            threshold,
+            clear_after: clear_after.max(1),
+            raised: false,
+            below: 0,
+        }
+    }
+
+    /// One value of the statistic: the edge it makes, if any.
+    #[inline]
+    pub fn update(&mut self, g: f64) -> Option<Edge> {
+        let over = g > self.threshold;
+        if !self.raised {
+            if over {
+                self.raised = true;
+                self.below = 0;
+                return Some(Edge::Raised);
+            }
+            return None;
+        }
+        if over {
+            self.below = 0;
+            return None;
+        }
+        self.below += 1;
+        if self.below >= self.clear_after {
+            self.raised = false;
+            self.below = 0;
+            return Some(Edge::Cleared);
+        }
+        None
+    }
+
+    /// Whether it is raised.
+    pub fn raised(&self) -> bool {
+        self.raised
+    }
 }

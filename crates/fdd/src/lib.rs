@@ -69,7 +69,7 @@ pub use discretize::{DiscreteModel, zoh};
 pub use error::DesignError;
 pub use far::{FarError, FarProposal, FarStep, band_for_far, cusum_for_far};
 pub use fault::{Fault, Pulse, Schedule, ScheduleError, Target, Window};
-pub use glr::{GlrError, GlrRamp, GlrRampConfig, RampEstimate};
+pub use glr::{GlrError, GlrRamp, GlrRampConfig, Hysteresis, RampEstimate};
 pub use injector::{ActuatorWindow, FaultInjector, FaultTruth, WindowOrigin};
 pub use motor::{ContinuousModel, MotorParams};
 pub use nalgebra::Complex;

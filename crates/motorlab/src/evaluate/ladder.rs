@@ -4,15 +4,16 @@
 //! Key decision: **one residual, many thresholds, each with the detector's own
 //! alarm rule.** A band step is a [`ResidualAlarm`] with the band scaled about its
 //! centre (its raise and clear counts as configured), a CUSUM step a [`Cusum`] at
-//! another `h` (its cap and clearing move with it), and a GLR step the hysteresis of
-//! one shared statistic (the GLR's `g` does not depend on its threshold, so the
+//! another `h` (its cap and clearing move with it), and a GLR step the GLR's own
+//! [`Hysteresis`] on one shared statistic (the GLR's `g` does not depend on its threshold, so the
 //! window is scanned once per tick, not once per step). Step 1.0 of every ladder is
 //! the configured detector itself, so a ladder's measurement and the detector's
 //! own count agree (a test holds them to it).
 
 use motorlab_config::Setup;
 use motorlab_fdd::{
-    AlarmConfig, Band, Cusum, GlrRamp, GlrRampConfig, ResidualAlarm, SequentialConfig, Transition,
+    AlarmConfig, Band, Cusum, GlrRamp, GlrRampConfig, Hysteresis, ResidualAlarm, SequentialConfig,
+    Transition,
 };
 
 /// The thresholds tried, as factors of the configured one (for the band: of its
@@ -24,10 +25,7 @@ enum Steps {
     Cusum(Vec<Cusum>),
     Glr {
         statistic: Box<GlrRamp>,
-        thresholds: Vec<f64>,
-        clear_after: u32,
-        raised: Vec<bool>,
-        below: Vec<u32>,
+        holds: Vec<Hysteresis>,
     },
 }
 
@@ -83,7 +81,10 @@ impl Ladder {
                 }
                 SequentialConfig::GlrRamp(c) => {
                     let thresholds: Vec<f64> = FACTORS.iter().map(|f| f * c.threshold).collect();
-                    let n = thresholds.len();
+                    let holds = thresholds
+                        .iter()
+                        .map(|&t| Hysteresis::new(t, c.clear_after))
+                        .collect();
                     let statistic = GlrRamp::new(
                         GlrRampConfig {
                             threshold: f64::MAX,
@@ -95,10 +96,7 @@ impl Ladder {
                         thresholds.clone(),
                         Steps::Glr {
                             statistic: Box::new(statistic),
-                            thresholds,
-                            clear_after: c.clear_after,
-                            raised: vec![false; n],
-                            below: vec![0; n],
+                            holds,
                         },
                     )
                 }
@@ -142,33 +140,16 @@ impl Ladder {
                     self.raised[i] = c.raised().iter().any(|r| *r);
                 }
             }
-            Steps::Glr {
-                statistic,
-                thresholds,
-                clear_after,
-                raised,
-                below,
-            } => {
+            Steps::Glr { statistic, holds } => {
                 statistic.update(tick, r);
                 let Some(g) = statistic.statistic().filter(|_| !r.is_nan()) else {
                     return;
                 };
-                for (i, &t) in thresholds.iter().enumerate() {
-                    if !raised[i] {
-                        if g > t {
-                            raised[i] = true;
-                            below[i] = 0;
-                            self.raises[i] += 1;
-                        }
-                    } else if g > t {
-                        below[i] = 0;
-                    } else {
-                        below[i] += 1;
-                        if below[i] >= *clear_after {
-                            raised[i] = false;
-                        }
+                for (i, h) in holds.iter_mut().enumerate() {
+                    if h.update(g) == Some(motorlab_fdd::Edge::Raised) {
+                        self.raises[i] += 1;
                     }
-                    self.raised[i] = raised[i];
+                    self.raised[i] = h.raised();
                 }
             }
         }
