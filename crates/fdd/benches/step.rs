@@ -95,6 +95,17 @@ fn all_faults() -> Vec<Fault> {
     ]
 }
 
+/// The detector's tick over a recorded `y` at 6 V: the alarms raised, kept so
+/// that nothing is optimised away.
+fn steps(det: &mut Detector, y: &[f64]) -> u32 {
+    let mut alarms = 0u32;
+    for &yk in y {
+        let out = det.step(black_box(yk), black_box(6.0));
+        alarms += u32::from(out.alarm());
+    }
+    black_box(alarms)
+}
+
 fn bench_step(c: &mut Criterion) {
     let d = design();
     let y = record(BATCH);
@@ -104,16 +115,7 @@ fn bench_step(c: &mut Criterion) {
         let mut det = Detector::new(&d.observer, alarm());
         det.start(FaultInjector::new(&faults, 0.005))
             .expect("compiled at the detector's period");
-        group.bench_function(name, |b| {
-            b.iter(|| {
-                let mut alarms = 0u32;
-                for &yk in &y {
-                    let out = det.step(black_box(yk), black_box(6.0));
-                    alarms += u32::from(out.alarm());
-                }
-                black_box(alarms)
-            })
-        });
+        group.bench_function(name, |b| b.iter(|| steps(&mut det, &y)));
     }
     group.finish();
 }
@@ -197,14 +199,7 @@ fn bench_sequential(c: &mut Criterion) {
     let mut det = Detector::new(&dsn.observer, alarm()).with_sequential(bank);
     det.start(FaultInjector::none()).expect("no faults");
     group.bench_function("step_with_band_cusum_glr_400", |b| {
-        b.iter(|| {
-            let mut alarms = 0u32;
-            for &yk in &y {
-                let out = det.step(black_box(yk), black_box(6.0));
-                alarms += u32::from(out.alarm());
-            }
-            black_box(alarms)
-        })
+        b.iter(|| steps(&mut det, &y))
     });
     group.finish();
 }
