@@ -6,7 +6,10 @@
 //! after it, so the collector keeps that many and hands over each raise's window
 //! once its last tick is in (or, at the end, with what there is). The daemon's hub
 //! and `motorlab simulate` collect the same way, and a day-long run holds seconds
-//! of ticks, not the day. Not for the real-time thread: a window is a fresh vector.
+//! of ticks, not the day. A window is cut at the tick that completes it, inside
+//! [`DiagnosisWindows::keep`]: however many ticks come before the caller asks for
+//! it (an accelerated loop hands the hub thousands at a time), the ring has not
+//! moved past it yet. Not for the real-time thread: a window is a fresh vector.
 
 use std::collections::VecDeque;
 
@@ -32,6 +35,8 @@ pub struct DiagnosisWindows<K> {
     after: u64,
     recent: VecDeque<(u64, DiagnosisTick)>,
     waiting: Vec<(K, u64)>,
+    /// Windows cut, not yet handed over.
+    done: Vec<DiagnosisWindow<K>>,
 }
 
 impl<K: Copy> DiagnosisWindows<K> {
@@ -46,6 +51,7 @@ impl<K: Copy> DiagnosisWindows<K> {
             after,
             recent: VecDeque::with_capacity((before + after + 2) as usize),
             waiting: Vec::new(),
+            done: Vec::new(),
         }
     }
 
@@ -55,6 +61,10 @@ impl<K: Copy> DiagnosisWindows<K> {
             self.recent.pop_front();
         }
         self.recent.push_back((tick, t));
+        let after = self.after;
+        if self.waiting.iter().any(|&(_, raise)| tick >= raise + after) {
+            self.cut(false);
+        }
     }
 
     /// An alarm raised at `raise_tick`, known to the caller as `key`.
@@ -67,10 +77,16 @@ impl<K: Copy> DiagnosisWindows<K> {
     /// missed period in it is dropped, not handed over: a gap would shift every
     /// signature.
     pub fn ready(&mut self, end: bool) -> Vec<DiagnosisWindow<K>> {
+        self.cut(end);
+        std::mem::take(&mut self.done)
+    }
+
+    /// Moves the windows whose ticks are in (every one when `end`) to `done`.
+    fn cut(&mut self, end: bool) {
         let newest = self.recent.back().map(|(k, _)| *k);
         let (before, after) = (self.before, self.after);
         let recent = &self.recent;
-        let mut out = Vec::new();
+        let out = &mut self.done;
         self.waiting.retain(|&(key, raise_tick)| {
             if !end && newest.is_none_or(|n| n < raise_tick + after) {
                 return true;
@@ -92,7 +108,6 @@ impl<K: Copy> DiagnosisWindows<K> {
             }
             false
         });
-        out
     }
 }
 
@@ -180,5 +195,27 @@ mod tests {
         }
         w.raised("gap", 55);
         assert!(w.ready(true).is_empty(), "ticks 50..60 are missing");
+    }
+
+    // The daemon's hub asks for windows once a pass, and an accelerated loop hands it
+    // thousands of ticks a pass: a window is cut at the tick that completes it, so
+    // it is whole however many ticks were kept before it was asked for.
+    #[test]
+    fn a_window_is_whole_however_late_it_is_asked_for() {
+        let (mut w, before, after) = collector();
+        let raise = before + 10;
+        for k in 0..=raise {
+            w.keep(k, tick(k as f64));
+        }
+        w.raised("late", raise);
+        for k in raise + 1..raise + 10 * (before + after) {
+            w.keep(k, tick(k as f64));
+        }
+        let got = w.ready(false);
+        assert_eq!(got.len(), 1);
+        assert_eq!(got[0].first_tick, raise - before);
+        assert_eq!(got[0].ticks.len() as u64, before + after + 1);
+        assert_eq!(got[0].ticks.last().unwrap().r, (raise + after) as f64);
+        assert!(w.recent.len() as u64 <= before + after + 1);
     }
 }

@@ -153,14 +153,32 @@ fn hub(
         // then among the samples counted, so an experiment's last samples are
         // recorded before it is finished.
         let events_now = events.slots();
-        let samples_now = samples.slots();
-        drain_samples(&d, &mut samples, &mut batch, samples_now, &mut diagnoses);
+        let mut samples_left = samples.slots();
         for _ in 0..events_now {
             let Ok(e) = events.pop() else { break };
+            // The ticks up to the event's first, so that the hub sees them in the
+            // loop's order: a raise then finds its diagnosis window's ticks before
+            // it still kept, however many ticks an accelerated loop ran since.
+            samples_left -= drain_samples(
+                &d,
+                &mut samples,
+                &mut batch,
+                samples_left,
+                Some(e.loop_tick),
+                &mut diagnoses,
+            );
             if handle_event(&d, e, &mut diagnoses) {
                 loop_stopped = true;
             }
         }
+        drain_samples(
+            &d,
+            &mut samples,
+            &mut batch,
+            samples_left,
+            None,
+            &mut diagnoses,
+        );
         diagnoses.hand_over(loop_stopped);
         if !batch.samples.is_empty() && (batch.first_seen.elapsed() >= FRAME_EVERY || loop_stopped)
         {
@@ -203,18 +221,27 @@ fn hub(
     }
 }
 
-/// Takes at most `count` samples from the loop's ring.
+/// Takes at most `count` samples from the loop's ring, and none after loop tick
+/// `until_tick` when given; how many it took.
 fn drain_samples(
     d: &Daemon,
     samples: &mut rtrb::Consumer<Sample>,
     batch: &mut Batch,
     count: usize,
+    until_tick: Option<u64>,
     diagnoses: &mut Diagnoses,
-) {
+) -> usize {
     let period_s = d.period_s;
     let mut live = d.live();
+    let mut taken = 0;
     for _ in 0..count {
+        if let (Some(until), Ok(next)) = (until_tick, samples.peek())
+            && next.loop_tick > until
+        {
+            break;
+        }
         let Ok(s) = samples.pop() else { break };
+        taken += 1;
         let experiment = s.experiment.map(|id| id as i64);
         let t_s = match experiment {
             Some(_) => s.out.t_s,
@@ -291,6 +318,7 @@ fn drain_samples(
         d.alarm_log.note_peak(id, peak);
     }
     d.alarm_log.retry();
+    taken
 }
 
 fn flush_batch(d: &Daemon, batch: &mut Batch) {
@@ -323,6 +351,15 @@ fn flush_rows(d: &Daemon) {
             std::thread::sleep(Duration::from_millis(1));
         }
     }
+}
+
+/// An experiment ended at loop tick `loop_tick` (the first tick after it): its rows
+/// go to the recorder, and monitoring time counts from that tick. Here, not in the
+/// manager that learns of the end later: the ticks after it, and an alarm at the
+/// first of them, would otherwise be timed from the monitoring before.
+fn end_experiment(d: &Daemon, loop_tick: u64) {
+    flush_rows(d);
+    d.live().monitor_origin = loop_tick;
 }
 
 /// Handles one loop event; true when the loop has stopped.
@@ -424,12 +461,12 @@ fn handle_event(d: &Daemon, e: motorlab_rt::Event, diagnoses: &mut Diagnoses) ->
             false
         }
         EventKind::ExperimentFinished { id, ticks } => {
-            flush_rows(d);
+            end_experiment(d, e.loop_tick);
             let _ = d.lifecycle.send(Lifecycle::Finished(id as i64, ticks));
             false
         }
         EventKind::ExperimentStopped { id, ticks } => {
-            flush_rows(d);
+            end_experiment(d, e.loop_tick);
             let _ = d.lifecycle.send(Lifecycle::Stopped(id as i64, ticks));
             false
         }

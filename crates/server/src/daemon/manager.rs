@@ -174,12 +174,12 @@ async fn run_experiment(d: &Daemon, q: Queued, lifecycle: &mut mpsc::UnboundedRe
             tracing::error!("experiment {id}'s end could not be queued for its webhooks: {e}")
         }
     }
-    // Back to the previous mode: the monitoring voltage, monitoring time from now.
+    // Back to the previous mode: the monitoring voltage (monitoring time counts from
+    // the experiment's end, which the hub set when the loop said so).
     let _ = d.command(Command::SetVoltage(monitor_v));
     {
         let mut live = d.live();
         live.current = None;
-        live.monitor_origin = d.status.snapshot().loop_tick;
         if live.mode != Mode::Stopped {
             live.mode = if monitor_v != 0.0 {
                 Mode::Monitoring
