@@ -317,8 +317,17 @@ fn one() -> u32 {
 
 /// `[[detectors]]`: one sequential detector, run beside the band on the same
 /// residual at every tick, with alarm episodes of its own (named by `name`).
+///
+/// Read through [`DetectorTable`], one flat table whatever the kind: inside an
+/// internally tagged enum toml's errors lose the key and its line (`name = 5`
+/// would be reported at the `[[detectors]]` header as "expected a string").
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+#[serde(
+    tag = "kind",
+    rename_all = "kebab-case",
+    deny_unknown_fields,
+    try_from = "DetectorTable"
+)]
 pub enum DetectorSection {
     /// `kind = "cusum"`: a two-sided CUSUM on the standardised residual.
     Cusum {
@@ -358,6 +367,106 @@ pub enum DetectorSection {
         #[serde(default, skip_serializing_if = "Option::is_none")]
         clear_after: Option<u32>,
     },
+}
+
+/// The kinds of `[[detectors]]`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+enum DetectorKind {
+    Cusum,
+    GlrRamp,
+}
+
+/// A `[[detectors]]` table as written: every kind's keys, each checked against
+/// its kind in [`DetectorSection`]'s `TryFrom`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct DetectorTable {
+    kind: DetectorKind,
+    name: String,
+    sigma_rad_s: f64,
+    #[serde(default)]
+    mean_rad_s: f64,
+    drift_k: Option<f64>,
+    threshold_h: Option<f64>,
+    arl0_h: Option<f64>,
+    window: Option<usize>,
+    threshold: Option<f64>,
+    clear_after: Option<u32>,
+}
+
+impl TryFrom<DetectorTable> for DetectorSection {
+    type Error = String;
+
+    fn try_from(t: DetectorTable) -> Result<Self, String> {
+        // A key of the other kind: named, with the entry (toml places this error at
+        // the first [[detectors]] header, whichever entry it is) and the keys this
+        // kind takes.
+        let name = t.name.clone();
+        let foreign = |present: &[(&str, bool)], kind: &str, takes: &str| {
+            present.iter().find(|(_, p)| *p).map(|(key, _)| {
+                format!(
+                    "unknown field `{key}` in the [[detectors]] entry \"{name}\" (kind = \"{kind}\"), expected one of {takes}"
+                )
+            })
+        };
+        match t.kind {
+            DetectorKind::Cusum => {
+                let other = [
+                    ("window", t.window.is_some()),
+                    ("threshold", t.threshold.is_some()),
+                    ("clear_after", t.clear_after.is_some()),
+                ];
+                if let Some(e) = foreign(
+                    &other,
+                    "cusum",
+                    "`name`, `sigma_rad_s`, `mean_rad_s`, `drift_k`, `threshold_h`, `arl0_h`",
+                ) {
+                    return Err(e);
+                }
+                Ok(Self::Cusum {
+                    name: t.name,
+                    sigma_rad_s: t.sigma_rad_s,
+                    mean_rad_s: t.mean_rad_s,
+                    drift_k: t.drift_k.unwrap_or_else(half),
+                    threshold_h: t.threshold_h,
+                    arl0_h: t.arl0_h,
+                })
+            }
+            DetectorKind::GlrRamp => {
+                let other = [
+                    ("drift_k", t.drift_k.is_some()),
+                    ("threshold_h", t.threshold_h.is_some()),
+                    ("arl0_h", t.arl0_h.is_some()),
+                ];
+                if let Some(e) = foreign(
+                    &other,
+                    "glr-ramp",
+                    "`name`, `sigma_rad_s`, `mean_rad_s`, `window`, `threshold`, `clear_after`",
+                ) {
+                    return Err(e);
+                }
+                let (Some(window), Some(threshold)) = (t.window, t.threshold) else {
+                    let missing = if t.window.is_none() {
+                        "window"
+                    } else {
+                        "threshold"
+                    };
+                    return Err(format!(
+                        "missing field `{missing}` in the [[detectors]] entry \"{name}\" (kind = \"glr-ramp\")"
+                    ));
+                };
+                Ok(Self::GlrRamp {
+                    name: t.name,
+                    sigma_rad_s: t.sigma_rad_s,
+                    mean_rad_s: t.mean_rad_s,
+                    window,
+                    threshold,
+                    clear_after: t.clear_after,
+                })
+            }
+        }
+    }
 }
 
 impl DetectorSection {

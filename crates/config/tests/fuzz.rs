@@ -22,6 +22,15 @@ use proptest::test_runner::Config;
 /// Every table and key the configuration has: an error must name one of them (or a
 /// TOML position).
 const KEYS: &[&str] = &[
+    "detectors",
+    "name",
+    "sigma_rad_s",
+    "mean_rad_s",
+    "drift_k",
+    "threshold_h",
+    "arl0_h",
+    "window",
+    "threshold",
     "motor",
     "loop",
     "observer",
