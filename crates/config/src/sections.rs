@@ -177,10 +177,11 @@ impl Default for StorageSection {
 }
 
 /// The events a webhook can subscribe to.
-pub const WEBHOOK_EVENTS: [&str; 4] = [
+pub const WEBHOOK_EVENTS: [&str; 5] = [
     "alarm.raised",
     "alarm.cleared",
     "alarm.acknowledged",
+    "alarm.diagnosed",
     "experiment.finished",
 ];
 

@@ -321,7 +321,8 @@ pub struct ShelvingFrame {
     pub shelving: Option<Shelving>,
 }
 
-/// The data of an `alarm.acknowledged` webhook event.
+/// The data of an `alarm.acknowledged` or `alarm.diagnosed` webhook event: the
+/// episode's record.
 pub fn acknowledged_data(record: &AlarmRecord) -> Value {
     to_value(record)
 }

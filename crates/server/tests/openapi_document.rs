@@ -29,10 +29,11 @@ use common::Receiver;
 /// The Standard Webhooks example secret.
 const SECRET: &str = common::WEBHOOK_SECRET;
 /// Every event type, all subscribed.
-const EVENTS: [&str; 4] = [
+const EVENTS: [&str; 5] = [
     "alarm.raised",
     "alarm.cleared",
     "alarm.acknowledged",
+    "alarm.diagnosed",
     "experiment.finished",
 ];
 const INSTALL: &str =
@@ -432,6 +433,11 @@ async fn every_webhook_the_daemon_sends_is_in_the_document() {
             b["type"] == "alarm.cleared" && b["data"]["raised_experiment_id"] == eid
         })
         .await;
+    // Its diagnosis (1.5 s of the run after the raise), an event of its own.
+    rx.wait_body("the experiment's alarm diagnosed", |b| {
+        b["type"] == "alarm.diagnosed" && b["data"]["id"] == cleared["alarm_id"]
+    })
+    .await;
     let (status, all) = d
         .send(
             "POST",

@@ -100,7 +100,8 @@ impl Diagnoses {
     }
 }
 
-/// Makes `job`'s diagnosis, logs it, and tells the stream.
+/// Makes `job`'s diagnosis, logs it, and tells the stream and the webhooks (the
+/// `alarm.raised` event left at the raise, before the diagnosis could be made).
 fn diagnose(d: &Daemon, diagnoser: &Diagnoser, job: Job) {
     let (alarm_id, raised_unix_ms) = job.key;
     let x = diagnoser.diagnose(job.first_tick, &job.ticks, job.raise_tick, None);
@@ -116,8 +117,15 @@ fn diagnose(d: &Daemon, diagnoser: &Diagnoser, job: Job) {
         confidence: x.confidence,
     };
     if let Some(alarm) = d.alarm_log.diagnose(alarm_id, diagnosis) {
+        let data = frames::acknowledged_data(&alarm);
+        let shelved = alarm.shelved;
         let frame = frames::Frame::AlarmDiagnosed(frames::AlarmDiagnosed { alarm });
         d.broadcast(frames::encode(&frame), None);
+        if !shelved && let Err(e) = d.outbox.enqueue("alarm.diagnosed", data) {
+            tracing::error!(
+                "alarm {alarm_id}'s diagnosis could not be queued for its webhooks: {e}"
+            );
+        }
     }
 }
 

@@ -146,6 +146,9 @@ fn webhooks() -> Value {
         "alarm.acknowledged": event("alarm.acknowledged",
             "An alarm episode was acknowledged (POST /api/alarms/{id}/ack, or one per episode of POST /api/alarms/ack): its record. None for an episode raised while alarms are shelved.",
             alarm_record()),
+        "alarm.diagnosed": event("alarm.diagnosed",
+            "A residual alarm's diagnosis was made, 1.5 s after its raise (when the samples after it are in): its record, diagnosis set. After the episode's alarm.raised, and possibly after its alarm.cleared. None for an episode raised while alarms are shelved.",
+            alarm_record()),
         "experiment.finished": event("experiment.finished",
             "An experiment ended, whichever way: exactly one per experiment queued.",
             finished)
