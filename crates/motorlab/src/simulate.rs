@@ -10,8 +10,8 @@ use anyhow::{Context, Result, bail};
 use motorlab_config::{CardSetup, Setup};
 use motorlab_daq::{Daq, SimCard};
 use motorlab_fdd::{
-    AlarmEpisode, Diagnoser, DiagnosisConfig, DiagnosisTick, DiagnosisWindow, DiagnosisWindows,
-    EpisodeLog, Scenario, Schedule, Score, Transition, score,
+    AlarmEpisode, DiagnosedTarget, Diagnoser, Diagnosis, DiagnosisConfig, DiagnosisTick,
+    DiagnosisWindow, DiagnosisWindows, EpisodeLog, Scenario, Schedule, Score, Transition, score,
 };
 use motorlab_rt::{card_limits, prepare, run_prepared};
 use serde_json::{Value, json};
@@ -188,7 +188,7 @@ pub fn run(args: &Args) -> Result<()> {
     } else {
         print!(
             "{}",
-            report_text(name, period_s, voltage_v, &schedule, &outcome)
+            report_text(&setup, name, period_s, voltage_v, &schedule, &outcome)
         );
     }
     Ok(())
@@ -251,6 +251,33 @@ pub fn report_json(
     v
 }
 
+/// "incipient on sensor from 3.000 s, 0.1 rad/s per s (confidence 0.98)".
+fn diagnosis_text(d: &Diagnosis, period_s: f64) -> String {
+    use motorlab_fdd::DiagnosedKind;
+    if d.kind == DiagnosedKind::Unknown {
+        return "unknown (nothing explains it much better than noise)".to_string();
+    }
+    let unit = match d.target {
+        DiagnosedTarget::Actuator => "V",
+        _ => "rad/s",
+    };
+    let size = match (d.magnitude, d.slope_per_s) {
+        (Some(m), _) => format!(", {m:.3} {unit}"),
+        (None, Some(s)) => format!(", {s:.3} {unit} per s"),
+        (None, None) => String::new(),
+    };
+    let target = match d.target {
+        DiagnosedTarget::Ambiguous => "sensor or actuator (ambiguous)",
+        t => t.as_str(),
+    };
+    format!(
+        "{} on {target} from {:.3} s{size} (confidence {:.2})",
+        d.kind.as_str(),
+        d.onset_tick as f64 * period_s,
+        d.confidence
+    )
+}
+
 fn detection(detected_at_s: Option<f64>, delay_s: Option<f64>) -> String {
     match (detected_at_s, delay_s) {
         (Some(t), Some(d)) => format!("detected at {t:.3} s, delay {d:.3} s"),
@@ -259,6 +286,7 @@ fn detection(detected_at_s: Option<f64>, delay_s: Option<f64>) -> String {
 }
 
 fn report_text(
+    setup: &Setup,
     scenario: Option<&str>,
     period_s: f64,
     voltage_v: f64,
@@ -276,29 +304,66 @@ fn report_text(
         schedule.duration_s,
         voltage_v
     );
-    let _ = writeln!(out, "alarms: {}", o.episodes.len());
-    for e in &o.episodes {
+    let diagnoser = diagnoser(setup);
+    let diagnose = |start_tick: u64| {
+        o.windows
+            .iter()
+            .find(|w| w.key == start_tick)
+            .map(|w| diagnoser.diagnose(w.first_tick, &w.ticks, w.raise_tick, None))
+    };
+    write_section(&mut out, "", period_s, &o.episodes, &o.score, &diagnose);
+    // Each `[[detectors]]` entry with its own alarms and scoring, as `--json` and an
+    // experiment's score have them: the band's section above stays the paper's.
+    for (i, d) in setup.detectors.iter().enumerate() {
+        let episodes = o.log.episodes_of(Some(i as u8));
+        let score = score(schedule, period_s, &episodes, setup.config.scoring.settle_s);
+        let _ = writeln!(out, "detector \"{}\":", d.name);
+        write_section(&mut out, "  ", period_s, &episodes, &score, &diagnose);
+    }
+    out
+}
+
+/// One detector's alarms (each residual one with its diagnosis), faults and false
+/// alarms, each line after `indent`.
+fn write_section(
+    out: &mut String,
+    indent: &str,
+    period_s: f64,
+    episodes: &[AlarmEpisode],
+    score: &Score,
+    diagnose: &dyn Fn(u64) -> Option<Diagnosis>,
+) {
+    use std::fmt::Write as _;
+    let _ = writeln!(out, "{indent}alarms: {}", episodes.len());
+    for e in episodes {
         let what = match e.side {
             Some(side) => format!("residual {}", side.as_str()),
             None => "measurement invalid".to_string(),
         };
         let _ = writeln!(
             out,
-            "  {:>8.3} s → {:<10} {what}",
+            "{indent}  {:>8.3} s → {:<10} {what}",
             e.start_tick as f64 * period_s,
             e.end_tick.map_or("open".to_string(), |t| format!(
                 "{:.3} s",
                 t as f64 * period_s
             )),
         );
+        if let Some(d) = e.side.and_then(|_| diagnose(e.start_tick)) {
+            let _ = writeln!(
+                out,
+                "{indent}    diagnosis: {}",
+                diagnosis_text(&d, period_s)
+            );
+        }
     }
-    if !o.score.faults.is_empty() {
-        let _ = writeln!(out, "faults:");
+    if !score.faults.is_empty() {
+        let _ = writeln!(out, "{indent}faults:");
     }
-    for f in &o.score.faults {
+    for f in &score.faults {
         let _ = writeln!(
             out,
-            "  {} on {} from {:.3} s: {}",
+            "{indent}  {} on {} from {:.3} s: {}",
             f.kind,
             f.target.as_str(),
             f.start_s,
@@ -307,13 +372,12 @@ fn report_text(
         for (i, p) in f.pulses.iter().flatten().enumerate() {
             let _ = writeln!(
                 out,
-                "    pulse {} from {:.3} s: {}",
+                "{indent}    pulse {} from {:.3} s: {}",
                 i + 1,
                 p.start_s,
                 detection(p.detected_at_s, p.delay_s)
             );
         }
     }
-    let _ = writeln!(out, "false alarms: {}", o.score.false_alarms);
-    out
+    let _ = writeln!(out, "{indent}false alarms: {}", score.false_alarms);
 }

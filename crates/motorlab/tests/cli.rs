@@ -197,8 +197,23 @@ fn csv_has_one_row_per_tick() {
     assert_eq!(row[0], 1.5);
     assert_eq!(row[1], 6.0);
     assert!((row[4] - (row[2] - row[3])).abs() < 1e-12, "r = y - y_hat");
-    let alarms: usize = lines[1..].iter().filter(|l| l.ends_with(",1")).count();
-    assert!(alarms > 0 && alarms < 100);
+    // The alarm column is any detector's alarm: 0 before the step, 1 from the first
+    // detection (the earliest any detector reports) to the end, as the step stays.
+    let first = lines[1..].iter().position(|l| l.ends_with(",1")).unwrap();
+    assert!(
+        lines[1 + first..].iter().all(|l| l.ends_with(",1")),
+        "{text}"
+    );
+    let earliest = v["detectors"]
+        .as_object()
+        .unwrap()
+        .values()
+        .chain([&v])
+        .map(|d| d["faults"][0]["detected_at_s"].as_f64().unwrap())
+        .fold(f64::INFINITY, f64::min);
+    let first_t: f64 = lines[1 + first].split(',').next().unwrap().parse().unwrap();
+    assert_eq!(first_t, earliest);
+    assert!(first_t >= 1.5, "no alarm before the fault: {first_t}");
 }
 
 fn write(dir: &Path, name: &str, text: &str) -> String {
@@ -411,8 +426,8 @@ fn check_config_counts_motorlab_token_as_a_token() {
     );
 }
 
-// check-config explains each [[detectors]] entry, with the threshold an arl0_h
-// calibrated to.
+// check-config explains each [[detectors]] entry (the default's ramp GLR, and one
+// added), with the threshold an arl0_h calibrated to.
 #[test]
 fn check_config_explains_the_detectors() {
     let dir = tempfile::tempdir().unwrap();
@@ -421,7 +436,7 @@ fn check_config_explains_the_detectors() {
         dir.path(),
         "d.toml",
         &format!(
-            "{base}\n[[detectors]]\nkind = \"glr-ramp\"\nname = \"ramp\"\nsigma_rad_s = 0.005\nwindow = 200\nthreshold = 20.0\n\n[[detectors]]\nkind = \"cusum\"\nname = \"slow\"\nsigma_rad_s = 0.005\narl0_h = 100.0\n"
+            "{base}\n[[detectors]]\nkind = \"cusum\"\nname = \"slow\"\nsigma_rad_s = 0.005\narl0_h = 100.0\n"
         ),
     );
     let out = motorlab(&["check-config", &path]);
@@ -449,40 +464,62 @@ fn check_config_explains_the_detectors() {
     assert!((h - 12.5).abs() < 0.05, "{line}");
 }
 
-// simulate --json with detectors: each detector's scoring under its name, and every
-// residual alarm diagnosed from the ticks around its raise (the paper's ramp: an
-// incipient fault, on the sensor or too early to tell from the actuator).
+// simulate --json with the default's detectors (a ramp GLR and a CUSUM): each
+// detector's scoring under its name, and every residual alarm diagnosed from the
+// ticks around its raise (the paper's ramp: an incipient fault, on the sensor or too
+// early to tell from the actuator). The text report says the same.
 #[test]
 fn simulate_json_scores_each_detector_and_diagnoses_every_alarm() {
-    let dir = tempfile::tempdir().unwrap();
-    let base = std::fs::read_to_string(repo("config/default.toml")).unwrap();
-    let path = write(
-        dir.path(),
-        "d.toml",
-        &format!(
-            "{base}\n[[detectors]]\nkind = \"glr-ramp\"\nname = \"ramp\"\nsigma_rad_s = 0.005\nwindow = 200\nthreshold = 20.0\n"
-        ),
-    );
+    let cfg = repo("config/default.toml");
+    let path = cfg.to_str().unwrap();
     let v = ok_json(&[
         "simulate",
         "--config",
-        &path,
+        path,
         "--scenario",
         "incipient",
         "--json",
     ]);
     let band = delay(&v, 0);
-    let ramp = v["detectors"]["ramp"]["faults"][0]["delay_s"]
-        .as_f64()
-        .unwrap();
-    assert!(ramp < band, "the GLR {ramp} s, the band {band} s");
     let mut alarms: Vec<&Value> = v["alarms"].as_array().unwrap().iter().collect();
-    alarms.extend(v["detectors"]["ramp"]["alarms"].as_array().unwrap());
-    assert_eq!(alarms.len(), 2, "{v}");
+    for name in ["ramp", "cusum"] {
+        let d = &v["detectors"][name];
+        let delay = d["faults"][0]["delay_s"].as_f64().unwrap();
+        assert!(delay < band, "{name} {delay} s, the band {band} s");
+        alarms.extend(d["alarms"].as_array().unwrap());
+    }
+    assert_eq!(alarms.len(), 3, "{v}");
     for a in alarms {
         let x = &a["diagnosis"];
         assert_eq!(x["kind"], "incipient", "{a}");
         assert!(x["target"] == "sensor" || x["target"] == "ambiguous", "{a}");
         assert!(x["onset_tick"].as_u64().unwrap() <= a["start_tick"].as_u64().unwrap());
     }
+    // The text: the band's section, then each detector's, each alarm with its
+    // diagnosis and each fault with that detector's delay.
+    let text = String::from_utf8(
+        motorlab(&["simulate", "--config", path, "--scenario", "incipient"]).stdout,
+    )
+    .unwrap();
+    for name in ["ramp", "cusum"] {
+        let section = text
+            .split(&format!("detector \"{name}\":\n"))
+            .nth(1)
+            .unwrap_or_else(|| panic!("no {name} section: {text}"));
+        let delay = v["detectors"][name]["faults"][0]["delay_s"]
+            .as_f64()
+            .unwrap();
+        assert!(
+            section.contains(&format!(
+                "incipient on sensor from 3.000 s: detected at {:.3} s, delay {delay:.3} s",
+                3.0 + delay
+            )),
+            "{text}"
+        );
+    }
+    assert_eq!(
+        text.matches("    diagnosis: incipient on sensor").count(),
+        3,
+        "{text}"
+    );
 }

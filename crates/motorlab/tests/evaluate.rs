@@ -1,6 +1,6 @@
 //! `motorlab evaluate` as a user runs it: a small seeded evaluation of the default
-//! configuration with a ramp GLR, a CUSUM and a CUSUM given `arl0_h` beside the
-//! band, its JSON read back as a tool would, its SVG figures, and its
+//! configuration (its ramp GLR and CUSUM beside the band) with a CUSUM given
+//! `arl0_h` added, its JSON read back as a tool would, its SVG figures, and its
 //! reproducibility.
 
 mod util;
@@ -8,15 +8,15 @@ mod util;
 use serde_json::Value;
 use util::{fails, ok_json, repo};
 
-/// The default configuration with three detectors, one calibrated from `arl0_h`,
-/// as a file.
+/// The default configuration (a ramp GLR "ramp", a CUSUM "cusum") with a third
+/// detector calibrated from `arl0_h`, as a file.
 fn config(dir: &std::path::Path) -> std::path::PathBuf {
     let base = std::fs::read_to_string(repo("config/default.toml")).unwrap();
     let path = dir.join("detectors.toml");
     std::fs::write(
         &path,
         format!(
-            "{base}\n[[detectors]]\nkind = \"glr-ramp\"\nname = \"ramp\"\nsigma_rad_s = 0.005\nwindow = 200\nthreshold = 20.0\n\n[[detectors]]\nkind = \"cusum\"\nname = \"cusum\"\nsigma_rad_s = 0.005\nthreshold_h = 12.5\n\n[[detectors]]\nkind = \"cusum\"\nname = \"arl\"\nsigma_rad_s = 0.005\narl0_h = 100.0\n"
+            "{base}\n[[detectors]]\nkind = \"cusum\"\nname = \"arl\"\nsigma_rad_s = 0.005\narl0_h = 100.0\n"
         ),
     )
     .unwrap();

@@ -149,16 +149,34 @@ async fn every_frame_the_daemon_sends_is_in_the_document() {
     // that of the first sample flagged.
     let raise = got
         .iter()
-        .find(|a| a["type"] == "alarm" && a["state"] == "raised" && a["experiment_id"] == id)
+        .find(|a| {
+            a["type"] == "alarm"
+                && a["state"] == "raised"
+                && a["experiment_id"] == id
+                && a["detector"] == "band"
+        })
         .unwrap();
     let clear = got
         .iter()
-        .find(|a| a["type"] == "alarm" && a["state"] == "cleared" && a["experiment_id"] == id)
+        .find(|a| {
+            a["type"] == "alarm"
+                && a["state"] == "cleared"
+                && a["experiment_id"] == id
+                && a["detector"] == "band"
+        })
         .unwrap();
     assert_eq!(clear["raised_tick"], raise["tick"], "{clear}");
     assert_eq!(clear["raised_side"], raise["side"], "{clear}");
     assert!(raise["side"].is_string(), "{raise}");
-    let tick = raise["tick"].as_u64().unwrap();
+    // A sample's flag is any detector's alarm: it rises with the experiment's first
+    // raise (the default's GLR and CUSUM raise before the band).
+    let tick = got
+        .iter()
+        .filter(|a| a["type"] == "alarm" && a["state"] == "raised" && a["experiment_id"] == id)
+        .filter_map(|a| a["tick"].as_u64())
+        .min()
+        .unwrap();
+    assert!(tick <= raise["tick"].as_u64().unwrap(), "{raise}");
     let flag_at = |t: u64| {
         got.iter().filter(|s| s["type"] == "samples").find_map(|s| {
             let first = s["first_tick"].as_u64()?;
@@ -186,16 +204,17 @@ async fn every_frame_the_daemon_sends_is_in_the_document() {
         )
         .await;
     assert_eq!(status, 200, "{band}");
+    let band_low = |a: &&Value| {
+        a["type"] == "alarm"
+            && a["state"] == "raised"
+            && a["side"] == "lower"
+            && a["detector"] == "band"
+    };
     let got = wait_frames(&live, "the alarm of the new band", |f| {
-        f.iter()
-            .any(|a| a["type"] == "alarm" && a["state"] == "raised" && a["side"] == "lower")
+        f.iter().any(|a| band_low(&a))
     })
     .await;
-    let open = got
-        .iter()
-        .find(|a| a["type"] == "alarm" && a["state"] == "raised" && a["side"] == "lower")
-        .unwrap()
-        .clone();
+    let open = got.iter().find(band_low).unwrap().clone();
 
     // A client asking for tick 0 after more than the backfill ran gets a gap first;
     // its hello names the alarm in force.
@@ -213,7 +232,12 @@ async fn every_frame_the_daemon_sends_is_in_the_document() {
     assert_eq!(r[0]["type"], "hello");
     let mut raise = open.clone();
     raise.as_object_mut().unwrap().remove("type");
-    assert_eq!(r[0]["alarms"], json!([raise]), "{}", r[0]);
+    // Among them (a detector's alarm raised at the experiment's end may be too).
+    assert!(
+        r[0]["alarms"].as_array().unwrap().contains(&raise),
+        "{}",
+        r[0]
+    );
     assert_eq!(r[1]["type"], "gap", "{}", r[1]);
     assert_eq!(r[1]["from_tick"], 0);
 

@@ -14,26 +14,14 @@ use tokio_tungstenite::tungstenite::Message;
 mod common;
 use common::{Receiver, WAIT, poll};
 
-/// A ramp GLR and a CUSUM tuned for the default configuration's noise.
-pub const DETECTORS: &str = r#"
-[[detectors]]
-kind = "glr-ramp"
-name = "ramp"
-sigma_rad_s = 0.005
-window = 200
-threshold = 20.0
-
-[[detectors]]
-kind = "cusum"
-name = "cusum"
-sigma_rad_s = 0.005
-threshold_h = 12.5
-"#;
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_ramp_glr_raises_before_the_band_and_every_alarm_names_its_detector() {
     let receiver = Receiver::start().await;
-    let d = common::daemon(&format!("{}\n{DETECTORS}", receiver.config())).await;
+    // config/default.toml's detectors: a ramp GLR ("ramp") and a CUSUM ("cusum").
+    let setup = common::setup(&receiver.config_for(&["alarm.raised", "alarm.diagnosed"]));
+    let names: Vec<&str> = setup.detectors.iter().map(|x| x.name.as_str()).collect();
+    assert_eq!(names, ["ramp", "cusum"], "config/default.toml's detectors");
+    let d = common::daemon_with(setup).await;
     let api = d.api();
     let url = api.base.replacen("http://", "ws://", 1) + "/ws";
     let (mut ws, _) = tokio_tungstenite::connect_async(url).await.unwrap();
@@ -144,6 +132,14 @@ async fn a_ramp_glr_raises_before_the_band_and_every_alarm_names_its_detector() 
             b["type"] == "alarm.raised" && b["data"]["detector"] == "ramp"
         })
         .await;
+    // The diagnosis, made after the raise's webhook left, follows as its own event.
+    let hook = receiver
+        .wait_body("the GLR's alarm.diagnosed", |b| {
+            b["type"] == "alarm.diagnosed" && b["data"]["id"] == ramp_id
+        })
+        .await;
+    assert_eq!(hook["diagnosis"], diagnosed["alarm"]["diagnosis"], "{hook}");
+    assert_eq!(hook["detector"], "ramp", "{hook}");
 }
 
 // A broken `[[detectors]]` entry is refused at load with one message naming the
@@ -153,34 +149,49 @@ fn a_broken_detector_entry_is_named() {
     let cases = [
         (
             "[[detectors]]\nkind = \"glr-ramp\"\nname = \"r\"\nsigma_rad_s = 0.005\nwindow = 0\nthreshold = 20.0\n",
-            "detectors[0] (\"r\").window = 0",
+            "detectors[2] (\"r\").window = 0",
         ),
         (
             "[[detectors]]\nkind = \"cusum\"\nname = \"c\"\nsigma_rad_s = 0.005\n",
-            "detectors[0] (\"c\"): neither threshold_h nor arl0_h",
+            "detectors[2] (\"c\"): neither threshold_h nor arl0_h",
         ),
         (
             "[[detectors]]\nkind = \"cusum\"\nname = \"band\"\nsigma_rad_s = 0.005\nthreshold_h = 5.0\n",
-            "detectors[0].name = \"band\": reserved",
+            "detectors[2].name = \"band\": reserved",
         ),
         (
             "[[detectors]]\nkind = \"cusum\"\nname = \"c\"\nsigma_rad_s = -1.0\nthreshold_h = 5.0\n",
-            "detectors[0] (\"c\").sigma_rad_s = -1",
+            "detectors[2] (\"c\").sigma_rad_s = -1",
         ),
         (
             "[[detectors]]\nkind = \"cusum\"\nname = \"c\"\nsigma_rad_s = 0.005\narl0_h = 0.0\n",
-            "detectors[0] (\"c\").arl0_h = 0",
+            "detectors[2] (\"c\").arl0_h = 0",
         ),
         (
             "[[detectors]]\nkind = \"cusum\"\nname = \"c\"\nsigma_rad_s = 0.005\nthreshold_h = 5.0\n[[detectors]]\nkind = \"cusum\"\nname = \"c\"\nsigma_rad_s = 0.005\nthreshold_h = 6.0\n",
-            "detectors[1].name = \"c\": another detector has this name",
+            "detectors[3].name = \"c\": another detector has this name",
         ),
         (
             "[[detectors]]\nkind = \"wavelet\"\nname = \"w\"\n",
             "unknown variant `wavelet`",
         ),
+        // The other kind's key, named with its entry.
+        (
+            "[[detectors]]\nkind = \"cusum\"\nname = \"c\"\nsigma_rad_s = 0.005\nthreshold_h = 5.0\nwindow = 3\n",
+            "unknown field `window` in the [[detectors]] entry \"c\" (kind = \"cusum\")",
+        ),
+        (
+            "[[detectors]]\nkind = \"glr-ramp\"\nname = \"r\"\nsigma_rad_s = 0.005\nthreshold = 20.0\n",
+            "missing field `window` in the [[detectors]] entry \"r\"",
+        ),
+        // A wrong type, shown at its own line.
+        (
+            "[[detectors]]\nkind = \"cusum\"\nname = 5\nsigma_rad_s = 0.005\nthreshold_h = 5.0\n",
+            "| name = 5",
+        ),
     ];
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/default.toml");
+    // After the default's two entries: the new one is detectors[2].
     let base = std::fs::read_to_string(&path).unwrap();
     for (extra, want) in cases {
         let err = motorlab_config::parse(&format!("{base}\n{extra}"), &path).unwrap_err();
@@ -198,7 +209,8 @@ fn a_broken_detector_entry_is_named() {
 // each way of asking wrongly.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_calibration_for_a_false_alarm_rate_proposes_the_band_and_a_cusum_threshold() {
-    let d = common::daemon(DETECTORS).await;
+    // config/default.toml's detectors, its CUSUM named "cusum".
+    let d = common::daemon("").await;
     let finished = async |body: Value| {
         let (status, cal) = d.send("POST", "/api/calibrations", Some(body)).await;
         assert_eq!(status, 201, "{cal}");

@@ -692,9 +692,11 @@ async fn alarms_reach_the_webhook_signed() {
         let find = |t: &str| {
             all.iter()
                 .find(|(_, b)| {
+                    // The band's alarm (the default's detectors raise theirs too).
                     serde_json::from_str::<Value>(b).is_ok_and(|v| {
                         v["type"] == t
                             && (v["data"]["experiment_id"] == id || v["data"]["id"] == id)
+                            && (t != "alarm.raised" || v["data"]["detector"] == "band")
                     })
                 })
                 .cloned()
@@ -737,7 +739,7 @@ async fn alarms_reach_the_webhook_signed() {
         if let Some(c) = all.iter().find_map(|(_, b)| {
             serde_json::from_str::<Value>(b)
                 .ok()
-                .filter(|v| v["type"] == "alarm.cleared")
+                .filter(|v| v["type"] == "alarm.cleared" && v["data"]["detector"] == "band")
         }) {
             break c;
         }

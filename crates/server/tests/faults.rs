@@ -48,7 +48,11 @@ fn setup(free: bool, extra: &str) -> motorlab_config::Setup {
 }
 
 fn webhook_toml(url: &str) -> String {
-    format!("[[webhooks]]\nurl = \"{url}\"\nsecret = \"{SECRET}\"\n")
+    // The alarms' raises and clearings, as the WebSocket has them (not their
+    // diagnoses), and the experiments' ends.
+    format!(
+        "[[webhooks]]\nurl = \"{url}\"\nsecret = \"{SECRET}\"\nevents = [\"alarm.raised\", \"alarm.cleared\", \"experiment.finished\"]\n"
+    )
 }
 
 /// A daemon started on 127.0.0.1:0 and an HTTP client for it.
@@ -381,7 +385,11 @@ async fn alarms_survive_a_dead_receiver_and_a_restart_and_arrive_once() {
         .lock()
         .expect("alarm log")
         .iter()
-        .filter(|a| runs.contains(&a["experiment_id"].as_i64().unwrap_or(-1)))
+        // The band's (the score's fields are the band's; the default's detectors
+        // raise alarms of their own, each delivered too).
+        .filter(|a| {
+            runs.contains(&a["experiment_id"].as_i64().unwrap_or(-1)) && a["detector"] == "band"
+        })
         .map(alarm_key)
         .collect();
     for &id in &runs {
@@ -473,6 +481,7 @@ async fn alarms_survive_a_dead_receiver_and_a_restart_and_arrive_once() {
         .filter(|v| {
             v["type"].as_str().is_some_and(|t| t.starts_with("alarm."))
                 && runs.contains(&v["data"]["experiment_id"].as_i64().unwrap_or(-1))
+                && v["data"]["detector"] == "band"
         })
         .map(|v| {
             let key = alarm_key(&v["data"]);

@@ -32,7 +32,7 @@ pub fn offline(
     };
     let mut e = motorlab_rt::Engine::new(
         motorlab_daq::SimCard::new(cfg.clone()).unwrap(),
-        motorlab_fdd::Detector::new(&s.design.observer, s.alarm),
+        motorlab_fdd::Detector::new(&s.design.observer, s.alarm).with_sequential(s.sequential()),
         motorlab_daq::Channels::default(),
         cfg.tach_v_per_rad_s,
     );
