@@ -286,7 +286,9 @@ test('the abrupt scenario started from the page raises an alarm at its scheduled
   assert.equal((await countPixels(page, 'residual', [VERMILLION])).counts[0], 0, 'an alarm shade before any fault');
 
   await page.click('[data-testid=scenario-abrupt]');
-  const entry = page.locator('[data-testid=alarm-entry][data-state=raised]').first();
+  // config/default.toml runs a ramp GLR and a CUSUM beside the band: each raises an
+  // alarm of its own, named in its entry. The band's is the paper's.
+  const entry = page.locator('[data-testid=alarm-entry][data-state=raised][data-detector=band]').first();
   await entry.waitFor({ timeout: 40_000 });
   const text = await entry.textContent();
   const m = /exp #(\d+) t = ([\d.]+) s/.exec(text);
@@ -299,7 +301,21 @@ test('the abrupt scenario started from the page raises an alarm at its scheduled
 
   assert.ok(await page.isVisible('[data-testid=alarm-banner]'), 'the banner is up');
   assert.match(await page.textContent('[data-testid=alarm-banner-text]'), new RegExp(`ALARM.*experiment #${id}`));
-  assert.equal(await page.textContent('[data-testid=alarm-count]'), '1');
+  const detectors = await until(page, () => {
+    const raised = [...document.querySelectorAll('[data-testid=alarm-entry][data-state=raised]')];
+    return raised.length === 3 ? raised.map((li) => li.querySelector('[data-testid=alarm-entry-detector]')?.textContent).sort() : null;
+  });
+  assert.deepEqual(detectors, ['band', 'cusum', 'ramp']);
+  await until(page, () => document.querySelector('[data-testid=alarm-count]').textContent === '3');
+  // 1.5 s after each raise its diagnosis comes: the +0.5 rad/s sensor step, in the
+  // live entry and in the history's row of that episode.
+  const diagnosis = await until(page, () => document.querySelector('[data-testid=alarm-entry][data-detector=band] [data-testid=alarm-entry-diagnosis]')?.textContent);
+  assert.match(diagnosis, /abrupt on the sensor, 0\.[45]\d\d rad\/s/);
+  const alarmId = await entry.getAttribute('data-alarm-id');
+  const row = page.locator(`[data-testid=alarm-row][data-alarm-id="${alarmId}"]`);
+  await until(page, (id) => !!document.querySelector(`[data-testid=alarm-row][data-alarm-id="${id}"] [data-testid=alarm-diagnosis]`), alarmId);
+  assert.equal(await row.locator('[data-testid=alarm-detector]').textContent(), 'band');
+  assert.match(await row.locator('[data-testid=alarm-diagnosis]').textContent(), /abrupt on the sensor/);
 
   // The charts draw the episode: it starts at the alarm, in the experiment's time.
   const ep = await until(page, (id) => {

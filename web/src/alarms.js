@@ -5,7 +5,7 @@
 // again a moment after them, so a page opened in the morning shows the night's
 // alarms and two pages never disagree about who acknowledged what.
 import { api, attempt, errorText, notify } from './api.js';
-import { $, h, setText, fmt, when, recallName, rememberName } from './dom.js';
+import { $, h, setText, fmt, when, recallName, rememberName, diagnosisText } from './dom.js';
 
 const PAGE = 20;
 const DAY_MS = 24 * 3600 * 1000;
@@ -112,13 +112,28 @@ export function initAlarms({ onContext, onChanged }) {
       },
       h('td', {}, `#${id}`),
       h('td', { 'data-testid': 'alarm-raised' }, when(a.raised_unix_ms), Number.isFinite(a.experiment_id) ? h('div', { class: 'muted' }, `exp #${a.experiment_id}`) : null),
-      h('td', {}, kindText(a.kind), a.shelved ? h('div', { class: 'muted', title: 'raised while shelved: no webhooks' }, 'shelved') : null),
+      h('td', { 'data-testid': 'alarm-detector' }, String(a.detector ?? '–')),
+      h(
+        'td',
+        {},
+        kindText(a.kind),
+        diagnosis(a),
+        a.shelved ? h('div', { class: 'muted', title: 'raised while shelved: no webhooks' }, 'shelved') : null,
+      ),
       h('td', {}, sideText(a.side)),
       h('td', { class: open ? 'alarm-state-open' : '' }, stateText(a)),
       h('td', { class: 'num' }, fmt(a.peak_abs_r, 4)),
       h('td', { class: 'ack' }, a.acknowledged ? ackInfo(a) : ackForm(a)),
     );
     return tr;
+  }
+
+  /** The diagnosis under the kind: pending for the first 1.5 s of a residual alarm. */
+  function diagnosis(a) {
+    const text = diagnosisText(a.diagnosis);
+    if (text) return h('div', { class: 'diagnosis', 'data-testid': 'alarm-diagnosis' }, text);
+    if (a.kind === 'residual' && a.diagnosis == null) return h('div', { class: 'muted', 'data-testid': 'alarm-diagnosis-pending' }, 'diagnosis pending');
+    return null;
   }
 
   function ackInfo(a) {

@@ -33,6 +33,26 @@ export function fmt(v, digits = 3) {
   return typeof v === 'number' && Number.isFinite(v) ? v.toFixed(digits) : '–';
 }
 
+/**
+ * An alarm's diagnosis as an operator reads it: "incipient on the sensor, 0.120
+ * rad/s per s, from 0.010 s before the raise (confidence 1.00)". '' when there is
+ * none (not made yet, or a measurement-invalid alarm).
+ */
+export function diagnosisText(d) {
+  if (!d || typeof d !== 'object' || typeof d.kind !== 'string') return '';
+  if (d.kind === 'unknown') return 'unknown: nothing explains it much better than noise';
+  const target = d.target === 'sensor' ? 'the sensor' : d.target === 'actuator' ? 'the actuator' : 'sensor or actuator (ambiguous)';
+  const unit = d.target === 'actuator' ? 'V' : 'rad/s';
+  const size = Number.isFinite(d.magnitude)
+    ? `, ${fmt(d.magnitude, 3)} ${unit}`
+    : Number.isFinite(d.slope_per_s)
+      ? `, ${fmt(d.slope_per_s, 3)} ${unit} per s`
+      : '';
+  const onset = Number.isFinite(d.onset_before_raise_s) ? `, from ${fmt(d.onset_before_raise_s, 3)} s before the raise` : '';
+  const conf = Number.isFinite(d.confidence) ? ` (confidence ${fmt(d.confidence, 2)})` : '';
+  return `${d.kind} on ${target}${size}${onset}${conf}`;
+}
+
 /** Wall-clock time of a unix_ms, HH:MM:SS.mmm in local time. */
 export function clock(ms) {
   if (typeof ms !== 'number' || !Number.isFinite(ms)) return '–';

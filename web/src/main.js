@@ -7,7 +7,7 @@ import './style.css';
 import { initAlarms } from './alarms.js';
 import { api, attempt, notify } from './api.js';
 import { Charts } from './charts.js';
-import { $, h, setText, fmt, clock } from './dom.js';
+import { $, h, setText, fmt, clock, diagnosisText } from './dom.js';
 import { initExperiments, faultWindows } from './experiments.js';
 import { LookBack, LOOKBACK_WINDOWS, attachGestures } from './lookback.js';
 import { Stream, ringFromRecording } from './stream.js';
@@ -28,7 +28,9 @@ const REDRAW_MS = { 10: 33, 60: 66, 600: 250 };
 // --- state ---------------------------------------------------------------------
 const schedules = new Map(); // experiment id → {schedule, windows}
 const raisedSides = new Map(); // loop tick of a raise → 'upper' | 'lower' | 'invalid'
-const activeAlarms = new Map(); // kind → the raised frame
+// The raised alarms, by detector: the band's, the validity check's and each
+// [[detectors]] entry's are alarms of their own, raised and cleared apart.
+const activeAlarms = new Map(); // detector (kind from an older daemon) → the raised frame
 // Alarm count since start-up: the daemon's count at its last status, plus the raises
 // seen live since the tick that status was taken at.
 let countBase = 0;
@@ -87,7 +89,7 @@ const stream = new Stream({
     activeAlarms.clear();
     for (const a of Array.isArray(f.alarms) ? f.alarms : []) {
       if (a && a.state === 'raised' && (a.kind === 'residual' || a.kind === 'measurement_invalid')) {
-        activeAlarms.set(a.kind, a);
+        activeAlarms.set(alarmKey(a), a);
         noteSide(a.tick, a.kind, a.side);
       }
     }
@@ -97,6 +99,7 @@ const stream = new Stream({
   onAlarm: onAlarm,
   // The log changed: the history and the header's count are asked again.
   onAlarmAcknowledged: () => alarmLogChanged(),
+  onAlarmDiagnosed: (f) => onAlarmDiagnosed(f),
   onShelving: (f) => {
     shelve.show(f.shelving);
     alarmLogChanged();
@@ -164,6 +167,21 @@ function statusSoon() {
   statusTimer = setTimeout(refreshStatus, 250);
 }
 
+/** Which alarm a frame is of: its detector (an older daemon's frames have only the kind). */
+function alarmKey(f) {
+  return typeof f.detector === 'string' ? f.detector : f.kind;
+}
+
+/** A diagnosis arrived: the history shows it, and so does the live entry of its raise. */
+function onAlarmDiagnosed(f) {
+  alarmLogChanged();
+  const a = f && f.alarm;
+  const text = a && diagnosisText(a.diagnosis);
+  if (!text || !Number.isFinite(a.id)) return;
+  const li = $('alarm-log').querySelector(`li[data-alarm-id="${a.id}"][data-state=raised]`);
+  if (li) li.append(h('span', { class: 'diagnosis', 'data-testid': 'alarm-entry-diagnosis' }, `diagnosis: ${text}`));
+}
+
 function onAlarm(f) {
   alarmLogChanged();
   // A latched episode's condition ended: it stays raised (banner, count) until
@@ -178,13 +196,13 @@ function onAlarm(f) {
   if (!Number.isFinite(f.tick)) return;
   const kind = f.kind;
   if (f.state === 'raised') {
-    activeAlarms.set(kind, f);
+    activeAlarms.set(alarmKey(f), f);
     liveRaises.push(Number.isFinite(f.tick) ? f.tick : Infinity);
     if (liveRaises.length > 200) liveRaises.shift();
     showCount();
     noteSide(f.tick, kind, f.side);
   } else {
-    activeAlarms.delete(kind);
+    activeAlarms.delete(alarmKey(f));
     // A clearing names the raise it ends: a page that missed the raise (it
     // connected during the episode) learns its side here.
     if (!raisedSides.has(f.raised_tick)) noteSide(f.raised_tick, kind, f.raised_side);
@@ -219,10 +237,18 @@ function logAlarm(f, kind) {
   const where = Number.isFinite(f.experiment_id) ? `exp #${f.experiment_id} t = ${fmt(f.t_s, 3)} s` : `t = ${fmt(f.t_s, 3)} s`;
   const li = h(
     'li',
-    { 'data-testid': 'alarm-entry', 'data-state': f.state, 'data-kind': kind, class: raised || latched ? 'raised' : 'cleared' },
+    {
+      'data-testid': 'alarm-entry',
+      'data-state': f.state,
+      'data-kind': kind,
+      'data-detector': f.detector,
+      'data-alarm-id': f.alarm_id,
+      class: raised || latched ? 'raised' : 'cleared',
+    },
     h('span', { class: 'when' }, clock(f.unix_ms)),
     h('b', {}, raised ? '⚠ RAISED' : latched ? '⚠ latched, awaiting acknowledgement' : '✓ cleared'),
     h('span', {}, kind === 'measurement_invalid' ? 'measurement invalid' : 'residual'),
+    typeof f.detector === 'string' ? h('span', { class: 'detector', 'data-testid': 'alarm-entry-detector' }, f.detector) : null,
     raised && f.side ? h('span', { 'data-testid': 'alarm-side' }, sideText(f.side)) : null,
     h('span', {}, `r = ${fmt(f.residual, 4)}`),
     h('span', { class: 'muted' }, where),
@@ -241,12 +267,19 @@ function updateBanner() {
   document.body.classList.toggle('in-alarm', active);
   if (!active) return;
   const parts = [];
-  for (const [kind, f] of activeAlarms) {
+  for (const f of activeAlarms.values()) {
     const where = Number.isFinite(f.experiment_id) ? `, experiment #${f.experiment_id} at t = ${fmt(f.t_s, 3)} s` : '';
+    const since = `since ${clock(f.unix_ms)}${where}`;
+    const r = `r = ${fmt(f.residual, 4)}`;
+    const detector = typeof f.detector === 'string' ? f.detector : 'band';
+    // The band is a threshold on r; a sequential detector's alarm is its statistic
+    // crossing its own threshold, on one side of the residual.
     parts.push(
-      kind === 'measurement_invalid'
-        ? `measurement invalid since ${clock(f.unix_ms)}${where}`
-        : `residual ${sideText(f.side)} threshold (r = ${fmt(f.residual, 4)}) since ${clock(f.unix_ms)}${where}`,
+      f.kind === 'measurement_invalid'
+        ? `measurement invalid ${since}`
+        : detector === 'band'
+          ? `residual ${sideText(f.side)} threshold (${r}) ${since}`
+          : `${detector}: residual ${f.side === 'lower' ? '▼ low' : '▲ high'} (${r}) ${since}`,
     );
   }
   setText($('alarm-banner-text'), `ALARM — ${parts.length ? parts.join('; ') : 'active'}`);

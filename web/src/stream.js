@@ -220,6 +220,11 @@ export class Stream {
         case 'alarm_acknowledged':
           this.h.onAlarmAcknowledged?.(f);
           break;
+        // An episode's diagnosis was made (1.5 s after its raise): the frame holds
+        // its record.
+        case 'alarm_diagnosed':
+          this.h.onAlarmDiagnosed?.(f);
+          break;
         case 'shelving':
           this.h.onShelving?.(f);
           break;

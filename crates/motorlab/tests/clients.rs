@@ -212,12 +212,39 @@ impl Drop for Proc {
 }
 
 /// A daemon on the simulated card, on an ephemeral port, experiments at free pace,
-/// with a token and optionally a webhook endpoint for the alarms.
+/// with a token and optionally a webhook endpoint for the alarms (and then the
+/// band's alarms only: see [`band_only`]).
 struct Daemon {
     /// Killed with it.
     _proc: Proc,
     /// `127.0.0.1:PORT`.
     addr: String,
+}
+
+/// `config` without its `[[detectors]]` entries. The webhook receiver's test counts
+/// the events of one run, and a webhook has no detector filter: with the default's
+/// ramp GLR and CUSUM it would get their raises and clearings too (and the CUSUM's
+/// lower-side raise when the step ends with the experiment). The followers' test
+/// covers the detectors.
+fn band_only(config: &str) -> String {
+    let mut out = String::new();
+    let mut in_detector = false;
+    for line in config.lines() {
+        if line.starts_with('[') {
+            in_detector = line == "[[detectors]]";
+        }
+        if !in_detector {
+            out.push_str(line);
+            out.push('\n');
+        }
+    }
+    assert!(
+        config.contains("[[detectors]]")
+            && !out.contains("[[detectors]]")
+            && out.contains("[card]"),
+        "config/default.toml changed shape: {out}"
+    );
+    out
 }
 
 impl Daemon {
@@ -227,6 +254,10 @@ impl Daemon {
             default.contains("[loop]\n") && !default.contains("[server]"),
             "config/default.toml changed shape: this test adds pace and a [server] section"
         );
+        let default = match webhook_url {
+            Some(_) => band_only(&default),
+            None => default,
+        };
         let mut config = default.replacen("[loop]\n", "[loop]\npace = \"free\"\n", 1);
         config.push_str(&format!("\n[server]\ntoken = \"{TOKEN}\"\n"));
         if let Some(url) = webhook_url {
@@ -344,56 +375,86 @@ fn number_after(line: &str, prefix: &str) -> f64 {
         .unwrap_or_else(|e| panic!("{prefix:?} in {line:?}: {e}"))
 }
 
+// Two followers, each of one detector of config/default.toml: the band's (the
+// paper's) and the ramp GLR's. Each prints its detector's raise, diagnosis and
+// clearing of the abrupt run, and exits after those 3 lines.
 #[test]
 fn follower_prints_the_abrupt_runs_upper_alarm_with_its_experiment() {
     require_tools();
     let dir = tempfile::tempdir().unwrap();
     let daemon = Daemon::start(dir.path(), None);
     let url = format!("ws://{}/ws", daemon.addr);
-    let mut f = Proc::spawn(
-        "follow_alarms.py",
-        python("follow_alarms.py").args([&url, "--count", "2", "--timeout", CLIENT_TIMEOUT]),
-        dir.path(),
-    );
+    let follower = |detector: &str| {
+        Proc::spawn(
+            &format!("follow_alarms.py --detector {detector}"),
+            python("follow_alarms.py").args([
+                &url,
+                "--detector",
+                detector,
+                "--count",
+                "3",
+                "--timeout",
+                CLIENT_TIMEOUT,
+            ]),
+            dir.path(),
+        )
+    };
+    let (mut band, mut ramp) = (follower("band"), follower("ramp"));
     // Connected (without an Origin header, which the daemon accepts) before the
     // experiment is queued, so none of its frames can be missed.
-    let hello = f.expect_line("the hello line", |l| l.starts_with("connected to "));
-    assert_eq!(
-        hello,
-        format!("connected to {url}: period 0.005 s, band [-0.05, +0.05], mode monitoring")
-    );
+    for f in [&mut band, &mut ramp] {
+        let hello = f.expect_line("the hello line", |l| l.starts_with("connected to "));
+        assert_eq!(
+            hello,
+            format!("connected to {url}: period 0.005 s, band [-0.05, +0.05], mode monitoring")
+        );
+    }
 
     let id = daemon.queue_abrupt();
-    f.expect_line("the experiment starting", |l| {
-        l == format!("experiment {id}: running")
-    });
-    let raised = f.expect_line("the raised alarm", |l| l.starts_with("alarm "));
-    let prefix = "alarm raised: residual, upper side, residual +";
-    assert!(raised.starts_with(prefix), "{raised}");
-    let residual = number_after(&raised, "residual ");
-    assert!(residual > 0.05, "raised above the upper band: {raised}");
-    assert!(
-        raised.contains(&format!(", experiment {id} at t = ")),
-        "{raised}"
-    );
-    // The fault starts at 3 s; the daemon detects it within one period.
-    let t = number_after(&raised, "at t = ");
-    assert!(t > 3.0 && t <= 3.005 + 1e-9, "{raised}");
-    f.expect_line("the experiment finishing", |l| {
-        l == format!("experiment {id}: finished")
-    });
-    let cleared = f.expect_line("the cleared alarm", |l| l.starts_with("alarm "));
-    assert!(
-        cleared.starts_with("alarm cleared: residual, residual ")
-            && cleared.ends_with(&format!("(raised in experiment {id})")),
-        "{cleared}"
-    );
-    let status = f.finish();
-    assert!(
-        status.success(),
-        "exits 0 after --count alarms: {status:?}\n{}",
-        f.transcript()
-    );
+    let mut raised_at = Vec::new();
+    for (name, f) in [("band", &mut band), ("ramp", &mut ramp)] {
+        f.expect_line("the experiment starting", |l| {
+            l == format!("experiment {id}: running")
+        });
+        let raised = f.expect_line("the raised alarm", |l| l.starts_with("alarm "));
+        let prefix = format!("alarm raised: residual by {name}, upper side, residual +");
+        assert!(raised.starts_with(&prefix), "{raised}");
+        let residual = number_after(&raised, "side, residual ");
+        assert!(residual > 0.05, "raised above the upper band: {raised}");
+        assert!(
+            raised.contains(&format!(", experiment {id} at t = ")),
+            "{raised}"
+        );
+        raised_at.push(number_after(&raised, "at t = "));
+        // Its diagnosis and its clearing, in whichever order (the diagnosis is made
+        // on a thread of its own, 1.5 s of loop time after the raise).
+        let mut rest = [
+            f.expect_line("the diagnosis or the clearing", |l| l.starts_with("alarm ")),
+            f.expect_line("the diagnosis or the clearing", |l| l.starts_with("alarm ")),
+        ];
+        rest.sort_by_key(|l| !l.contains(" diagnosed: "));
+        let [diagnosed, cleared] = rest;
+        assert!(
+            diagnosed.contains(&format!(" by {name} diagnosed: abrupt on the sensor, +0.5")),
+            "{diagnosed}"
+        );
+        assert!(
+            cleared.starts_with(&format!("alarm cleared: residual by {name}, residual "))
+                && cleared.ends_with(&format!("(raised in experiment {id})")),
+            "{cleared}"
+        );
+        let status = f.finish();
+        assert!(
+            status.success(),
+            "exits 0 after --count alarm lines: {status:?}\n{}",
+            f.transcript()
+        );
+    }
+    // The fault starts at 3 s: the band needs two samples outside (3.005 s), the
+    // GLR raises on the step's first sample.
+    let (band_t, ramp_t) = (raised_at[0], raised_at[1]);
+    assert!(band_t > 3.0 && band_t <= 3.005 + 1e-9, "band at {band_t} s");
+    assert!(ramp_t >= 3.0 && ramp_t <= band_t, "ramp GLR at {ramp_t} s");
 }
 
 #[test]
@@ -591,8 +652,8 @@ fn receiver_verifies_the_daemons_alarm_webhooks_and_rejects_forged_ones() {
     );
     let has = |prefix: &str| r.stdout.iter().any(|l| l.starts_with(prefix));
     assert!(
-        has("alarm.raised: residual, upper side, residual +0.")
-            && has("alarm.cleared: residual, residual "),
+        has("alarm.raised: residual by band, upper side, residual +0.")
+            && has("alarm.cleared: residual by band, residual "),
         "{}",
         r.transcript()
     );

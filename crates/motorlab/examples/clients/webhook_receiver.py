@@ -69,7 +69,9 @@ def describe(event: dict) -> str:
     """One line for a verified event."""
     kind, data = event.get("type"), event.get("data") or {}
     if kind in ("alarm.raised", "alarm.cleared"):
-        parts = [data.get("kind", "?")]
+        # The detector that raised it: "band", "validity" or a [[detectors]] name.
+        detector = f" by {data['detector']}" if data.get("detector") else ""
+        parts = [data.get("kind", "?") + detector]
         if data.get("side"):
             parts.append(f"{data['side']} side")
         if data.get("residual") is not None:

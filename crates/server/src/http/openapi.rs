@@ -240,7 +240,7 @@ pub fn document(version: &str, limits: Limits) -> Value {
         "info": {
             "title": "motorlab",
             "version": version,
-            "description": "Model-based fault detection on a DC motor bench: experiments, the residual band, status, recordings, webhook deliveries. Live data: the WebSocket /ws (JSON frames: hello, samples, alarm, alarm_acknowledged, shelving, experiment, gap, stopped), described in AsyncAPI 3.0 at /api/asyncapi.json. The webhook events the daemon POSTs to each [[webhooks]] endpoint are under webhooks. Every request must name the daemon's own Host (421 otherwise); a change needs Content-Type: application/json when it has a body (415) and, from a browser, the daemon's own origin (403)."
+            "description": "Model-based fault detection on a DC motor bench: experiments, the residual band, status, recordings, webhook deliveries. Live data: the WebSocket /ws (JSON frames: hello, samples, alarm, alarm_acknowledged, alarm_diagnosed, shelving, experiment, gap, stopped), described in AsyncAPI 3.0 at /api/asyncapi.json. The webhook events the daemon POSTs to each [[webhooks]] endpoint are under webhooks. Every request must name the daemon's own Host (421 otherwise); a change needs Content-Type: application/json when it has a body (415) and, from a browser, the daemon's own origin (403)."
         },
         "components": {
             "securitySchemes": {"bearer": {"type": "http", "scheme": "bearer"}},
