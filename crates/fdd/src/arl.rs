@@ -157,7 +157,7 @@ pub fn cusum_threshold_for_arl0(
         e = a_l * e - l * v;
         r
     });
-    let alarms = crate::cusum::count_raises(&configs, residual);
+    let alarms = crate::ladder::Ladder::cusum(&configs, 0).count(residual);
     let measured: Vec<(f64, f64)> = (0..LADDER)
         .filter(|&i| alarms[i] >= MIN_ALARMS)
         .map(|i| (h[i], CALIBRATION_TICKS as f64 / alarms[i] as f64))

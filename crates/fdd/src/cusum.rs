@@ -190,22 +190,3 @@ impl Cusum {
         &self.config
     }
 }
-
-/// How often each of `configs`' CUSUMs raises (both sides together) on the
-/// residuals `r`, every one from rest at tick 0: a ladder of thresholds on one
-/// signal, as the `arl0_h` and `far_per_h` calibrations measure it. The settings
-/// are taken as given (the callers build them).
-pub fn count_raises(configs: &[CusumConfig], r: impl IntoIterator<Item = f64>) -> Vec<u64> {
-    let mut sums: Vec<Cusum> = configs.iter().map(|c| Cusum::new(*c, 0)).collect();
-    let mut raises = vec![0_u64; configs.len()];
-    for (k, r) in r.into_iter().enumerate() {
-        for (c, n) in sums.iter_mut().zip(&mut raises) {
-            *n += c
-                .update(k as u64, r)
-                .iter()
-                .filter(|e| **e == Some(Edge::Raised))
-                .count() as u64;
-        }
-    }
-    raises
-}

@@ -23,7 +23,8 @@ use thiserror::Error;
 
 use crate::arl::tail_fit;
 use crate::cusum::CusumConfig;
-use crate::residual::{AlarmConfig, Band, ResidualAlarm, Transition};
+use crate::ladder::Ladder;
+use crate::residual::{AlarmConfig, Band};
 
 /// A ladder step counts in the fit once it raised at least this often.
 const MIN_ALARMS: u64 = 10;
@@ -147,31 +148,23 @@ pub fn band_for_far(
     let widths: Vec<f64> = (0..41)
         .map(|i| sigma * (1.0 + 0.125 * f64::from(i)))
         .collect();
+    let bands: Vec<AlarmConfig> = widths
+        .iter()
+        .map(|c| AlarmConfig {
+            band: Band {
+                lower: mean - c,
+                upper: mean + c,
+            },
+            raise_after: raise_after.max(1),
+            clear_after: clear_after.max(1),
+            arm_after_s: 0.0,
+        })
+        .collect();
     let mut alarms = vec![0_u64; widths.len()];
     for run in runs {
-        let mut rules: Vec<ResidualAlarm> = widths
-            .iter()
-            .map(|c| {
-                ResidualAlarm::new(
-                    AlarmConfig {
-                        band: Band {
-                            lower: mean - c,
-                            upper: mean + c,
-                        },
-                        raise_after: raise_after.max(1),
-                        clear_after: clear_after.max(1),
-                        arm_after_s: 0.0,
-                    },
-                    period_s,
-                )
-            })
-            .collect();
-        for (k, &r) in run.iter().enumerate() {
-            for (i, rule) in rules.iter_mut().enumerate() {
-                if let Some(Transition::Raised(_)) = rule.update(k as u64, r) {
-                    alarms[i] += 1;
-                }
-            }
+        let counted = Ladder::band(&bands, period_s).count(run.iter().copied());
+        for (a, n) in alarms.iter_mut().zip(counted) {
+            *a += n;
         }
     }
     let (threshold, extrapolated, measured) =
@@ -220,7 +213,7 @@ pub fn cusum_for_far(
         .collect();
     let mut alarms = vec![0_u64; hs.len()];
     for run in runs {
-        let counted = crate::cusum::count_raises(&configs, run.iter().copied());
+        let counted = Ladder::cusum(&configs, 0).count(run.iter().copied());
         for (a, n) in alarms.iter_mut().zip(counted) {
             *a += n;
         }

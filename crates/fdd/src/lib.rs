@@ -45,6 +45,7 @@ pub mod far;
 pub mod fault;
 pub mod glr;
 pub mod injector;
+pub mod ladder;
 pub mod limits;
 pub mod motor;
 pub mod observer;
@@ -71,6 +72,7 @@ pub use far::{FarError, FarProposal, FarStep, band_for_far, cusum_for_far};
 pub use fault::{Fault, Pulse, Schedule, ScheduleError, Target, Window};
 pub use glr::{GlrError, GlrRamp, GlrRampConfig, Hysteresis, RampEstimate};
 pub use injector::{ActuatorWindow, FaultInjector, FaultTruth, WindowOrigin};
+pub use ladder::Ladder;
 pub use motor::{ContinuousModel, MotorParams};
 pub use nalgebra::Complex;
 pub use observer::{

@@ -35,8 +35,6 @@ use motorlab_fdd::{
 use serde::Serialize;
 use serde_json::{Value, json};
 
-use ladder::Ladder;
-
 /// The command's arguments.
 pub struct Args {
     pub config: PathBuf,
@@ -192,7 +190,7 @@ fn false_alarms(setup: &Setup, seed: u64, hours: f64) -> Result<FalseAlarms> {
         voltage_v: None,
         faults: vec![],
     };
-    let mut ladders = Ladder::all(setup, settle);
+    let mut ladders = ladder::all(setup, settle);
     let n = 1 + setup.detectors.len();
     let mut fa = FalseAlarms {
         raises: vec![0; n],
@@ -240,7 +238,7 @@ fn scenario_run(
     let mut ticks: Vec<DiagnosisTick> = Vec::new();
     let with_ladders = sc.is_papers_incipient();
     let mut ladders = if with_ladders {
-        Ladder::all(setup, 0)
+        ladder::all(setup, 0)
     } else {
         Vec::new()
     };
@@ -386,7 +384,7 @@ pub fn evaluate(setup: &Setup, runs: usize, seed: u64, hours: f64) -> Result<Val
     })?;
 
     // The false-alarm side.
-    let thresholds: Vec<Vec<f64>> = Ladder::all(setup, 0)
+    let thresholds: Vec<Vec<f64>> = ladder::all(setup, 0)
         .into_iter()
         .map(|l| l.thresholds)
         .collect();
