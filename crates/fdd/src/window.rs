@@ -9,7 +9,10 @@
 //! of ticks, not the day. A window is cut at the tick that completes it, inside
 //! [`DiagnosisWindows::keep`]: however many ticks come before the caller asks for
 //! it (an accelerated loop hands the hub thousands at a time), the ring has not
-//! moved past it yet. Not for the real-time thread: a window is a fresh vector.
+//! moved past it yet. A caller that may learn of a raise only after more ticks
+//! (the hub takes the loop's ticks and its events from two rings) gives that lag
+//! as slack ([`DiagnosisWindows::with_slack`]): the ring keeps that many more.
+//! Not for the real-time thread: a window is a fresh vector.
 
 use std::collections::VecDeque;
 
@@ -33,6 +36,8 @@ pub struct DiagnosisWindow<K> {
 pub struct DiagnosisWindows<K> {
     before: u64,
     after: u64,
+    /// Ticks kept beyond one window, for raises learnt of late.
+    slack: u64,
     recent: VecDeque<(u64, DiagnosisTick)>,
     waiting: Vec<(K, u64)>,
     /// Windows cut, not yet handed over.
@@ -40,8 +45,14 @@ pub struct DiagnosisWindows<K> {
 }
 
 impl<K: Copy> DiagnosisWindows<K> {
-    /// A collector for `diagnoser`'s windows.
+    /// A collector for `diagnoser`'s windows, told of each raise before the tick
+    /// after it.
     pub fn new(diagnoser: &Diagnoser) -> Self {
+        Self::with_slack(diagnoser, 0)
+    }
+
+    /// A collector told of a raise at most `slack_ticks` ticks after it.
+    pub fn with_slack(diagnoser: &Diagnoser, slack_ticks: u64) -> Self {
         let (before, after) = (
             diagnoser.ticks_before() as u64,
             diagnoser.ticks_after() as u64,
@@ -49,7 +60,8 @@ impl<K: Copy> DiagnosisWindows<K> {
         Self {
             before,
             after,
-            recent: VecDeque::with_capacity((before + after + 2) as usize),
+            slack: slack_ticks,
+            recent: VecDeque::with_capacity((before + after + slack_ticks + 2) as usize),
             waiting: Vec::new(),
             done: Vec::new(),
         }
@@ -57,7 +69,7 @@ impl<K: Copy> DiagnosisWindows<K> {
 
     /// Tick `tick` (ticks come in increasing order; a gap is a missed period).
     pub fn keep(&mut self, tick: u64, t: DiagnosisTick) {
-        if self.recent.len() as u64 > self.before + self.after {
+        if self.recent.len() as u64 > self.before + self.after + self.slack {
             self.recent.pop_front();
         }
         self.recent.push_back((tick, t));
@@ -70,6 +82,14 @@ impl<K: Copy> DiagnosisWindows<K> {
     /// An alarm raised at `raise_tick`, known to the caller as `key`.
     pub fn raised(&mut self, key: K, raise_tick: u64) {
         self.waiting.push((key, raise_tick));
+        // Learnt of late: its ticks may all be in already.
+        if self
+            .recent
+            .back()
+            .is_some_and(|&(newest, _)| newest >= raise_tick + self.after)
+        {
+            self.cut(false);
+        }
     }
 
     /// The windows whose ticks after the raise are all in; every waiting one with
@@ -217,5 +237,40 @@ mod tests {
         assert_eq!(got[0].ticks.len() as u64, before + after + 1);
         assert_eq!(got[0].ticks.last().unwrap().r, (raise + after) as f64);
         assert!(w.recent.len() as u64 <= before + after + 1);
+    }
+
+    // The hub may learn of a raise up to one ring of ticks after it: with that
+    // slack its window is still whole; without, its first ticks are gone.
+    #[test]
+    fn a_raise_learnt_of_late_keeps_its_window_within_the_slack() {
+        let (_, before, after) = collector();
+        let slack = 3 * (before + after);
+        let diagnoser = Diagnoser::new(
+            &crate::MotorDesign::new(
+                crate::MotorParams::PAPER,
+                0.005,
+                &crate::PoleSpec::S(vec![crate::Pole::Real(-15.0), crate::Pole::Real(-115.0)]),
+            )
+            .unwrap()
+            .observer,
+            DiagnosisConfig::default(),
+        );
+        let raise = before + 10;
+        let run = |mut w: DiagnosisWindows<&'static str>| {
+            for k in 0..=raise + slack {
+                w.keep(k, tick(k as f64));
+            }
+            w.raised("late", raise);
+            w.ready(false)
+        };
+        let got = run(DiagnosisWindows::with_slack(&diagnoser, slack));
+        assert_eq!(got.len(), 1);
+        assert_eq!(got[0].first_tick, raise - before);
+        assert_eq!(got[0].ticks.len() as u64, before + after + 1);
+        let without = run(DiagnosisWindows::new(&diagnoser));
+        assert!(
+            without.iter().all(|w| w.first_tick > raise - before),
+            "without slack the window's first ticks are gone"
+        );
     }
 }

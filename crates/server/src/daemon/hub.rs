@@ -55,9 +55,12 @@ const DIAGNOSES_QUEUED: usize = 64;
 impl Diagnoses {
     /// The diagnosis worker, a thread of its own: a diagnosis takes milliseconds,
     /// and the hub must not wait for it.
-    fn start(d: &Arc<Daemon>) -> Diagnoses {
+    /// `lag_ticks`: how many ticks the hub may have taken past a raise before it
+    /// handles the raise's event (one ring of samples: a pass counts the events,
+    /// then drains the samples, and a raise published in between comes a pass later).
+    fn start(d: &Arc<Daemon>, lag_ticks: u64) -> Diagnoses {
         let diagnoser = Diagnoser::new(&d.setup.design.observer, DiagnosisConfig::default());
-        let windows = DiagnosisWindows::new(&diagnoser);
+        let windows = DiagnosisWindows::with_slack(&diagnoser, lag_ticks);
         let (tx, rx) = std::sync::mpsc::sync_channel::<Job>(DIAGNOSES_QUEUED);
         let dw = Arc::clone(d);
         let worker = std::thread::Builder::new()
@@ -152,7 +155,7 @@ fn hub(
         first_unix_ms: 0.0,
     };
     let mut loop_stopped = false;
-    let mut diagnoses = Diagnoses::start(&d);
+    let mut diagnoses = Diagnoses::start(&d, samples.buffer().capacity() as u64);
     loop {
         // A pass takes what the rings hold now and no more: an accelerated loop
         // refills its ring as fast as the hub empties it, and an unbounded drain
