@@ -227,7 +227,10 @@ pub fn report_json(
         .iter()
         .map(|w| {
             let x = diagnoser.diagnose(w.first_tick, &w.ticks, w.raise_tick, None);
-            (w.key, json!(x))
+            let mut v = json!(x);
+            // On the run's clock, as the alarms' start_s.
+            v["onset_s"] = json!(x.onset_tick as f64 * period_s);
+            (w.key, v)
         })
         .collect();
     let diagnose = |alarm: &mut Value| {

@@ -494,6 +494,10 @@ fn simulate_json_scores_each_detector_and_diagnoses_every_alarm() {
         assert_eq!(x["kind"], "incipient", "{a}");
         assert!(x["target"] == "sensor" || x["target"] == "ambiguous", "{a}");
         assert!(x["onset_tick"].as_u64().unwrap() <= a["start_tick"].as_u64().unwrap());
+        // The ramp starts at 3 s; the onset is found within a few ticks of it.
+        let onset_s = x["onset_s"].as_f64().unwrap();
+        assert!((onset_s - 3.0).abs() < 0.05, "{a}");
+        assert_eq!(onset_s, x["onset_tick"].as_f64().unwrap() * 0.005);
     }
     // The text: the band's section, then each detector's, each alarm with its
     // diagnosis and each fault with that detector's delay.

@@ -91,6 +91,9 @@ async fn a_ramp_glr_raises_before_the_band_and_every_alarm_names_its_detector() 
     }
     let before = x["onset_before_raise_s"].as_f64().unwrap();
     assert!((0.0..0.5).contains(&before), "{x}");
+    // On the experiment's clock: the ramp starts at 2 s.
+    let onset_s = x["onset_s"].as_f64().unwrap();
+    assert!((onset_s - 2.0).abs() < 0.1, "{x}");
     let tick_of = |name: &str| {
         raises
             .iter()

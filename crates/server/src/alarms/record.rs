@@ -221,6 +221,11 @@ pub struct AlarmDiagnosis {
     pub onset_unix_ms: f64,
     /// How long before the raise it began (s).
     pub onset_before_raise_s: f64,
+    /// The same instant on the alarm's own clock, its `t_s`: from the experiment's
+    /// start inside one, from monitoring's start outside (s; absent in a record
+    /// diagnosed before it was added).
+    #[serde(default)]
+    pub onset_s: Option<f64>,
     /// The step's size: rad/s on the sensor, V on the actuator (abrupt,
     /// intermittent, disconnect).
     pub magnitude: Option<f64>,

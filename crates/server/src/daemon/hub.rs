@@ -37,13 +37,16 @@ struct Batch {
     first_unix_ms: f64,
 }
 
-/// A diagnosis to make: a residual episode's raise (its id, when the daemon saw
-/// it) and the ticks around it.
-type Job = DiagnosisWindow<(i64, f64)>;
+/// A residual episode's raise: its id, when the daemon saw it (Unix ms), and its
+/// `t_s` (the experiment's or monitoring's time).
+type RaiseKey = (i64, f64, f64);
+
+/// A diagnosis to make: a raise and the ticks around it.
+type Job = DiagnosisWindow<RaiseKey>;
 
 /// The diagnoses waiting for their ticks, and the worker that makes them.
 struct Diagnoses {
-    windows: DiagnosisWindows<(i64, f64)>,
+    windows: DiagnosisWindows<RaiseKey>,
     jobs: Option<std::sync::mpsc::SyncSender<Job>>,
     worker: Option<std::thread::JoinHandle<()>>,
 }
@@ -106,7 +109,7 @@ impl Diagnoses {
 /// Makes `job`'s diagnosis, logs it, and tells the stream and the webhooks (the
 /// `alarm.raised` event left at the raise, before the diagnosis could be made).
 fn diagnose(d: &Daemon, diagnoser: &Diagnoser, job: Job) {
-    let (alarm_id, raised_unix_ms) = job.key;
+    let (alarm_id, raised_unix_ms, raised_t_s) = job.key;
     let x = diagnoser.diagnose(job.first_tick, &job.ticks, job.raise_tick, None);
     let before_s = job.raise_tick.saturating_sub(x.onset_tick) as f64 * d.period_s;
     let diagnosis = crate::alarms::AlarmDiagnosis {
@@ -115,6 +118,7 @@ fn diagnose(d: &Daemon, diagnoser: &Diagnoser, job: Job) {
         onset_tick: x.onset_tick,
         onset_unix_ms: raised_unix_ms - before_s * 1000.0,
         onset_before_raise_s: before_s,
+        onset_s: Some(raised_t_s - before_s).filter(|t| t.is_finite()),
         magnitude: x.magnitude,
         slope_per_s: x.slope_per_s,
         confidence: x.confidence,
@@ -435,7 +439,10 @@ fn handle_event(d: &Daemon, e: motorlab_rt::Event, diagnoses: &mut Diagnoses) ->
                     if source.kind() == motorlab_fdd::AlarmKind::Residual
                         && let Some(id) = frame.alarm_id
                     {
-                        diagnoses.windows.raised((id, frame.unix_ms), e.loop_tick);
+                        let t_s = frame.t_s.unwrap_or(f64::NAN);
+                        diagnoses
+                            .windows
+                            .raised((id, frame.unix_ms, t_s), e.loop_tick);
                     }
                     {
                         let mut live = d.live();

@@ -58,13 +58,14 @@ pub(super) fn alarm_record_fields() -> Value {
         "shelved": {"description": "Alarms were shelved at the raise: no alarm webhook is sent for this episode.", "type": "boolean"},
         "diagnosis": {"description": "What the alarm looks like, once the samples after its raise are in (1.5 s; see the alarm_diagnosed frame); null before, and for measurement_invalid. With one speed sensor, sensor and actuator faults are told apart only by the shape of the residual's transient: ambiguous when the two fit about equally.",
             "type": ["object", "null"], "additionalProperties": false,
-            "required": ["kind", "target", "onset_tick", "onset_unix_ms", "onset_before_raise_s", "magnitude", "slope_per_s", "confidence"],
+            "required": ["kind", "target", "onset_tick", "onset_unix_ms", "onset_before_raise_s", "onset_s", "magnitude", "slope_per_s", "confidence"],
             "properties": {
                 "kind": {"enum": ["abrupt", "incipient", "intermittent", "disconnect", "unknown"]},
                 "target": {"enum": ["sensor", "actuator", "ambiguous"]},
                 "onset_tick": {"description": "The loop tick the fault began at, as estimated.", "type": "integer", "minimum": 0},
                 "onset_unix_ms": {"type": "number", "description": "Unix ms"},
                 "onset_before_raise_s": {"description": "How long before the raise the fault began (s).", "type": "number"},
+                "onset_s": {"description": "The onset on the alarm's own clock, its t_s: from the experiment's start inside one, from monitoring's start outside (s; may be just below 0 for a fault at an experiment's start). null only in a record diagnosed by a daemon before it was added.", "type": ["number", "null"]},
                 "magnitude": {"description": "A step's size: rad/s on the sensor, V on the actuator; null for a ramp or unknown.", "type": ["number", "null"]},
                 "slope_per_s": {"description": "A ramp's slope (rad/s or V per s); null otherwise.", "type": ["number", "null"]},
                 "confidence": {"type": "number", "minimum": 0, "maximum": 1}
