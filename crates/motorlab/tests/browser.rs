@@ -30,10 +30,14 @@ fn chromium() -> String {
 /// `browser`. The embedded dashboard is what is tested, not a developer's web/dist.
 fn node_test(file: &str, browser: &str) -> std::process::Command {
     let mut c = motorlab_testkit::node::node();
+    // Node 20 applies --test-timeout to each file's process as a whole, not to each
+    // test: it bounds the whole file (a dozen tests, a minute on an idle machine; a
+    // clean-clone CI with other test binaries beside it took over 120 s). Each wait
+    // inside a test has its own bound (until, waitFor, poll), which catches a hang.
     c.args([
         "--test",
         "--test-reporter=spec",
-        "--test-timeout=120000",
+        "--test-timeout=900000",
         file,
     ])
     .env("MOTORLAB_BIN", env!("CARGO_BIN_EXE_motorlab"))
