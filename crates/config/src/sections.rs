@@ -200,6 +200,11 @@ pub struct WebhookSection {
     /// Event types to send (default: all of [`WEBHOOK_EVENTS`]).
     #[serde(default = "all_events")]
     pub events: Vec<String>,
+    /// The detectors whose alarm events are sent (`band`, `validity`, a
+    /// `[[detectors]]` name; default: every detector's). Experiment events are
+    /// not filtered.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub detectors: Option<Vec<String>>,
     /// Seconds one attempt may take (default 5).
     #[serde(default = "default_webhook_timeout_s")]
     pub timeout_s: f64,

@@ -109,6 +109,26 @@ fn validate_daemon(c: &Config) -> Result<(), String> {
                 ));
             }
         }
+        if let Some(names) = &w.detectors {
+            // The band's and the validity check's, then each entry's: what an
+            // alarm's `detector` can be.
+            let known: Vec<&str> = [crate::BAND, crate::VALIDITY]
+                .into_iter()
+                .chain(c.detectors.iter().map(|d| d.name()))
+                .collect();
+            if names.is_empty() {
+                return Err(format!(
+                    "{key}.detectors = []: would send no alarm; leave it out for every detector's, or name some of {}",
+                    known.join(", ")
+                ));
+            }
+            if let Some(n) = names.iter().find(|n| !known.contains(&n.as_str())) {
+                return Err(format!(
+                    "{key}.detectors: {n:?} is not a detector of this configuration ({})",
+                    known.join(", ")
+                ));
+            }
+        }
         if !(w.timeout_s.is_finite() && w.timeout_s > 0.0 && w.timeout_s <= 60.0) {
             return Err(format!(
                 "{key}.timeout_s = {}: must be in (0, 60] seconds",

@@ -212,39 +212,14 @@ impl Drop for Proc {
 }
 
 /// A daemon on the simulated card, on an ephemeral port, experiments at free pace,
-/// with a token and optionally a webhook endpoint for the alarms (and then the
-/// band's alarms only: see [`band_only`]).
+/// with a token and optionally a webhook endpoint for the band's alarms (a
+/// `[[webhooks]] detectors` filter: the receiver's test counts one run's events, and
+/// the default's GLR and CUSUM raise and clear alarms of their own).
 struct Daemon {
     /// Killed with it.
     _proc: Proc,
     /// `127.0.0.1:PORT`.
     addr: String,
-}
-
-/// `config` without its `[[detectors]]` entries. The webhook receiver's test counts
-/// the events of one run, and a webhook has no detector filter: with the default's
-/// ramp GLR and CUSUM it would get their raises and clearings too (and the CUSUM's
-/// lower-side raise when the step ends with the experiment). The followers' test
-/// covers the detectors.
-fn band_only(config: &str) -> String {
-    let mut out = String::new();
-    let mut in_detector = false;
-    for line in config.lines() {
-        if line.starts_with('[') {
-            in_detector = line == "[[detectors]]";
-        }
-        if !in_detector {
-            out.push_str(line);
-            out.push('\n');
-        }
-    }
-    assert!(
-        config.contains("[[detectors]]")
-            && !out.contains("[[detectors]]")
-            && out.contains("[card]"),
-        "config/default.toml changed shape: {out}"
-    );
-    out
 }
 
 impl Daemon {
@@ -254,16 +229,12 @@ impl Daemon {
             default.contains("[loop]\n") && !default.contains("[server]"),
             "config/default.toml changed shape: this test adds pace and a [server] section"
         );
-        let default = match webhook_url {
-            Some(_) => band_only(&default),
-            None => default,
-        };
         let mut config = default.replacen("[loop]\n", "[loop]\npace = \"free\"\n", 1);
         config.push_str(&format!("\n[server]\ntoken = \"{TOKEN}\"\n"));
         if let Some(url) = webhook_url {
             config.push_str(&format!(
                 "\n[[webhooks]]\nurl = \"{url}\"\nsecret = \"{SECRET}\"\n\
-                 events = [\"alarm.raised\", \"alarm.cleared\"]\ntimeout_s = 5\n"
+                 events = [\"alarm.raised\", \"alarm.cleared\"]\ndetectors = [\"band\"]\ntimeout_s = 5\n"
             ));
         }
         let path = dir.join("motorlab.toml");

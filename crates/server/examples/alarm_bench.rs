@@ -64,6 +64,7 @@ fn main() {
         url: "http://127.0.0.1:9/hook".into(),
         secret: "whsec_MfKQ9r8GKYqrTwjUPD8ILPZIo2LaLaSw".into(),
         events: vec!["alarm.raised".into(), "alarm.cleared".into()],
+        detectors: None,
         timeout_s: 5.0,
     };
     let outbox = motorlab_server::webhook::Outbox::open(&db, &[hook]).expect("the outbox");

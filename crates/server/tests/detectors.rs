@@ -17,8 +17,15 @@ use common::{Receiver, WAIT, poll};
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_ramp_glr_raises_before_the_band_and_every_alarm_names_its_detector() {
     let receiver = Receiver::start().await;
+    // A second endpoint for the band's alarms only (`detectors = ["band"]`).
+    let band_only = Receiver::start().await;
+    let events = ["alarm.raised", "alarm.diagnosed"];
     // config/default.toml's detectors: a ramp GLR ("ramp") and a CUSUM ("cusum").
-    let setup = common::setup(&receiver.config_for(&["alarm.raised", "alarm.diagnosed"]));
+    let setup = common::setup(&format!(
+        "{}{}detectors = [\"band\"]\n",
+        receiver.config_for(&events),
+        band_only.config_for(&events)
+    ));
     let names: Vec<&str> = setup.detectors.iter().map(|x| x.name.as_str()).collect();
     assert_eq!(names, ["ramp", "cusum"], "config/default.toml's detectors");
     let d = common::daemon_with(setup).await;
@@ -143,12 +150,48 @@ async fn a_ramp_glr_raises_before_the_band_and_every_alarm_names_its_detector() 
         .await;
     assert_eq!(hook["diagnosis"], diagnosed["alarm"]["diagnosis"], "{hook}");
     assert_eq!(hook["detector"], "ramp", "{hook}");
+
+    // The band-only endpoint: once every delivery is made, it has the band's
+    // alarm events and no other detector's.
+    d.wait_status("/api/webhooks/deliveries?limit=500", |_, log| {
+        log["items"]
+            .as_array()
+            .is_some_and(|items| items.iter().all(|x| x["state"] == "delivered"))
+    })
+    .await;
+    let detectors: std::collections::BTreeSet<String> = band_only
+        .hooks()
+        .iter()
+        .map(|h| {
+            h.json()["data"]["detector"]
+                .as_str()
+                .unwrap_or("?")
+                .to_string()
+        })
+        .collect();
+    assert_eq!(
+        detectors,
+        ["band".to_string()].into(),
+        "the band-only endpoint's alarms"
+    );
+    assert!(
+        !receiver.of_type("alarm.raised").is_empty()
+            && receiver.hooks().len() > band_only.hooks().len(),
+        "the other endpoint had every detector's"
+    );
 }
 
 // A broken `[[detectors]]` entry is refused at load with one message naming the
 // entry and the key.
 #[test]
 fn a_broken_detector_entry_is_named() {
+    let hook = |detectors: &str| {
+        format!(
+            "[[webhooks]]\nurl = \"http://127.0.0.1:9/\"\nsecret = \"{}\"\ndetectors = {detectors}\n",
+            common::WEBHOOK_SECRET
+        )
+    };
+    let hooks = [hook("[\"band\", \"rampp\"]"), hook("[]")];
     let cases = [
         (
             "[[detectors]]\nkind = \"glr-ramp\"\nname = \"r\"\nsigma_rad_s = 0.005\nwindow = 0\nthreshold = 20.0\n",
@@ -186,6 +229,15 @@ fn a_broken_detector_entry_is_named() {
         (
             "[[detectors]]\nkind = \"glr-ramp\"\nname = \"r\"\nsigma_rad_s = 0.005\nthreshold = 20.0\n",
             "missing field `window` in the [[detectors]] entry \"r\"",
+        ),
+        // A webhook's detectors must be this configuration's.
+        (
+            hooks[0].as_str(),
+            "webhooks[0].detectors: \"rampp\" is not a detector of this configuration (band, validity, ramp, cusum)",
+        ),
+        (
+            hooks[1].as_str(),
+            "webhooks[0].detectors = []: would send no alarm",
         ),
         // A wrong type, shown at its own line.
         (

@@ -141,6 +141,7 @@ fn endpoint(url: &str, events: &[&str]) -> WebhookSection {
         url: url.to_string(),
         secret: SECRET.to_string(),
         events: events.iter().map(|e| e.to_string()).collect(),
+        detectors: None,
         timeout_s: 2.0,
     }
 }
@@ -572,6 +573,62 @@ async fn events_are_filtered_per_endpoint() {
     assert_eq!(got_r.len(), 1);
     assert_eq!(type_of(&got_a[0]), "alarm.raised");
     assert_eq!(type_of(&got_r[0]), "experiment.finished");
+    run.stop().await;
+}
+
+// An endpoint with `detectors` gets only those detectors' alarm events (raise,
+// clearing, acknowledgement, diagnosis: each names its detector); other events
+// are not filtered. The deliveries an enqueue makes are the proof: one per
+// endpoint that takes the event.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn alarm_events_are_filtered_by_detector() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let all = Receiver::start(Vec::new()).await;
+    let band = Receiver::start(Vec::new()).await;
+    let events = ["alarm.raised", "alarm.diagnosed", "experiment.finished"];
+    let band_only = WebhookSection {
+        detectors: Some(vec!["band".to_string(), "validity".to_string()]),
+        ..endpoint(&band.url(), &events)
+    };
+    let run = Running::start(
+        &dir.path().join("m.db"),
+        &[endpoint(&all.url(), &events), band_only],
+    );
+    let urls = |ids: Vec<i64>| -> Vec<String> {
+        let mut u: Vec<String> = ids
+            .iter()
+            .map(|&id| delivery(&run.outbox, id).url)
+            .collect();
+        u.sort();
+        u
+    };
+    let mut both = vec![all.url(), band.url()];
+    both.sort();
+    let enqueue =
+        |kind: &str, data: serde_json::Value| run.outbox.enqueue(kind, data).expect("enqueue");
+    assert_eq!(
+        urls(enqueue("alarm.raised", json!({"detector": "ramp"}))),
+        [all.url()]
+    );
+    assert_eq!(
+        urls(enqueue("alarm.raised", json!({"detector": "band"}))),
+        both
+    );
+    assert_eq!(
+        urls(enqueue(
+            "alarm.diagnosed",
+            json!({"id": 3, "detector": "cusum"})
+        )),
+        [all.url()]
+    );
+    assert_eq!(
+        urls(enqueue(
+            "alarm.diagnosed",
+            json!({"id": 4, "detector": "validity"})
+        )),
+        both
+    );
+    assert_eq!(urls(enqueue("experiment.finished", json!({"id": 1}))), both);
     run.stop().await;
 }
 

@@ -44,7 +44,24 @@ pub(super) struct Endpoint {
     pub(super) url: String,
     pub(super) key: Vec<u8>,
     pub(super) events: Vec<String>,
+    /// Only these detectors' alarm events (`None`: every detector's).
+    pub(super) detectors: Option<Vec<String>>,
     pub(super) timeout: Duration,
+}
+
+impl Endpoint {
+    /// Whether this endpoint takes `event_type` with `data`: subscribed to the type,
+    /// and for an alarm event (its frame or record names its `detector`) one of its
+    /// detectors.
+    fn takes(&self, event_type: &str, data: &serde_json::Value) -> bool {
+        self.events.iter().any(|ev| ev == event_type)
+            && match (&self.detectors, event_type.starts_with("alarm.")) {
+                (Some(only), true) => data["detector"]
+                    .as_str()
+                    .is_some_and(|d| only.iter().any(|o| o == d)),
+                _ => true,
+            }
+    }
 }
 
 /// The durable webhook outbox. `Send + Sync`: share it in an [`Arc`].
@@ -158,6 +175,7 @@ impl Outbox {
                 url: section.url.clone(),
                 key,
                 events: section.events.clone(),
+                detectors: section.detectors.clone(),
                 timeout,
             });
         }
@@ -259,11 +277,7 @@ impl Outbox {
         if !WEBHOOK_EVENTS.contains(&event_type) {
             return Err(WebhookError::UnknownEvent(event_type.to_string()));
         }
-        if !self
-            .endpoints
-            .iter()
-            .any(|e| e.events.iter().any(|ev| ev == event_type))
-        {
+        if !self.endpoints.iter().any(|e| e.takes(event_type, &data)) {
             return Ok(Vec::new());
         }
         let event = Unwritten {
@@ -352,7 +366,7 @@ impl Outbox {
         let subscribed: Vec<&Endpoint> = self
             .endpoints
             .iter()
-            .filter(|e| e.events.iter().any(|ev| ev == event_type))
+            .filter(|e| e.takes(event_type, &event.data))
             .collect();
         let now = event.at_ms;
         #[derive(Serialize)]
