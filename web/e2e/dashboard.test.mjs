@@ -307,6 +307,11 @@ test('the abrupt scenario started from the page raises an alarm at its scheduled
   });
   assert.deepEqual(detectors, ['band', 'cusum', 'ramp']);
   await until(page, () => document.querySelector('[data-testid=alarm-count]').textContent === '3');
+  // The banner: the band's alarm in full, the two others after it in short.
+  assert.match(
+    await page.textContent('[data-testid=alarm-banner-text]'),
+    new RegExp(`^ALARM — residual ▲ above upper threshold \\(r = 0\\.\\d+\\) since [\\d:.]+, experiment #${id} at t = ${tAlarm.toFixed(3)} s — also (cusum|ramp) ▲ since [\\d:.]+, (cusum|ramp) ▲ since [\\d:.]+$`),
+  );
   // 1.5 s after each raise its diagnosis comes: the +0.5 rad/s sensor step, in the
   // live entry and in the history's row of that episode.
   const diagnosis = await until(page, () => document.querySelector('[data-testid=alarm-entry][data-detector=band] [data-testid=alarm-entry-diagnosis]')?.textContent);

@@ -266,21 +266,31 @@ function updateBanner() {
   if (banner.hidden === active) banner.hidden = !active;
   document.body.classList.toggle('in-alarm', active);
   if (!active) return;
+  // One line for the residual: the band's alarm if it is raised (the paper's),
+  // else the earliest detector's, in full; the other detectors' raised alarms
+  // after it, each with its side and time only. The measurement-invalid alarm
+  // has its own part.
   const parts = [];
-  for (const f of activeAlarms.values()) {
-    const where = Number.isFinite(f.experiment_id) ? `, experiment #${f.experiment_id} at t = ${fmt(f.t_s, 3)} s` : '';
-    const since = `since ${clock(f.unix_ms)}${where}`;
-    const r = `r = ${fmt(f.residual, 4)}`;
-    const detector = typeof f.detector === 'string' ? f.detector : 'band';
+  const residual = [...activeAlarms.values()].filter((f) => f.kind === 'residual').sort((a, b) => (a.unix_ms ?? 0) - (b.unix_ms ?? 0));
+  const detectorOf = (f) => (typeof f.detector === 'string' ? f.detector : 'band');
+  const first = residual.find((f) => detectorOf(f) === 'band') ?? residual[0];
+  const where = (f) => (Number.isFinite(f.experiment_id) ? `, experiment #${f.experiment_id} at t = ${fmt(f.t_s, 3)} s` : '');
+  const arrow = (f) => (f.side === 'lower' ? '▼' : '▲');
+  if (first) {
+    const r = `r = ${fmt(first.residual, 4)}`;
+    const since = `since ${clock(first.unix_ms)}${where(first)}`;
     // The band is a threshold on r; a sequential detector's alarm is its statistic
     // crossing its own threshold, on one side of the residual.
-    parts.push(
-      f.kind === 'measurement_invalid'
-        ? `measurement invalid ${since}`
-        : detector === 'band'
-          ? `residual ${sideText(f.side)} threshold (${r}) ${since}`
-          : `${detector}: residual ${f.side === 'lower' ? '▼ low' : '▲ high'} (${r}) ${since}`,
-    );
+    let text =
+      detectorOf(first) === 'band'
+        ? `residual ${sideText(first.side)} threshold (${r}) ${since}`
+        : `${detectorOf(first)}: residual ${first.side === 'lower' ? '▼ low' : '▲ high'} (${r}) ${since}`;
+    const others = residual.filter((f) => f !== first).map((f) => `${detectorOf(f)} ${arrow(f)} since ${clock(f.unix_ms)}`);
+    if (others.length) text += ` — also ${others.join(', ')}`;
+    parts.push(text);
+  }
+  for (const f of activeAlarms.values()) {
+    if (f.kind === 'measurement_invalid') parts.push(`measurement invalid since ${clock(f.unix_ms)}${where(f)}`);
   }
   setText($('alarm-banner-text'), `ALARM — ${parts.length ? parts.join('; ') : 'active'}`);
 }
