@@ -106,6 +106,53 @@ fn a_full_loop_tick_never_touches_the_heap() {
     control.commands.collect_garbage();
 }
 
+// config/default.toml's CUSUM and ramp GLR beside the band: their raises and
+// clearings are published as the band's are, and a tick with them touches the
+// heap no more than one without.
+#[test]
+fn a_loop_tick_with_the_default_detectors_never_touches_the_heap() {
+    assert!(is_installed(), "the counting allocator counts");
+    let s = setup("default.toml");
+    assert_eq!(s.detectors.len(), 2, "config/default.toml's detectors");
+    let engine = Engine::new(
+        sim(&s),
+        Detector::new(&s.design.observer, s.alarm).with_sequential(s.sequential()),
+        Channels::default(),
+        s.card.tach_v_per_rad_s(),
+    );
+    let config = LoopConfig {
+        voltage_v: 6.0,
+        // Room for every event of the run, to count the detectors' below.
+        event_capacity: 256,
+        ..LoopConfig::default()
+    };
+    let (mut lp, mut control) = RtLoop::new(engine, config, ManualClock::new()).unwrap();
+    for _ in 0..10 {
+        lp.run_one_iteration();
+    }
+    let exp = ExperimentStart::new(1, &Scenario::Intermittent.schedule(), 0.005, 6.0).unwrap();
+    control
+        .commands
+        .send(Command::StartExperiment(exp))
+        .unwrap();
+    let calls = heap_calls_over(&mut lp, 2100);
+    assert_eq!(calls, 0, "the loop touched the heap {calls} times");
+    assert!(lp.stop_reason().is_none(), "{:?}", lp.stop_reason());
+    let mut sequential = 0;
+    while let Ok(e) = control.events.pop() {
+        if let motorlab_rt::EventKind::Alarm {
+            source: motorlab_fdd::AlarmSource::Sequential { .. },
+            ..
+        } = e.kind
+        {
+            sequential += 1;
+        }
+    }
+    // Three pulses, each raised and cleared by each of the two detectors.
+    assert!(sequential >= 12, "{sequential} sequential alarm events");
+    control.commands.collect_garbage();
+}
+
 /// Heap calls made by `iterations` loop iterations, each measured on its own.
 fn heap_calls_over<D: Daq>(lp: &mut RtLoop<D, ManualClock>, iterations: usize) -> usize {
     (0..iterations)
