@@ -12,7 +12,10 @@
 //! moved past it yet. A caller that may learn of a raise only after more ticks
 //! (the hub takes the loop's ticks and its events from two rings) gives that lag
 //! as slack ([`DiagnosisWindows::with_slack`]): the ring keeps that many more.
-//! Not for the real-time thread: a window is a fresh vector.
+//! A window is the raise's own stretch of consecutive ticks: it ends at a missed
+//! period and at a change of segment (the daemon's experiment starting or ending,
+//! where the motor restarts from rest), since either would put a transient that is
+//! no fault into the fit. Not for the real-time thread: a window is a fresh vector.
 
 use std::collections::VecDeque;
 
@@ -38,7 +41,8 @@ pub struct DiagnosisWindows<K> {
     after: u64,
     /// Ticks kept beyond one window, for raises learnt of late.
     slack: u64,
-    recent: VecDeque<(u64, DiagnosisTick)>,
+    /// (tick, segment, its values).
+    recent: VecDeque<(u64, u64, DiagnosisTick)>,
     waiting: Vec<(K, u64)>,
     /// Windows cut, not yet handed over.
     done: Vec<DiagnosisWindow<K>>,
@@ -67,12 +71,14 @@ impl<K: Copy> DiagnosisWindows<K> {
         }
     }
 
-    /// Tick `tick` (ticks come in increasing order; a gap is a missed period).
-    pub fn keep(&mut self, tick: u64, t: DiagnosisTick) {
+    /// Tick `tick` of segment `segment` (ticks come in increasing order; a gap is a
+    /// missed period; a segment is a stretch of one run, e.g. an experiment's id or
+    /// 0 for monitoring).
+    pub fn keep(&mut self, tick: u64, segment: u64, t: DiagnosisTick) {
         if self.recent.len() as u64 > self.before + self.after + self.slack {
             self.recent.pop_front();
         }
-        self.recent.push_back((tick, t));
+        self.recent.push_back((tick, segment, t));
         let after = self.after;
         if self.waiting.iter().any(|&(_, raise)| tick >= raise + after) {
             self.cut(false);
@@ -86,16 +92,16 @@ impl<K: Copy> DiagnosisWindows<K> {
         if self
             .recent
             .back()
-            .is_some_and(|&(newest, _)| newest >= raise_tick + self.after)
+            .is_some_and(|&(newest, _, _)| newest >= raise_tick + self.after)
         {
             self.cut(false);
         }
     }
 
     /// The windows whose ticks after the raise are all in; every waiting one with
-    /// what there is when `end` (the run or the loop stopped). A window with a
-    /// missed period in it is dropped, not handed over: a gap would shift every
-    /// signature.
+    /// what there is when `end` (the run or the loop stopped). A window is cut to
+    /// the consecutive ticks of the raise's segment around it (a gap would shift
+    /// every signature); one whose raising tick is missing is dropped.
     pub fn ready(&mut self, end: bool) -> Vec<DiagnosisWindow<K>> {
         self.cut(end);
         std::mem::take(&mut self.done)
@@ -103,7 +109,7 @@ impl<K: Copy> DiagnosisWindows<K> {
 
     /// Moves the windows whose ticks are in (every one when `end`) to `done`.
     fn cut(&mut self, end: bool) {
-        let newest = self.recent.back().map(|(k, _)| *k);
+        let newest = self.recent.back().map(|(k, _, _)| *k);
         let (before, after) = (self.before, self.after);
         let recent = &self.recent;
         let out = &mut self.done;
@@ -112,20 +118,28 @@ impl<K: Copy> DiagnosisWindows<K> {
                 return true;
             }
             let span = raise_tick.saturating_sub(before)..=raise_tick + after;
-            let window: Vec<(u64, DiagnosisTick)> = recent
-                .iter()
-                .filter(|(k, _)| span.contains(k))
-                .copied()
-                .collect();
-            let consecutive = window.windows(2).all(|w| w[1].0 == w[0].0 + 1);
-            if let (Some(first), true) = (window.first(), consecutive) {
-                out.push(DiagnosisWindow {
-                    key,
-                    raise_tick,
-                    first_tick: first.0,
-                    ticks: window.iter().map(|(_, t)| *t).collect(),
-                });
+            let window: Vec<&(u64, u64, DiagnosisTick)> =
+                recent.iter().filter(|(k, _, _)| span.contains(k)).collect();
+            let Some(at) = window.iter().position(|(k, _, _)| *k == raise_tick) else {
+                return false;
+            };
+            // The next tick of the same segment: the stretch goes on.
+            let joined = |a: &(u64, u64, DiagnosisTick), b: &(u64, u64, DiagnosisTick)| {
+                b.0 == a.0 + 1 && b.1 == a.1
+            };
+            let (mut lo, mut hi) = (at, at);
+            while lo > 0 && joined(window[lo - 1], window[lo]) {
+                lo -= 1;
             }
+            while hi + 1 < window.len() && joined(window[hi], window[hi + 1]) {
+                hi += 1;
+            }
+            out.push(DiagnosisWindow {
+                key,
+                raise_tick,
+                first_tick: window[lo].0,
+                ticks: window[lo..=hi].iter().map(|(_, _, t)| *t).collect(),
+            });
             false
         });
     }
@@ -167,7 +181,7 @@ mod tests {
         let (mut w, before, after) = collector();
         let raise = before + 100;
         for k in 0..raise + after {
-            w.keep(k, tick(k as f64));
+            w.keep(k, 0, tick(k as f64));
             if k == raise {
                 w.raised("a", raise);
             }
@@ -177,7 +191,7 @@ mod tests {
                 raise + after
             );
         }
-        w.keep(raise + after, tick((raise + after) as f64));
+        w.keep(raise + after, 0, tick((raise + after) as f64));
         let got = w.ready(false);
         assert_eq!(got.len(), 1);
         let g = &got[0];
@@ -196,25 +210,60 @@ mod tests {
         assert!(w.ready(true).is_empty(), "handed over once");
     }
 
-    // At the end a waiting raise gets what there is; a missed period inside a
-    // window drops it.
+    // At the end a waiting raise gets what there is. A missed period or a change of
+    // segment cuts a window to the raise's own stretch; a raise whose own tick is
+    // missing gets none.
     #[test]
-    fn the_end_hands_over_what_there_is_and_a_gap_drops_a_window() {
-        let (mut w, _, after) = collector();
+    fn the_end_hands_over_what_there_is_and_a_gap_or_a_segment_cuts_a_window() {
+        let (mut w, before, after) = collector();
         for k in 0..10 {
-            w.keep(k, tick(0.0));
+            w.keep(k, 0, tick(0.0));
         }
         w.raised("short", 5);
         assert!(w.ready(false).is_empty());
         let got = w.ready(true);
         assert_eq!((got.len(), got[0].ticks.len()), (1, 10));
 
+        // Ticks 50..60 missed: a raise at 55 has no window; one at 100 starts at 60,
+        // after the gap, and one at 30 ends at 49, before it.
         let (mut w, _, _) = collector();
-        for k in (0..50).chain(60..60 + after + 10) {
-            w.keep(k, tick(0.0));
+        for k in (0..50).chain(60..100 + after + 10) {
+            w.keep(k, 0, tick(k as f64));
         }
-        w.raised("gap", 55);
-        assert!(w.ready(true).is_empty(), "ticks 50..60 are missing");
+        w.raised("in the gap", 55);
+        w.raised("after", 100);
+        w.raised("before", 30);
+        let got = w.ready(true);
+        let span = |key| {
+            got.iter()
+                .find(|g| g.key == key)
+                .map(|g| (g.first_tick, g.first_tick + g.ticks.len() as u64 - 1))
+        };
+        assert_eq!(span("in the gap"), None);
+        assert_eq!(span("after"), Some((60, 100 + after)));
+        assert_eq!(span("before"), Some((0, 49)));
+        assert!(got.iter().all(|g| {
+            g.ticks
+                .iter()
+                .enumerate()
+                .all(|(i, t)| t.r == (g.first_tick + i as u64) as f64)
+        }));
+
+        // An experiment (segment 7) starts at tick 600: a raise at 700 sees none of
+        // the monitoring before it, however long the history asked for.
+        let (mut w, _, _) = collector();
+        for k in 0..700 + after + 1 {
+            w.keep(k, if k < 600 { 0 } else { 7 }, tick(k as f64));
+        }
+        w.raised("in the experiment", 700);
+        let got = w.ready(false);
+        assert_eq!(got.len(), 1);
+        assert!(
+            700 - before < 600,
+            "the history would reach into monitoring"
+        );
+        assert_eq!(got[0].first_tick, 600);
+        assert_eq!(got[0].ticks.len() as u64, 100 + after + 1);
     }
 
     // The daemon's hub asks for windows once a pass, and an accelerated loop hands it
@@ -225,11 +274,11 @@ mod tests {
         let (mut w, before, after) = collector();
         let raise = before + 10;
         for k in 0..=raise {
-            w.keep(k, tick(k as f64));
+            w.keep(k, 0, tick(k as f64));
         }
         w.raised("late", raise);
         for k in raise + 1..raise + 10 * (before + after) {
-            w.keep(k, tick(k as f64));
+            w.keep(k, 0, tick(k as f64));
         }
         let got = w.ready(false);
         assert_eq!(got.len(), 1);
@@ -258,7 +307,7 @@ mod tests {
         let raise = before + 10;
         let run = |mut w: DiagnosisWindows<&'static str>| {
             for k in 0..=raise + slack {
-                w.keep(k, tick(k as f64));
+                w.keep(k, 0, tick(k as f64));
             }
             w.raised("late", raise);
             w.ready(false)

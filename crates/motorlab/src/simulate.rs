@@ -91,6 +91,7 @@ pub fn simulate(
         log.record(out);
         collect.keep(
             out.tick,
+            0, // one run: one segment
             DiagnosisTick {
                 r: out.r,
                 y: out.y,

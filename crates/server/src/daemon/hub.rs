@@ -268,8 +268,11 @@ fn drain_samples(
             c.episodes.record(&s.out);
         }
         live.track_runs(s.loop_tick, &s.out);
+        // Each experiment its own segment (the motor restarts from rest at its
+        // start), monitoring 0: a diagnosis sees only its raise's stretch.
         diagnoses.windows.keep(
             s.loop_tick,
+            s.experiment.unwrap_or(0),
             DiagnosisTick {
                 r: s.out.r,
                 y: s.out.y,
