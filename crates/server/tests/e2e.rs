@@ -1257,3 +1257,61 @@ fn sorted_pairs(v: &Value) -> Value {
     pairs.sort_by(|a, b| a.partial_cmp(b).unwrap());
     json!(pairs.iter().map(|&(re, im)| [re, im]).collect::<Vec<_>>())
 }
+
+// Monitoring time restarts at an experiment's end, on the loop's own tick: the
+// first sample after an accelerated run is at t = 0 of monitoring. (The manager,
+// which learns of the end later, used to set it: the ticks in between were timed
+// from the monitoring before the run.)
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn monitoring_time_counts_from_the_end_of_an_experiment() {
+    let d = daemon("").await;
+    let url = d.base.replacen("http://", "ws://", 1) + "/ws";
+    let (mut ws, _) = tokio_tungstenite::connect_async(url).await.unwrap();
+    let frames: Arc<Mutex<Vec<Value>>> = Arc::default();
+    let into = Arc::clone(&frames);
+    let reader = tokio::spawn(async move {
+        while let Some(Ok(m)) = ws.next().await {
+            if let Message::Text(t) = m {
+                let v: Value = serde_json::from_str(&t).unwrap();
+                if v["type"] == "samples" {
+                    into.lock().unwrap().push(v);
+                }
+            }
+        }
+    });
+    let done = d.run(json!({"duration_s": 2.0})).await;
+    assert_eq!(done["state"], "finished", "{done}");
+    let id = done["id"].as_i64().unwrap();
+    // The run's last tick, then the t_s the stream gave the tick after it.
+    let (last, first_after) = common::poll("the samples after the run", common::WAIT, async || {
+        let got = frames.lock().unwrap().clone();
+        let ticks = |f: &Value| {
+            let first = f["first_tick"].as_u64().unwrap();
+            let n = f["t_s"].as_array().unwrap().len() as u64;
+            (first, n)
+        };
+        let last = got
+            .iter()
+            .filter(|f| f["experiment_id"] == id)
+            .map(|f| {
+                let (first, n) = ticks(f);
+                first + n - 1
+            })
+            .max()
+            .ok_or("no sample of the run yet")?;
+        let after = got
+            .iter()
+            .filter(|f| f["experiment_id"].is_null())
+            .find_map(|f| {
+                let (first, n) = ticks(f);
+                (first..first + n)
+                    .contains(&(last + 1))
+                    .then(|| f["t_s"][(last + 1 - first) as usize].as_f64().unwrap())
+            })
+            .ok_or("no sample after the run yet")?;
+        Ok::<_, String>((last, after))
+    })
+    .await;
+    reader.abort();
+    assert_eq!(first_after, 0.0, "monitoring time at tick {}", last + 1);
+}

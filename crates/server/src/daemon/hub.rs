@@ -171,15 +171,22 @@ fn hub(
         let mut samples_left = samples.slots();
         for _ in 0..events_now {
             let Ok(e) = events.pop() else { break };
-            // The ticks up to the event's first, so that the hub sees them in the
+            // The ticks before the event first, so that the hub sees them in the
             // loop's order: a raise then finds its diagnosis window's ticks before
-            // it still kept, however many ticks an accelerated loop ran since.
+            // it still kept, however many ticks an accelerated loop ran since, and
+            // the first tick after an experiment is timed as monitoring. An alarm
+            // is published after its tick's sample, every other event before the
+            // tick it names (an experiment's start, its end: the first tick after).
+            let before_tick = match e.kind {
+                EventKind::Alarm { .. } => e.loop_tick + 1,
+                _ => e.loop_tick,
+            };
             samples_left -= drain_samples(
                 &d,
                 &mut samples,
                 &mut batch,
                 samples_left,
-                Some(e.loop_tick),
+                Some(before_tick),
                 &mut diagnoses,
             );
             if handle_event(&d, e, &mut diagnoses) {
@@ -236,22 +243,22 @@ fn hub(
     }
 }
 
-/// Takes at most `count` samples from the loop's ring, and none after loop tick
-/// `until_tick` when given; how many it took.
+/// Takes at most `count` samples from the loop's ring, and none from loop tick
+/// `before_tick` on when given; how many it took.
 fn drain_samples(
     d: &Daemon,
     samples: &mut rtrb::Consumer<Sample>,
     batch: &mut Batch,
     count: usize,
-    until_tick: Option<u64>,
+    before_tick: Option<u64>,
     diagnoses: &mut Diagnoses,
 ) -> usize {
     let period_s = d.period_s;
     let mut live = d.live();
     let mut taken = 0;
     for _ in 0..count {
-        if let (Some(until), Ok(next)) = (until_tick, samples.peek())
-            && next.loop_tick > until
+        if let (Some(before), Ok(next)) = (before_tick, samples.peek())
+            && next.loop_tick >= before
         {
             break;
         }
