@@ -323,7 +323,7 @@ pub struct ShelvingFrame {
 
 /// The data of an `alarm.acknowledged` or `alarm.diagnosed` webhook event: the
 /// episode's record.
-pub fn acknowledged_data(record: &AlarmRecord) -> Value {
+pub fn record_data(record: &AlarmRecord) -> Value {
     to_value(record)
 }
 

@@ -124,7 +124,7 @@ fn diagnose(d: &Daemon, diagnoser: &Diagnoser, job: Job) {
         confidence: x.confidence,
     };
     if let Some(alarm) = d.alarm_log.diagnose(alarm_id, diagnosis) {
-        let data = frames::acknowledged_data(&alarm);
+        let data = frames::record_data(&alarm);
         let shelved = alarm.shelved;
         let frame = frames::Frame::AlarmDiagnosed(frames::AlarmDiagnosed { alarm });
         d.broadcast(frames::encode(&frame), None);
@@ -201,6 +201,7 @@ fn hub(
             None,
             &mut diagnoses,
         );
+        note_peaks(&d);
         diagnoses.hand_over(loop_stopped);
         if !batch.samples.is_empty() && (batch.first_seen.elapsed() >= FRAME_EVERY || loop_stopped)
         {
@@ -319,8 +320,14 @@ fn drain_samples(
         }
         batch.samples.push(w);
     }
-    // Each open residual episode's peak so far, for the API (the log's memory),
-    // handed on only when it grew: not a lock of the log every pass.
+    taken
+}
+
+/// Each open residual episode's peak so far, for the API (the log's memory),
+/// handed on only when it grew: not a lock of the log every pass. Once a pass,
+/// after its samples.
+fn note_peaks(d: &Daemon) {
+    let mut live = d.live();
     let mut peaks: Vec<(i64, f64)> = Vec::new();
     for i in 0..live.runs.len() {
         let run = live.runs[i];
@@ -343,7 +350,6 @@ fn drain_samples(
         d.alarm_log.note_peak(id, peak);
     }
     d.alarm_log.retry();
-    taken
 }
 
 fn flush_batch(d: &Daemon, batch: &mut Batch) {

@@ -507,7 +507,7 @@ impl Daemon {
     }
 
     fn announce_ack(&self, acked: crate::alarms::Acked) {
-        let data = frames::acknowledged_data(&acked.record);
+        let data = frames::record_data(&acked.record);
         let shelved = acked.record.shelved;
         let frame = frames::Frame::AlarmAcknowledged(frames::AlarmAcknowledged {
             alarm: acked.record,
