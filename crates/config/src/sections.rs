@@ -405,72 +405,61 @@ impl TryFrom<DetectorTable> for DetectorSection {
     type Error = String;
 
     fn try_from(t: DetectorTable) -> Result<Self, String> {
-        // A key of the other kind: named, with the entry (toml places this error at
-        // the first [[detectors]] header, whichever entry it is) and the keys this
-        // kind takes.
-        let name = t.name.clone();
-        let foreign = |present: &[(&str, bool)], kind: &str, takes: &str| {
-            present.iter().find(|(_, p)| *p).map(|(key, _)| {
-                format!(
-                    "unknown field `{key}` in the [[detectors]] entry \"{name}\" (kind = \"{kind}\"), expected one of {takes}"
-                )
-            })
+        let (kind, takes) = match t.kind {
+            DetectorKind::Cusum => (
+                "cusum",
+                "`name`, `sigma_rad_s`, `mean_rad_s`, `drift_k`, `threshold_h`, `arl0_h`",
+            ),
+            DetectorKind::GlrRamp => (
+                "glr-ramp",
+                "`name`, `sigma_rad_s`, `mean_rad_s`, `window`, `threshold`, `clear_after`",
+            ),
         };
+        // Each kind-specific key, given or not, and the kind it belongs to.
+        let specific = [
+            ("drift_k", t.drift_k.is_some(), DetectorKind::Cusum),
+            ("threshold_h", t.threshold_h.is_some(), DetectorKind::Cusum),
+            ("arl0_h", t.arl0_h.is_some(), DetectorKind::Cusum),
+            ("window", t.window.is_some(), DetectorKind::GlrRamp),
+            ("threshold", t.threshold.is_some(), DetectorKind::GlrRamp),
+            (
+                "clear_after",
+                t.clear_after.is_some(),
+                DetectorKind::GlrRamp,
+            ),
+        ];
+        // Named with the entry: toml places this error at the first [[detectors]]
+        // header, whichever entry it is.
+        let entry = format!("the [[detectors]] entry {:?} (kind = \"{kind}\")", t.name);
+        if let Some((key, ..)) = specific
+            .iter()
+            .find(|(_, given, of)| *given && *of != t.kind)
+        {
+            return Err(format!(
+                "unknown field `{key}` in {entry}, expected one of {takes}"
+            ));
+        }
         match t.kind {
-            DetectorKind::Cusum => {
-                let other = [
-                    ("window", t.window.is_some()),
-                    ("threshold", t.threshold.is_some()),
-                    ("clear_after", t.clear_after.is_some()),
-                ];
-                if let Some(e) = foreign(
-                    &other,
-                    "cusum",
-                    "`name`, `sigma_rad_s`, `mean_rad_s`, `drift_k`, `threshold_h`, `arl0_h`",
-                ) {
-                    return Err(e);
-                }
-                Ok(Self::Cusum {
-                    name: t.name,
-                    sigma_rad_s: t.sigma_rad_s,
-                    mean_rad_s: t.mean_rad_s,
-                    drift_k: t.drift_k.unwrap_or_else(half),
-                    threshold_h: t.threshold_h,
-                    arl0_h: t.arl0_h,
-                })
-            }
-            DetectorKind::GlrRamp => {
-                let other = [
-                    ("drift_k", t.drift_k.is_some()),
-                    ("threshold_h", t.threshold_h.is_some()),
-                    ("arl0_h", t.arl0_h.is_some()),
-                ];
-                if let Some(e) = foreign(
-                    &other,
-                    "glr-ramp",
-                    "`name`, `sigma_rad_s`, `mean_rad_s`, `window`, `threshold`, `clear_after`",
-                ) {
-                    return Err(e);
-                }
-                let (Some(window), Some(threshold)) = (t.window, t.threshold) else {
-                    let missing = if t.window.is_none() {
-                        "window"
-                    } else {
-                        "threshold"
-                    };
-                    return Err(format!(
-                        "missing field `{missing}` in the [[detectors]] entry \"{name}\" (kind = \"glr-ramp\")"
-                    ));
-                };
-                Ok(Self::GlrRamp {
+            DetectorKind::Cusum => Ok(Self::Cusum {
+                name: t.name,
+                sigma_rad_s: t.sigma_rad_s,
+                mean_rad_s: t.mean_rad_s,
+                drift_k: t.drift_k.unwrap_or_else(half),
+                threshold_h: t.threshold_h,
+                arl0_h: t.arl0_h,
+            }),
+            DetectorKind::GlrRamp => match (t.window, t.threshold) {
+                (Some(window), Some(threshold)) => Ok(Self::GlrRamp {
                     name: t.name,
                     sigma_rad_s: t.sigma_rad_s,
                     mean_rad_s: t.mean_rad_s,
                     window,
                     threshold,
                     clear_after: t.clear_after,
-                })
-            }
+                }),
+                (None, _) => Err(format!("missing field `window` in {entry}")),
+                (_, None) => Err(format!("missing field `threshold` in {entry}")),
+            },
         }
     }
 }
