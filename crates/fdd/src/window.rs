@@ -159,8 +159,9 @@ mod tests {
         }
     }
 
-    fn collector() -> (DiagnosisWindows<&'static str>, u64, u64) {
-        let d = Diagnoser::new(
+    /// The paper's design's diagnoser, with the default settings.
+    fn diagnoser() -> Diagnoser {
+        Diagnoser::new(
             &crate::MotorDesign::new(
                 crate::MotorParams::PAPER,
                 0.005,
@@ -169,7 +170,11 @@ mod tests {
             .unwrap()
             .observer,
             DiagnosisConfig::default(),
-        );
+        )
+    }
+
+    fn collector() -> (DiagnosisWindows<&'static str>, u64, u64) {
+        let d = diagnoser();
         let (b, a) = (d.ticks_before() as u64, d.ticks_after() as u64);
         (DiagnosisWindows::new(&d), b, a)
     }
@@ -294,16 +299,7 @@ mod tests {
     fn a_raise_learnt_of_late_keeps_its_window_within_the_slack() {
         let (_, before, after) = collector();
         let slack = 3 * (before + after);
-        let diagnoser = Diagnoser::new(
-            &crate::MotorDesign::new(
-                crate::MotorParams::PAPER,
-                0.005,
-                &crate::PoleSpec::S(vec![crate::Pole::Real(-15.0), crate::Pole::Real(-115.0)]),
-            )
-            .unwrap()
-            .observer,
-            DiagnosisConfig::default(),
-        );
+        let diagnoser = diagnoser();
         let raise = before + 10;
         let run = |mut w: DiagnosisWindows<&'static str>| {
             for k in 0..=raise + slack {

@@ -114,12 +114,7 @@ fn a_loop_tick_with_the_default_detectors_never_touches_the_heap() {
     assert!(is_installed(), "the counting allocator counts");
     let s = setup("default.toml");
     assert_eq!(s.detectors.len(), 2, "config/default.toml's detectors");
-    let engine = Engine::new(
-        sim(&s),
-        Detector::new(&s.design.observer, s.alarm).with_sequential(s.sequential()),
-        Channels::default(),
-        s.card.tach_v_per_rad_s(),
-    );
+    let engine = engine(&s, sim(&s));
     let config = LoopConfig {
         voltage_v: 6.0,
         // Room for every event of the run, to count the detectors' below.

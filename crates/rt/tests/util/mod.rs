@@ -39,11 +39,12 @@ pub fn quiet_sim_config(setup: &Setup) -> motorlab_daq::SimConfig {
     cfg
 }
 
-/// An engine on `card` with the configuration's observer and band.
+/// An engine on `card` with the configuration's observer, band and detectors (as
+/// the daemon builds it).
 pub fn engine<D: Daq>(setup: &Setup, card: D) -> Engine<D> {
     Engine::new(
         card,
-        Detector::new(&setup.design.observer, setup.alarm),
+        Detector::new(&setup.design.observer, setup.alarm).with_sequential(setup.sequential()),
         Channels::default(),
         setup.card.tach_v_per_rad_s(),
     )
