@@ -30,7 +30,7 @@ const schedules = new Map(); // experiment id → {schedule, windows}
 const raisedSides = new Map(); // loop tick of a raise → 'upper' | 'lower' | 'invalid'
 // The raised alarms, by detector: the band's, the validity check's and each
 // [[detectors]] entry's are alarms of their own, raised and cleared apart.
-const activeAlarms = new Map(); // detector (kind from an older daemon) → the raised frame
+const activeAlarms = new Map(); // detector (detectorOf) → the raised frame
 // Alarm count since start-up: the daemon's count at its last status, plus the raises
 // seen live since the tick that status was taken at.
 let countBase = 0;
@@ -89,7 +89,7 @@ const stream = new Stream({
     activeAlarms.clear();
     for (const a of Array.isArray(f.alarms) ? f.alarms : []) {
       if (a && a.state === 'raised' && (a.kind === 'residual' || a.kind === 'measurement_invalid')) {
-        activeAlarms.set(alarmKey(a), a);
+        activeAlarms.set(detectorOf(a), a);
         noteSide(a.tick, a.kind, a.side);
       }
     }
@@ -167,9 +167,13 @@ function statusSoon() {
   statusTimer = setTimeout(refreshStatus, 250);
 }
 
-/** Which alarm a frame is of: its detector (an older daemon's frames have only the kind). */
-function alarmKey(f) {
-  return typeof f.detector === 'string' ? f.detector : f.kind;
+/**
+ * The detector an alarm frame is of: its `detector`, or for an older daemon's
+ * frames (the band's and the validity check's only) the one its kind implies.
+ */
+function detectorOf(f) {
+  if (typeof f.detector === 'string') return f.detector;
+  return f.kind === 'measurement_invalid' ? 'validity' : 'band';
 }
 
 /** A diagnosis arrived: the history shows it, and so does the live entry of its raise. */
@@ -196,13 +200,13 @@ function onAlarm(f) {
   if (!Number.isFinite(f.tick)) return;
   const kind = f.kind;
   if (f.state === 'raised') {
-    activeAlarms.set(alarmKey(f), f);
+    activeAlarms.set(detectorOf(f), f);
     liveRaises.push(Number.isFinite(f.tick) ? f.tick : Infinity);
     if (liveRaises.length > 200) liveRaises.shift();
     showCount();
     noteSide(f.tick, kind, f.side);
   } else {
-    activeAlarms.delete(alarmKey(f));
+    activeAlarms.delete(detectorOf(f));
     // A clearing names the raise it ends: a page that missed the raise (it
     // connected during the episode) learns its side here.
     if (!raisedSides.has(f.raised_tick)) noteSide(f.raised_tick, kind, f.raised_side);
@@ -272,7 +276,6 @@ function updateBanner() {
   // has its own part.
   const parts = [];
   const residual = [...activeAlarms.values()].filter((f) => f.kind === 'residual').sort((a, b) => (a.unix_ms ?? 0) - (b.unix_ms ?? 0));
-  const detectorOf = (f) => (typeof f.detector === 'string' ? f.detector : 'band');
   const first = residual.find((f) => detectorOf(f) === 'band') ?? residual[0];
   const where = (f) => (Number.isFinite(f.experiment_id) ? `, experiment #${f.experiment_id} at t = ${fmt(f.t_s, 3)} s` : '');
   const arrow = (f) => (f.side === 'lower' ? '▼' : '▲');
