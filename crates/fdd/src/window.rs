@@ -13,9 +13,9 @@
 //! (the hub takes the loop's ticks and its events from two rings) gives that lag
 //! as slack ([`DiagnosisWindows::with_slack`]): the ring keeps that many more.
 //! A window is the raise's own stretch of consecutive ticks: it ends at a missed
-//! period and at a change of segment (the daemon's experiment starting or ending,
-//! where the motor restarts from rest), since either would put a transient that is
-//! no fault into the fit. Not for the real-time thread: a window is a fresh vector.
+//! period and at a change of segment (the daemon's: an experiment's start, where
+//! the motor restarts from rest), since either would put a transient that is no
+//! fault into the fit. Not for the real-time thread: a window is a fresh vector.
 
 use std::collections::VecDeque;
 

@@ -1315,3 +1315,43 @@ async fn monitoring_time_counts_from_the_end_of_an_experiment() {
     reader.abort();
     assert_eq!(first_after, 0.0, "monitoring time at tick {}", last + 1);
 }
+
+// A sensor step still injected when a run ends: its removal is a change the
+// default's CUSUM raises on, at the first monitoring tick, and the diagnosis sees
+// the run's ticks before it (an experiment's end is no restart of the motor, unlike
+// its start): a −0.5 rad/s sensor step.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_end_of_an_injected_step_is_diagnosed_from_the_run_before_it() {
+    let d = daemon("").await;
+    let done = d
+        .run(json!({"duration_s": 5.0, "faults": [
+            {"kind": "abrupt", "target": "sensor", "start_s": 2.0, "magnitude": 0.5}
+        ]}))
+        .await;
+    assert_eq!(done["state"], "finished", "{done}");
+    let alarm = d
+        .wait_status("/api/alarms?limit=50", |_, page| {
+            page["items"].as_array().is_some_and(|items| {
+                items.iter().any(|a| {
+                    a["experiment_id"].is_null()
+                        && a["side"] == "lower"
+                        && a["diagnosis"].is_object()
+                })
+            })
+        })
+        .await["items"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|a| a["experiment_id"].is_null() && a["side"] == "lower")
+        .unwrap()
+        .clone();
+    let x = &alarm["diagnosis"];
+    assert_eq!(
+        (&x["kind"], &x["target"]),
+        (&json!("abrupt"), &json!("sensor")),
+        "{alarm}"
+    );
+    let m = x["magnitude"].as_f64().unwrap();
+    assert!((m + 0.5).abs() < 0.05, "{alarm}");
+}

@@ -47,6 +47,11 @@ type Job = DiagnosisWindow<RaiseKey>;
 /// The diagnoses waiting for their ticks, and the worker that makes them.
 struct Diagnoses {
     windows: DiagnosisWindows<RaiseKey>,
+    /// The segment of the ticks taken now: the last experiment started (0 before
+    /// any). An experiment's start restarts the motor from rest, a discontinuity
+    /// no diagnosis should fit; its end does not (the motor runs on, and the end
+    /// of an injected fault is a real change).
+    segment: u64,
     jobs: Option<std::sync::mpsc::SyncSender<Job>>,
     worker: Option<std::thread::JoinHandle<()>>,
 }
@@ -79,6 +84,7 @@ impl Diagnoses {
             .ok();
         Diagnoses {
             windows,
+            segment: 0,
             jobs: worker.as_ref().map(|_| tx),
             worker,
         }
@@ -276,11 +282,14 @@ fn drain_samples(
             c.episodes.record(&s.out);
         }
         live.track_runs(s.loop_tick, &s.out);
-        // Each experiment its own segment (the motor restarts from rest at its
-        // start), monitoring 0: a diagnosis sees only its raise's stretch.
+        // A segment per experiment, from its start through the monitoring after
+        // it: a diagnosis sees only its raise's stretch.
+        if let Some(id) = s.experiment {
+            diagnoses.segment = id;
+        }
         diagnoses.windows.keep(
             s.loop_tick,
-            s.experiment.unwrap_or(0),
+            diagnoses.segment,
             DiagnosisTick {
                 r: s.out.r,
                 y: s.out.y,
