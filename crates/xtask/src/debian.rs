@@ -1,7 +1,7 @@
 //! The Debian packages the build and the tests need, each probed by what they need
 //! of it (`pkg-config --exists comedilib`, a C compiler that finds `<stdio.h>`,
-//! Chromium where the browser test looks for it, …), not by asking dpkg, so a tool
-//! installed another way counts too.
+//! Chromium where the browser test looks for it, nats-server on PATH or in
+//! /usr/sbin, …), not by asking dpkg, so a tool installed another way counts too.
 //!
 //! Key decision: when something is missing, apt-get installs it only when that needs
 //! no one to type anything: as root, or with sudo that asks no password
@@ -9,6 +9,7 @@
 //! step that waits at a password prompt would hang CI, and one that carries on
 //! without the packages would only fail later, less clearly, in the build.
 
+use std::ffi::{OsStr, OsString};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -22,6 +23,9 @@ use crate::sh;
 pub enum Probe {
     /// An executable of this name on PATH.
     Program(&'static str),
+    /// A daemon's executable: on PATH, else in [`SBIN_DIRS`], where Debian installs
+    /// daemons and where the tests look too (a non-root PATH often lacks them).
+    Daemon(&'static str),
     /// `pkg-config --exists` of this pkg-config package (comedi-sys' build script).
     PkgConfig(&'static str),
     /// `$CC` (else `cc`) preprocesses `<stdio.h>` and `<stddef.h>`, as the header
@@ -94,17 +98,38 @@ pub const REQUIREMENTS: &[Requirement] = &[
         probe: Probe::Program("systemd-analyze"),
     },
     Requirement {
+        what: "nats-server (the bus tests)",
+        packages: &["nats-server"],
+        probe: Probe::Daemon("nats-server"),
+    },
+    Requirement {
         what: "Python 3.11 or newer with venv support",
         packages: &["python3", "python3-venv"],
         probe: Probe::PythonVenv,
     },
 ];
 
+/// Where Debian installs daemons (`/usr/sbin/nats-server`): searched after PATH by
+/// [`Probe::Daemon`], because a user other than root often has neither on PATH.
+pub const SBIN_DIRS: &[&str] = &["/usr/sbin", "/sbin"];
+
+/// `sys_path` (PATH's syntax) followed by those of [`SBIN_DIRS`] that it lacks.
+pub fn with_sbin(sys_path: &OsStr) -> OsString {
+    let mut dirs: Vec<PathBuf> = std::env::split_paths(sys_path).collect();
+    for sbin in SBIN_DIRS {
+        if !dirs.iter().any(|d| d == Path::new(sbin)) {
+            dirs.push(PathBuf::from(sbin));
+        }
+    }
+    std::env::join_paths(dirs).unwrap_or_else(|_| sys_path.to_os_string())
+}
+
 impl Probe {
     /// Whether the requirement is met on this machine, with `sys_path` as PATH.
-    pub fn is_met(self, sys_path: &std::ffi::OsStr) -> bool {
+    pub fn is_met(self, sys_path: &OsStr) -> bool {
         match self {
             Probe::Program(name) => sh::which_in(name, sys_path).is_some(),
+            Probe::Daemon(name) => sh::which_in(name, &with_sbin(sys_path)).is_some(),
             Probe::PkgConfig(pkg) => sh::which_in("pkg-config", sys_path)
                 .is_some_and(|p| sh::succeeds(Command::new(p).args(["--exists", pkg]))),
             Probe::CCompiler => c_compiler_works(sys_path),
@@ -119,7 +144,7 @@ impl Probe {
     }
 }
 
-fn c_compiler_works(sys_path: &std::ffi::OsStr) -> bool {
+fn c_compiler_works(sys_path: &OsStr) -> bool {
     let cc = std::env::var("CC").unwrap_or_else(|_| "cc".to_string());
     let cc = cc.split_whitespace().next().unwrap_or("cc");
     let found = if cc.contains('/') {
@@ -360,11 +385,38 @@ mod tests {
             "python3-venv",
             "systemd",
             "procps",
+            "nats-server",
         ] {
             req(p);
         }
         let all = missing_packages(REQUIREMENTS.iter().map(|r| (r, false)));
-        assert_eq!(all.len(), 13, "{all:?}");
+        assert_eq!(all.len(), 14, "{all:?}");
+    }
+
+    #[test]
+    fn a_daemon_is_looked_for_on_path_then_in_sbin() {
+        assert_eq!(
+            with_sbin(OsStr::new("/usr/local/bin:/usr/bin:/bin")),
+            OsString::from("/usr/local/bin:/usr/bin:/bin:/usr/sbin:/sbin")
+        );
+        assert_eq!(
+            with_sbin(OsStr::new("/usr/sbin:/usr/bin")),
+            OsString::from("/usr/sbin:/usr/bin:/sbin"),
+            "a directory already on PATH keeps its place"
+        );
+
+        // On PATH counts, as for a program; with nothing on PATH, sbin still does.
+        let sh = sh::which_in("sh", &std::env::var_os("PATH").unwrap_or_default())
+            .expect("sh is on PATH");
+        let dir = sh.parent().unwrap().as_os_str();
+        assert!(Probe::Daemon("sh").is_met(dir));
+        assert!(!Probe::Daemon("no-such-daemon-xtask-0123").is_met(dir));
+        let in_sbin = SBIN_DIRS
+            .iter()
+            .any(|d| sh::is_executable(&Path::new(d).join("nats-server")));
+        let nowhere = OsStr::new("/nonexistent-xtask-0123");
+        assert_eq!(Probe::Daemon("nats-server").is_met(nowhere), in_sbin);
+        assert!(!Probe::Program("nats-server").is_met(nowhere));
     }
 
     #[test]
