@@ -3,9 +3,10 @@
 //! What the crates' tests share: a counting global allocator, a check of
 //! hand-written FFI declarations against an installed C header, the fixed
 //! configuration of the property-based (fuzz) tests, [`fixed_cases`], the
-//! dashboard's Node.js tools checked before a test runs them, [`node`], and what
-//! the kernel will grant the real-time loop, [`privileges`], and Parquet files as
-//! an independent reader sees them, [`pyarrow`]. The programs the tests
+//! dashboard's Node.js tools checked before a test runs them, [`node`], what
+//! the kernel will grant the real-time loop, [`privileges`], Parquet files as an
+//! independent reader sees them, [`pyarrow`], and a real nats-server with nats-py's
+//! reading of its streams, buckets and subjects, [`nats`]. The programs the tests
 //! run are found through [`tools`]: where `cargo xtask setup` installed them
 //! (`target/xtask`), else on PATH.
 //!
@@ -20,6 +21,7 @@
 //! static GLOBAL: motorlab_testkit::CountingAllocator = motorlab_testkit::CountingAllocator;
 //! ```
 
+pub mod nats;
 pub mod node;
 pub mod privileges;
 pub mod pyarrow;
