@@ -19,10 +19,14 @@
 //!              # [card.sim.plant] overrides any [motor] key
 //! [card.comedi] # device, board, ai_subdevice, ai_channel, ai_range, ai_aref,
 //!              # ao_subdevice, ao_channel, ao_range, calibration, tach_v_per_rad_s
+//! [nats]       # url, bench, subject_prefix, user/password or token, samples,
+//!              # status_interval_s, stream_max_age_h, stream_max_bytes,
+//!              # duplicate_window_s (the lab bus; absent: none)
 //! ```
 
 #![forbid(unsafe_code)]
 
+pub mod nats;
 pub mod redact;
 pub mod secret;
 mod sections;

@@ -46,6 +46,9 @@ pub struct Config {
     /// `[[webhooks]]`: endpoints that get alarms and experiment results.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub webhooks: Vec<WebhookSection>,
+    /// `[nats]`: the lab bus (absent: none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub nats: Option<crate::nats::NatsSection>,
 }
 
 /// `[server]`.

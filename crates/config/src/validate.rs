@@ -136,6 +136,9 @@ fn validate_daemon(c: &Config) -> Result<(), String> {
             ));
         }
     }
+    if let Some(n) = &c.nats {
+        crate::nats::validate(n)?;
+    }
     Ok(())
 }
 
