@@ -42,6 +42,11 @@
 //! backlog beyond that, or one still unwritten when the daemon stops, is lost, and
 //! then counted ([`OutboxStats::lost`]) and logged.
 //!
+//! # The lab bus
+//! With `[nats]`, the outbox is also the bus's: every event gets a row for it in
+//! the same transaction as its webhook rows, with the same id (`bus_queue.rs`;
+//! the sender is `crate::bus`). It keeps the order and survives restarts alike.
+//!
 //! # Layout
 //! This file states the policy and declares the parts; `policy.rs` holds its numbers,
 //! `error.rs` the error, `delivery.rs` the log's rows and an attempt's job and
@@ -51,6 +56,7 @@
 //! ([`run_deliverer`]), `sign.rs` the signatures ([`sign`], [`verify`]). Each part
 //! names what it takes from the others; none reaches back through this file.
 
+mod bus_queue;
 mod deliver;
 mod delivery;
 mod error;
@@ -60,6 +66,7 @@ mod outbox;
 mod policy;
 mod sign;
 
+pub use bus_queue::{BUS_ONLY_EVENTS, BusEvent};
 pub use deliver::run_deliverer;
 pub use delivery::{Delivery, DeliveryState, OutboxStats};
 pub use error::WebhookError;

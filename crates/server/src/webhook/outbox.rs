@@ -18,6 +18,7 @@ use super::error::*;
 use super::policy::*;
 use crate::clock::now_ms;
 
+use super::bus_queue::BUS_ONLY_EVENTS;
 use super::sign::*;
 
 #[derive(Default)]
@@ -76,6 +77,9 @@ pub struct Outbox {
     pub(super) counters: Counters,
     /// Events the tables could not take yet, oldest first (see the module docs).
     pub(super) unwritten: Mutex<std::collections::VecDeque<Unwritten>>,
+    /// Events get a row for the lab bus too (`bus_queue.rs`).
+    pub(super) bus: bool,
+    pub(super) bus_wake: Notify,
 }
 
 pub(super) const SCHEMA: &str = "
@@ -227,7 +231,19 @@ impl Outbox {
             wake: Notify::new(),
             counters: Counters::default(),
             unwritten: Mutex::new(std::collections::VecDeque::new()),
+            bus: false,
+            bus_wake: Notify::new(),
         })
+    }
+
+    /// From now on every event gets a row for the lab bus as well (`[nats]`), in
+    /// the transaction of its webhook rows; creates the bus's table.
+    pub fn enable_bus(&mut self) -> Result<(), WebhookError> {
+        self.conn()
+            .execute_batch(super::bus_queue::BUS_SCHEMA)
+            .map_err(db("creating the bus's queue table"))?;
+        self.bus = true;
+        Ok(())
     }
 
     pub(super) fn conn(&self) -> MutexGuard<'_, Connection> {
@@ -274,10 +290,11 @@ impl Outbox {
         event_type: &str,
         data: serde_json::Value,
     ) -> Result<Vec<i64>, WebhookError> {
-        if !WEBHOOK_EVENTS.contains(&event_type) {
+        if !WEBHOOK_EVENTS.contains(&event_type) && !BUS_ONLY_EVENTS.contains(&event_type) {
             return Err(WebhookError::UnknownEvent(event_type.to_string()));
         }
-        if !self.endpoints.iter().any(|e| e.takes(event_type, &data)) {
+        if !self.bus_takes(event_type) && !self.endpoints.iter().any(|e| e.takes(event_type, &data))
+        {
             return Ok(Vec::new());
         }
         let event = Unwritten {
@@ -420,7 +437,18 @@ impl Outbox {
                 .map_err(db(format!("enqueueing {event_type} for {}", redact::url(&endpoint.url))))?;
                 ids.push(tx.last_insert_rowid());
             }
+            if self.bus_takes(event_type) {
+                tx.execute(
+                    "INSERT INTO bus_events (msg_id, event_type, body, created_ms)
+                     VALUES (?1, ?2, ?3, ?4)",
+                    params![msg_id, event_type, body, now],
+                )
+                .map_err(db(format!("enqueueing {event_type} for the bus")))?;
+            }
             tx.commit().map_err(db("committing an enqueue"))?;
+        }
+        if self.bus_takes(event_type) {
+            self.bus_wake.notify_one();
         }
         if any_pending {
             // notify_one keeps a permit if the worker is busy, so the wake-up is
