@@ -23,7 +23,10 @@ pub fn run(
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_env("MOTORLAB_LOG")
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+                // The NATS client logs every reconnect attempt (one a second while
+                // the bus is down); the daemon logs each change of the bus's state
+                // once (`motorlab_server::bus`). MOTORLAB_LOG=async_nats=info shows them.
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,async_nats=off")),
         )
         .with_writer(std::io::stderr)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))

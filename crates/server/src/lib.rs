@@ -26,6 +26,7 @@
 #![forbid(unsafe_code)]
 
 pub mod alarms;
+pub mod bus;
 pub mod clock;
 pub mod daemon;
 pub mod export;
@@ -64,6 +65,9 @@ pub enum ServeError {
     /// The core (store, card, loop).
     #[error(transparent)]
     Start(#[from] daemon::StartError),
+    /// The lab bus's client.
+    #[error(transparent)]
+    Bus(#[from] bus::BusError),
     /// The socket.
     #[error("cannot listen on {addr}: {source}")]
     Listen {
@@ -126,6 +130,7 @@ pub struct Server {
     /// Its state.
     pub daemon: Arc<Daemon>,
     started: Started,
+    bus: Option<bus::Bus>,
     http: tokio::task::JoinHandle<std::io::Result<()>>,
     stop_http: tokio::sync::oneshot::Sender<()>,
 }
@@ -184,6 +189,7 @@ pub async fn start(setup: Setup, opts: RunOptions) -> Result<Server, ServeError>
     })?;
     let started = Daemon::start(setup, &storage)?;
     let daemon = Arc::clone(&started.daemon);
+    let bus = bus::start(&daemon, addr, started.shutdown.subscribe()).await?;
     // Outermost: a request from the wrong Host or origin, or a change that is not
     // JSON, is refused before any other layer or handler sees it.
     let access = Arc::new(http::access::Access::new(addr, &daemon.setup.config.server));
@@ -198,6 +204,7 @@ pub async fn start(setup: Setup, opts: RunOptions) -> Result<Server, ServeError>
         addr,
         daemon,
         started,
+        bus,
         http,
         stop_http,
     })
@@ -275,9 +282,28 @@ impl Server {
             }
             tokio::time::sleep(Duration::from_millis(20)).await;
         }
+        // The bus likewise: the end events reach the stream now, or at the next
+        // start (they wait in the database).
+        if d.bus.as_ref().is_some_and(|b| b.is_connected()) {
+            let since = Instant::now();
+            while since.elapsed() < Duration::from_secs(2) {
+                let outbox = Arc::clone(&d.outbox);
+                let pending =
+                    tokio::task::spawn_blocking(move || outbox.bus_pending().unwrap_or(0))
+                        .await
+                        .unwrap_or(0);
+                if pending == 0 {
+                    break;
+                }
+                tokio::time::sleep(Duration::from_millis(20)).await;
+            }
+        }
         let _ = shutdown.send(true);
         let _ = manager.await;
         let _ = deliverer.await;
+        if let Some(bus) = self.bus {
+            bus.stop(Duration::from_secs(1)).await;
+        }
         let flushed = {
             let recorder = d.recorder.clone();
             tokio::task::spawn_blocking(move || recorder.flush(Duration::from_secs(5)))

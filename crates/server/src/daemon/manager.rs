@@ -88,6 +88,24 @@ async fn run_experiment(d: &Daemon, q: Queued, lifecycle: &mut mpsc::UnboundedRe
         live.monitor_voltage_v
     };
     d.experiment_frame(id, ExperimentState::Running);
+    // The bus's life-cycle event (no webhook takes it: their end event says all).
+    if d.outbox.has_bus() {
+        let outbox = Arc::clone(&d.outbox);
+        let data = serde_json::json!({
+            "id": id, "state": "running",
+            "duration_s": schedule.duration_s, "voltage_v": voltage_v,
+        });
+        match tokio::task::spawn_blocking(move || outbox.enqueue("experiment.started", data)).await
+        {
+            Ok(Ok(_)) => {}
+            Ok(Err(e)) => {
+                tracing::error!("experiment {id}'s start could not be queued for the bus: {e}")
+            }
+            Err(e) => {
+                tracing::error!("experiment {id}'s start could not be queued for the bus: {e}")
+            }
+        }
+    }
     let outcome = drive(d, id, schedule.duration_s, prepared, lifecycle).await;
     // Every row the hub handed over has been tried once the writer answers: an
     // experiment with a hole is never finished, nor scored as if whole.

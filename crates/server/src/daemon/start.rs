@@ -141,10 +141,18 @@ impl Daemon {
             storage.max_bytes,
             Retention::new(storage.retain_monitoring_h, storage.alarm_context_s),
         )?;
-        let outbox = Arc::new(crate::webhook::Outbox::open(
-            opened.store.path(),
-            &setup.config.webhooks,
-        )?);
+        let mut outbox = crate::webhook::Outbox::open(opened.store.path(), &setup.config.webhooks)?;
+        if setup.config.nats.is_some() {
+            outbox.enable_bus()?;
+        }
+        let outbox = Arc::new(outbox);
+        let bus = setup.config.nats.as_ref().map(|n| {
+            Arc::new(crate::bus::health::BusHealth::new(
+                motorlab_config::redact::url(&n.url),
+                n.bench.clone(),
+                n.stream(),
+            ))
+        });
         if let Some(max) = setup.config.storage.max_bytes {
             outbox.limit_bytes(max)?;
         }
@@ -215,6 +223,7 @@ impl Daemon {
             version: env!("CARGO_PKG_VERSION"),
             ws_clients: std::sync::atomic::AtomicUsize::new(0),
             outbox: Arc::clone(&outbox),
+            bus,
             alarm_log: Arc::new(alarm_log),
             commands: Mutex::new(commands),
             work: Notify::new(),

@@ -154,6 +154,11 @@ impl Live {
         Some(self.raised_at.swap_remove(i).1)
     }
 
+    /// The raise frames of the alarms in force.
+    pub fn open_alarms(&self) -> Vec<frames::Alarm> {
+        self.raised_at.iter().map(|(_, a)| a.clone()).collect()
+    }
+
     /// The raise in force of `source`.
     pub(super) fn raised(&self, source: AlarmSource) -> Option<&frames::Alarm> {
         self.raised_at
@@ -193,6 +198,8 @@ pub struct Daemon {
     pub ws_clients: std::sync::atomic::AtomicUsize,
     /// The webhook outbox (in the same database).
     pub outbox: Arc<crate::webhook::Outbox>,
+    /// The lab bus's health (`[nats]`; `None`: no bus).
+    pub bus: Option<Arc<crate::bus::health::BusHealth>>,
     /// The alarm log (in the same database).
     pub alarm_log: Arc<AlarmLog>,
     pub(crate) commands: Mutex<CommandSender>,

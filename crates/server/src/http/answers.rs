@@ -69,6 +69,9 @@ pub struct Status<'a> {
     pub alarm_log: AlarmLogStatus,
     /// The shelving in force, if any: who, why, until when (added).
     pub shelving: Option<crate::alarms::Shelving>,
+    /// The lab bus (`[nats]`): its connection, stream and counts; `null` without
+    /// one (added).
+    pub bus: Option<crate::bus::health::BusStatus>,
 }
 
 /// The alarm log in the status.

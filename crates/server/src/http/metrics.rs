@@ -57,6 +57,16 @@ pub(super) async fn metrics(State(d): State<Arc<Daemon>>) -> Response {
             .ok()
             .flatten()
     };
+    let bus_pending = match &d.bus {
+        Some(_) => {
+            let outbox = Arc::clone(&d.outbox);
+            tokio::task::spawn_blocking(move || outbox.bus_pending().ok())
+                .await
+                .ok()
+                .flatten()
+        }
+        None => None,
+    };
     let flag = |b: bool| f64::from(u8::from(b));
     let s = |ns: u64| ns as f64 / 1e9;
     let rec = &d.recorder;
@@ -103,6 +113,23 @@ pub(super) async fn metrics(State(d): State<Arc<Daemon>>) -> Response {
         m.counter("motorlab_webhook_events_lost_total", "Webhook events lost: too many waiting for the storage, or still waiting at a stop.", stats.lost as f64);
         if let Some(p) = pending {
             m.gauge("motorlab_webhook_pending", "Webhook deliveries waiting.", p as f64);
+        }
+        if let Some(b) = &d.bus {
+            let n = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed) as f64;
+            m.gauge("motorlab_bus_connected", "1 while the lab bus (NATS) is connected.", flag(b.is_connected()));
+            m.gauge("motorlab_bus_stream_ready", "1 once the events stream takes this bench's events.", flag(b.stream_ready()));
+            if let Some(p) = bus_pending {
+                m.gauge("motorlab_bus_events_pending", "Events waiting for the stream's acknowledgement (kept in the database).", p as f64);
+            }
+            m.counter("motorlab_bus_events_acked_total", "Events the stream acknowledged.", n(&b.events_acked));
+            m.counter("motorlab_bus_events_duplicate_total", "Resent events the stream already had.", n(&b.events_duplicate));
+            m.counter("motorlab_bus_event_failures_total", "Attempts at an event that failed (each retried).", n(&b.event_failures));
+            m.counter("motorlab_bus_connects_total", "Connections to the bus made.", n(&b.connects));
+            m.counter("motorlab_bus_status_sent_total", "Status messages sent.", n(&b.status_sent));
+            m.family("motorlab_bus_samples_total", "counter", "Samples messages by outcome.", &[
+                ("{outcome=\"sent\"}", n(&b.samples_sent)),
+                ("{outcome=\"dropped\"}", n(&b.samples_dropped)),
+            ]);
         }
     };
     (

@@ -344,7 +344,7 @@ pub fn document(version: &str, limits: Limits) -> Value {
                 "200": ok_json("ok: running and recording", any.clone()),
                 "503": ok_json("stopped (the loop has stopped) or degraded (the storage cannot be written: samples are being lost)", any.clone())
             }}},
-            "/api/status": {"get": {"summary": "Card, loop timing, mode, experiment, queue, webhooks, the alarm log's counts, the shelving", "responses": {
+            "/api/status": {"get": {"summary": "Card, loop timing, mode, experiment, queue, webhooks, the alarm log's counts, the shelving, the lab bus (null without [nats])", "responses": {
                 "200": ok_json("status", any.clone())
             }}},
             "/api/scenarios": {"get": {"summary": "The paper's runs as schedules", "responses": {

@@ -59,6 +59,17 @@ pub(super) async fn status(State(d): State<Arc<Daemon>>) -> Response {
             .ok()
             .flatten()
     };
+    let bus = match &d.bus {
+        Some(health) => {
+            let outbox = Arc::clone(&d.outbox);
+            let pending = tokio::task::spawn_blocking(move || outbox.bus_pending().ok())
+                .await
+                .ok()
+                .flatten();
+            Some(health.snapshot(pending))
+        }
+        None => None,
+    };
     let failing = d.recorder.failing();
     let live = d.live();
     let current = live.current.as_ref().map(|c| CurrentExperiment {
@@ -127,6 +138,7 @@ pub(super) async fn status(State(d): State<Arc<Daemon>>) -> Response {
             }
         },
         shelving: d.alarm_log.shelving(crate::clock::now_ms_f64()),
+        bus,
     })
     .into_response()
 }
