@@ -1,0 +1,585 @@
+//! The lab bus (`[nats]`) against a real nats-server (Debian's, started per test on
+//! loopback ports with JetStream in a temporary directory), read by an independent
+//! client (nats-py): every event of every bench in the stream once by its
+//! `Nats-Msg-Id`, and the same ids its webhooks carry; the bus stopped, restarted,
+//! absent at start-up, refusing the credentials; the status heartbeat, the bucket
+//! and the decimated samples.
+
+mod common;
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::time::{Duration, Instant};
+
+use common::*;
+use futures_util::StreamExt;
+use motorlab_testkit::nats::{self, Auth, NatsServer, Subscriber};
+use serde_json::{Value, json};
+
+fn nats_toml(url: &str, bench: &str, extra: &str) -> String {
+    format!("[nats]\nurl = \"{url}\"\nbench = \"{bench}\"\n{extra}\n")
+}
+
+/// A sensor step: band, CUSUM and ramp GLR each raise, are diagnosed and clear.
+fn step_run(duration_s: f64) -> Value {
+    json!({"duration_s": duration_s, "faults": [
+        {"kind": "abrupt", "target": "sensor", "start_s": 2.0, "magnitude": 0.5, "end_s": 4.0}
+    ]})
+}
+
+/// Blocking work (a nats-py reader, the server's start and stop) off the test's
+/// async workers.
+fn blocking<T>(f: impl FnOnce() -> T) -> T {
+    tokio::task::block_in_place(f)
+}
+
+/// The stream's messages on `bench`'s subjects.
+fn stream_of(url: &str, bench: &str) -> Vec<Value> {
+    let prefix = format!("motorlab.{bench}.");
+    blocking(|| nats::read_stream(url, "motorlab_events", &Auth::None))
+        .into_iter()
+        .filter(|m| {
+            m["subject"]
+                .as_str()
+                .is_some_and(|s| s.starts_with(&prefix))
+        })
+        .collect()
+}
+
+/// Each message's `Nats-Msg-Id`, asserting that none comes twice.
+fn ids_once(messages: &[Value], what: &str) -> BTreeSet<String> {
+    let mut seen = BTreeMap::<String, usize>::new();
+    for m in messages {
+        let id = m["msg_id"]
+            .as_str()
+            .unwrap_or_else(|| panic!("{what}: no Nats-Msg-Id: {m}"));
+        *seen.entry(id.to_string()).or_default() += 1;
+    }
+    let twice: Vec<_> = seen.iter().filter(|(_, n)| **n > 1).collect();
+    assert!(twice.is_empty(), "{what}: ids more than once: {twice:?}");
+    seen.into_keys().collect()
+}
+
+/// `GET /api/status`'s `bus`.
+async fn bus_status(api: &Api) -> Value {
+    let (status, s) = api.get("/api/status").await;
+    assert_eq!(status, 200, "{s}");
+    s["bus"].clone()
+}
+
+/// Waits until the bench's events settle: its alarms all closed, every residual
+/// raise diagnosed (the receiver saw it), and nothing waiting for the webhooks or
+/// the bus.
+async fn settled(api: &Api, receiver: &Receiver) {
+    poll("the events to settle", WAIT, async || {
+        let (_, s) = api.get("/api/status").await;
+        let raises = receiver
+            .of_type("alarm.raised")
+            .iter()
+            .filter(|a| a["kind"] == "residual")
+            .count();
+        let diagnosed = receiver.of_type("alarm.diagnosed").len();
+        let settled = s["alarm_log"]["open"] == 0
+            && raises > 0
+            && diagnosed >= raises
+            && s["webhooks"]["queue_depth"] == 0
+            && s["bus"]["pending_events"] == 0;
+        if settled {
+            Ok(())
+        } else {
+            Err(format!(
+                "open {}, raises {raises}, diagnosed {diagnosed}, webhooks waiting {}, bus {}",
+                s["alarm_log"]["open"], s["webhooks"]["queue_depth"], s["bus"]
+            ))
+        }
+    })
+    .await
+}
+
+/// The webhook ids of every event the receiver got.
+fn webhook_ids(receiver: &Receiver) -> BTreeSet<String> {
+    receiver
+        .hooks()
+        .iter()
+        .map(|h| h.header("webhook-id").to_string())
+        .collect()
+}
+
+/// Every raise in the stream comes before the clearing of the same alarm.
+fn raises_before_clearings(messages: &[Value]) {
+    let mut raised = BTreeSet::new();
+    for m in messages {
+        let d = &m["data"];
+        let id = d["data"]["alarm_id"].as_i64();
+        match (d["type"].as_str(), id) {
+            (Some("alarm.raised"), Some(id)) => {
+                raised.insert(id);
+            }
+            (Some("alarm.cleared"), Some(id)) => {
+                assert!(
+                    raised.contains(&id),
+                    "alarm {id} cleared before its raise: {messages:#?}"
+                )
+            }
+            _ => {}
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn three_benches_put_every_event_on_the_bus_once() {
+    let server = blocking(NatsServer::start);
+    let url = server.url();
+    let live = blocking(|| Subscriber::start(&url, "motorlab.*.alarm", &Auth::None));
+    let mut benches = Vec::new();
+    for bench in ["bench-a", "bench-b", "bench-c"] {
+        let receiver = Receiver::start().await;
+        let extra = format!(
+            "{}{}",
+            receiver.config_for(&motorlab_config::WEBHOOK_EVENTS),
+            nats_toml(&url, bench, "")
+        );
+        let d = daemon_with(setup(&extra)).await;
+        benches.push((bench, d, receiver));
+    }
+    let runs = benches.iter().map(|(_, d, _)| d.run(step_run(6.0)));
+    for e in futures_util::future::join_all(runs).await {
+        assert_eq!(e["state"], "finished", "{e}");
+    }
+    let mut alarm_ids = BTreeSet::new();
+    for (bench, d, receiver) in &benches {
+        settled(&d.api(), receiver).await;
+        let stream = stream_of(&url, bench);
+        let ids = ids_once(&stream, &format!("{bench}'s stream"));
+        // The stream has every event the webhooks got, under the same id, and the
+        // experiment's start, which only the bus carries.
+        let hooks = webhook_ids(receiver);
+        assert!(hooks.len() >= 8, "{bench}: {} webhook events", hooks.len());
+        let bus_only: Vec<&Value> = stream
+            .iter()
+            .filter(|m| !hooks.contains(m["msg_id"].as_str().unwrap_or("")))
+            .collect();
+        assert_eq!(
+            bus_only
+                .iter()
+                .map(|m| m["data"]["type"].as_str())
+                .collect::<Vec<_>>(),
+            [Some("experiment.started")],
+            "{bench}: events in the stream that its webhooks did not get"
+        );
+        assert!(
+            hooks.is_subset(&ids),
+            "{bench}: webhook events missing from the stream"
+        );
+        for m in &stream {
+            let kind = m["data"]["type"].as_str().unwrap_or("");
+            let subject = if kind.starts_with("experiment.") {
+                "experiment"
+            } else {
+                "alarm"
+            };
+            assert_eq!(m["subject"], format!("motorlab.{bench}.{subject}"), "{m}");
+            assert_eq!(m["headers"]["motorlab-event"], kind, "{m}");
+        }
+        raises_before_clearings(&stream);
+        let raises = stream
+            .iter()
+            .filter(|m| m["data"]["type"] == "alarm.raised")
+            .count();
+        let (_, s) = d.api().get("/api/status").await;
+        assert_eq!(
+            raises as u64,
+            s["alarms_raised"].as_u64().unwrap(),
+            "{bench}"
+        );
+        alarm_ids.extend(
+            stream
+                .iter()
+                .filter(|m| m["subject"].as_str().unwrap().ends_with(".alarm"))
+                .map(|m| m["msg_id"].as_str().unwrap().to_string()),
+        );
+    }
+    // A live subscriber of every bench's alarm subject got each alarm event once.
+    let got = blocking(|| live.wait_for(alarm_ids.len(), WAIT));
+    let live_ids: BTreeSet<String> = got
+        .iter()
+        .map(|m| m["headers"]["Nats-Msg-Id"].as_str().unwrap().to_string())
+        .collect();
+    assert_eq!(got.len(), alarm_ids.len(), "a live alarm more than once");
+    assert_eq!(live_ids, alarm_ids);
+    for (_, d, _) in benches {
+        d.server.shutdown().await.unwrap();
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn alarms_during_a_20_s_bus_outage_reach_the_stream_once_it_is_back() {
+    let mut server = blocking(NatsServer::start);
+    let url = server.url();
+    let receiver = Receiver::start().await;
+    let extra = format!(
+        "{}{}",
+        receiver.config_for(&motorlab_config::WEBHOOK_EVENTS),
+        nats_toml(&url, "bench-1", "")
+    );
+    // Paced: the loop keeps its real 5 ms period through the outage.
+    let d = daemon_with(paced(&extra)).await;
+    let api = d.api();
+    poll("the bus to be connected", WAIT, async || {
+        let b = bus_status(&api).await;
+        (b["state"] == "connected" && b["stream_ready"] == true)
+            .then_some(())
+            .ok_or(b.to_string())
+    })
+    .await;
+    let (mut ws, _) = tokio_tungstenite::connect_async(format!("ws://{}/ws", d.server.addr))
+        .await
+        .unwrap();
+    let ws_frames = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let counted = std::sync::Arc::clone(&ws_frames);
+    let ws_task = tokio::spawn(async move {
+        while let Some(Ok(_)) = ws.next().await {
+            counted.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        }
+    });
+
+    blocking(|| server.stop());
+    let down_at = Instant::now();
+    poll("the daemon to see the bus go", WAIT, async || {
+        let b = bus_status(&api).await;
+        (b["state"] != "connected")
+            .then_some(())
+            .ok_or(b.to_string())
+    })
+    .await;
+    let (status, e) = d
+        .send("POST", "/api/experiments", Some(step_run(6.0)))
+        .await;
+    assert_eq!(status, 201, "{e}");
+    let id = e["id"].as_i64().unwrap();
+    // Twenty seconds of outage while the run's alarms fire: every request is
+    // answered, at once, and the WebSocket keeps streaming.
+    let mut answered = 0;
+    let mut slowest = Duration::ZERO;
+    let mut frames_seen = Vec::new();
+    while down_at.elapsed() < Duration::from_secs(20) {
+        let asked = Instant::now();
+        let (status, s) = api.get("/api/status").await;
+        slowest = slowest.max(asked.elapsed());
+        assert_eq!(status, 200, "{s}");
+        assert_ne!(s["bus"]["state"], "connected", "{}", s["bus"]);
+        answered += 1;
+        frames_seen.push(ws_frames.load(std::sync::atomic::Ordering::Relaxed));
+        tokio::time::sleep(Duration::from_millis(250)).await;
+    }
+    let (_, e) = api.get(&format!("/api/experiments/{id}")).await;
+    assert_eq!(
+        e["state"], "finished",
+        "the run ended during the outage: {e}"
+    );
+    let b = bus_status(&api).await;
+    let waiting = b["pending_events"].as_u64().unwrap();
+    assert!(waiting >= 8, "the run's events wait for the bus: {b}");
+    assert!(
+        slowest < Duration::from_secs(1),
+        "a status took {slowest:?} while the bus was down"
+    );
+    // The WebSocket streamed throughout: frames came in every 1.25 s of it.
+    for w in frames_seen.windows(5) {
+        assert!(w[4] > w[0], "the WebSocket stalled: {frames_seen:?}");
+    }
+    assert!(answered >= 40, "{answered} status answers in 20 s");
+
+    blocking(|| server.restart());
+    settled(&api, &receiver).await;
+    let stream = stream_of(&url, "bench-1");
+    let ids = ids_once(&stream, "the stream");
+    let hooks = webhook_ids(&receiver);
+    assert!(hooks.is_subset(&ids), "events lost in the outage");
+    assert_eq!(
+        ids.len(),
+        hooks.len() + 1,
+        "the webhooks' events and the run's start"
+    );
+    raises_before_clearings(&stream);
+
+    let (_, s) = api.get("/api/status").await;
+    let overruns = s["loop"]["overruns"].as_u64().unwrap();
+    if s["loop"]["realtime"] == true {
+        assert_eq!(
+            overruns, 0,
+            "the loop overran with the bus down: {}",
+            s["loop"]
+        );
+    } else {
+        // Without real-time scheduling a loaded machine alone can make a tick
+        // late; the bus is then not what is measured.
+        eprintln!("loop not real-time here: {overruns} overruns not asserted");
+    }
+    ws_task.abort();
+    d.server.shutdown().await.unwrap();
+}
+
+/// The bus rows the daemon kept in its database: their event ids, in order.
+fn outbox_ids(dir: &std::path::Path) -> Vec<String> {
+    let db = rusqlite::Connection::open(dir.join(motorlab_server::store::DB_FILE)).unwrap();
+    let mut stmt = db
+        .prepare("SELECT msg_id FROM bus_events ORDER BY id")
+        .unwrap();
+    stmt.query_map([], |r| r.get(0))
+        .unwrap()
+        .collect::<Result<_, _>>()
+        .unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_bus_down_at_start_and_a_restart_meanwhile_lose_no_event() {
+    // The server's address is taken, then it stops: nothing listens there.
+    let mut server = blocking(NatsServer::start);
+    blocking(|| server.stop());
+    let url = server.url();
+    let dir = tempfile::tempdir().unwrap();
+    let s = || setup(&nats_toml(&url, "bench-1", ""));
+    let first = start_on(s(), dir.path()).await.unwrap();
+    let api = Api::of(&first);
+    let b = poll("the daemon to report the bus down", WAIT, async || {
+        let b = bus_status(&api).await;
+        b["last_error"]
+            .as_str()
+            .is_some_and(|e| e.contains("cannot reach nats://127.0.0.1"))
+            .then_some(b.clone())
+            .ok_or(b.to_string())
+    })
+    .await;
+    assert_eq!(b["state"], "connecting", "{b}");
+    let metrics = api.text("/metrics").await;
+    assert!(
+        metrics.contains("\nmotorlab_bus_connected 0\n"),
+        "{metrics}"
+    );
+    let (status, e) = api
+        .send("POST", "/api/experiments", Some(&step_run(6.0).to_string()))
+        .await;
+    assert_eq!(status, 201, "{e}");
+    let id = e["id"].as_i64().unwrap();
+    let e = api.wait_final(id).await;
+    assert_eq!(e["state"], "finished", "{e}");
+    first.shutdown().await.unwrap();
+    let kept = outbox_ids(dir.path());
+    assert!(kept.len() >= 8, "the run's events are kept: {kept:?}");
+
+    // A new daemon on the same storage, the bus still down: they still wait.
+    let second = start_on(s(), dir.path()).await.unwrap();
+    let api = Api::of(&second);
+    let b = bus_status(&api).await;
+    assert!(
+        b["pending_events"].as_u64().unwrap() >= kept.len() as u64,
+        "{b}"
+    );
+
+    blocking(|| server.restart());
+    poll("the waiting events to reach the stream", WAIT, async || {
+        let b = bus_status(&api).await;
+        (b["state"] == "connected" && b["pending_events"] == 0)
+            .then_some(())
+            .ok_or(b.to_string())
+    })
+    .await;
+    let metrics = api.text("/metrics").await;
+    assert!(
+        metrics.contains("\nmotorlab_bus_connected 1\n"),
+        "{metrics}"
+    );
+    let stream = stream_of(&url, "bench-1");
+    let ids: Vec<String> = stream
+        .iter()
+        .map(|m| m["msg_id"].as_str().unwrap().to_string())
+        .collect();
+    ids_once(&stream, "the stream");
+    // In the order they happened; the second daemon's own end events after them.
+    assert_eq!(
+        ids[..kept.len()],
+        kept[..],
+        "the first daemon's events, in order"
+    );
+    assert_eq!(ids, outbox_ids(dir.path()), "every event of both daemons");
+    second.shutdown().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn refused_credentials_are_reported_and_the_daemon_runs_on() {
+    let server = blocking(|| NatsServer::builder().user("bench", "s3cret").start());
+    let extra = nats_toml(
+        &server.url(),
+        "bench-1",
+        "user = \"bench\"\npassword = \"wrong\"",
+    );
+    let d = daemon_with(setup(&extra)).await;
+    let api = d.api();
+    let b = poll("the bus to refuse the credentials", WAIT, async || {
+        let b = bus_status(&api).await;
+        (b["state"] == "refused")
+            .then_some(b.clone())
+            .ok_or(b.to_string())
+    })
+    .await;
+    let e = b["last_error"].as_str().unwrap();
+    assert!(
+        e.contains("authorization violation") && e.contains("nats.user and nats.password"),
+        "{e}"
+    );
+    assert!(!e.contains("wrong"), "the password is shown: {e}");
+    // The daemon serves and runs experiments all the same.
+    let run = d.run(step_run(6.0)).await;
+    assert_eq!(run["state"], "finished", "{run}");
+    d.server.shutdown().await.unwrap();
+
+    // The right ones: connected.
+    let extra = nats_toml(
+        &server.url(),
+        "bench-1",
+        "user = \"bench\"\npassword = \"s3cret\"",
+    );
+    let d = daemon_with(setup(&extra)).await;
+    let api = d.api();
+    poll("the bus to take the credentials", WAIT, async || {
+        let b = bus_status(&api).await;
+        (b["state"] == "connected")
+            .then_some(())
+            .ok_or(b.to_string())
+    })
+    .await;
+    d.server.shutdown().await.unwrap();
+}
+
+#[test]
+fn bad_nats_settings_are_one_clear_error_each() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/default.toml");
+    let text = std::fs::read_to_string(&path).unwrap();
+    for (nats, key, says) in [
+        (
+            "url = \"http://127.0.0.1:4222\"\nbench = \"b\"",
+            "nats.url",
+            "nats:// or tls://",
+        ),
+        (
+            "url = \"nats://127.0.0.1:4222/x\"\nbench = \"b\"",
+            "nats.url",
+            "one server",
+        ),
+        (
+            "url = \"nats://127.0.0.1:4222\"\nbench = \"bench 1\"",
+            "nats.bench",
+            "letters, digits",
+        ),
+        (
+            "url = \"nats://127.0.0.1:4222\"\nbench = \"a.b\"",
+            "nats.bench",
+            "letters, digits",
+        ),
+        (
+            "url = \"nats://127.0.0.1:4222\"\nbench = \"b\"\nsubject_prefix = \"lab.x\"",
+            "nats.subject_prefix",
+            "letters",
+        ),
+        (
+            "url = \"nats://127.0.0.1:4222\"\nbench = \"b\"\nuser = \"u\"",
+            "nats.user",
+            "needs nats.password",
+        ),
+        (
+            "url = \"nats://127.0.0.1:4222\"\nbench = \"b\"\nsamples = \"some\"",
+            "samples",
+            "off",
+        ),
+        (
+            "url = \"nats://127.0.0.1:4222\"\nbenches = \"b\"",
+            "benches",
+            "unknown field",
+        ),
+    ] {
+        let e = motorlab_config::parse(&format!("{text}\n[nats]\n{nats}\n"), &path)
+            .expect_err(nats)
+            .to_string();
+        assert!(e.contains(key) && e.contains(says), "{nats}: {e}");
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_status_heartbeat_the_bucket_and_the_samples_are_on_the_bus() {
+    let server = blocking(NatsServer::start);
+    let url = server.url();
+    let status = blocking(|| Subscriber::start(&url, "motorlab.bench-1.status", &Auth::None));
+    let samples = blocking(|| Subscriber::start(&url, "motorlab.bench-1.samples", &Auth::None));
+    let d = daemon_with(paced(&nats_toml(
+        &url,
+        "bench-1",
+        "status_interval_s = 0.5",
+    )))
+    .await;
+    let beats = blocking(|| status.wait_for(3, WAIT));
+    for b in &beats {
+        let s = &b["data"];
+        assert_eq!(s["type"], "status", "{s}");
+        assert_eq!(s["bench"], "bench-1");
+        assert_eq!(s["mode"], "monitoring");
+        assert_eq!(s["loop"]["running"], true);
+        assert_eq!(s["interval_s"], 0.5);
+        assert_eq!(s["band"]["upper"], 0.05, "the configured band");
+        assert_eq!(s["dashboard_url"], format!("http://{}/", d.server.addr));
+    }
+    let t: Vec<f64> = beats
+        .iter()
+        .map(|b| b["data"]["unix_ms"].as_f64().unwrap())
+        .collect();
+    assert!(t.windows(2).all(|w| w[1] > w[0]), "{t:?}");
+    // A late viewer reads the bench's last status from the bucket.
+    let kv = blocking(|| nats::kv_entries(&url, "motorlab_benches", &Auth::None));
+    assert_eq!(kv["bench-1"]["type"], "status", "{kv}");
+    assert_eq!(kv["bench-1"]["bench"], "bench-1", "{kv}");
+
+    // 20 Hz of min/max at a 5 ms period: 10 ticks a bucket, buckets back to back.
+    let got = blocking(|| samples.wait_for(8, WAIT));
+    let mut next = None;
+    for m in &got {
+        let s = &m["data"];
+        assert_eq!(s["type"], "samples_minmax", "{s}");
+        assert_eq!(s["ticks_per_bucket"], 10);
+        let n = s["t_s"].as_array().unwrap().len() as u64;
+        assert!((1..=5).contains(&n), "{s}");
+        for (lo, hi) in s["r_min"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .zip(s["r_max"].as_array().unwrap())
+        {
+            assert!(num(lo) <= num(hi), "{s}");
+        }
+        let first = s["first_tick"].as_u64().unwrap();
+        if let Some(expected) = next {
+            assert_eq!(first, expected, "a bucket missing between messages");
+        }
+        next = Some(first + n * 10);
+    }
+    d.server.shutdown().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn full_samples_are_the_websockets_frames() {
+    let server = blocking(NatsServer::start);
+    let url = server.url();
+    let samples = blocking(|| Subscriber::start(&url, "motorlab.bench-1.samples", &Auth::None));
+    let d = daemon_with(paced(&nats_toml(&url, "bench-1", "samples = \"full\""))).await;
+    let got = blocking(|| samples.wait_for(5, WAIT));
+    let mut next = None;
+    for m in &got {
+        let s = &m["data"];
+        assert_eq!(s["type"], "samples", "{s}");
+        let first = s["first_tick"].as_u64().unwrap();
+        let n = s["r"].as_array().unwrap().len() as u64;
+        if let Some(expected) = next {
+            assert_eq!(first, expected, "every tick, in order");
+        }
+        next = Some(first + n);
+    }
+    d.server.shutdown().await.unwrap();
+}
