@@ -17,8 +17,13 @@ export default defineConfig({
     emptyOutDir: true,
     assetsDir: 'assets',
     target: 'es2020',
-    // uPlot is the only dependency; one chunk keeps the page to three requests.
+    // uPlot is the dashboard's only dependency. The lab view (lab.html, `motorlab
+    // lab`) is a page of its own with the NATS client; the two share a small chunk
+    // of DOM helpers.
     chunkSizeWarningLimit: 300,
+    rollupOptions: {
+      input: { index: 'index.html', lab: 'lab.html' },
+    },
   },
   server: {
     host: '127.0.0.1',

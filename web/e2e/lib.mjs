@@ -1,7 +1,8 @@
 // What the browser tests and the dashboard benchmark share: a motorlab daemon as a
 // child process on a loopback port, and Debian's Chromium driven by playwright-core.
 import { spawn } from 'node:child_process';
-import { existsSync, mkdirSync, mkdtempSync, rmSync } from 'node:fs';
+import { existsSync, mkdirSync, mkdtempSync, rmSync, writeFileSync } from 'node:fs';
+import { createServer } from 'node:net';
 import { tmpdir } from 'node:os';
 import { dirname, isAbsolute, join, resolve } from 'node:path';
 import { createInterface } from 'node:readline';
@@ -120,4 +121,96 @@ export function screenshotDir() {
   const dir = process.env.MOTORLAB_SCREENSHOTS || join(REPO, 'target', 'dashboard-screenshots');
   mkdirSync(dir, { recursive: true });
   return dir;
+}
+
+/** A TCP port free on 127.0.0.1 now (the kernel's pick; released before use). */
+export async function freePort() {
+  return new Promise((res, rej) => {
+    const s = createServer();
+    s.once('error', rej);
+    s.listen(0, '127.0.0.1', () => {
+      const { port } = s.address();
+      s.close(() => res(port));
+    });
+  });
+}
+
+/** Debian's nats-server: $NATS_SERVER, else on PATH's usual places. */
+export function natsServerPath() {
+  const candidates = [process.env.NATS_SERVER, '/usr/sbin/nats-server', '/usr/bin/nats-server', '/usr/local/bin/nats-server'].filter(Boolean);
+  const found = candidates.find((p) => existsSync(p));
+  if (!found) throw new Error(`no nats-server at ${candidates.join(' or ')}: run \`cargo xtask setup\` (it installs Debian's nats-server)`);
+  return found;
+}
+
+/**
+ * A real nats-server with JetStream (store in its own temporary directory) and a
+ * WebSocket listener, on loopback ports. Ready when its monitoring port says so
+ * (a condition, not a sleep). `stop()` ends it; the directory goes with `remove()`.
+ */
+export async function startNats() {
+  const dir = tempDir('motorlab-nats-');
+  const [client, ws, http] = [await freePort(), await freePort(), await freePort()];
+  const conf = join(dir, 'nats.conf');
+  writeFileSync(
+    conf,
+    `host: 127.0.0.1\nport: ${client}\nhttp: 127.0.0.1:${http}\n` +
+      `jetstream { store_dir: "${join(dir, 'js')}" }\n` +
+      `websocket { host: 127.0.0.1, port: ${ws}, no_tls: true }\n`,
+  );
+  let log = '';
+  const child = spawn(natsServerPath(), ['-c', conf], { stdio: ['ignore', 'pipe', 'pipe'] });
+  child.stdout.on('data', (d) => (log = (log + d).slice(-8000)));
+  child.stderr.on('data', (d) => (log = (log + d).slice(-8000)));
+  const exited = new Promise((res) => child.once('exit', res));
+  const since = Date.now();
+  for (;;) {
+    const ok = await fetch(`http://127.0.0.1:${http}/healthz`).then((r) => r.ok, () => false);
+    if (ok) break;
+    if (child.exitCode !== null) throw new Error(`nats-server exited: ${log}`);
+    if (Date.now() - since > 20_000) throw new Error(`nats-server not ready within 20 s: ${log}`);
+    await new Promise((r) => setTimeout(r, 50));
+  }
+  return {
+    url: `nats://127.0.0.1:${client}`,
+    ws: `ws://127.0.0.1:${ws}`,
+    monitor: `http://127.0.0.1:${http}`,
+    log: () => log,
+    async stop() {
+      if (child.exitCode === null) child.kill('SIGTERM');
+      await exited;
+    },
+    remove() {
+      rmSync(dir, { recursive: true, force: true });
+    },
+  };
+}
+
+/** `motorlab lab --nats WS` on a loopback port; the address from its first line. */
+export async function startLab({ nats, extra = [] }) {
+  const child = spawn(daemonBinary(), ['lab', '--nats', nats, '--listen', '127.0.0.1:0', ...extra], {
+    stdio: ['ignore', 'pipe', 'pipe'],
+  });
+  let stderr = '';
+  child.stderr.on('data', (d) => (stderr = (stderr + d).slice(-8000)));
+  const exited = new Promise((res) => child.once('exit', (code, signal) => res({ code, signal })));
+  const lines = createInterface({ input: child.stdout });
+  const first = await Promise.race([
+    new Promise((res) => lines.once('line', res)),
+    exited.then(({ code, signal }) => {
+      throw new Error(`motorlab lab exited (${code ?? signal}): ${stderr.trim()}`);
+    }),
+  ]);
+  const m = /^motorlab lab: listening on (http:\/\/127\.0\.0\.1:\d+)$/.exec(first.trim());
+  if (!m) throw new Error(`unexpected first line from motorlab lab: ${first}`);
+  lines.on('line', () => {});
+  return {
+    base: m[1],
+    pid: child.pid,
+    stderr: () => stderr,
+    async stop() {
+      if (child.exitCode === null) child.kill('SIGTERM');
+      return exited;
+    },
+  };
 }

@@ -20,10 +20,11 @@ use std::time::Duration;
 mod common;
 
 /// What of `web/` the build reads (`public/` only once it exists).
-const INPUTS: [&str; 6] = [
+const INPUTS: [&str; 7] = [
     "package.json",
     "package-lock.json",
     "index.html",
+    "lab.html",
     "vite.config.js",
     "src",
     "public",

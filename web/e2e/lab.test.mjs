@@ -1,0 +1,150 @@
+// The lab view in a real browser: a real nats-server (JetStream, WebSocket
+// listener), three bench daemons publishing to it, `motorlab lab` serving the page,
+// and Debian's Chromium reading the benches through the NATS server alone.
+// Screenshots go to $MOTORLAB_SCREENSHOTS (default target/dashboard-screenshots).
+//
+//   node --test web/e2e/lab.test.mjs      (MOTORLAB_BIN=path/to/motorlab)
+import assert from 'node:assert/strict';
+import { readFileSync, rmSync, writeFileSync } from 'node:fs';
+import { join } from 'node:path';
+import { after, before, test } from 'node:test';
+import { REPO, launchBrowser, screenshotDir, startDaemon, startLab, startNats, tempDir } from './lib.mjs';
+
+const SHOTS = screenshotDir();
+const BENCHES = ['bench-1', 'bench-2', 'bench-3'];
+let browser;
+let nats;
+
+before(async () => {
+  browser = await launchBrowser();
+  nats = await startNats();
+});
+after(async () => {
+  await browser?.close();
+  await nats?.stop();
+  nats?.remove();
+});
+
+/** A bench daemon on the shipped configuration with `[nats]` for `bench`. */
+async function bench(t, name) {
+  const dir = tempDir();
+  const config = join(dir, 'motorlab.toml');
+  const shipped = readFileSync(join(REPO, 'config/default.toml'), 'utf8');
+  writeFileSync(config, `${shipped}\n[nats]\nurl = "${nats.url}"\nbench = "${name}"\nstatus_interval_s = 0.5\n`);
+  const d = await startDaemon({ config, storage: join(dir, 'data') });
+  t.after(async () => {
+    await d.stop().catch(() => {});
+    rmSync(dir, { recursive: true, force: true });
+  });
+  return { ...d, name };
+}
+
+async function until(page, fn, arg, timeout = 30_000) {
+  const h = await page.waitForFunction(fn, arg, { timeout, polling: 100 });
+  return h.jsonValue();
+}
+
+async function open(t, base) {
+  const page = await browser.context.newPage();
+  const errors = [];
+  page.on('console', (m) => {
+    if (m.type() === 'error') errors.push(m.text());
+  });
+  page.on('pageerror', (e) => errors.push(`uncaught: ${e.message}`));
+  t.after(() => page.close().catch(() => {}));
+  await page.goto(`${base}/`);
+  await page.waitForSelector('[data-testid=bus-state][data-state=connected]', { timeout: 30_000 });
+  await page.waitForSelector('body[data-ready=true]', { timeout: 30_000 });
+  return { page, errors };
+}
+
+/** The tiles as the page shows them: name, state, alarm line, link. */
+function tiles(page) {
+  return page.$$eval('[data-testid=tile]', (els) =>
+    els.map((el) => ({
+      bench: el.dataset.bench,
+      state: el.dataset.state,
+      alarm: el.querySelector('[data-testid=tile-alarm]').textContent,
+      facts: el.querySelector('[data-testid=tile-facts]').textContent,
+      link: el.querySelector('[data-testid=tile-link]').href,
+    })),
+  );
+}
+
+test('three benches: tiles, an alarm in colour, the feed, its history after a reload, a bench going stale', async (t) => {
+  const daemons = [];
+  for (const name of BENCHES) daemons.push(await bench(t, name));
+  const lab = await startLab({ nats: nats.ws });
+  t.after(() => lab.stop());
+
+  const { page, errors } = await open(t, lab.base);
+  await until(page, (n) => document.querySelectorAll('[data-testid=tile][data-state=ok]').length === n, BENCHES.length);
+  let shown = await tiles(page);
+  assert.deepEqual(shown.map((x) => x.bench), BENCHES, 'a tile per bench, in name order');
+  for (const [i, x] of shown.entries()) {
+    assert.equal(x.link, `${daemons[i].base}/`, "each tile links to its bench's dashboard");
+    assert.match(x.facts, /^monitoring · loop 5 ms, p99 \d+ µs, \d+ overruns$/);
+    assert.equal(x.alarm, '');
+  }
+  // The residual's sparkline draws (min/max buckets at 20 Hz).
+  await until(page, () => {
+    const c = document.querySelector('[data-bench=bench-1] [data-testid=sparkline]');
+    const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+    let dark = 0;
+    for (let i = 0; i < d.length; i += 4) if (d[i + 3] > 0 && d[i] < 80) dark += 1;
+    return dark > 20;
+  });
+  await page.screenshot({ path: join(SHOTS, 'lab-1-three-benches.png'), fullPage: true });
+
+  // A sensor step on bench-2: its tile turns to alarm, the feed shows its raise.
+  const res = await fetch(`${daemons[1].base}/api/experiments`, {
+    method: 'POST',
+    headers: { 'content-type': 'application/json' },
+    body: JSON.stringify({ duration_s: 6, faults: [{ kind: 'abrupt', target: 'sensor', start_s: 1, magnitude: 0.5 }] }),
+  });
+  assert.equal(res.status, 201, await res.text());
+  await until(page, () => document.querySelector('[data-bench=bench-2]').dataset.state === 'alarm');
+  shown = await tiles(page);
+  assert.match(shown[1].alarm, /^⚠ .*band upper/, shown[1].alarm);
+  assert.deepEqual(shown.map((x) => x.state), ['ok', 'alarm', 'ok']);
+  const raised = await until(page, () =>
+    [...document.querySelectorAll('[data-testid=feed-item][data-event="alarm.raised"]')].map((li) => ({
+      bench: li.dataset.bench,
+      id: li.dataset.msgId,
+      text: li.textContent,
+    })),
+  );
+  assert.ok(raised.length >= 1 && raised.every((r) => r.bench === 'bench-2'), JSON.stringify(raised));
+  assert.ok(raised.every((r) => /^msg_[0-9a-f]{32}$/.test(r.id)), 'each item is the event of its Nats-Msg-Id');
+  assert.ok(raised.some((r) => /raised: alarm \d+ band upper/.test(r.text)), JSON.stringify(raised));
+  await page.screenshot({ path: join(SHOTS, 'lab-2-bench-2-in-alarm.png'), fullPage: true });
+
+  // After a reload, the feed's history comes from the stream: the same events, once.
+  await page.reload();
+  await page.waitForSelector('body[data-ready=true]', { timeout: 30_000 });
+  const again = await until(
+    page,
+    (ids) => {
+      const now = [...document.querySelectorAll('[data-testid=feed-item]')].map((li) => li.dataset.msgId);
+      return ids.every((id) => now.includes(id)) && now;
+    },
+    raised.map((r) => r.id),
+  );
+  assert.equal(new Set(again).size, again.length, 'no event twice in the feed');
+
+  // bench-3 stops: its tile goes stale by itself (no heartbeat for 3 × 0.5 s).
+  await daemons[2].stop();
+  await until(page, () => document.querySelector('[data-bench=bench-3]').dataset.state === 'stale');
+  const stale = await page.textContent('[data-bench=bench-3] [data-testid=tile-state]');
+  assert.match(stale, /^no heartbeat for \d+ s$/);
+  assert.equal(await page.textContent('[data-testid=stale-benches]'), '1');
+  await page.screenshot({ path: join(SHOTS, 'lab-3-bench-3-stale.png'), fullPage: true });
+  assert.deepEqual(errors, [], 'no console errors');
+});
+
+test('motorlab lab refuses a NATS URL that is not a WebSocket one, in one line', async () => {
+  await assert.rejects(startLab({ nats: nats.url }), (e) => {
+    assert.match(e.message, /--nats "nats:\/\/127\.0\.0\.1:\d+": the NATS server's WebSocket listener/);
+    return true;
+  });
+});
