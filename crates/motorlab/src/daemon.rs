@@ -57,6 +57,38 @@ pub fn run(
     })
 }
 
+/// `motorlab lab`: the lab view's page until SIGINT or SIGTERM.
+pub fn lab(config: motorlab_server::lab::LabConfig, listen: SocketAddr) -> Result<()> {
+    config.check()?;
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_env("MOTORLAB_LOG")
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
+    runtime.block_on(async move {
+        let mut signals = Signals::install()?;
+        let listener = motorlab_server::lab::bind(listen).await?;
+        let addr = listener
+            .local_addr()
+            .context("reading the listening address")?;
+        println!("motorlab lab: listening on http://{addr}");
+        eprintln!(
+            "motorlab lab: the page reads the lab's NATS server at {}",
+            motorlab_config::redact::url(&config.nats_ws)
+        );
+        motorlab_server::lab::serve(listener, config, async move { signals.wait().await })
+            .await
+            .context("serving the lab view")
+    })
+}
+
 /// `MOTORLAB_TOKEN`, held to the file token's rule. Set but empty (`MOTORLAB_TOKEN=`,
 /// a compose file's unset variable) is an error, not "no token": it used to pass the
 /// guard on a non-loopback address and then leave every change unauthenticated.

@@ -103,6 +103,31 @@ enum Command {
         #[arg(long)]
         web_dir: Option<PathBuf>,
     },
+    /// Serve the lab view: one page with a tile per bench, their alarms and the lab's
+    /// alarm history, fed by the lab's NATS server (every browser connects to its
+    /// WebSocket listener; no bench daemon serves the viewers).
+    Lab {
+        /// The NATS server's WebSocket listener, which the browsers connect to:
+        /// ws://HOST:PORT (its `websocket { port }`), or wss://.
+        #[arg(long)]
+        nats: String,
+        /// Listen here.
+        #[arg(long, default_value = "127.0.0.1:8070")]
+        listen: std::net::SocketAddr,
+        /// The benches' `[nats] subject_prefix`.
+        #[arg(long, default_value = motorlab_config::nats::DEFAULT_SUBJECT_PREFIX)]
+        prefix: String,
+        /// A viewer's NATS user (every browser gets it: a user that may only
+        /// subscribe).
+        #[arg(long)]
+        user: Option<String>,
+        /// Its password (or env MOTORLAB_LAB_PASSWORD).
+        #[arg(long, env = "MOTORLAB_LAB_PASSWORD", hide_env_values = true)]
+        password: Option<String>,
+        /// A viewer's token instead (or env MOTORLAB_LAB_TOKEN).
+        #[arg(long, env = "MOTORLAB_LAB_TOKEN", hide_env_values = true)]
+        token: Option<String>,
+    },
     /// Write 0 V to the configured card's outputs and exit (a service's stop hook:
     /// Comedi keeps the last output value after a crash).
     SafeState {
@@ -177,6 +202,23 @@ fn main() -> ExitCode {
             storage,
             web_dir,
         } => daemon::run(&config, listen, storage, web_dir),
+        Command::Lab {
+            nats,
+            listen,
+            prefix,
+            user,
+            password,
+            token,
+        } => daemon::lab(
+            motorlab_server::lab::LabConfig {
+                nats_ws: nats,
+                prefix,
+                user,
+                password,
+                token,
+            },
+            listen,
+        ),
         Command::SafeState { config } => bench::safe_state(&config),
         Command::LoopBench {
             config,

@@ -74,3 +74,18 @@ fn forged_and_rebound_requests_in_chromium() {
     );
     println!("{report}");
 }
+
+// The lab view (`motorlab lab`): three bench daemons on a real nats-server, the
+// page reading them through its WebSocket listener: `web/e2e/lab.test.mjs`.
+#[test]
+fn lab_view_in_chromium() {
+    motorlab_testkit::node::require_web_package("playwright-core", "the browser tests");
+    motorlab_testkit::node::require_web_package("@nats-io/nats-core", "the lab view");
+    let browser = chromium();
+    let shots = Path::new(env!("CARGO_TARGET_TMPDIR")).join("dashboard-screenshots");
+    let report = motorlab_testkit::node::report(
+        node_test("e2e/lab.test.mjs", &browser).env("MOTORLAB_SCREENSHOTS", &shots),
+        "lab view browser tests failed",
+    );
+    println!("{report}");
+}
