@@ -58,7 +58,7 @@ pub fn run(
 }
 
 /// `motorlab lab`: the lab view's page until SIGINT or SIGTERM.
-pub fn lab(config: motorlab_server::lab::LabConfig, listen: SocketAddr) -> Result<()> {
+pub fn lab(config: motorlab_server::http::lab::LabConfig, listen: SocketAddr) -> Result<()> {
     config.check()?;
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -74,7 +74,7 @@ pub fn lab(config: motorlab_server::lab::LabConfig, listen: SocketAddr) -> Resul
         .context("starting the async runtime")?;
     runtime.block_on(async move {
         let mut signals = Signals::install()?;
-        let listener = motorlab_server::lab::bind(listen).await?;
+        let listener = motorlab_server::http::lab::bind(listen).await?;
         let addr = listener
             .local_addr()
             .context("reading the listening address")?;
@@ -83,7 +83,7 @@ pub fn lab(config: motorlab_server::lab::LabConfig, listen: SocketAddr) -> Resul
             "motorlab lab: the page reads the lab's NATS server at {}",
             motorlab_config::redact::url(&config.nats_ws)
         );
-        motorlab_server::lab::serve(listener, config, async move { signals.wait().await })
+        motorlab_server::http::lab::serve(listener, config, async move { signals.wait().await })
             .await
             .context("serving the lab view")
     })

@@ -210,7 +210,7 @@ fn main() -> ExitCode {
             password,
             token,
         } => daemon::lab(
-            motorlab_server::lab::LabConfig {
+            motorlab_server::http::lab::LabConfig {
                 nats_ws: nats,
                 prefix,
                 user,

@@ -32,7 +32,6 @@ pub mod daemon;
 pub mod export;
 pub mod frames;
 pub mod http;
-pub mod lab;
 pub mod lock;
 pub mod model;
 pub mod store;

@@ -21,6 +21,7 @@ pub mod deliveries;
 pub mod error;
 pub mod experiments;
 pub mod guard;
+pub mod lab;
 pub mod limits;
 pub mod metrics;
 pub mod openapi;

@@ -15,25 +15,6 @@ use super::error::*;
 use super::outbox::Outbox;
 use crate::clock::now_ms;
 
-/// The events only the bus carries (no webhook subscribes to them).
-pub const BUS_ONLY_EVENTS: [&str; 1] = ["experiment.started"];
-
-pub(super) const BUS_SCHEMA: &str = "
-CREATE TABLE IF NOT EXISTS bus_events (
-    id INTEGER PRIMARY KEY AUTOINCREMENT,
-    msg_id TEXT NOT NULL,
-    event_type TEXT NOT NULL,
-    body TEXT NOT NULL,
-    created_ms INTEGER NOT NULL,
-    attempts INTEGER NOT NULL DEFAULT 0,
-    last_error TEXT,
-    acked_ms INTEGER,
-    stream_seq INTEGER,
-    duplicate INTEGER
-);
-CREATE INDEX IF NOT EXISTS bus_events_pending ON bus_events(acked_ms, id);
-";
-
 /// One event waiting for the bus's acknowledgement.
 #[derive(Debug, Clone, PartialEq)]
 pub struct BusEvent {
@@ -50,16 +31,6 @@ pub struct BusEvent {
 }
 
 impl Outbox {
-    /// Whether events get a row for the bus.
-    pub fn has_bus(&self) -> bool {
-        self.bus
-    }
-
-    /// Whether the bus takes `event_type`: every outbox event does.
-    pub(super) fn bus_takes(&self, _event_type: &str) -> bool {
-        self.bus
-    }
-
     /// The bus's wake-up: notified when a row for it is written.
     pub fn bus_wake(&self) -> &tokio::sync::Notify {
         &self.bus_wake

@@ -66,10 +66,10 @@ mod outbox;
 mod policy;
 mod sign;
 
-pub use bus_queue::{BUS_ONLY_EVENTS, BusEvent};
+pub use bus_queue::BusEvent;
 pub use deliver::run_deliverer;
 pub use delivery::{Delivery, DeliveryState, OutboxStats};
 pub use error::WebhookError;
-pub use outbox::Outbox;
+pub use outbox::{BUS_ONLY_EVENTS, Outbox};
 pub use policy::{MAX_AGE_MS, MAX_ATTEMPTS, MAX_UNWRITTEN};
 pub use sign::{sign, verify};

@@ -18,7 +18,6 @@ use super::error::*;
 use super::policy::*;
 use crate::clock::now_ms;
 
-use super::bus_queue::BUS_ONLY_EVENTS;
 use super::sign::*;
 
 #[derive(Default)]
@@ -81,6 +80,25 @@ pub struct Outbox {
     pub(super) bus: bool,
     pub(super) bus_wake: Notify,
 }
+
+/// The events only the bus carries (no webhook subscribes to them).
+pub const BUS_ONLY_EVENTS: [&str; 1] = ["experiment.started"];
+
+pub(super) const BUS_SCHEMA: &str = "
+CREATE TABLE IF NOT EXISTS bus_events (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    msg_id TEXT NOT NULL,
+    event_type TEXT NOT NULL,
+    body TEXT NOT NULL,
+    created_ms INTEGER NOT NULL,
+    attempts INTEGER NOT NULL DEFAULT 0,
+    last_error TEXT,
+    acked_ms INTEGER,
+    stream_seq INTEGER,
+    duplicate INTEGER
+);
+CREATE INDEX IF NOT EXISTS bus_events_pending ON bus_events(acked_ms, id);
+";
 
 pub(super) const SCHEMA: &str = "
 CREATE TABLE IF NOT EXISTS webhook_endpoints (
@@ -236,11 +254,21 @@ impl Outbox {
         })
     }
 
+    /// Whether events get a row for the bus.
+    pub fn has_bus(&self) -> bool {
+        self.bus
+    }
+
+    /// Whether the bus takes `event_type`: every outbox event does.
+    pub(super) fn bus_takes(&self, _event_type: &str) -> bool {
+        self.bus
+    }
+
     /// From now on every event gets a row for the lab bus as well (`[nats]`), in
     /// the transaction of its webhook rows; creates the bus's table.
     pub fn enable_bus(&mut self) -> Result<(), WebhookError> {
         self.conn()
-            .execute_batch(super::bus_queue::BUS_SCHEMA)
+            .execute_batch(BUS_SCHEMA)
             .map_err(db("creating the bus's queue table"))?;
         self.bus = true;
         Ok(())

@@ -99,7 +99,7 @@ pub fn app(config: LabConfig) -> Router {
 }
 
 async fn page(uri: Uri) -> Response {
-    crate::http::dashboard::serve(uri).await.into_response()
+    super::dashboard::serve(uri).await.into_response()
 }
 
 /// Serves the lab view on `listener` until `stop` resolves.
