@@ -58,6 +58,10 @@ pub struct NatsSection {
     /// once. As `stream_max_age_h`.
     #[serde(default = "default_duplicate_window_s")]
     pub duplicate_window_s: f64,
+    /// Take experiment commands on `<prefix>.<bench>.cmd.experiment` (default
+    /// false): each must carry the daemon's `[server] token` as REST does.
+    #[serde(default)]
+    pub commands: bool,
 }
 
 /// `[nats] samples`: what of the samples goes to the bus.
@@ -175,8 +179,15 @@ pub fn is_name(name: &str) -> bool {
             .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_')
 }
 
-/// Checks `[nats]`; the message names the key and the value.
-pub(crate) fn validate(n: &NatsSection) -> Result<(), String> {
+/// Checks `[nats]` (`has_token`: the daemon will have a `[server] token`, from
+/// the file or the environment); the message names the key and the value.
+pub(crate) fn validate(n: &NatsSection, has_token: bool) -> Result<(), String> {
+    if n.commands && !has_token {
+        return Err(
+            "nats.commands = true: commands must carry a token, and this daemon has none; set server.token (or MOTORLAB_TOKEN)"
+                .to_string(),
+        );
+    }
     check_url(&n.url)?;
     if !is_name(&n.bench) {
         return Err(format!(
@@ -291,7 +302,7 @@ mod tests {
     #[test]
     fn defaults_and_derived_names() {
         let n = section("nats://127.0.0.1:4222", "bench-1");
-        validate(&n).unwrap();
+        validate(&n, false).unwrap();
         assert_eq!(n.subject(Subject::Alarm), "motorlab.bench-1.alarm");
         assert_eq!(n.stream(), "motorlab_events");
         assert_eq!(
@@ -313,7 +324,7 @@ mod tests {
             ("nats://", "host"),
             ("nats://a:1,nats://b:2", "one server"),
         ] {
-            let e = validate(&section(url, "b")).unwrap_err();
+            let e = validate(&section(url, "b"), false).unwrap_err();
             assert!(e.starts_with("nats.url = "), "{e}");
             assert!(e.contains(why), "{url}: {e}");
             assert!(!e.contains(":p@"), "a password shown: {e}");
@@ -324,7 +335,7 @@ mod tests {
             "nats://[::1]:4222",
             "nats://[::1]",
         ] {
-            validate(&section(url, "b")).unwrap();
+            validate(&section(url, "b"), false).unwrap();
         }
     }
 
@@ -332,12 +343,28 @@ mod tests {
     fn credentials_come_whole() {
         let mut n = section("nats://h", "b");
         n.user = Some("u".into());
-        assert!(validate(&n).unwrap_err().contains("needs nats.password"));
+        assert!(
+            validate(&n, false)
+                .unwrap_err()
+                .contains("needs nats.password")
+        );
         n.password = Some("p".into());
-        validate(&n).unwrap();
+        validate(&n, false).unwrap();
         n.token = Some("t".into());
-        assert!(validate(&n).unwrap_err().starts_with("nats.token"));
+        assert!(validate(&n, false).unwrap_err().starts_with("nats.token"));
         n.user = None;
-        assert!(validate(&n).unwrap_err().contains("needs nats.user"));
+        assert!(validate(&n, false).unwrap_err().contains("needs nats.user"));
+    }
+
+    #[test]
+    fn commands_need_a_token() {
+        let mut n = section("nats://h", "b");
+        n.commands = true;
+        let e = validate(&n, false).unwrap_err();
+        assert!(
+            e.starts_with("nats.commands") && e.contains("server.token"),
+            "{e}"
+        );
+        validate(&n, true).unwrap();
     }
 }

@@ -137,7 +137,9 @@ fn validate_daemon(c: &Config) -> Result<(), String> {
         }
     }
     if let Some(n) = &c.nats {
-        crate::nats::validate(n)?;
+        let has_token = c.server.token.is_some()
+            || std::env::var("MOTORLAB_TOKEN").is_ok_and(|t| !t.is_empty());
+        crate::nats::validate(n, has_token)?;
     }
     Ok(())
 }

@@ -189,13 +189,14 @@ pub async fn start(setup: Setup, opts: RunOptions) -> Result<Server, ServeError>
     })?;
     let started = Daemon::start(setup, &storage)?;
     let daemon = Arc::clone(&started.daemon);
-    let bus = bus::start(&daemon, addr, started.shutdown.subscribe()).await?;
     // Outermost: a request from the wrong Host or origin, or a change that is not
     // JSON, is refused before any other layer or handler sees it.
     let access = Arc::new(http::access::Access::new(addr, &daemon.setup.config.server));
     let app = http::app(Arc::clone(&daemon), opts.web_dir).layer(
         axum::middleware::from_fn_with_state(access, http::access::check),
     );
+    let commands = http::bus_commands::handler(app.clone(), addr);
+    let bus = bus::start(&daemon, addr, Some(commands), started.shutdown.subscribe()).await?;
     let (stop_http, stopped) = tokio::sync::oneshot::channel::<()>();
     let max_connections = daemon.setup.config.server.max_connections;
     let http = tokio::spawn(http::serve::serve(listener, app, max_connections, stopped));

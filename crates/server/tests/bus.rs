@@ -583,3 +583,85 @@ async fn full_samples_are_the_websockets_frames() {
     }
     d.server.shutdown().await.unwrap();
 }
+
+/// A lab controller's request on `subject` (nats-py): the reply's JSON, or
+/// `"no responders"` when no daemon takes the subject.
+fn command(url: &str, subject: &str, token: Option<&str>, body: &Value) -> Value {
+    let headers = match token {
+        Some(t) => format!("{{'Authorization': 'Bearer {t}'}}"),
+        None => "None".to_string(),
+    };
+    let body = body.to_string().replace('\\', "\\\\").replace('\'', "\\'");
+    blocking(|| {
+        nats::python(
+            url,
+            &Auth::None,
+            &format!(
+                "
+    try:
+        m = await nc.request('{subject}', '{body}'.encode(), timeout=10, headers={headers})
+    except nats.errors.NoRespondersError:
+        return 'no responders'
+    return parse(m.data)"
+            ),
+        )
+    })
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn experiment_commands_over_the_bus_are_checked_as_rest_checks_them() {
+    const TOKEN: &str = "lab-controller-token-0123456789";
+    let server = blocking(NatsServer::start);
+    let url = server.url();
+    let on = daemon_with(setup(
+        &format!("{}commands = true\n", nats_toml(&url, "bench-1", "")).replacen(
+            "[nats]",
+            &format!("[server]\ntoken = \"{TOKEN}\"\n\n[nats]"),
+            1,
+        ),
+    ))
+    .await;
+    let off = daemon_with(setup(&nats_toml(&url, "bench-2", ""))).await;
+    poll("both benches on the bus", WAIT, async || {
+        let (a, b) = (bus_status(&on.api()).await, bus_status(&off.api()).await);
+        (a["state"] == "connected" && b["state"] == "connected")
+            .then_some(())
+            .ok_or(format!("{a} {b}"))
+    })
+    .await;
+    let run = step_run(3.0);
+    // Off by default: nobody answers on bench-2's subject.
+    let r = command(&url, "motorlab.bench-2.cmd.experiment", Some(TOKEN), &run);
+    assert_eq!(r, "no responders");
+    // The token is REST's: without it, or with another, 401 and nothing queued.
+    for token in [None, Some("not-the-token-of-this-bench")] {
+        let r = command(&url, "motorlab.bench-1.cmd.experiment", token, &run);
+        assert_eq!(r["status"], 401, "{r}");
+        assert_eq!(r["body"]["error"], "unauthorized", "{r}");
+    }
+    // A bad schedule gets REST's 422 naming the key.
+    let r = command(
+        &url,
+        "motorlab.bench-1.cmd.experiment",
+        Some(TOKEN),
+        &json!({"duration_s": -1}),
+    );
+    assert_eq!(r["status"], 422, "{r}");
+    assert!(
+        r["body"]["field"]
+            .as_str()
+            .is_some_and(|f| f.contains("duration_s")),
+        "{r}"
+    );
+    let (_, list) = on.api().get("/api/experiments").await;
+    assert_eq!(list["items"].as_array().map(Vec::len), Some(0), "{list}");
+    // With it: queued, as REST queues it, and run.
+    let r = command(&url, "motorlab.bench-1.cmd.experiment", Some(TOKEN), &run);
+    assert_eq!(r["status"], 201, "{r}");
+    let id = r["body"]["id"].as_i64().unwrap();
+    let e = on.api().wait_final(id).await;
+    assert_eq!(e["state"], "finished", "{e}");
+    assert_eq!(e["schedule"], r["body"]["schedule"]);
+    on.server.shutdown().await.unwrap();
+    off.server.shutdown().await.unwrap();
+}

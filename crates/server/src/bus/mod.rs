@@ -11,6 +11,9 @@
 //!   ([`heartbeat`]).
 //! - **Samples** (`<prefix>.<bench>.samples`): the WebSocket's frames, or their
 //!   20 Hz min/max ([`samples`]).
+//! - **Commands** (`<prefix>.<bench>.cmd.experiment`, with `commands = true`):
+//!   requests to queue an experiment, run through the daemon's REST routes
+//!   ([`commands`]).
 //!
 //! Key decision: the bus is beside the daemon, never in its way. The client
 //! connects in the background and reconnects for ever ([`link`]); the real-time
@@ -20,6 +23,7 @@
 //! refused at load (`motorlab_config::nats`); a server that is down or refuses the
 //! credentials is reported there, and the daemon runs on.
 
+pub mod commands;
 pub mod events;
 pub mod health;
 pub mod heartbeat;
@@ -57,6 +61,7 @@ pub struct BusError {
 pub async fn start(
     d: &Arc<Daemon>,
     listen: SocketAddr,
+    commands: Option<commands::Handler>,
     shutdown: watch::Receiver<bool>,
 ) -> Result<Option<Bus>, BusError> {
     let (Some(n), Some(health)) = (d.setup.config.nats.clone(), d.bus.clone()) else {
@@ -88,6 +93,21 @@ pub async fn start(
             shutdown.clone(),
         )),
     ];
+    // The configuration asks for a token with commands; a setup made otherwise
+    // (by a program, not a file) gets none rather than unguarded ones.
+    let token = d.setup.config.server.token.is_some();
+    if n.commands && !token {
+        tracing::error!(
+            "lab bus: nats.commands = true but the daemon has no server.token: no commands are taken"
+        );
+    }
+    if let Some(handler) = commands.filter(|_| n.commands && token) {
+        tasks.push(tokio::spawn(commands::run(
+            link.clone(),
+            handler,
+            shutdown.clone(),
+        )));
+    }
     if n.samples != motorlab_config::nats::SamplesSetting::Off {
         tasks.push(tokio::spawn(samples::run(
             link.clone(),

@@ -15,6 +15,7 @@ pub mod alarms;
 pub mod answers;
 pub mod asyncapi;
 pub mod body;
+pub mod bus_commands;
 pub mod calibration;
 pub mod dashboard;
 pub mod deliveries;
