@@ -122,6 +122,8 @@ pub struct NatsServerBuilder {
     websocket: bool,
     users: Vec<(String, String)>,
     token: Option<String>,
+    includes: Vec<PathBuf>,
+    env: Vec<(String, String)>,
 }
 
 impl NatsServerBuilder {
@@ -143,6 +145,24 @@ impl NatsServerBuilder {
     /// The token a client must present; the server refuses clients without it.
     pub fn token(mut self, token: &str) -> Self {
         self.token = Some(token.to_string());
+        self
+    }
+
+    /// Includes a config file of the project's (`include` after the generated
+    /// settings), as a deployment would: the shipped `config/nats/auth.conf`, say.
+    /// The file is copied into the server's directory and included by name:
+    /// nats-server reads an include relative to the including file, even one
+    /// given as an absolute path. Not together with [`NatsServerBuilder::user`] or
+    /// [`NatsServerBuilder::token`] if it has an `authorization` block.
+    pub fn include(mut self, path: &Path) -> Self {
+        self.includes.push(path.to_path_buf());
+        self
+    }
+
+    /// Sets an environment variable of the server's process (a config's
+    /// `$VARIABLE`, such as a password the included file reads).
+    pub fn env(mut self, key: &str, value: &str) -> Self {
+        self.env.push((key.to_string(), value.to_string()));
         self
     }
 
@@ -432,6 +452,9 @@ impl NatsServer {
             }
             conf.push_str("  ]\n}\n");
         }
+        for (i, _) in self.options.includes.iter().enumerate() {
+            conf.push_str(&format!("include \"include-{i}.conf\"\n"));
+        }
         conf
     }
 
@@ -439,6 +462,14 @@ impl NatsServer {
     fn launch(&mut self) -> Result<(), PortInUse> {
         assert!(self.child.is_none(), "nats-server is already running");
         std::fs::write(&self.config_path, self.config()).expect("writing nats-server.conf");
+        let dir = self
+            .config_path
+            .parent()
+            .expect("the config is in the server's directory");
+        for (i, path) in self.options.includes.iter().enumerate() {
+            std::fs::copy(path, dir.join(format!("include-{i}.conf")))
+                .unwrap_or_else(|e| panic!("copying {} to include it: {e}", path.display()));
+        }
         let log_from = std::fs::metadata(&self.log_path).map_or(0, |m| m.len());
         let log = File::options()
             .create(true)
@@ -449,6 +480,7 @@ impl NatsServer {
         let child = Command::new(&self.program)
             .arg("-c")
             .arg(&self.config_path)
+            .envs(self.options.env.iter().map(|(k, v)| (k, v)))
             .stdin(Stdio::null())
             .stdout(log)
             .stderr(err)
@@ -626,13 +658,19 @@ async def connect(**options):
 
 def run(main, timeout=60):
     """Runs the coroutine function `main`, bounded by `timeout` seconds (None: no bound)."""
+    started = time.monotonic()
     try:
         asyncio.run(asyncio.wait_for(main(), timeout))
     except Failed as e:
         print(e, file=sys.stderr)
         sys.exit(2)
-    except asyncio.TimeoutError:
-        print("nats-py: the script did not finish within %s s" % timeout, file=sys.stderr)
+    except asyncio.TimeoutError as e:
+        # nats-py's own timeouts (a request, an acknowledgement) are TimeoutErrors
+        # too: only the script's bound is "did not finish".
+        if timeout is not None and time.monotonic() - started >= timeout:
+            print("nats-py: the script did not finish within %s s" % timeout, file=sys.stderr)
+        else:
+            print("nats-py: timed out waiting for the server: %r" % (e,), file=sys.stderr)
         sys.exit(2)
 "#;
 
