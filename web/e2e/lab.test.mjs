@@ -1,6 +1,8 @@
 // The lab view in a real browser: a real nats-server (JetStream, WebSocket
-// listener), three bench daemons publishing to it, `motorlab lab` serving the page,
-// and Debian's Chromium reading the benches through the NATS server alone.
+// listener) with the shipped users and permissions (config/nats/auth.conf), three
+// bench daemons publishing to it as `bench`, `motorlab lab` serving the page, and
+// Debian's Chromium reading the benches through the NATS server alone, as the
+// read-only `viewer`.
 // Screenshots go to $MOTORLAB_SCREENSHOTS (default target/dashboard-screenshots).
 //
 //   node --test web/e2e/lab.test.mjs      (MOTORLAB_BIN=path/to/motorlab)
@@ -17,7 +19,10 @@ let nats;
 
 before(async () => {
   browser = await launchBrowser();
-  nats = await startNats();
+  nats = await startNats({
+    include: join(REPO, 'config/nats/auth.conf'),
+    env: { MOTORLAB_NATS_BENCH_PASSWORD: 'bench-secret', MOTORLAB_NATS_VIEWER_PASSWORD: 'viewer-secret' },
+  });
 });
 after(async () => {
   await browser?.close();
@@ -30,7 +35,7 @@ async function bench(t, name) {
   const dir = tempDir();
   const config = join(dir, 'motorlab.toml');
   const shipped = readFileSync(join(REPO, 'config/default.toml'), 'utf8');
-  writeFileSync(config, `${shipped}\n[nats]\nurl = "${nats.url}"\nbench = "${name}"\nstatus_interval_s = 0.5\n`);
+  writeFileSync(config, `${shipped}\n[nats]\nurl = "${nats.url}"\nbench = "${name}"\nstatus_interval_s = 0.5\nuser = "bench"\npassword = "bench-secret"\n`);
   const d = await startDaemon({ config, storage: join(dir, 'data') });
   t.after(async () => {
     await d.stop().catch(() => {});
@@ -55,7 +60,14 @@ async function open(t, base) {
   await page.goto(`${base}/`);
   await page.waitForSelector('[data-testid=bus-state][data-state=connected]', { timeout: 30_000 });
   await page.waitForSelector('body[data-ready=true]', { timeout: 30_000 });
+  await noNotice(page);
   return { page, errors };
+}
+
+/** The page read the bucket and the stream without an error to show. */
+async function noNotice(page) {
+  const notice = await page.$eval('[data-testid=lab-notice]', (el) => (el.hidden ? '' : el.textContent));
+  assert.equal(notice, '', 'the page shows an error');
 }
 
 /** The tiles as the page shows them: name, state, alarm line, link. */
@@ -74,7 +86,7 @@ function tiles(page) {
 test('three benches: tiles, an alarm in colour, the feed, its history after a reload, a bench going stale', async (t) => {
   const daemons = [];
   for (const name of BENCHES) daemons.push(await bench(t, name));
-  const lab = await startLab({ nats: nats.ws });
+  const lab = await startLab({ nats: nats.ws, extra: ['--user', 'viewer', '--password', 'viewer-secret'] });
   t.after(() => lab.stop());
 
   const { page, errors } = await open(t, lab.base);
@@ -122,6 +134,7 @@ test('three benches: tiles, an alarm in colour, the feed, its history after a re
   // After a reload, the feed's history comes from the stream: the same events, once.
   await page.reload();
   await page.waitForSelector('body[data-ready=true]', { timeout: 30_000 });
+  await noNotice(page);
   const again = await until(
     page,
     (ids) => {

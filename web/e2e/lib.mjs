@@ -1,7 +1,7 @@
 // What the browser tests and the dashboard benchmark share: a motorlab daemon as a
 // child process on a loopback port, and Debian's Chromium driven by playwright-core.
 import { spawn } from 'node:child_process';
-import { existsSync, mkdirSync, mkdtempSync, rmSync, writeFileSync } from 'node:fs';
+import { copyFileSync, existsSync, mkdirSync, mkdtempSync, rmSync, writeFileSync } from 'node:fs';
 import { createServer } from 'node:net';
 import { tmpdir } from 'node:os';
 import { dirname, isAbsolute, join, resolve } from 'node:path';
@@ -147,8 +147,11 @@ export function natsServerPath() {
  * A real nats-server with JetStream (store in its own temporary directory) and a
  * WebSocket listener, on loopback ports. Ready when its monitoring port says so
  * (a condition, not a sleep). `stop()` ends it; the directory goes with `remove()`.
+ * `include`: a config file to include (copied beside the generated one: the
+ * server reads includes relative to the including file); `env`: the server's
+ * environment beside ours (the passwords an included file reads).
  */
-export async function startNats() {
+export async function startNats({ include, env = {} } = {}) {
   const dir = tempDir('motorlab-nats-');
   const [client, ws, http] = [await freePort(), await freePort(), await freePort()];
   const conf = join(dir, 'nats.conf');
@@ -156,10 +159,15 @@ export async function startNats() {
     conf,
     `host: 127.0.0.1\nport: ${client}\nhttp: 127.0.0.1:${http}\n` +
       `jetstream { store_dir: "${join(dir, 'js')}" }\n` +
-      `websocket { host: 127.0.0.1, port: ${ws}, no_tls: true }\n`,
+      `websocket { host: 127.0.0.1, port: ${ws}, no_tls: true }\n` +
+      (include ? 'include "included.conf"\n' : ''),
   );
+  if (include) copyFileSync(include, join(dir, 'included.conf'));
   let log = '';
-  const child = spawn(natsServerPath(), ['-c', conf], { stdio: ['ignore', 'pipe', 'pipe'] });
+  const child = spawn(natsServerPath(), ['-c', conf], {
+    stdio: ['ignore', 'pipe', 'pipe'],
+    env: { ...process.env, ...env },
+  });
   child.stdout.on('data', (d) => (log = (log + d).slice(-8000)));
   child.stderr.on('data', (d) => (log = (log + d).slice(-8000)));
   const exited = new Promise((res) => child.once('exit', res));

@@ -172,10 +172,11 @@ fn systemd_verify(unit: &Path) -> (bool, String) {
     let (ok, text) = run(Command::new(tool)
         .args(["verify", "--recursive-errors=no"])
         .arg(unit));
-    let ours: Vec<&str> = text
-        .lines()
-        .filter(|l| l.contains("motorlab.service"))
-        .collect();
+    let name = unit
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let ours: Vec<&str> = text.lines().filter(|l| l.contains(&name)).collect();
     (ok && ours.is_empty(), text)
 }
 
@@ -579,5 +580,123 @@ fn the_units_commands_serve_stop_cleanly_on_its_kill_signal_and_reach_the_safe_s
     assert_eq!(
         text.trim(),
         "simulated card: no hardware output to drive (a simulated card starts at 0 V)"
+    );
+}
+
+/// `config/motorlab-lab.service`'s text.
+fn lab_unit() -> String {
+    std::fs::read_to_string(repo("config/motorlab-lab.service")).unwrap()
+}
+
+#[test]
+fn the_lab_unit_passes_systemd_analyze_verify() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = lab_unit();
+    assert!(text.contains("/usr/local/bin/motorlab lab "));
+    let unit = dir.path().join("motorlab-lab.service");
+    std::fs::write(
+        &unit,
+        text.replace("/usr/local/bin/motorlab", env!("CARGO_BIN_EXE_motorlab"))
+            // verify checks that an EnvironmentFile the unit needs exists.
+            .replace("/etc/motorlab/lab.env", "/dev/null"),
+    )
+    .unwrap();
+    let (clean, said) = systemd_verify(&unit);
+    assert!(
+        clean,
+        "systemd-analyze verify config/motorlab-lab.service:\n{said}"
+    );
+}
+
+#[test]
+fn the_lab_units_command_serves_the_lab_view_and_stops_on_its_kill_signal() {
+    let text = lab_unit();
+    let line = text
+        .lines()
+        .find_map(|l| l.strip_prefix("ExecStart="))
+        .expect("config/motorlab-lab.service: no ExecStart=");
+    let mut words = line.split_whitespace();
+    assert_eq!(words.next(), Some("/usr/local/bin/motorlab"));
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_motorlab"));
+    let mut next_is_listen = false;
+    for w in words {
+        // Any free loopback port instead of the unit's 0.0.0.0:8070.
+        cmd.arg(if next_is_listen { "127.0.0.1:0" } else { w });
+        next_is_listen = w == "--listen";
+    }
+    let mut child = cmd
+        .env("MOTORLAB_LAB_PASSWORD", "viewer-secret")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut first = String::new();
+    std::io::BufRead::read_line(
+        &mut std::io::BufReader::new(child.stdout.take().unwrap()),
+        &mut first,
+    )
+    .unwrap();
+    let base = first
+        .trim()
+        .strip_prefix("motorlab lab: listening on ")
+        .unwrap_or_else(|| panic!("unexpected first line: {first:?}"))
+        .to_string();
+    let addr = base.trim_start_matches("http://").to_string();
+    let mut s = std::net::TcpStream::connect(&addr).unwrap();
+    std::io::Write::write_all(
+        &mut s,
+        format!("GET /lab.json HTTP/1.0\r\nHost: {addr}\r\n\r\n").as_bytes(),
+    )
+    .unwrap();
+    let mut answer = String::new();
+    std::io::Read::read_to_string(&mut s, &mut answer).unwrap();
+    assert!(
+        answer.starts_with("HTTP/1.0 200") || answer.starts_with("HTTP/1.1 200"),
+        "{answer}"
+    );
+    let body: Value = serde_json::from_str(answer.split("\r\n\r\n").nth(1).unwrap()).unwrap();
+    assert_eq!(body["user"], "viewer");
+    assert_eq!(
+        body["password"], "viewer-secret",
+        "the environment's password"
+    );
+    assert!(body["nats_ws"].as_str().unwrap().starts_with("ws://"));
+    let kill = text
+        .lines()
+        .find_map(|l| l.strip_prefix("KillSignal="))
+        .unwrap();
+    assert_eq!(kill, "SIGTERM");
+    run(Command::new("kill").args(["-TERM", &child.id().to_string()]));
+    let status = child.wait().unwrap();
+    assert!(status.success(), "motorlab lab on SIGTERM: {status}");
+}
+
+/// `nats-server -t` on the shipped lab server configuration, with `env`.
+fn nats_server_check(env: &[(&str, &str)]) -> (bool, String) {
+    let program = ["/usr/sbin/nats-server", "/usr/bin/nats-server"]
+        .into_iter()
+        .find(|p| Path::new(p).exists())
+        .map(PathBuf::from)
+        .or_else(|| find_tool("nats-server"))
+        .unwrap_or_else(|| panic!("nats-server not found: {}", tools::SETUP));
+    run(Command::new(program)
+        .args(["-t", "-c"])
+        .arg(repo("config/nats/nats-server.conf"))
+        .env_remove("MOTORLAB_NATS_BENCH_PASSWORD")
+        .env_remove("MOTORLAB_NATS_VIEWER_PASSWORD")
+        .envs(env.iter().copied()))
+}
+
+#[test]
+fn the_shipped_nats_server_configuration_is_valid_and_needs_its_passwords() {
+    let (ok, said) = nats_server_check(&[
+        ("MOTORLAB_NATS_BENCH_PASSWORD", "b"),
+        ("MOTORLAB_NATS_VIEWER_PASSWORD", "v"),
+    ]);
+    assert!(ok && said.contains("is valid"), "{said}");
+    let (ok, said) = nats_server_check(&[("MOTORLAB_NATS_BENCH_PASSWORD", "b")]);
+    assert!(
+        !ok && said.contains("MOTORLAB_NATS_VIEWER_PASSWORD"),
+        "a missing password must be named: {said}"
     );
 }

@@ -532,7 +532,8 @@ async fn the_status_heartbeat_the_bucket_and_the_samples_are_on_the_bus() {
         .map(|b| b["data"]["unix_ms"].as_f64().unwrap())
         .collect();
     assert!(t.windows(2).all(|w| w[1] > w[0]), "{t:?}");
-    // A late viewer reads the bench's last status from the bucket.
+    // A late viewer reads the bench's last status from the bucket (written with
+    // the status: already there).
     let kv = blocking(|| nats::kv_entries(&url, "motorlab_benches", &Auth::None));
     assert_eq!(kv["bench-1"]["type"], "status", "{kv}");
     assert_eq!(kv["bench-1"]["bench"], "bench-1", "{kv}");
@@ -664,4 +665,89 @@ async fn experiment_commands_over_the_bus_are_checked_as_rest_checks_them() {
     assert_eq!(e["schedule"], r["body"]["schedule"]);
     on.server.shutdown().await.unwrap();
     off.server.shutdown().await.unwrap();
+}
+
+/// The lab's shipped `config/nats/auth.conf`, with these passwords.
+fn shipped_lab_server() -> NatsServer {
+    let auth = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/nats/auth.conf");
+    blocking(|| {
+        NatsServer::builder()
+            .include(&auth.canonicalize().unwrap())
+            .env("MOTORLAB_NATS_BENCH_PASSWORD", "bench-secret")
+            .env("MOTORLAB_NATS_VIEWER_PASSWORD", "viewer-secret")
+            .start()
+    })
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_shipped_permissions_let_a_bench_publish_and_a_viewer_only_read() {
+    let server = shipped_lab_server();
+    let url = server.url();
+    let receiver = Receiver::start().await;
+    let extra = format!(
+        "{}{}",
+        receiver.config_for(&motorlab_config::WEBHOOK_EVENTS),
+        // One status a minute: the bucket's history (5 revisions) then still holds
+        // every write made while the viewer tries its own below.
+        nats_toml(
+            &url,
+            "bench-1",
+            "user = \"bench\"\npassword = \"bench-secret\"\nstatus_interval_s = 60"
+        )
+    );
+    let d = daemon_with(setup(&extra)).await;
+    // The bench creates the stream and the bucket, and its events all land.
+    let e = d.run(step_run(6.0)).await;
+    assert_eq!(e["state"], "finished", "{e}");
+    settled(&d.api(), &receiver).await;
+    let b = bus_status(&d.api()).await;
+    assert_eq!(b["event_failures"], 0, "{b}");
+    assert!(b["last_error"].is_null(), "{b}");
+
+    let viewer = Auth::user("viewer", "viewer-secret");
+    // A viewer reads the stream and the bucket...
+    let stream = blocking(|| nats::read_stream(&url, "motorlab_events", &viewer));
+    assert_eq!(
+        ids_once(&stream, "the stream").len(),
+        webhook_ids(&receiver).len() + 1
+    );
+    let kv = blocking(|| nats::kv_entries(&url, "motorlab_benches", &viewer));
+    assert_eq!(kv["bench-1"]["bench"], "bench-1", "{kv}");
+    // ...and may change nothing: a forged alarm is dropped by the server (a core
+    // publish gets no answer: the stream, read below, shows it did not land)...
+    blocking(|| {
+        nats::python(
+            &url,
+            &viewer,
+            "await nc.publish('motorlab.bench-1.alarm', b'{}'); await nc.flush()",
+        )
+    });
+    // ...and no bucket write, deletion or command gets through: whatever the
+    // client says (a denied publish is only reported asynchronously, so a write
+    // that waits for its acknowledgement just times out), nothing changed.
+    for code in [
+        "kv = await js.key_value('motorlab_benches'); await kv.put('bench-1', b'{}')",
+        "await js.delete_stream('motorlab_events')",
+        "await js.purge_stream('motorlab_events')",
+        "await nc.request('motorlab.bench-1.cmd.experiment', b'{\"duration_s\": 1}', timeout=2)",
+    ] {
+        let _ = blocking(|| nats::try_python(&url, &viewer, code));
+    }
+    let writes = blocking(|| nats::read_stream(&url, "KV_motorlab_benches", &viewer));
+    assert!(!writes.is_empty());
+    for w in &writes {
+        assert_eq!(
+            w["data"]["type"], "status",
+            "the viewer wrote the bucket: {w}"
+        );
+    }
+    let (_, list) = d.api().get("/api/experiments").await;
+    assert_eq!(
+        list["items"].as_array().map(Vec::len),
+        Some(1),
+        "a viewer queued a run: {list}"
+    );
+    let after = blocking(|| nats::read_stream(&url, "motorlab_events", &viewer));
+    assert_eq!(after.len(), stream.len(), "the viewer changed the stream");
+    d.server.shutdown().await.unwrap();
 }
