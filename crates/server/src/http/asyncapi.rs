@@ -13,21 +13,12 @@
 use serde_json::{Value, json};
 
 use super::schemas::{
-    ALARM_OPTIONAL, alarm_fields, alarm_record, closed as object, required_but, shelving_or_null,
+    ALARM_OPTIONAL, alarm_fields, alarm_record, band, closed as object, frame, mode,
+    raises_in_force, samples_frame, shelving_or_null,
 };
 
-/// A frame's payload: its `type` and its fields, all of them required but
-/// `optional`.
-fn frame(kind: &str, optional: &[&str], fields: Value) -> Value {
-    let mut properties = json!({"type": {"const": kind}});
-    if let (Some(p), Some(f)) = (properties.as_object_mut(), fields.as_object()) {
-        p.extend(f.clone());
-    }
-    required_but(optional, properties)
-}
-
-/// The message of a frame type, in `components.messages`.
-fn message(kind: &str, schema: &str, summary: &str) -> Value {
+/// The message of a frame type (or a bus message's), in `components.messages`.
+pub(super) fn message(kind: &str, schema: &str, summary: &str) -> Value {
     json!({
         "name": kind,
         "title": kind,
@@ -41,43 +32,24 @@ fn message(kind: &str, schema: &str, summary: &str) -> Value {
 pub fn document(version: &str) -> Value {
     let tick = json!({"type": "integer", "minimum": 0});
     let id_or_null = json!({"type": ["integer", "null"], "minimum": 1});
-    let number = json!({"type": "number"});
-    // NaN (an invalid measurement) is sent as null.
-    let column = json!({"type": "array", "items": {"type": ["number", "null"]}});
 
-    let samples = frame(
-        "samples",
-        &[],
-        json!({
-            "experiment_id": id_or_null,
-            "first_tick": tick,
-            "unix_ms": number,
-            "t_s": column,
-            "u_v": column,
-            "y": column,
-            "y_hat": column,
-            "r": column,
-            "alarm": {"type": "array", "items": {"enum": [0, 1]}}
-        }),
-    );
+    let samples = samples_frame();
     let alarm = frame("alarm", &ALARM_OPTIONAL, alarm_fields());
     let shelving_or_null = shelving_or_null();
-    // The raises in force in `hello`: an alarm frame without its type.
-    let raises = required_but(&ALARM_OPTIONAL, alarm_fields());
     let hello = frame(
         "hello",
         &[],
         json!({
             "version": {"type": "string"},
             "period_s": {"type": "number", "exclusiveMinimum": 0},
-            "band": object(&["lower", "upper"], json!({"lower": number, "upper": number})),
-            "mode": {"enum": ["idle", "monitoring", "experiment", "stopped"]},
+            "band": band(),
+            "mode": mode(),
             "experiment_id": id_or_null,
             "backfill_s": {"type": "number", "minimum": 0},
             "alarms": {
                 "description": "The alarms raised when the connection began, latched episodes awaiting their acknowledgement included: their raise frames, without the type (added).",
                 "type": "array",
-                "items": raises
+                "items": raises_in_force()
             },
             "shelving": shelving_or_null.clone()
         }),

@@ -8,8 +8,8 @@ use super::limits::{
     MAX_ALARMS_LIMIT, MAX_BY_CHARS, MAX_COMMENT_CHARS, MAX_POINTS, MAX_SHELVE_S, MAX_UNIX_MS,
 };
 use super::schemas::{
-    alarm_event_data, alarm_record, alarm_record_fields, all_required, closed, shelving,
-    shelving_or_null,
+    MSG_ID_PATTERN, alarm_record, alarm_record_fields, all_required, closed, shelving,
+    shelving_or_null, webhook_events,
 };
 
 fn error_response(description: &str) -> Value {
@@ -76,7 +76,7 @@ fn webhooks() -> Value {
     let headers = json!([
         {"name": "webhook-id", "in": "header", "required": true,
             "description": "The message's id, the same for every attempt of it (delivery is at least once: a receiver dedupes on it) and for every endpoint it goes to.",
-            "schema": {"type": "string", "pattern": "^msg_[0-9a-f]{32}$"}},
+            "schema": {"type": "string", "pattern": MSG_ID_PATTERN}},
         {"name": "webhook-timestamp", "in": "header", "required": true,
             "description": "When this attempt was made: Unix seconds. A receiver refuses one too far from its own clock (Standard Webhooks: 5 minutes).",
             "schema": {"type": "integer", "minimum": 0}},
@@ -92,67 +92,20 @@ fn webhooks() -> Value {
         "410": {"description": "the endpoint is disabled: nothing more is sent to it"},
         "default": {"description": "failed, not retried (redirects are not followed)"}
     });
-    let event = |name: &str, summary: &str, data: Value| {
-        let body = all_required(json!({
-            "type": {"const": name},
-            "timestamp": {"type": "string", "format": "date-time",
-                "pattern": "^[0-9]{4}-[0-9]{2}-[0-9]{2}T[0-9]{2}:[0-9]{2}:[0-9]{2}\\.[0-9]{3}Z$",
-                "description": "When the event happened (RFC 3339, UTC, milliseconds): the same for every attempt"},
-            "data": data
-        }));
-        json!({"post": {
-            "operationId": name.replace('.', "_"),
-            "summary": summary,
-            "parameters": headers.clone(),
-            "requestBody": {"required": true, "content": {"application/json": {"schema": body}}},
-            "responses": responses.clone()
-        }})
-    };
-    let score = all_required(json!({
-        "period_s": {"type": "number"},
-        "ticks": {"type": "integer", "minimum": 0},
-        "voltage_v": {"type": "number"},
-        "schedule": {"type": "object"},
-        "alarms": {"type": "array", "items": {"type": "object"}},
-        "faults": {"type": "array", "items": {"type": "object"}},
-        "false_alarms": {"type": "integer", "minimum": 0},
-        "false_alarm_starts_s": {"type": "array", "items": {"type": "number"}},
-        "detectors": {"type": "object",
-            "description": "Each [[detectors]] entry's scoring by its name: its alarms with the measurement-invalid ones, the detection of each fault, its false alarms (the fields above are the band's).",
-            "additionalProperties": all_required(json!({
-                "alarms": {"type": "array", "items": {"type": "object"}},
-                "faults": {"type": "array", "items": {"type": "object"}},
-                "false_alarms": {"type": "integer", "minimum": 0},
-                "false_alarm_starts_s": {"type": "array", "items": {"type": "number"}}
-            }))}
-    }));
-    let finished = {
-        let fields = json!({
-            "id": {"type": "integer", "minimum": 1},
-            "state": {"enum": ["finished", "stopped", "failed", "interrupted", "not_run"]},
-            "message": {"type": ["string", "null"], "description": "how it ended, when not finished"},
-            "score": {"description": "the scoring of a finished run; null otherwise", "oneOf": [score, {"type": "null"}]},
-            "closed_by": {"description": "only for an experiment the daemon ended itself: queued at its shutdown (not_run), or left running or queued by a daemon that died (closed at the next start)", "enum": ["shutdown", "restart"]}
-        });
-        closed(&["id", "state", "message", "score"], fields)
-    };
-    json!({
-        "alarm.raised": event("alarm.raised",
-            "An alarm was raised: its alarm frame without type. None for an episode raised while alarms are shelved.",
-            alarm_event_data("raised")),
-        "alarm.cleared": event("alarm.cleared",
-            "An alarm cleared, or the daemon closed it (closed_by: a reset, its shutdown, its next start after it died): its alarm frame without type. A latched episode's clearing is sent at its acknowledgement (latched: true). None for an episode raised while alarms are shelved; one raised before the shelving still gets its clearing.",
-            alarm_event_data("cleared")),
-        "alarm.acknowledged": event("alarm.acknowledged",
-            "An alarm episode was acknowledged (POST /api/alarms/{id}/ack, or one per episode of POST /api/alarms/ack): its record. None for an episode raised while alarms are shelved.",
-            alarm_record()),
-        "alarm.diagnosed": event("alarm.diagnosed",
-            "A residual alarm's diagnosis was made, 1.5 s after its raise (when the samples after it are in): its record, diagnosis set. After the episode's alarm.raised, and possibly after its alarm.cleared. None for an episode raised while alarms are shelved.",
-            alarm_record()),
-        "experiment.finished": event("experiment.finished",
-            "An experiment ended, whichever way: exactly one per experiment queued.",
-            finished)
-    })
+    webhook_events()
+        .into_iter()
+        .map(|e| {
+            let item = json!({"post": {
+                "operationId": e.name.replace('.', "_"),
+                "summary": e.summary,
+                "parameters": headers.clone(),
+                "requestBody": {"required": true, "content": {"application/json": {"schema": e.body}}},
+                "responses": responses.clone()
+            }});
+            (e.name.to_string(), item)
+        })
+        .collect::<serde_json::Map<String, Value>>()
+        .into()
 }
 
 /// The bounds of this daemon that the document states: they depend on its

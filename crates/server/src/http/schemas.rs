@@ -1,10 +1,12 @@
-//! The JSON schemas both documents share: an alarm episode ([`alarm_record`]), a
-//! shelving, and an alarm frame's fields, which are also the `alarm.raised` and
-//! `alarm.cleared` webhook data the OpenAPI document describes.
+//! The JSON schemas the documents share: an alarm episode ([`alarm_record`]), a
+//! shelving, an alarm frame's fields, which are also the `alarm.raised` and
+//! `alarm.cleared` webhook data the OpenAPI document describes, the `samples`
+//! frame, and the webhook events' bodies ([`webhook_events`]), which the lab bus
+//! carries as they are.
 //!
-//! Key decision: a leaf below [`super::openapi`] and [`super::asyncapi`], so that
-//! each type is described once and the two documents cannot disagree about it
-//! (nor import each other: a cycle).
+//! Key decision: a leaf below [`super::openapi`], [`super::asyncapi`] and
+//! [`super::asyncapi_bus`], so that each type is described once and the documents
+//! cannot disagree about it (nor import each other: a cycle).
 
 use serde_json::{Value, json};
 
@@ -29,6 +31,54 @@ pub(super) fn required_but(optional: &[&str], properties: Value) -> Value {
         .cloned()
         .collect();
     closed(&required, properties)
+}
+
+/// A message told apart by its `type` (a WebSocket frame, a bus message): its
+/// `type` and its fields, all of them required but `optional`.
+pub(super) fn frame(kind: &str, optional: &[&str], fields: Value) -> Value {
+    let mut properties = json!({"type": {"const": kind}});
+    if let (Some(p), Some(f)) = (properties.as_object_mut(), fields.as_object()) {
+        p.extend(f.clone());
+    }
+    required_but(optional, properties)
+}
+
+/// The band in force (rad/s).
+pub(super) fn band() -> Value {
+    let number = json!({"type": "number"});
+    closed(
+        &["lower", "upper"],
+        json!({"lower": number, "upper": number}),
+    )
+}
+
+/// What the daemon is doing (`crate::model::Mode`).
+pub(super) fn mode() -> Value {
+    json!({"enum": ["idle", "monitoring", "experiment", "stopped"]})
+}
+
+/// The WebSocket's `samples` frame: consecutive loop ticks, a column per quantity.
+/// Also the bus's samples with `[nats] samples = "full"`.
+pub(super) fn samples_frame() -> Value {
+    let tick = json!({"type": "integer", "minimum": 0});
+    let id_or_null = json!({"type": ["integer", "null"], "minimum": 1});
+    // NaN (an invalid measurement) is sent as null.
+    let column = json!({"type": "array", "items": {"type": ["number", "null"]}});
+    frame(
+        "samples",
+        &[],
+        json!({
+            "experiment_id": id_or_null,
+            "first_tick": tick,
+            "unix_ms": {"type": "number"},
+            "t_s": column,
+            "u_v": column,
+            "y": column,
+            "y_hat": column,
+            "r": column,
+            "alarm": {"type": "array", "items": {"enum": [0, 1]}}
+        }),
+    )
 }
 
 /// The fields of an alarm episode as the alarm log keeps it (`AlarmRecord`).
@@ -115,6 +165,13 @@ pub(super) fn shelving_or_null() -> Value {
 /// a held clearing's `latched`.
 pub(super) const ALARM_OPTIONAL: [&str; 2] = ["closed_by", "latched"];
 
+/// The raises in force: the alarm frames (without `type`) of the alarms raised
+/// now, latched episodes awaiting their acknowledgement included. `hello`'s
+/// `alarms`, and the bus status's `open_alarms`.
+pub(super) fn raises_in_force() -> Value {
+    required_but(&ALARM_OPTIONAL, alarm_fields())
+}
+
 /// The alarm frame's fields (without `type`): also those of the raises in force
 /// in `hello`, and the data of the `alarm.raised` and `alarm.cleared` webhook
 /// events in the OpenAPI document.
@@ -168,4 +225,97 @@ pub(super) fn alarm_event_data(state: &str) -> Value {
             "type": ["integer", "null"], "minimum": 1});
     }
     required_but(optional, fields)
+}
+
+/// The form of a webhook-id, the bus's `Nats-Msg-Id`.
+pub(super) const MSG_ID_PATTERN: &str = "^msg_[0-9a-f]{32}$";
+
+/// An event's body as the webhooks POST it and the bus carries it: its type, when
+/// it happened, and its data.
+pub(super) fn event_body(name: &str, data: Value) -> Value {
+    all_required(json!({
+        "type": {"const": name},
+        "timestamp": {"type": "string", "format": "date-time",
+            "pattern": "^[0-9]{4}-[0-9]{2}-[0-9]{2}T[0-9]{2}:[0-9]{2}:[0-9]{2}\\.[0-9]{3}Z$",
+            "description": "When the event happened (RFC 3339, UTC, milliseconds): the same for every attempt"},
+        "data": data
+    }))
+}
+
+/// One event of the outbox: its type, what it says, and its body's schema.
+pub(super) struct Event {
+    /// `alarm.raised`, …
+    pub name: &'static str,
+    /// What happened, and when it is (not) sent.
+    pub summary: &'static str,
+    /// Its body ([`event_body`]).
+    pub body: Value,
+}
+
+/// The data of `experiment.finished`: how an experiment ended, its scoring.
+fn experiment_finished_data() -> Value {
+    let score = all_required(json!({
+        "period_s": {"type": "number"},
+        "ticks": {"type": "integer", "minimum": 0},
+        "voltage_v": {"type": "number"},
+        "schedule": {"type": "object"},
+        "alarms": {"type": "array", "items": {"type": "object"}},
+        "faults": {"type": "array", "items": {"type": "object"}},
+        "false_alarms": {"type": "integer", "minimum": 0},
+        "false_alarm_starts_s": {"type": "array", "items": {"type": "number"}},
+        "detectors": {"type": "object",
+            "description": "Each [[detectors]] entry's scoring by its name: its alarms with the measurement-invalid ones, the detection of each fault, its false alarms (the fields above are the band's).",
+            "additionalProperties": all_required(json!({
+                "alarms": {"type": "array", "items": {"type": "object"}},
+                "faults": {"type": "array", "items": {"type": "object"}},
+                "false_alarms": {"type": "integer", "minimum": 0},
+                "false_alarm_starts_s": {"type": "array", "items": {"type": "number"}}
+            }))}
+    }));
+    let fields = json!({
+        "id": {"type": "integer", "minimum": 1},
+        "state": {"enum": ["finished", "stopped", "failed", "interrupted", "not_run"]},
+        "message": {"type": ["string", "null"], "description": "how it ended, when not finished"},
+        "score": {"description": "the scoring of a finished run; null otherwise", "oneOf": [score, {"type": "null"}]},
+        "closed_by": {"description": "only for an experiment the daemon ended itself: queued at its shutdown (not_run), or left running or queued by a daemon that died (closed at the next start)", "enum": ["shutdown", "restart"]}
+    });
+    closed(&["id", "state", "message", "score"], fields)
+}
+
+/// The webhook events, one per event type of `motorlab_config::WEBHOOK_EVENTS`:
+/// the OpenAPI document's `webhooks`, and the lab bus's event messages (the bus
+/// carries the same bodies).
+pub(super) fn webhook_events() -> Vec<Event> {
+    let event = |name, summary, data| Event {
+        name,
+        summary,
+        body: event_body(name, data),
+    };
+    vec![
+        event(
+            "alarm.raised",
+            "An alarm was raised: its alarm frame without type. None for an episode raised while alarms are shelved.",
+            alarm_event_data("raised"),
+        ),
+        event(
+            "alarm.cleared",
+            "An alarm cleared, or the daemon closed it (closed_by: a reset, its shutdown, its next start after it died): its alarm frame without type. A latched episode's clearing is sent at its acknowledgement (latched: true). None for an episode raised while alarms are shelved; one raised before the shelving still gets its clearing.",
+            alarm_event_data("cleared"),
+        ),
+        event(
+            "alarm.acknowledged",
+            "An alarm episode was acknowledged (POST /api/alarms/{id}/ack, or one per episode of POST /api/alarms/ack): its record. None for an episode raised while alarms are shelved.",
+            alarm_record(),
+        ),
+        event(
+            "alarm.diagnosed",
+            "A residual alarm's diagnosis was made, 1.5 s after its raise (when the samples after it are in): its record, diagnosis set. After the episode's alarm.raised, and possibly after its alarm.cleared. None for an episode raised while alarms are shelved.",
+            alarm_record(),
+        ),
+        event(
+            "experiment.finished",
+            "An experiment ended, whichever way: exactly one per experiment queued.",
+            experiment_finished_data(),
+        ),
+    ]
 }
