@@ -131,7 +131,7 @@ pub fn document(version: &str) -> Value {
         "info": {
             "title": "motorlab live stream",
             "version": version,
-            "description": "The daemon's WebSocket /ws: JSON text frames, one message per frame, told apart by `type`: hello, samples, alarm, alarm_acknowledged, alarm_diagnosed, shelving, experiment, gap, stopped. On connect a client gets hello, then a backfill (samples, with a gap first when ?since_tick asks for more than is kept), then live frames. Compatibility is additive: fields may be added, none is removed or renamed. The REST API is described in /api/openapi.json; the same Host and Origin rules apply."
+            "description": "The daemon's WebSocket /ws: JSON text frames, one message per frame, told apart by `type`: hello, samples, alarm, alarm_acknowledged, alarm_diagnosed, shelving, experiment, gap, stopped. On connect a client gets hello, then a backfill (samples, with a gap first when ?since_tick asks for more than is kept), then live frames. Compatibility is additive: fields may be added, none is removed or renamed. The REST API is described in /api/openapi.json, the lab bus ([nats]) in /api/asyncapi-bus.json; the same Host and Origin rules apply."
         },
         "defaultContentType": "application/json",
         "channels": {
@@ -178,24 +178,30 @@ pub fn document(version: &str) -> Value {
     })
 }
 
+/// Asserts that `doc` has a message for each of `kinds` and no other, each with a
+/// closed payload whose `type` is its own.
+#[cfg(test)]
+pub(super) fn assert_messages(doc: &Value, kinds: &[&str]) {
+    let messages = doc["components"]["messages"].as_object().unwrap();
+    let mut documented: Vec<&str> = messages.keys().map(String::as_str).collect();
+    documented.sort_unstable();
+    let mut kinds = kinds.to_vec();
+    kinds.sort_unstable();
+    assert_eq!(documented, kinds);
+    for (kind, m) in messages {
+        let schema = m["payload"]["$ref"].as_str().unwrap();
+        let schema = &doc.pointer(&schema[1..]).unwrap();
+        assert_eq!(schema["properties"]["type"]["const"], kind.as_str());
+        assert_eq!(schema["additionalProperties"], false);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     #[test]
     fn a_message_for_every_frame_type() {
-        let doc = document("0");
-        let messages = doc["components"]["messages"].as_object().unwrap();
-        let mut documented: Vec<&str> = messages.keys().map(String::as_str).collect();
-        documented.sort_unstable();
-        let mut types = crate::frames::Frame::TYPES.to_vec();
-        types.sort_unstable();
-        assert_eq!(documented, types);
-        for (kind, m) in messages {
-            let schema = m["payload"]["$ref"].as_str().unwrap();
-            let schema = &doc.pointer(&schema[1..]).unwrap();
-            assert_eq!(schema["properties"]["type"]["const"], kind.as_str());
-            assert_eq!(schema["additionalProperties"], false);
-        }
+        assert_messages(&document("0"), &crate::frames::Frame::TYPES);
     }
 }

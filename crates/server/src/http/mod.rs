@@ -14,6 +14,7 @@ pub mod access;
 pub mod alarms;
 pub mod answers;
 pub mod asyncapi;
+pub mod asyncapi_bus;
 pub mod body;
 pub mod calibration;
 pub mod dashboard;
@@ -149,6 +150,16 @@ pub fn app(d: Arc<Daemon>, web_dir: Option<std::path::PathBuf>) -> Router {
                 "/api/asyncapi.json",
                 get(|State(d): State<Arc<Daemon>>| async move {
                     axum::Json(asyncapi::document(d.version))
+                }),
+            )
+            // The lab bus's (`[nats]`), as public.
+            .route(
+                "/api/asyncapi-bus.json",
+                get(|State(d): State<Arc<Daemon>>| async move {
+                    axum::Json(asyncapi_bus::document(
+                        d.version,
+                        d.setup.config.nats.as_ref(),
+                    ))
                 }),
             )
             .route(

@@ -193,7 +193,7 @@ pub fn document(version: &str, limits: Limits) -> Value {
         "info": {
             "title": "motorlab",
             "version": version,
-            "description": "Model-based fault detection on a DC motor bench: experiments, the residual band, status, recordings, webhook deliveries. Live data: the WebSocket /ws (JSON frames: hello, samples, alarm, alarm_acknowledged, alarm_diagnosed, shelving, experiment, gap, stopped), described in AsyncAPI 3.0 at /api/asyncapi.json. The webhook events the daemon POSTs to each [[webhooks]] endpoint are under webhooks. Every request must name the daemon's own Host (421 otherwise); a change needs Content-Type: application/json when it has a body (415) and, from a browser, the daemon's own origin (403)."
+            "description": "Model-based fault detection on a DC motor bench: experiments, the residual band, status, recordings, webhook deliveries. Live data: the WebSocket /ws (JSON frames: hello, samples, alarm, alarm_acknowledged, alarm_diagnosed, shelving, experiment, gap, stopped), described in AsyncAPI 3.0 at /api/asyncapi.json. The lab bus (a daemon with [nats] puts its events, status and samples on the lab's NATS server): AsyncAPI 3.0 at /api/asyncapi-bus.json. The webhook events the daemon POSTs to each [[webhooks]] endpoint are under webhooks. Every request must name the daemon's own Host (421 otherwise); a change needs Content-Type: application/json when it has a body (415) and, from a browser, the daemon's own origin (403)."
         },
         "components": {
             "securitySchemes": {"bearer": {"type": "http", "scheme": "bearer"}},
@@ -401,6 +401,7 @@ pub fn document(version: &str, limits: Limits) -> Value {
                     mutating_errors(&[("409", "the loop is already running, or a re-arm is under way"), ("503", "the card failed its self-check (the loop stays stopped), or the daemon is shutting down")]))}},
             "/api/openapi.json": {"get": {"summary": "This document", "responses": {"200": ok_json("OpenAPI 3.1", any.clone())}}},
             "/api/asyncapi.json": {"get": {"summary": "The WebSocket /ws's frames", "responses": {"200": ok_json("AsyncAPI 3.0", any.clone())}}},
+            "/api/asyncapi-bus.json": {"get": {"summary": "The lab bus's messages ([nats]): subjects, headers, payloads", "responses": {"200": ok_json("AsyncAPI 3.0", any.clone())}}},
             "/metrics": {"get": {"summary": "Prometheus metrics (among them the gauges motorlab_alarms_open, motorlab_alarms_unacknowledged and motorlab_alarms_shelved)", "responses": {
                 "200": {"description": "text format 0.0.4", "content": {"text/plain": {"schema": {"type": "string"}}}}
             }}}
