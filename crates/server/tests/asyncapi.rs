@@ -74,19 +74,7 @@ async fn wait_frames(frames: &Frames, what: &str, done: impl Fn(&[Value]) -> boo
 
 /// Runs the contract script on `doc` and `frames`: its report, or a panic with it.
 fn check(doc: &Value, frames: &[String]) -> String {
-    motorlab_testkit::node::require_web_package("@asyncapi/parser", "the AsyncAPI tests");
-    let dir = tempfile::tempdir().unwrap();
-    let doc_path = dir.path().join("asyncapi.json");
-    std::fs::write(&doc_path, doc.to_string()).unwrap();
-    let frames_path = dir.path().join("frames.jsonl");
-    std::fs::write(&frames_path, frames.join("\n")).unwrap();
-    motorlab_testkit::node::report(
-        motorlab_testkit::node::node()
-            .arg("contract/asyncapi.mjs")
-            .arg(&doc_path)
-            .args((!frames.is_empty()).then_some(&frames_path)),
-        "the WebSocket contract is broken",
-    )
+    common::asyncapi_contract(&[], doc, frames, "the WebSocket contract is broken")
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -244,14 +232,7 @@ async fn every_frame_the_daemon_sends_is_in_the_document() {
     // The open alarm acknowledged (it stays raised: it does not latch), then the
     // alarms shelved and unshelved.
     let alarm_id = open["alarm_id"].as_i64().expect("a raise names its alarm");
-    let (status, record) = d
-        .send(
-            "POST",
-            &format!("/api/alarms/{alarm_id}/ack"),
-            Some(json!({"by": "t", "comment": "seen"})),
-        )
-        .await;
-    assert_eq!(status, 200, "{record}");
+    d.ack(alarm_id, json!({"by": "t", "comment": "seen"})).await;
     let (status, shelving) = d
         .send(
             "POST",
@@ -309,13 +290,7 @@ async fn every_frame_the_daemon_sends_is_in_the_document() {
                 .to_string()
         })
         .collect();
-    let documented: BTreeSet<String> = doc["components"]["messages"]
-        .as_object()
-        .unwrap()
-        .keys()
-        .cloned()
-        .collect();
-    assert_eq!(seen, documented);
+    assert_eq!(seen, common::documented_messages(&doc));
     println!("{}", check(&doc, &frames));
 }
 
@@ -381,14 +356,7 @@ async fn a_latched_alarm_s_frames_are_in_the_document() {
         hello[0]
     );
 
-    let (status, record) = d
-        .send(
-            "POST",
-            &format!("/api/alarms/{alarm_id}/ack"),
-            Some(json!({"by": "t"})),
-        )
-        .await;
-    assert_eq!(status, 200, "{record}");
+    d.ack(alarm_id, json!({"by": "t"})).await;
     let got = wait_frames(&live, "the held clearing and the acknowledgement", |f| {
         f.iter()
             .any(|a| a["type"] == "alarm" && a["state"] == "cleared" && a["alarm_id"] == alarm_id)

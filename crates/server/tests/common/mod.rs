@@ -196,6 +196,16 @@ impl Daemon {
             .await
     }
 
+    /// Acknowledges alarm episode `id` with `body` (`{"by", "comment"}`), asserting
+    /// 200: its record.
+    pub async fn ack(&self, id: i64, body: Value) -> Value {
+        let (status, record) = self
+            .send("POST", &format!("/api/alarms/{id}/ack"), Some(body))
+            .await;
+        assert_eq!(status, 200, "{record}");
+        record
+    }
+
     /// Queues `schedule` and waits for its end; the final experiment.
     pub async fn run(&self, schedule: Value) -> Value {
         let (status, e) = self.send("POST", "/api/experiments", Some(schedule)).await;
@@ -233,6 +243,34 @@ pub async fn daemon_with(setup: motorlab_config::Setup) -> Daemon {
         http: reqwest::Client::new(),
         dir,
     }
+}
+
+/// Runs the AsyncAPI contract script (`web/contract/asyncapi.mjs`, `args` before
+/// the document: `--bus` for the lab bus's) on `doc` and `lines`, one frame or
+/// bus message a line: its report, or a panic with it headed `failed`.
+pub fn asyncapi_contract(args: &[&str], doc: &Value, lines: &[String], failed: &str) -> String {
+    motorlab_testkit::node::require_web_package("@asyncapi/parser", "the AsyncAPI tests");
+    let dir = tempfile::tempdir().unwrap();
+    let doc_path = dir.path().join("asyncapi.json");
+    std::fs::write(&doc_path, doc.to_string()).unwrap();
+    let lines_path = dir.path().join("lines.jsonl");
+    std::fs::write(&lines_path, lines.join("\n")).unwrap();
+    motorlab_testkit::node::report(
+        motorlab_testkit::node::node()
+            .arg("contract/asyncapi.mjs")
+            .args(args)
+            .arg(&doc_path)
+            .args((!lines.is_empty()).then_some(&lines_path)),
+        failed,
+    )
+}
+
+/// The keys of an AsyncAPI document's messages: the types it documents.
+pub fn documented_messages(doc: &Value) -> std::collections::BTreeSet<String> {
+    doc["components"]["messages"]
+        .as_object()
+        .map(|m| m.keys().cloned().collect())
+        .unwrap_or_default()
 }
 
 /// The default configuration as shipped (paced: experiments take their time).
