@@ -158,7 +158,7 @@ pub fn document(version: &str, nats: Option<&NatsSection>) -> Value {
     messages.push((
         "experiment.started",
         event_body("experiment.started", experiment_started_data()),
-        "An experiment began, taken from the queue (its motor first comes to rest, then its schedule runs): only on the bus, whose experiment.finished follows.",
+        "An experiment began, taken from the queue (its motor first comes to rest, then its schedule runs). Only on the bus: no webhook takes it; its experiment.finished follows.",
         Some(event_headers("experiment.started")),
     ));
     messages.push((
