@@ -47,3 +47,29 @@ pub fn validate(
     }
     Ok(())
 }
+
+/// Checks the bounds of a `--nats-ws` run: as [`validate`], but no slow clients,
+/// and `--clients 0` is a run that only samples the `--pid`s (the baseline a run
+/// with viewers is compared with). `subject` is one NATS subject or pattern.
+pub fn validate_nats(
+    url: &str,
+    clients: u32,
+    subject: &str,
+    seconds: f64,
+    connect_timeout_s: f64,
+) -> Result<(), String> {
+    if clients > MAX_CLIENTS {
+        return Err(format!("--clients {clients}: must be 0 to {MAX_CLIENTS}"));
+    }
+    // One client for the checks that do not depend on the count.
+    validate(url, 1, 0, seconds, connect_timeout_s)?;
+    if subject.is_empty()
+        || subject.split('.').any(str::is_empty)
+        || subject.chars().any(|c| c.is_whitespace() || c.is_control())
+    {
+        return Err(format!(
+            "--subject {subject:?}: must be a NATS subject, tokens separated by '.', without spaces"
+        ));
+    }
+    Ok(())
+}

@@ -11,7 +11,10 @@
 //!   time by [`ClientStats::on_text`];
 //! - [`parse_proc_stat`], [`parse_vm_rss_kib`], [`parse_max_open_files`],
 //!   [`parse_clk_tck`] and [`ProcSampler`]: the daemon's CPU and RSS from `/proc`;
-//! - [`Report`]: the figures of a run, as text ([`Report::to_text`]) or JSON (serde).
+//! - [`Report`]: the figures of a run, as text ([`Report::to_text`]) or JSON (serde);
+//! - with `--nats-ws`, viewers of the lab bus on nats-server's WebSocket listener:
+//!   [`NatsParser`] and [`NatsSession`], the NATS protocol over the WebSocket's
+//!   bytes, and [`NatsReport`], their figures and every sampled process's.
 
 #![forbid(unsafe_code)]
 
@@ -19,6 +22,8 @@ mod args;
 mod continuity;
 mod frames;
 mod latency;
+mod nats;
+mod nats_report;
 mod procfs;
 mod report;
 
@@ -26,6 +31,8 @@ pub use args::*;
 pub use continuity::*;
 pub use frames::*;
 pub use latency::*;
+pub use nats::*;
+pub use nats_report::*;
 pub use procfs::*;
 pub use report::*;
 
@@ -452,6 +459,21 @@ mod tests {
         assert!(validate("ws://h/ws", 2, 0, 3600.5, 5.0).is_err());
         assert!(validate("ws://h/ws", 2, 0, f64::NAN, 5.0).is_err());
         assert!(validate("ws://h/ws", 2, 0, 1.0, 0.0).is_err());
+    }
+
+    #[test]
+    fn nats_validation_bounds() {
+        let ok = |clients, subject| validate_nats("ws://127.0.0.1:1", clients, subject, 1.0, 5.0);
+        // 0 viewers: the baseline that only samples the processes.
+        assert!(ok(0, "motorlab.>").is_ok());
+        assert!(ok(10_000, "motorlab.*.alarm").is_ok());
+        assert!(ok(10_001, "motorlab.>").unwrap_err().contains("0 to 10000"));
+        for bad in ["", "motorlab..x", "motorlab.", "a b", "a\tb"] {
+            assert!(ok(1, bad).unwrap_err().starts_with("--subject"), "{bad:?}");
+        }
+        assert!(validate_nats("wss://h", 1, "s", 1.0, 5.0).is_err());
+        assert!(validate_nats("ws://h", 1, "s", 0.0, 5.0).is_err());
+        assert!(validate_nats("ws://h", 1, "s", 1.0, 61.0).is_err());
     }
 
     #[test]

@@ -194,14 +194,15 @@ pub struct RunParams {
     pub seconds: f64,
 }
 
-fn disconnect_summary<'a>(clients: impl Iterator<Item = &'a ClientResult>) -> DisconnectSummary {
+/// The disconnects of some clients: one entry per client, its disconnect if any.
+pub(crate) fn disconnect_summary<'a>(
+    clients: impl Iterator<Item = Option<&'a Disconnect>>,
+) -> DisconnectSummary {
     let mut n = 0;
     let mut d: Vec<&Disconnect> = Vec::new();
     for c in clients {
         n += 1;
-        if let Some(x) = &c.disconnect {
-            d.push(x);
-        }
+        d.extend(c);
     }
     d.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
     let times: Vec<f64> = d.iter().map(|x| x.at_s).collect();
@@ -212,6 +213,47 @@ fn disconnect_summary<'a>(clients: impl Iterator<Item = &'a ClientResult>) -> Di
         median_s: percentile(&times, 0.5),
         last_s: times.last().copied(),
         first_reason: d.first().map(|x| x.reason.clone()),
+    }
+}
+
+/// The connections of a run: `requested` clients, whose outcomes are `outcomes`
+/// (`reading` and `slow` of the connected ones), `aborted` of which had no result.
+pub(crate) fn connect_summary<'a>(
+    requested: u64,
+    outcomes: impl Iterator<Item = &'a ConnectOutcome>,
+    reading: u64,
+    slow: u64,
+    aborted: u64,
+) -> ConnectSummary {
+    let mut connect_ms = Vec::new();
+    let mut errors: BTreeMap<&str, u64> = BTreeMap::new();
+    for o in outcomes {
+        match o {
+            ConnectOutcome::Connected { ms } => connect_ms.push(*ms),
+            ConnectOutcome::Failed { error } => *errors.entry(error.as_str()).or_default() += 1,
+        }
+    }
+    connect_ms.sort_by(f64::total_cmp);
+    let mut errors: Vec<ErrorCount> = errors
+        .into_iter()
+        .map(|(e, n)| ErrorCount {
+            error: e.to_owned(),
+            count: n,
+        })
+        .collect();
+    errors.sort_by(|a, b| b.count.cmp(&a.count).then_with(|| a.error.cmp(&b.error)));
+    errors.truncate(5);
+    let connected = reading + slow;
+    ConnectSummary {
+        requested,
+        connected,
+        failed: requested.saturating_sub(connected),
+        reading,
+        slow,
+        ms_p50: percentile(&connect_ms, 0.5),
+        ms_max: connect_ms.last().copied(),
+        errors,
+        aborted,
     }
 }
 
@@ -227,30 +269,6 @@ impl Report {
         daemon: Option<DaemonSummary>,
     ) -> Report {
         let connected = |c: &&ClientResult| matches!(c.connect, ConnectOutcome::Connected { .. });
-        let mut connect_ms: Vec<f64> = results
-            .iter()
-            .filter_map(|c| match c.connect {
-                ConnectOutcome::Connected { ms } => Some(ms),
-                ConnectOutcome::Failed { .. } => None,
-            })
-            .collect();
-        connect_ms.sort_by(f64::total_cmp);
-        let mut errors: BTreeMap<&str, u64> = BTreeMap::new();
-        for c in results {
-            if let ConnectOutcome::Failed { error } = &c.connect {
-                *errors.entry(error.as_str()).or_default() += 1;
-            }
-        }
-        let mut errors: Vec<ErrorCount> = errors
-            .into_iter()
-            .map(|(e, n)| ErrorCount {
-                error: e.to_owned(),
-                count: n,
-            })
-            .collect();
-        errors.sort_by(|a, b| b.count.cmp(&a.count).then_with(|| a.error.cmp(&b.error)));
-        errors.truncate(5);
-
         let reading: Vec<&ClientResult> = results
             .iter()
             .filter(connected)
@@ -261,7 +279,6 @@ impl Report {
             .filter(connected)
             .filter(|c| c.slow)
             .collect();
-        let n_connected = (reading.len() + slow.len()) as u64;
 
         let mut frames = FrameCounts::default();
         let mut lost = LossSummary {
@@ -308,25 +325,21 @@ impl Report {
             slow_clients: params.slow,
             seconds: params.seconds,
             duration_s,
-            connect: ConnectSummary {
-                requested: params.clients,
-                connected: n_connected,
-                failed: params.clients.saturating_sub(n_connected),
-                reading: reading.len() as u64,
-                slow: slow.len() as u64,
-                ms_p50: percentile(&connect_ms, 0.5),
-                ms_max: connect_ms.last().copied(),
-                errors,
+            connect: connect_summary(
+                params.clients,
+                results.iter().map(|c| &c.connect),
+                reading.len() as u64,
+                slow.len() as u64,
                 aborted,
-            },
+            ),
             frames,
             samples,
             latency_ms: latency.summary(),
             lost,
             gaps,
             disconnects: Disconnects {
-                reading: disconnect_summary(reading.iter().copied()),
-                slow: disconnect_summary(slow.iter().copied()),
+                reading: disconnect_summary(reading.iter().map(|c| c.disconnect.as_ref())),
+                slow: disconnect_summary(slow.iter().map(|c| c.disconnect.as_ref())),
             },
             daemon,
         }
