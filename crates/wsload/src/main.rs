@@ -1,10 +1,14 @@
 //! `motorlab-wsload`: opens N WebSocket clients on motorlab's stream for S seconds and
 //! reports what they got (latency, samples, losses, disconnects) and, with `--pid`, the
-//! daemon's CPU and RSS. It measures, it does not judge: exit status 0 whenever the
-//! run completed, 1 with one error line when the arguments are bad or no client could
-//! connect.
+//! daemon's CPU and RSS. With `--nats-ws`, the N clients are instead viewers of the
+//! lab bus on nats-server's WebSocket listener ([`nats_client`]). It measures, it does
+//! not judge: exit status 0 whenever the run completed, 1 with one error line when the
+//! arguments are bad or no client could connect.
 
 #![forbid(unsafe_code)]
+
+// The binary's half of `--nats-ws` (the protocol and the figures are the library's).
+mod nats_client;
 
 use std::process::ExitCode;
 use std::sync::Arc;
@@ -14,9 +18,9 @@ use clap::Parser;
 use clap::error::ErrorKind;
 use futures_util::{SinkExt, StreamExt};
 use motorlab_wsload::{
-    ClientResult, ClientStats, ConnectOutcome, Disconnect, LatencyHistogram, ProcSampler, Report,
-    RunParams, SPARE_FDS, parse_clk_tck, parse_max_open_files, parse_proc_stat, parse_vm_rss_kib,
-    validate,
+    ClientResult, ClientStats, ConnectOutcome, Disconnect, LatencyHistogram, NatsReport,
+    ProcSampler, Report, RunParams, SPARE_FDS, parse_clk_tck, parse_max_open_files,
+    parse_proc_stat, parse_vm_rss_kib, validate,
 };
 use tokio::net::TcpStream;
 use tokio::sync::Semaphore;
@@ -39,14 +43,16 @@ const CONNECT_CONCURRENCY: usize = 256;
 
 /// Load tool for motorlab's WebSocket stream: N concurrent clients for S seconds;
 /// reports sample-to-client latency, samples, lost samples, gaps, server disconnects
-/// and (with --pid) the daemon's CPU and RSS.
+/// and (with --pid) the daemon's CPU and RSS. With --nats-ws: N viewers of the lab bus
+/// speaking NATS over nats-server's WebSocket listener.
 #[derive(Debug, Parser)]
 #[command(name = "motorlab-wsload", version)]
 struct Cli {
     /// The daemon's stream.
     #[arg(long, default_value = "ws://127.0.0.1:8080/ws")]
     url: String,
-    /// Clients to open (1 to 10000), slow ones included.
+    /// Clients to open (1 to 10000), slow ones included; with --nats-ws, viewers (0
+    /// to 10000: 0 only samples the --pid and --also-pid processes).
     #[arg(long, default_value_t = 1)]
     clients: u32,
     /// Run length in seconds (more than 0, at most 3600).
@@ -65,6 +71,39 @@ struct Cli {
     /// Print one JSON object instead of the text report.
     #[arg(long)]
     json: bool,
+    /// Viewers of the lab bus instead of the daemon's stream: nats-server's WebSocket
+    /// listener (ws://HOST:PORT); each viewer speaks NATS and subscribes to --subject.
+    #[arg(long, value_name = "URL", conflicts_with_all = ["url", "slow"])]
+    nats_ws: Option<String>,
+    /// With --nats-ws: the subject (or wildcard) every viewer subscribes to.
+    #[arg(long, default_value = "motorlab.>", requires = "nats_ws")]
+    subject: String,
+    /// With --nats-ws: another process to sample as --pid is (nats-server, say); may
+    /// be given several times.
+    #[arg(long, value_name = "PID", requires = "nats_ws")]
+    also_pid: Vec<u32>,
+}
+
+/// What a run reports, in either mode.
+enum Output {
+    Ws(Report),
+    Nats(NatsReport),
+}
+
+impl Output {
+    fn json(&self) -> serde_json::Result<String> {
+        match self {
+            Output::Ws(r) => serde_json::to_string(r),
+            Output::Nats(r) => serde_json::to_string(r),
+        }
+    }
+
+    fn text(&self) -> String {
+        match self {
+            Output::Ws(r) => r.to_text(),
+            Output::Nats(r) => r.to_text(),
+        }
+    }
 }
 
 fn main() -> ExitCode {
@@ -84,10 +123,14 @@ fn main() -> ExitCode {
             return ExitCode::FAILURE;
         }
     };
-    match run(&cli) {
+    let ran = match &cli.nats_ws {
+        Some(url) => nats_client::run(&cli, url).map(Output::Nats),
+        None => run(&cli).map(Output::Ws),
+    };
+    match ran {
         Ok(report) => {
             if cli.json {
-                match serde_json::to_string(&report) {
+                match report.json() {
                     Ok(s) => println!("{s}"),
                     Err(e) => {
                         eprintln!("motorlab-wsload: error: cannot write the report: {e}");
@@ -95,7 +138,7 @@ fn main() -> ExitCode {
                     }
                 }
             } else {
-                print!("{}", report.to_text());
+                print!("{}", report.text());
             }
             ExitCode::SUCCESS
         }
@@ -120,19 +163,7 @@ fn run(cli: &Cli) -> Result<Report, String> {
         .as_str()
         .into_client_request()
         .map_err(|e| format!("{}: {e}", cli.url))?;
-    if let Some(limit) = std::fs::read_to_string("/proc/self/limits")
-        .ok()
-        .as_deref()
-        .and_then(parse_max_open_files)
-    {
-        let need = u64::from(cli.clients) + SPARE_FDS;
-        if limit < need {
-            return Err(format!(
-                "the open-file limit is {limit}, too low for {} clients (needs about {need}): raise it (ulimit -n)",
-                cli.clients
-            ));
-        }
-    }
+    check_open_files(cli.clients)?;
     let daemon = match cli.pid {
         Some(pid) => {
             read_proc(pid).map_err(|e| format!("--pid {pid}: {e}"))?;
@@ -156,6 +187,23 @@ fn run(cli: &Cli) -> Result<Report, String> {
         return Err(format!("no client could connect to {}: {why}", cli.url));
     }
     Ok(report)
+}
+
+/// Refuses a run whose clients would not fit under the open-file limit.
+fn check_open_files(clients: u32) -> Result<(), String> {
+    if let Some(limit) = std::fs::read_to_string("/proc/self/limits")
+        .ok()
+        .as_deref()
+        .and_then(parse_max_open_files)
+    {
+        let need = u64::from(clients) + SPARE_FDS;
+        if limit < need {
+            return Err(format!(
+                "the open-file limit is {limit}, too low for {clients} clients (needs about {need}): raise it (ulimit -n)"
+            ));
+        }
+    }
+    Ok(())
 }
 
 /// Ticks per second of /proc/PID/stat's CPU times: `getconf CLK_TCK`, else 100 (the

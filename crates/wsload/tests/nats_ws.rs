@@ -1,0 +1,211 @@
+//! End-to-end: `motorlab-wsload --nats-ws` against a real nats-server (Debian's,
+//! started by `motorlab_testkit::nats` on loopback ports with its WebSocket
+//! listener), with the messages published by nats-py, an independent client: core
+//! messages, a JetStream message with headers (delivered as `HMSG`), and one large
+//! enough to come in several pieces. The tool's JSON report must count each of them
+//! once per viewer, and sample nats-server's CPU and RSS.
+
+use std::io::Read;
+use std::process::{Child, Command, Stdio};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use motorlab_testkit::nats::{self, Auth, NatsServer};
+use serde_json::Value;
+
+/// How long the tool may take past its `--seconds` (its grace is 2 s).
+const SLACK: Duration = Duration::from_secs(20);
+
+/// The tool, running, its output read by threads (so a full pipe never stalls it).
+struct Tool {
+    child: Child,
+    out: JoinHandle<String>,
+    err: JoinHandle<String>,
+}
+
+impl Tool {
+    fn start(args: &[&str]) -> Tool {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_motorlab-wsload"))
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let read = |mut r: Box<dyn Read + Send>| {
+            std::thread::spawn(move || {
+                let mut s = String::new();
+                let _ = r.read_to_string(&mut s);
+                s
+            })
+        };
+        let out = read(Box::new(child.stdout.take().unwrap()));
+        let err = read(Box::new(child.stderr.take().unwrap()));
+        Tool { child, out, err }
+    }
+
+    /// Waits for the exit, at most `limit` (then kills it and fails); the exit
+    /// code, stdout and stderr.
+    fn finish(mut self, limit: Duration) -> (Option<i32>, String, String) {
+        let t0 = Instant::now();
+        let status = loop {
+            if let Some(st) = self.child.try_wait().unwrap() {
+                break st;
+            }
+            if t0.elapsed() > limit {
+                let _ = self.child.kill();
+                let _ = self.child.wait();
+                panic!("motorlab-wsload still running after {limit:?}");
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        (
+            status.code(),
+            self.out.join().unwrap(),
+            self.err.join().unwrap(),
+        )
+    }
+}
+
+fn json_of(stdout: &str) -> Value {
+    serde_json::from_str(stdout.trim())
+        .unwrap_or_else(|e| panic!("not one JSON object ({e}): {stdout}"))
+}
+
+/// Waits until the server has `n` clients subscribed to `subject` (its `/connz`
+/// says so), at most 20 s.
+fn wait_subscribed(server: &NatsServer, n: usize, subject: &str) {
+    let t0 = Instant::now();
+    loop {
+        let connz = server.monitor_json("/connz?subs=1");
+        let subscribed = connz["connections"].as_array().map_or(0, |cs| {
+            cs.iter()
+                .filter(|c| {
+                    c["subscriptions_list"]
+                        .as_array()
+                        .is_some_and(|s| s.iter().any(|s| s == subject))
+                })
+                .count()
+        });
+        if subscribed >= n {
+            return;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "{subscribed} of {n} viewers subscribed: {connz}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+#[test]
+fn viewers_count_every_message_of_a_real_nats_server() {
+    let server = NatsServer::builder().websocket(true).start();
+    let ws = server.ws_url().unwrap();
+    let server_pid = server.pid().unwrap().to_string();
+    let tool = Tool::start(&[
+        "--nats-ws",
+        &ws,
+        "--clients",
+        "3",
+        "--seconds",
+        "4",
+        "--also-pid",
+        &server_pid,
+        "--json",
+    ]);
+    wait_subscribed(&server, 3, "motorlab.>");
+    nats::python(
+        &server.url(),
+        &Auth::None,
+        "
+        await js.add_stream(name='motorlab_events', subjects=['motorlab.*.alarm'])
+        for i in range(5):
+            body = {'type': 'samples_minmax', 'unix_ms': time.time() * 1000.0}
+            await nc.publish('motorlab.b1.samples', json.dumps(body).encode())
+        await js.publish('motorlab.b1.alarm', b'{}', headers={'Nats-Msg-Id': 'a-1'})
+        await nc.publish('motorlab.b1.status', b'x' * 300000)
+        await nc.publish('elsewhere.b1.status', b'not for the viewers')
+        ",
+    );
+    let (code, out, err) = tool.finish(Duration::from_secs(4) + SLACK);
+    assert_eq!(code, Some(0), "stderr: {err}");
+    let r = json_of(&out);
+    assert_eq!(r["connect"]["connected"], 3, "{r}");
+    assert_eq!(r["subscribed"], 3, "{r}");
+    let m = &r["messages"];
+    assert_eq!(m["total"], 3 * 7, "{r}");
+    assert_eq!(
+        (m["per_client_min"].clone(), m["per_client_max"].clone()),
+        (7.into(), 7.into())
+    );
+    assert_eq!(m["by_kind"]["samples"], 15, "{r}");
+    assert_eq!(m["by_kind"]["alarm"], 3, "{r}");
+    assert_eq!(m["by_kind"]["status"], 3, "{r}");
+    assert_eq!(
+        m["with_headers"], 3,
+        "the JetStream message comes as HMSG: {r}"
+    );
+    assert!(
+        r["bytes"]["payload_total"].as_u64().unwrap() >= 3 * 300_000,
+        "{r}"
+    );
+    assert_eq!(r["samples_latency_ms"]["frames"], 15, "{r}");
+    assert_eq!(r["server_errors"]["clients"], 0, "{r}");
+    assert_eq!(r["disconnects"]["disconnected"], 0, "{r}");
+    let p = &r["processes"][0];
+    assert_eq!(p["name"], "nats-server", "{r}");
+    assert_eq!(p["role"], "also-pid", "{r}");
+    assert!(p["samples"].as_u64().unwrap() >= 2, "{r}");
+}
+
+#[test]
+fn no_viewers_only_samples_the_processes() {
+    let server = NatsServer::builder().websocket(true).start();
+    let ws = server.ws_url().unwrap();
+    let pid = server.pid().unwrap().to_string();
+    let (code, out, err) = Tool::start(&[
+        "--nats-ws",
+        &ws,
+        "--clients",
+        "0",
+        "--seconds",
+        "1",
+        "--pid",
+        &pid,
+    ])
+    .finish(Duration::from_secs(1) + SLACK);
+    assert_eq!(code, Some(0), "stderr: {err}");
+    assert!(
+        out.contains("viewers     0 requested: 0 connected"),
+        "{out}"
+    );
+    assert!(
+        out.contains(&format!("process     nats-server pid {pid} (pid): CPU avg")),
+        "{out}"
+    );
+}
+
+#[test]
+fn nats_options_are_refused_outside_their_mode() {
+    for args in [
+        &["--subject", "motorlab.>"][..],
+        &["--also-pid", "1"],
+        &["--nats-ws", "ws://127.0.0.1:1", "--slow", "1"],
+        &[
+            "--nats-ws",
+            "ws://127.0.0.1:1",
+            "--url",
+            "ws://127.0.0.1:2/ws",
+        ],
+        &["--nats-ws", "http://127.0.0.1:1"],
+        &["--nats-ws", "ws://127.0.0.1:1", "--subject", "a b"],
+    ] {
+        let (code, out, err) = Tool::start(args).finish(SLACK);
+        assert_eq!(code, Some(1), "{args:?}: {out}");
+        assert!(
+            err.starts_with("motorlab-wsload: error: ") && err.lines().count() == 1,
+            "{args:?}: {err}"
+        );
+    }
+}
