@@ -31,9 +31,13 @@ fi
 tmp="$(mktemp -d)"
 daemon_pid=""
 nats_pid=""
+# Each step whatever the one before did (an exit status of a stopped process is
+# no reason to leave the others running or the directory behind).
 cleanup() {
-    [ -n "$daemon_pid" ] && kill -TERM "$daemon_pid" 2>/dev/null && wait "$daemon_pid" 2>/dev/null
-    [ -n "$nats_pid" ] && kill -TERM "$nats_pid" 2>/dev/null && wait "$nats_pid" 2>/dev/null
+    set +e
+    for pid in $daemon_pid $nats_pid; do
+        kill -TERM "$pid" 2>/dev/null && wait "$pid" 2>/dev/null
+    done
     rm -rf "$tmp"
 }
 trap cleanup EXIT
