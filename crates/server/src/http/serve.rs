@@ -122,6 +122,11 @@ pub(crate) async fn serve(
         };
         // Best effort: without it a connection only buffers more.
         let _ = socket2::SockRef::from(&tcp).set_send_buffer_size(SEND_BUFFER_BYTES);
+        // No Nagle: an alarm frame is small and must leave at once. With Nagle on,
+        // a frame written while the previous one is unacknowledged waits for the
+        // client's delayed ACK (40 ms on Linux): the bus benchmark's WebSocket peer
+        // had p50 0.7 ms and p99 40.5 ms from exactly that.
+        let _ = tcp.set_nodelay(true);
         let Ok(permit) = Arc::clone(&permits).try_acquire_owned() else {
             let log = Arc::clone(&last_refusal_log);
             tasks.spawn(refuse(tcp, peer, max_connections, log));
