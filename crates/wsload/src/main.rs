@@ -29,6 +29,28 @@ use tokio_tungstenite::tungstenite::Message;
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 use tokio_tungstenite::{MaybeTlsStream, WebSocketStream, connect_async};
 
+/// Each client task's result, waiting for it until `hard_end` at the latest (a
+/// task still running then is aborted), and how many gave none.
+pub(crate) async fn join_by<T>(
+    handles: Vec<tokio::task::JoinHandle<T>>,
+    hard_end: Instant,
+) -> (Vec<T>, u64) {
+    let mut results = Vec::with_capacity(handles.len());
+    let mut aborted = 0;
+    for h in handles {
+        let abort = h.abort_handle();
+        match timeout_at(hard_end, h).await {
+            Ok(Ok(r)) => results.push(r),
+            Ok(Err(_)) => aborted += 1,
+            Err(_) => {
+                abort.abort();
+                aborted += 1;
+            }
+        }
+    }
+    (results, aborted)
+}
+
 /// How often the daemon's /proc files are read, and how often a slow client probes
 /// its connection with a ping.
 const SAMPLE_PERIOD: Duration = Duration::from_millis(500);
@@ -269,19 +291,7 @@ async fn run_async(cli: &Cli, daemon: Option<(u32, u64)>) -> Report {
         })
         .collect();
     let hard_end = deadline + GRACE;
-    let mut results = Vec::with_capacity(handles.len());
-    let mut aborted = 0;
-    for h in handles {
-        let abort = h.abort_handle();
-        match timeout_at(hard_end, h).await {
-            Ok(Ok(r)) => results.push(r),
-            Ok(Err(_)) => aborted += 1,
-            Err(_) => {
-                abort.abort();
-                aborted += 1;
-            }
-        }
-    }
+    let (results, aborted) = join_by(handles, hard_end).await;
     let duration_s = (Instant::now() - start).as_secs_f64();
     let daemon = match sampler {
         Some(h) => match timeout_at(hard_end, h).await {

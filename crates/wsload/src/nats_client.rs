@@ -111,19 +111,7 @@ async fn run_async(
         .map(|_| tokio::spawn(viewer(Arc::clone(&shared))))
         .collect();
     let hard_end = deadline + GRACE;
-    let mut results = Vec::with_capacity(handles.len());
-    let mut aborted = 0;
-    for h in handles {
-        let abort = h.abort_handle();
-        match timeout_at(hard_end, h).await {
-            Ok(Ok(r)) => results.push(r),
-            Ok(Err(_)) => aborted += 1,
-            Err(_) => {
-                abort.abort();
-                aborted += 1;
-            }
-        }
-    }
+    let (results, aborted) = crate::join_by(handles, hard_end).await;
     let duration_s = (Instant::now() - start).as_secs_f64();
     let mut sampled = Vec::new();
     for (role, name, h) in samplers {

@@ -202,9 +202,7 @@ impl NatsReport {
 
     /// The readable report.
     pub fn to_text(&self) -> String {
-        fn o(v: Option<f64>, prec: usize) -> String {
-            v.map_or_else(|| "-".to_owned(), |v| format!("{v:.prec$}"))
-        }
+        use crate::report::o;
         fn u(v: Option<u64>) -> String {
             v.map_or_else(|| "-".to_owned(), |v| v.to_string())
         }
@@ -220,22 +218,7 @@ impl NatsReport {
             "viewers     {} requested: {} connected, {} subscribed, {} failed",
             c.requested, c.connected, self.subscribed, c.failed
         );
-        let _ = writeln!(
-            t,
-            "connect     p50 {} ms, max {} ms",
-            o(c.ms_p50, 1),
-            o(c.ms_max, 1)
-        );
-        for e in &c.errors {
-            let _ = writeln!(t, "  error     {} x {}", e.count, e.error);
-        }
-        if c.aborted > 0 {
-            let _ = writeln!(
-                t,
-                "  aborted   {} viewer tasks did not stop in time",
-                c.aborted
-            );
-        }
+        c.write_text(&mut t, "viewer");
         let m = &self.messages;
         let k = &m.by_kind;
         let _ = writeln!(

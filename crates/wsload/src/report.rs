@@ -84,6 +84,34 @@ pub struct ConnectSummary {
     pub aborted: u64,
 }
 
+/// An optional figure for a text report: `-` when there is none.
+pub(crate) fn o(v: Option<f64>, prec: usize) -> String {
+    v.map_or_else(|| "-".to_owned(), |v| format!("{v:.prec$}"))
+}
+
+impl ConnectSummary {
+    /// Its lines of a text report: connect times, each error, aborted tasks
+    /// (`who`: "client", "viewer").
+    pub(crate) fn write_text(&self, t: &mut String, who: &str) {
+        let _ = writeln!(
+            t,
+            "connect     p50 {} ms, max {} ms",
+            o(self.ms_p50, 1),
+            o(self.ms_max, 1)
+        );
+        for e in &self.errors {
+            let _ = writeln!(t, "  error     {} x {}", e.count, e.error);
+        }
+        if self.aborted > 0 {
+            let _ = writeln!(
+                t,
+                "  aborted   {} {who} tasks did not stop in time",
+                self.aborted
+            );
+        }
+    }
+}
+
 /// Samples received by the connected reading clients.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct SampleSummary {
@@ -347,9 +375,6 @@ impl Report {
 
     /// The readable report.
     pub fn to_text(&self) -> String {
-        fn o(v: Option<f64>, prec: usize) -> String {
-            v.map_or_else(|| "-".to_owned(), |v| format!("{v:.prec$}"))
-        }
         fn d(s: &DisconnectSummary) -> String {
             let mut t = format!("{} of {}", s.disconnected, s.clients);
             if s.disconnected > 0 {
@@ -376,22 +401,7 @@ impl Report {
             "clients     {} requested ({} slow): {} connected ({} reading, {} slow), {} failed",
             c.requested, self.slow_clients, c.connected, c.reading, c.slow, c.failed
         );
-        let _ = writeln!(
-            t,
-            "connect     p50 {} ms, max {} ms",
-            o(c.ms_p50, 1),
-            o(c.ms_max, 1)
-        );
-        for e in &c.errors {
-            let _ = writeln!(t, "  error     {} x {}", e.count, e.error);
-        }
-        if c.aborted > 0 {
-            let _ = writeln!(
-                t,
-                "  aborted   {} client tasks did not stop in time",
-                c.aborted
-            );
-        }
+        c.write_text(&mut t, "client");
         let f = &self.frames;
         let _ = writeln!(
             t,
