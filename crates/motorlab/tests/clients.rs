@@ -224,6 +224,11 @@ struct Daemon {
 
 impl Daemon {
     fn start(dir: &Path, webhook_url: Option<&str>) -> Daemon {
+        Daemon::start_with(dir, webhook_url, "")
+    }
+
+    /// [`Daemon::start`] with `extra` appended to its configuration.
+    fn start_with(dir: &Path, webhook_url: Option<&str>, extra: &str) -> Daemon {
         let default = std::fs::read_to_string(repo("config/default.toml")).unwrap();
         assert!(
             default.contains("[loop]\n") && !default.contains("[server]"),
@@ -237,6 +242,7 @@ impl Daemon {
                  events = [\"alarm.raised\", \"alarm.cleared\"]\ndetectors = [\"band\"]\ntimeout_s = 5\n"
             ));
         }
+        config.push_str(extra);
         let path = dir.join("motorlab.toml");
         std::fs::write(&path, config).unwrap();
         let mut cmd = command(env!("CARGO_BIN_EXE_motorlab"));
@@ -661,4 +667,137 @@ fn receiver_verifies_the_daemons_alarm_webhooks_and_rejects_forged_ones() {
         std::thread::sleep(Duration::from_millis(50));
     }
     drop(daemon);
+}
+
+#[test]
+fn lab_alarms_prints_every_benchs_alarms_live_then_as_history() {
+    require_tools();
+    let nats = motorlab_testkit::nats::NatsServer::start();
+    let dir = tempfile::tempdir().unwrap();
+    let daemon = Daemon::start_with(
+        dir.path(),
+        None,
+        &format!("\n[nats]\nurl = \"{}\"\nbench = \"bench-7\"\n", nats.url()),
+    );
+    // The bench is on the bus (its status in the bucket) before the follower looks.
+    let since = std::time::Instant::now();
+    while daemon.get("/api/status")["bus"]["status_sent"]
+        .as_u64()
+        .unwrap_or(0)
+        == 0
+    {
+        assert!(
+            since.elapsed() < Duration::from_secs(60),
+            "the bench never reached the bus"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let mut live = Proc::spawn(
+        "lab_alarms.py",
+        python("lab_alarms.py").args([
+            &nats.url(),
+            "--history",
+            "0",
+            "--count",
+            "3",
+            "--timeout",
+            CLIENT_TIMEOUT,
+        ]),
+        dir.path(),
+    );
+    let hello = live.expect_line("the connected line", |l| l.starts_with("connected to "));
+    assert_eq!(
+        hello,
+        format!(
+            "connected to {}: stream motorlab_events (0 events); benches: bench-7 monitoring",
+            nats.url()
+        )
+    );
+    daemon.queue_abrupt();
+    let mut raised = Vec::new();
+    for _ in 0..3 {
+        raised.push(live.expect_line("a raise", |l| l.starts_with("bench-7 alarm ")));
+    }
+    raised.sort();
+    let mut detectors: Vec<&str> = raised
+        .iter()
+        .map(|line| {
+            let (_, after) = line
+                .split_once(" raised by ")
+                .unwrap_or_else(|| panic!("{line}"));
+            let (detector, rest) = after.split_once(", ").unwrap();
+            assert!(rest.starts_with("upper side, residual +0."), "{line}");
+            detector
+        })
+        .collect();
+    detectors.sort();
+    assert_eq!(detectors, ["band", "cusum", "ramp"], "{raised:?}");
+    assert!(
+        live.finish().success(),
+        "exits 0 after --count: {}",
+        live.transcript()
+    );
+
+    // A late follower gets them from the stream.
+    let mut late = Proc::spawn(
+        "lab_alarms.py --history",
+        python("lab_alarms.py").args([&nats.url(), "--history", "100", "--timeout", "1"]),
+        dir.path(),
+    );
+    late.expect_line("the connected line", |l| l.starts_with("connected to "));
+    let mut history = Vec::new();
+    for _ in 0..3 {
+        history.push(late.expect_line("a raise in the history", |l| {
+            l.starts_with("history: bench-7 alarm ") && l.contains(" raised by ")
+        }));
+    }
+    history.sort();
+    let history: Vec<String> = history
+        .iter()
+        .map(|l| l["history: ".len()..].to_string())
+        .collect();
+    assert_eq!(history, raised, "the same raises, once each");
+    assert!(late.finish().success(), "{}", late.transcript());
+}
+
+#[test]
+fn lab_alarms_names_the_server_it_cannot_reach_or_that_refuses_it() {
+    require_tools();
+    let dir = tempfile::tempdir().unwrap();
+    let nobody = format!("nats://127.0.0.1:{}", free_port());
+    let mut f = Proc::spawn(
+        "lab_alarms.py (nobody listening)",
+        python("lab_alarms.py").args([&nobody, "--timeout", "5"]),
+        dir.path(),
+    );
+    assert_eq!(f.finish().code(), Some(1), "{}", f.transcript());
+    let err = f.stderr_text();
+    assert!(
+        err.starts_with(&format!("lab_alarms: cannot connect to {nobody}: ")),
+        "{err}"
+    );
+
+    let nats = motorlab_testkit::nats::NatsServer::builder()
+        .user("viewer", "viewer-secret")
+        .start();
+    let mut f = Proc::spawn(
+        "lab_alarms.py (wrong password)",
+        python("lab_alarms.py").args([
+            &nats.url(),
+            "--user",
+            "viewer",
+            "--password",
+            "nope",
+            "--timeout",
+            "5",
+        ]),
+        dir.path(),
+    );
+    assert_eq!(f.finish().code(), Some(1), "{}", f.transcript());
+    let err = f.stderr_text();
+    assert!(
+        err.starts_with(&format!("lab_alarms: cannot connect to {}: ", nats.url()))
+            && err.to_lowercase().contains("authorization violation"),
+        "{err}"
+    );
 }
