@@ -135,16 +135,7 @@ pub fn app(d: Arc<Daemon>, web_dir: Option<std::path::PathBuf>) -> Router {
             .route(
                 "/api/openapi.json",
                 get(|State(d): State<Arc<Daemon>>| async move {
-                    let limits = openapi::Limits {
-                        period_s: d.period_s,
-                        max_voltage_v: d
-                            .setup
-                            .config
-                            .loop_
-                            .max_voltage_v
-                            .unwrap_or(motorlab_config::OUTPUT_RANGE.max_v),
-                    };
-                    axum::Json(openapi::document(d.version, limits))
+                    axum::Json(openapi::document(d.version, limits(&d)))
                 }),
             )
             // The WebSocket's counterpart of openapi.json, as public.
@@ -228,6 +219,19 @@ pub fn app(d: Arc<Daemon>, web_dir: Option<std::path::PathBuf>) -> Router {
         daemon: d,
         calibrations: Arc::new(Calibrations::default()),
     })
+}
+
+/// The bounds of a schedule this daemon states in its documents.
+fn limits(d: &Daemon) -> schemas::Limits {
+    schemas::Limits {
+        period_s: d.period_s,
+        max_voltage_v: d
+            .setup
+            .config
+            .loop_
+            .max_voltage_v
+            .unwrap_or(motorlab_config::OUTPUT_RANGE.max_v),
+    }
 }
 
 /// The dashboard's files answer GET and HEAD only: any other method was served the

@@ -8,8 +8,8 @@ use super::limits::{
     MAX_ALARMS_LIMIT, MAX_BY_CHARS, MAX_COMMENT_CHARS, MAX_POINTS, MAX_SHELVE_S, MAX_UNIX_MS,
 };
 use super::schemas::{
-    MSG_ID_PATTERN, alarm_record, alarm_record_fields, all_required, closed, shelving,
-    shelving_or_null, webhook_events,
+    Limits, MSG_ID_PATTERN, alarm_record, alarm_record_fields, all_required, closed, error,
+    experiment, experiment_request, fault, shelving, shelving_or_null, webhook_events,
 };
 
 fn error_response(description: &str) -> Value {
@@ -108,50 +108,10 @@ fn webhooks() -> Value {
         .into()
 }
 
-/// The bounds of this daemon that the document states: they depend on its
-/// configuration, so the document is built per daemon.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Limits {
-    /// `[loop] period_s`: the shortest experiment is one period.
-    pub period_s: f64,
-    /// The largest |voltage| an experiment may ask for: `[loop] max_voltage_v`, else
-    /// the card's range.
-    pub max_voltage_v: f64,
-}
-
-/// One kind of fault: its required keys and their schemas, nothing else.
-fn fault(kind: &str, required: &[&str], properties: Value) -> Value {
-    let mut props = json!({
-        "kind": {"const": kind},
-        "target": {"enum": ["sensor", "actuator"]}
-    });
-    if let (Some(p), Some(extra)) = (props.as_object_mut(), properties.as_object()) {
-        p.extend(extra.clone());
-    }
-    let mut req = vec!["kind", "target"];
-    req.extend_from_slice(required);
-    json!({"type": "object", "required": req, "properties": props, "additionalProperties": false})
-}
-
 /// The document.
 pub fn document(version: &str, limits: Limits) -> Value {
     use motorlab_fdd::limits as L;
     let any = json!({"type": "object"});
-    let max_duration = super::limits::MAX_DURATION_S;
-    // A fault starts inside the run: before `duration_s`, which the schema cannot
-    // relate to; the daemon answers 422 naming the field.
-    let start = json!({"type": "number", "minimum": 0, "exclusiveMaximum": max_duration});
-    let length = json!({"type": "number", "exclusiveMinimum": 0, "maximum": max_duration});
-    let end = json!({"type": ["number", "null"], "exclusiveMinimum": 0, "maximum": max_duration});
-    // The bounds of motorlab_fdd::limits. A size's bound depends on its target
-    // (rad/s on the sensor, V on the actuator), which the schema cannot relate to:
-    // it states the wider one, and the daemon answers 422 naming the field.
-    let size_max = L::MAX_SENSOR_OFFSET_RAD_S.max(L::MAX_ACTUATOR_OFFSET_V);
-    let slope_max = L::MAX_SENSOR_SLOPE_RAD_S_PER_S.max(L::MAX_ACTUATOR_SLOPE_V_PER_S);
-    let size = json!({"type": "number", "minimum": -size_max, "maximum": size_max,
-        "description": "rad/s on the sensor (at most 1000), V on the actuator (at most 100); on the actuator, voltage_v plus the faults active at any instant must stay within the output range (422 naming the fault otherwise)"});
-    let slope = json!({"type": "number", "minimum": -slope_max, "maximum": slope_max,
-        "description": "rad/s per s on the sensor (at most 1000), V per s on the actuator (at most 100)"});
     let band =
         json!({"type": "number", "minimum": -L::MAX_BAND_RAD_S, "maximum": L::MAX_BAND_RAD_S});
     // Optional settings take null as "the default" (schemathesis: `"runs": null` was
@@ -198,68 +158,10 @@ pub fn document(version: &str, limits: Limits) -> Value {
         "components": {
             "securitySchemes": {"bearer": {"type": "http", "scheme": "bearer"}},
             "schemas": {
-                "Error": {
-                    "type": "object",
-                    "required": ["error", "message"],
-                    "properties": {
-                        "error": {"type": "string"},
-                        "message": {"type": "string"},
-                        "field": {"type": ["string", "null"]}
-                    }
-                },
-                // One schema per kind (the keys each kind takes and needs): with one
-                // loose schema for all four, `{"kind": "abrupt", "target": "sensor"}`
-                // was valid here and refused by the daemon.
-                "Fault": {"oneOf": [
-                    fault("abrupt", &["start_s", "magnitude"], json!({
-                        "start_s": start, "end_s": end, "magnitude": size})),
-                    fault("incipient", &["start_s", "slope_per_s"], json!({
-                        "start_s": start, "end_s": end, "slope_per_s": slope})),
-                    fault("intermittent", &["pulses"], json!({
-                        "pulses": {"type": "array", "minItems": 1, "items": {
-                            "type": "object",
-                            "required": ["start_s", "duration_s", "magnitude"],
-                            "properties": {
-                                "start_s": start,
-                                "duration_s": length,
-                                "magnitude": size
-                            },
-                            "additionalProperties": false
-                        }}})),
-                    fault("disconnect", &["start_s", "duration_s"], json!({
-                        "start_s": start, "duration_s": length})),
-                ]},
-                "ExperimentRequest": {
-                    "type": "object",
-                    "description": "A schedule. Every fault must start before duration_s and end after it starts; the voltage commanded at every instant (voltage_v plus the actuator faults active then) must stay within the card's output range and [loop] max_voltage_v; at most 1000 fault windows (one per fault, one per pulse). The daemon refuses others with 422 naming the field.",
-                    "required": ["duration_s"],
-                    "properties": {
-                        "name": {"type": ["string", "null"], "maxLength": 200},
-                        "duration_s": {"type": "number", "minimum": limits.period_s, "maximum": max_duration},
-                        "voltage_v": {"type": ["number", "null"], "minimum": -limits.max_voltage_v, "maximum": limits.max_voltage_v},
-                        "faults": {"type": "array", "items": {"$ref": "#/components/schemas/Fault"}}
-                    },
-                    "additionalProperties": false
-                },
-                "Experiment": {
-                    "type": "object",
-                    "required": ["id", "state", "schedule", "created_ms", "samples"],
-                    "properties": {
-                        "id": {"type": "integer"},
-                        "name": {"type": ["string", "null"]},
-                        "state": {"enum": ["queued", "running", "finished", "stopped", "failed", "interrupted", "not_run"]},
-                        "phase": {"enum": ["resting", "running", null]},
-                        "position": {"type": ["integer", "null"]},
-                        "schedule": {"type": "object"},
-                        "created_ms": {"type": "integer"},
-                        "started_ms": {"type": ["integer", "null"]},
-                        "ended_ms": {"type": ["integer", "null"]},
-                        "message": {"type": ["string", "null"]},
-                        "score": {"type": ["object", "null"]},
-                        "samples": {"type": "integer"},
-                        "links": {"type": "object"}
-                    }
-                },
+                "Error": error(),
+                "Fault": fault(),
+                "ExperimentRequest": experiment_request(limits),
+                "Experiment": experiment(),
                 "Residual": {
                     "type": "object",
                     "description": "lower must be below upper, both within ±1000 rad/s; the daemon refuses others with 422 naming the field.",

@@ -1,8 +1,9 @@
 //! The JSON schemas the documents share: an alarm episode ([`alarm_record`]), a
 //! shelving, an alarm frame's fields, which are also the `alarm.raised` and
 //! `alarm.cleared` webhook data the OpenAPI document describes, the `samples`
-//! frame, and the webhook events' bodies ([`webhook_events`]), which the lab bus
-//! carries as they are.
+//! frame, the webhook events' bodies ([`webhook_events`]), which the lab bus
+//! carries as they are, and `POST /api/experiments`' schedule and answers
+//! ([`experiment_request`], [`experiment`], [`error`]).
 //!
 //! Key decision: a leaf below [`super::openapi`], [`super::asyncapi`] and
 //! [`super::asyncapi_bus`], so that each type is described once and the documents
@@ -318,4 +319,127 @@ pub(super) fn webhook_events() -> Vec<Event> {
             experiment_finished_data(),
         ),
     ]
+}
+
+/// The bounds of this daemon that the documents state: they depend on its
+/// configuration, so the documents are built per daemon.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Limits {
+    /// `[loop] period_s`: the shortest experiment is one period.
+    pub period_s: f64,
+    /// The largest |voltage| an experiment may ask for: `[loop] max_voltage_v`, else
+    /// the card's range.
+    pub max_voltage_v: f64,
+}
+
+/// `Error`: the body of every error answer of the REST API.
+pub(super) fn error() -> Value {
+    json!({
+        "type": "object",
+        "required": ["error", "message"],
+        "properties": {
+            "error": {"type": "string"},
+            "message": {"type": "string"},
+            "field": {"type": ["string", "null"]}
+        }
+    })
+}
+
+/// One kind of fault: its required keys and their schemas, nothing else.
+fn fault_kind(kind: &str, required: &[&str], properties: Value) -> Value {
+    let mut props = json!({
+        "kind": {"const": kind},
+        "target": {"enum": ["sensor", "actuator"]}
+    });
+    if let (Some(p), Some(extra)) = (props.as_object_mut(), properties.as_object()) {
+        p.extend(extra.clone());
+    }
+    let mut req = vec!["kind", "target"];
+    req.extend_from_slice(required);
+    json!({"type": "object", "required": req, "properties": props, "additionalProperties": false})
+}
+
+/// `Fault`: one fault of a schedule, one schema per kind (the keys each kind takes
+/// and needs): with one loose schema for all four, `{"kind": "abrupt", "target":
+/// "sensor"}` was valid and refused by the daemon.
+pub(super) fn fault() -> Value {
+    use motorlab_fdd::limits as L;
+    let max_duration = super::limits::MAX_DURATION_S;
+    // A fault starts inside the run: before `duration_s`, which the schema cannot
+    // relate to; the daemon answers 422 naming the field.
+    let start = json!({"type": "number", "minimum": 0, "exclusiveMaximum": max_duration});
+    let length = json!({"type": "number", "exclusiveMinimum": 0, "maximum": max_duration});
+    let end = json!({"type": ["number", "null"], "exclusiveMinimum": 0, "maximum": max_duration});
+    // The bounds of motorlab_fdd::limits. A size's bound depends on its target
+    // (rad/s on the sensor, V on the actuator), which the schema cannot relate to:
+    // it states the wider one, and the daemon answers 422 naming the field.
+    let size_max = L::MAX_SENSOR_OFFSET_RAD_S.max(L::MAX_ACTUATOR_OFFSET_V);
+    let slope_max = L::MAX_SENSOR_SLOPE_RAD_S_PER_S.max(L::MAX_ACTUATOR_SLOPE_V_PER_S);
+    let size = json!({"type": "number", "minimum": -size_max, "maximum": size_max,
+        "description": "rad/s on the sensor (at most 1000), V on the actuator (at most 100); on the actuator, voltage_v plus the faults active at any instant must stay within the output range (422 naming the fault otherwise)"});
+    let slope = json!({"type": "number", "minimum": -slope_max, "maximum": slope_max,
+        "description": "rad/s per s on the sensor (at most 1000), V per s on the actuator (at most 100)"});
+    json!({"oneOf": [
+        fault_kind("abrupt", &["start_s", "magnitude"], json!({
+            "start_s": start, "end_s": end, "magnitude": size})),
+        fault_kind("incipient", &["start_s", "slope_per_s"], json!({
+            "start_s": start, "end_s": end, "slope_per_s": slope})),
+        fault_kind("intermittent", &["pulses"], json!({
+            "pulses": {"type": "array", "minItems": 1, "items": {
+                "type": "object",
+                "required": ["start_s", "duration_s", "magnitude"],
+                "properties": {
+                    "start_s": start,
+                    "duration_s": length,
+                    "magnitude": size
+                },
+                "additionalProperties": false
+            }}})),
+        fault_kind("disconnect", &["start_s", "duration_s"], json!({
+            "start_s": start, "duration_s": length})),
+    ]})
+}
+
+/// `ExperimentRequest`: a schedule, the body of `POST /api/experiments`. Its
+/// faults are
+/// `#/components/schemas/Fault`: a document that holds it holds [`fault`] under
+/// that name.
+pub(super) fn experiment_request(limits: Limits) -> Value {
+    let max_duration = super::limits::MAX_DURATION_S;
+    json!({
+        "type": "object",
+        "description": "A schedule. Every fault must start before duration_s and end after it starts; the voltage commanded at every instant (voltage_v plus the actuator faults active then) must stay within the card's output range and [loop] max_voltage_v; at most 1000 fault windows (one per fault, one per pulse). The daemon refuses others with 422 naming the field.",
+        "required": ["duration_s"],
+        "properties": {
+            "name": {"type": ["string", "null"], "maxLength": 200},
+            "duration_s": {"type": "number", "minimum": limits.period_s, "maximum": max_duration},
+            "voltage_v": {"type": ["number", "null"], "minimum": -limits.max_voltage_v, "maximum": limits.max_voltage_v},
+            "faults": {"type": "array", "items": {"$ref": "#/components/schemas/Fault"}}
+        },
+        "additionalProperties": false
+    })
+}
+
+/// `Experiment`: an experiment as the REST API answers it (`POST
+/// /api/experiments`' 201 included).
+pub(super) fn experiment() -> Value {
+    json!({
+        "type": "object",
+        "required": ["id", "state", "schedule", "created_ms", "samples"],
+        "properties": {
+            "id": {"type": "integer"},
+            "name": {"type": ["string", "null"]},
+            "state": {"enum": ["queued", "running", "finished", "stopped", "failed", "interrupted", "not_run"]},
+            "phase": {"enum": ["resting", "running", null]},
+            "position": {"type": ["integer", "null"]},
+            "schedule": {"type": "object"},
+            "created_ms": {"type": "integer"},
+            "started_ms": {"type": ["integer", "null"]},
+            "ended_ms": {"type": ["integer", "null"]},
+            "message": {"type": ["string", "null"]},
+            "score": {"type": ["object", "null"]},
+            "samples": {"type": "integer"},
+            "links": {"type": "object"}
+        }
+    })
 }
