@@ -1,7 +1,7 @@
 // The WebSocket's and the lab bus's contracts, checked from outside the daemon:
 //
-//   node contract/asyncapi.mjs DOCUMENT.json [FRAMES.jsonl]
-//   node contract/asyncapi.mjs --bus DOCUMENT.json [MESSAGES.jsonl]
+//   node contract/asyncapi.mjs [--every] DOCUMENT.json [FRAMES.jsonl]
+//   node contract/asyncapi.mjs --bus [--every] DOCUMENT.json [MESSAGES.jsonl]
 //
 // 1. DOCUMENT (what GET /api/asyncapi.json, or with --bus GET
 //    /api/asyncapi-bus.json, served) is parsed and validated by the official
@@ -10,9 +10,16 @@
 //    against the payload schema of the message whose `type` it carries: a frame of
 //    a type the document lacks, or with a field its schema does not list, fails.
 //    With --bus each line is a message as a NATS client received it, `{"subject",
-//    "headers", "data"}`: its data is checked so, its headers against the
-//    message's headers schema (none when it has none), and its subject against the
-//    address of a channel that carries the message (a parameter is one token).
+//    "headers", "data"}` (and `"reply"`, a request's reply subject): its data is
+//    checked so, its headers against the message's headers schema (none when it
+//    has none), and its subject against the address of a channel that carries the
+//    message (a parameter is one token). A message without a `type` (a command's
+//    request or reply) is told by where it went instead: a request is a message
+//    without a type of a channel whose address its subject takes; a reply is a
+//    line whose subject is the `reply` of another line, and is checked against
+//    that request's operation's reply messages (its channel's address may be null:
+//    the requester's inbox, known only at run time).
+//    With --every, each message of the document must be among the lines too.
 // 3. Each frame is handed to the dashboard's own parser (src/stream.js) with every
 //    property read recorded: a read of a field the frame's schema does not have
 //    fails (the page would be reading something the daemon never sends). Not with
@@ -26,10 +33,12 @@ import Ajv from 'ajv';
 import addFormats from 'ajv-formats';
 
 const args = process.argv.slice(2);
-const bus = args[0] === '--bus';
-const [docPath, framesPath] = bus ? args.slice(1) : args;
-if (!docPath) {
-  console.error('usage: node contract/asyncapi.mjs [--bus] DOCUMENT.json [FRAMES.jsonl]');
+const flags = new Set(args.filter((a) => a.startsWith('--')));
+const bus = flags.delete('--bus');
+const every = flags.delete('--every');
+const [docPath, framesPath] = args.filter((a) => !a.startsWith('--'));
+if (!docPath || flags.size > 0) {
+  console.error('usage: node contract/asyncapi.mjs [--bus] [--every] DOCUMENT.json [FRAMES.jsonl]');
   process.exit(2);
 }
 const text = readFileSync(docPath, 'utf8');
@@ -46,37 +55,51 @@ for (const d of diagnostics) {
 if (!document) failures.push('document: the parser returned no document');
 if (document && document.version() !== '3.0.0') failures.push(`document: AsyncAPI ${document.version()}, not 3.0.0`);
 
-// The payload schema of each message, by the `type` constant it requires, and its
-// headers schema: from the parsed document, so frames are checked against what
-// the parser read.
+// The payload schema of each message, by its id (its key in the document), its
+// headers schema, and the id of each `type` constant a payload requires: from the
+// parsed document, so frames are checked against what the parser read. Only the
+// bus has messages without a type (a command's request and reply).
 const schemas = new Map();
 const headerSchemas = new Map();
+const byType = new Map();
+const untyped = new Set();
 if (document) {
   for (const m of document.allMessages()) {
     const payload = m.payload()?.json();
     const kind = payload?.properties?.type?.const;
-    if (typeof kind !== 'string') failures.push(`document: message ${m.id()} has no "type" constant`);
-    else {
-      schemas.set(kind, stripParserKeys(payload));
-      const headers = m.headers()?.json();
-      if (headers) headerSchemas.set(kind, stripParserKeys(headers));
+    if (typeof kind === 'string') byType.set(kind, m.id());
+    else if (bus) untyped.add(m.id());
+    else failures.push(`document: message ${m.id()} has no "type" constant`);
+    schemas.set(m.id(), stripParserKeys(payload));
+    const headers = m.headers()?.json();
+    if (headers) headerSchemas.set(m.id(), stripParserKeys(headers));
+  }
+}
+
+// The addresses a message may be sent to, by its id: those of the channels that
+// carry it, each parameter one subject token (none for a channel whose address is
+// null: a reply's, known only at run time).
+const addresses = new Map();
+if (document) {
+  for (const c of document.channels()) {
+    const address = c.address();
+    const pattern = (address ?? '').split(/(\{[^}]+\})/).map((part) => (/^\{[^}]+\}$/.test(part) ? '[^.]+' : part.replace(/[.*+?^${}()|[\]\\]/g, '\\$&')));
+    const re = address == null ? null : new RegExp(`^${pattern.join('')}$`);
+    for (const m of c.messages()) {
+      if (!addresses.has(m.id())) addresses.set(m.id(), []);
+      addresses.get(m.id()).push({ address, re });
     }
   }
 }
 
-// The addresses a message may be sent to, by its type: those of the channels that
-// carry it, each parameter one subject token.
-const addresses = new Map();
+// The reply messages of each message an operation receives with a reply.
+const replies = new Map();
 if (document) {
-  for (const c of document.channels()) {
-    const address = c.address() ?? '';
-    const pattern = address.split(/(\{[^}]+\})/).map((part) => (/^\{[^}]+\}$/.test(part) ? '[^.]+' : part.replace(/[.*+?^${}()|[\]\\]/g, '\\$&')));
-    const re = new RegExp(`^${pattern.join('')}$`);
-    for (const m of c.messages()) {
-      const kind = m.payload()?.json()?.properties?.type?.const;
-      if (!addresses.has(kind)) addresses.set(kind, []);
-      addresses.get(kind).push({ address, re });
-    }
+  for (const op of document.operations()) {
+    const reply = op.reply();
+    if (!reply) continue;
+    const answers = reply.messages().length > 0 ? reply.messages().all() : (reply.channel()?.messages().all() ?? []);
+    for (const m of op.messages()) replies.set(m.id(), [...(replies.get(m.id()) ?? []), ...answers.map((a) => a.id())]);
   }
 }
 
@@ -106,26 +129,68 @@ const check = (validate, value, what, line) => {
     for (const e of validate.errors) failures.push(`${what}: ${e.instancePath || '/'} ${e.message} ${JSON.stringify(e.params)}: ${line.slice(0, 300)}`);
   }
 };
-for (const [i, line] of frames.entries()) {
-  const envelope = JSON.parse(line);
+/** Of the messages `ids`, the one whose payload `f` is: the only one, else the
+ * first that validates (the first when none does, to report against). */
+const pick = (ids, f) => (ids.length === 1 ? ids[0] : (ids.find((id) => validators.get(id)(f)) ?? ids[0]));
+const envelopes = frames.map((line) => JSON.parse(line));
+// Each line's subject that another line named as its reply subject: a reply, to
+// that request.
+const requestOf = new Map();
+if (bus) {
+  for (const [i, e] of envelopes.entries()) if (typeof e?.reply === 'string') requestOf.set(e.reply, i);
+}
+const isReply = (i) => bus && requestOf.has(envelopes[i]?.subject) && requestOf.get(envelopes[i].subject) !== i;
+// The message each line was checked against, by the line's index: requests
+// before their replies.
+const matched = new Map();
+const order = [...envelopes.keys()].sort((a, b) => isReply(a) - isReply(b));
+for (const i of order) {
+  const envelope = envelopes[i];
+  const line = frames[i];
   const f = bus ? envelope.data : envelope;
-  seen.set(f?.type, (seen.get(f?.type) ?? 0) + 1);
-  const what = `${bus ? 'message' : 'frame'} ${i} (${f?.type})`;
-  const validate = validators.get(f?.type);
-  if (!validate) {
-    failures.push(`${what}: type ${JSON.stringify(f?.type)} is not in the document`);
-    continue;
+  const typed = typeof f?.type === 'string';
+  let what = `${bus ? 'message' : 'frame'} ${i} (${typed ? f.type : envelope?.subject})`;
+  let id;
+  if (isReply(i)) {
+    const request = requestOf.get(envelope.subject);
+    const asked = matched.get(request);
+    const answers = replies.get(asked) ?? [];
+    if (answers.length === 0) {
+      failures.push(`${what}: a reply to message ${request} (${asked ?? 'not in the document'}), which is answered by no operation's reply`);
+      continue;
+    }
+    id = pick(answers, f);
+  } else if (typed || !bus) {
+    id = byType.get(f?.type);
+    if (!id) {
+      failures.push(`${what}: type ${JSON.stringify(f?.type)} is not in the document`);
+      continue;
+    }
+  } else {
+    const here = [...untyped].filter((u) => (addresses.get(u) ?? []).some(({ re }) => re?.test(envelope.subject)));
+    if (here.length === 0) {
+      failures.push(`${what}: no type, and no message without one has a channel whose address its subject takes`);
+      continue;
+    }
+    id = pick(here, f);
   }
-  check(validate, f, what, line);
+  what = `${bus ? 'message' : 'frame'} ${i} (${id})`;
+  matched.set(i, id);
+  seen.set(id, (seen.get(id) ?? 0) + 1);
+  check(validators.get(id), f, what, line);
   if (!bus) continue;
-  const places = addresses.get(f.type) ?? [];
-  if (!places.some(({ re }) => re.test(envelope.subject))) {
+  const places = addresses.get(id) ?? [];
+  // A reply goes where its request said; a channel's null address takes that.
+  if (!places.some(({ re }) => (re ? re.test(envelope.subject) : isReply(i)))) {
     failures.push(`${what}: subject ${JSON.stringify(envelope.subject)} is none of its channels' addresses (${places.map((p) => p.address).join(', ')})`);
   }
   const headers = envelope.headers ?? null;
-  const validateHeaders = headerValidators.get(f.type);
+  const validateHeaders = headerValidators.get(id);
   if (validateHeaders) check(validateHeaders, headers ?? {}, `${what} headers`, JSON.stringify(headers));
   else if (headers && Object.keys(headers).length > 0) failures.push(`${what}: headers ${JSON.stringify(headers)}, and the document gives it none`);
+}
+if (every) {
+  for (const id of schemas.keys()) if (!seen.has(id)) failures.push(`message ${id} of the document is in none of the lines`);
 }
 
 // --- 3. what stream.js reads ------------------------------------------------
@@ -159,7 +224,7 @@ if (frames.length > 0 && !bus) {
   try {
     JSON.parse = (t) => {
       const f = parse(t);
-      return watched(f, schemas.get(f.type), f.type);
+      return watched(f, schemas.get(byType.get(f.type)), f.type);
     };
     for (const line of frames) stream.onMessage(line);
   } finally {
