@@ -588,25 +588,23 @@ async fn full_samples_are_the_websockets_frames() {
 /// A lab controller's request on `subject` (nats-py): the reply's JSON, or
 /// `"no responders"` when no daemon takes the subject.
 fn command(url: &str, subject: &str, token: Option<&str>, body: &Value) -> Value {
-    let headers = match token {
-        Some(t) => format!("{{'Authorization': 'Bearer {t}'}}"),
-        None => "None".to_string(),
-    };
-    let body = body.to_string().replace('\\', "\\\\").replace('\'', "\\'");
+    let bearer = token.map(|t| format!("Bearer {t}"));
+    let headers: Vec<(&str, &str)> = bearer
+        .iter()
+        .map(|b| ("Authorization", b.as_str()))
+        .collect();
+    let timeout = Duration::from_secs(10);
     blocking(|| {
-        nats::python(
+        nats::request(
             url,
             &Auth::None,
-            &format!(
-                "
-    try:
-        m = await nc.request('{subject}', '{body}'.encode(), timeout=10, headers={headers})
-    except nats.errors.NoRespondersError:
-        return 'no responders'
-    return parse(m.data)"
-            ),
+            subject,
+            &headers,
+            &body.to_string(),
+            timeout,
         )
     })
+    .map_or(json!("no responders"), |m| m["data"].clone())
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

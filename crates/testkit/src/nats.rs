@@ -732,6 +732,43 @@ pub fn python(url: &str, auth: &Auth, code: &str) -> Value {
     try_python(url, auth, code).unwrap_or_else(|e| panic!("{e}"))
 }
 
+/// A request as a lab controller sends one (nats-py's `request`, core NATS, with
+/// `headers` unless there are none), waiting at most `timeout` for its reply: the
+/// reply as the requester got it, shaped as a [`Subscriber`]'s message (`{"subject":
+/// the requester's inbox, "reply": null, "headers": … or null, "data": …}`), or
+/// `None` when no one takes the subject (no responders). Panics as [`python`]
+/// does, and when no reply comes within `timeout`.
+pub fn request(
+    url: &str,
+    auth: &Auth,
+    subject: &str,
+    headers: &[(&str, &str)],
+    payload: &str,
+    timeout: Duration,
+) -> Option<Value> {
+    let headers: serde_json::Map<String, Value> = headers
+        .iter()
+        .map(|(k, v)| ((*k).to_string(), Value::from(*v)))
+        .collect();
+    // A JSON string literal is a Python one too, of the same text.
+    let literal = |text: &str| Value::from(text).to_string();
+    let code = format!(
+        "
+    try:
+        m = await nc.request({subject}, {payload}.encode(), timeout={timeout},
+                             headers=json.loads({headers}) or None)
+    except nats.errors.NoRespondersError:
+        return None
+    return {{'subject': m.subject, 'reply': m.reply or None, 'headers': m.headers, 'data': parse(m.data)}}",
+        subject = literal(subject),
+        payload = literal(payload),
+        headers = literal(&Value::Object(headers).to_string()),
+        timeout = timeout.as_secs_f64(),
+    );
+    let reply = python(url, auth, &code);
+    (!reply.is_null()).then_some(reply)
+}
+
 /// python3 (the venv's first, through [`tools`]) running `PRELUDE` then `main`,
 /// with the URL and the credentials in its environment.
 fn script(main: &str, url: &str, auth: &Auth) -> Command {
