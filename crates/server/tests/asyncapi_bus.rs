@@ -1,7 +1,8 @@
 //! The lab bus's contract: `GET /api/asyncapi-bus.json` is a valid AsyncAPI 3.0
 //! document, and every message a daemon with `[nats]` puts on a real nats-server,
 //! of every kind, is what it says: on a subject its channel's address takes, with
-//! the headers and the payload its message's schemas give.
+//! the headers and the payload its message's schemas give; and so is every
+//! experiment command it takes and its reply.
 //!
 //! Key decision: judged as the WebSocket's frames are (tests/asyncapi.rs), from
 //! outside the daemon: `web/contract/asyncapi.mjs --bus` runs the official
@@ -9,12 +10,18 @@
 //! object closed: a field the document does not list fails). The messages are
 //! read by an independent client, nats-py (`motorlab_testkit::nats`): the stream's
 //! events through a consumer of their JetStream stream, the status, the bucket's
-//! puts and the samples by subscriptions made before the daemon starts.
+//! puts, the samples and the commands' requests by subscriptions made before the
+//! daemon starts, a command's reply as its requester got it. A request and its
+//! reply carry no `type`: the script tells them by their subject and by the
+//! request's reply subject, and says which message of the document each line
+//! is, so that it also checks that every one of them was seen.
 //!
 //! The run: a paced daemon (the loop at its shipped 5 ms) runs an experiment with
 //! a sensor step, whose alarms raise, are diagnosed and clear; one of them is then
 //! acknowledged; its heartbeat and decimated samples flow meanwhile. A second
-//! daemon sends its samples in full. Every wait is on a condition, bounded.
+//! daemon sends its samples in full and takes experiment commands (`[server]
+//! token`, `[nats] commands = true`): one is queued, one with another token
+//! refused (401). Every wait is on a condition, bounded.
 
 mod common;
 
@@ -35,10 +42,40 @@ fn nats_toml(url: &str, bench: &str, extra: &str) -> String {
 }
 
 /// Runs the contract script on `doc` and `messages` (as nats-py read them:
-/// `subject`, `headers`, `data`): its report, or a panic with it.
+/// `subject`, `reply`, `headers`, `data`), and when there are messages, checks
+/// that every message of the document is among them: its report, or a panic with
+/// it.
 fn check(doc: &Value, messages: &[Value]) -> String {
     let lines: Vec<String> = messages.iter().map(Value::to_string).collect();
-    asyncapi_contract(&["--bus"], doc, &lines, "the lab bus's contract is broken")
+    let args: &[&str] = if messages.is_empty() {
+        &["--bus"]
+    } else {
+        &["--bus", "--every"]
+    };
+    asyncapi_contract(args, doc, &lines, "the lab bus's contract is broken")
+}
+
+/// Waits until a client of `server` subscribes to `subject` itself, not through a
+/// wildcard (the daemon's command subscription, not the test's subscriber), as
+/// the server's monitoring endpoint lists them.
+async fn subscribed(server: &NatsServer, subject: &str) {
+    poll(&format!("a subscription to {subject}"), WAIT, async || {
+        let connz = blocking(|| server.monitor_json("/connz?subs=true"));
+        let subjects: Vec<&str> = connz["connections"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .filter_map(|c| c["subscriptions_list"].as_array())
+            .flatten()
+            .filter_map(Value::as_str)
+            .collect();
+        if subjects.contains(&subject) {
+            Ok(())
+        } else {
+            Err(format!("only {subjects:?}"))
+        }
+    })
+    .await;
 }
 
 /// The `type` of each message.
@@ -127,13 +164,47 @@ async fn every_message_the_daemon_puts_on_the_bus_is_in_the_document() {
     messages.extend(blocking(|| samples.wait_for(3, WAIT)));
     d.server.shutdown().await.unwrap();
 
-    // A second bench sends its samples in full: the WebSocket's frames.
+    // A second bench sends its samples in full, the WebSocket's frames, and takes
+    // experiment commands: each request as a lab's subscriber sees it, each reply
+    // as its requester got it.
+    const TOKEN: &str = "lab-controller-token-0123456789";
     let full = subscribe("motorlab.bench-2.samples");
-    let d = daemon_with(paced(&nats_toml(&url, "bench-2", "samples = \"full\""))).await;
+    let requests = subscribe("motorlab.bench-2.cmd.>");
+    let bus = nats_toml(&url, "bench-2", "samples = \"full\"\ncommands = true");
+    let d = daemon_with(paced(&format!("[server]\ntoken = \"{TOKEN}\"\n\n{bus}"))).await;
     messages.extend(blocking(|| full.wait_for(3, WAIT)));
+    let subject = "motorlab.bench-2.cmd.experiment";
+    subscribed(&server, subject).await;
+    let schedule = json!({"name": "the bus contract", "duration_s": 1.0, "faults": [
+        {"kind": "abrupt", "target": "sensor", "start_s": 0.5, "magnitude": 0.5}
+    ]});
+    let command = |token: &str| {
+        let bearer = format!("Bearer {token}");
+        let headers = [("Authorization", bearer.as_str())];
+        blocking(|| {
+            nats::request(
+                &url,
+                &Auth::None,
+                subject,
+                &headers,
+                &schedule.to_string(),
+                WAIT,
+            )
+        })
+        .expect("bench-2 takes commands")
+    };
+    let queued = command(TOKEN);
+    assert_eq!(queued["data"]["status"], 201, "{queued}");
+    let refused = command("not-the-token-of-this-bench");
+    assert_eq!(refused["data"]["status"], 401, "{refused}");
+    let asked = blocking(|| requests.wait_for(2, WAIT));
+    assert_eq!(asked.len(), 2, "{asked:?}");
+    messages.extend(asked);
+    messages.extend([queued, refused]);
     d.server.shutdown().await.unwrap();
 
-    // Every kind documented was seen, and nothing else.
-    assert_eq!(types(&messages), documented_messages(&doc));
+    // Every kind documented was seen, and nothing else: the script tells which
+    // message of the document each one is (a command's request and reply have no
+    // type) and fails on one that is none, or on a message none of them is.
     println!("{}", check(&doc, &messages));
 }

@@ -178,21 +178,29 @@ pub fn document(version: &str) -> Value {
     })
 }
 
-/// Asserts that `doc` has a message for each of `kinds` and no other, each with a
-/// closed payload whose `type` is its own.
+/// Asserts that `doc` has a message for each of `kinds` and of `untyped` and no
+/// other, each with a closed payload: whose `type` is its own, or without a
+/// `type` for those of `untyped` (the lab bus's command and its reply).
 #[cfg(test)]
-pub(super) fn assert_messages(doc: &Value, kinds: &[&str]) {
+pub(super) fn assert_messages(doc: &Value, kinds: &[&str], untyped: &[&str]) {
     let messages = doc["components"]["messages"].as_object().unwrap();
     let mut documented: Vec<&str> = messages.keys().map(String::as_str).collect();
     documented.sort_unstable();
-    let mut kinds = kinds.to_vec();
-    kinds.sort_unstable();
-    assert_eq!(documented, kinds);
+    let mut all = [kinds, untyped].concat();
+    all.sort_unstable();
+    assert_eq!(documented, all);
     for (kind, m) in messages {
-        let schema = m["payload"]["$ref"].as_str().unwrap();
-        let schema = &doc.pointer(&schema[1..]).unwrap();
-        assert_eq!(schema["properties"]["type"]["const"], kind.as_str());
-        assert_eq!(schema["additionalProperties"], false);
+        // A payload may be another name for a schema of the document.
+        let mut schema = &m["payload"];
+        while let Some(r) = schema["$ref"].as_str() {
+            schema = doc.pointer(&r[1..]).unwrap();
+        }
+        if untyped.contains(&kind.as_str()) {
+            assert!(schema["properties"]["type"].is_null(), "{kind}");
+        } else {
+            assert_eq!(schema["properties"]["type"]["const"], kind.as_str());
+        }
+        assert_eq!(schema["additionalProperties"], false, "{kind}");
     }
 }
 
@@ -202,6 +210,6 @@ mod tests {
 
     #[test]
     fn a_message_for_every_frame_type() {
-        assert_messages(&document("0"), &crate::frames::Frame::TYPES);
+        assert_messages(&document("0"), &crate::frames::Frame::TYPES, &[]);
     }
 }

@@ -152,6 +152,7 @@ pub fn app(d: Arc<Daemon>, web_dir: Option<std::path::PathBuf>) -> Router {
                     axum::Json(asyncapi_bus::document(
                         d.version,
                         d.setup.config.nats.as_ref(),
+                        limits(&d),
                     ))
                 }),
             )
@@ -221,7 +222,8 @@ pub fn app(d: Arc<Daemon>, web_dir: Option<std::path::PathBuf>) -> Router {
     })
 }
 
-/// The bounds of a schedule this daemon states in its documents.
+/// The bounds of a schedule this daemon states in its documents: the REST API's
+/// and the lab bus's command both take one.
 fn limits(d: &Daemon) -> schemas::Limits {
     schemas::Limits {
         period_s: d.period_s,

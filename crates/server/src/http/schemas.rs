@@ -3,7 +3,8 @@
 //! `alarm.cleared` webhook data the OpenAPI document describes, the `samples`
 //! frame, the webhook events' bodies ([`webhook_events`]), which the lab bus
 //! carries as they are, and `POST /api/experiments`' schedule and answers
-//! ([`experiment_request`], [`experiment`], [`error`]).
+//! ([`experiment_request`], [`experiment`], [`error`]), which the bus's experiment
+//! command takes and replies with.
 //!
 //! Key decision: a leaf below [`super::openapi`], [`super::asyncapi`] and
 //! [`super::asyncapi_bus`], so that each type is described once and the documents
@@ -400,8 +401,8 @@ pub(super) fn fault() -> Value {
     ]})
 }
 
-/// `ExperimentRequest`: a schedule, the body of `POST /api/experiments`. Its
-/// faults are
+/// `ExperimentRequest`: a schedule, the body of `POST /api/experiments` and the
+/// payload of the bus's experiment command. Its faults are
 /// `#/components/schemas/Fault`: a document that holds it holds [`fault`] under
 /// that name.
 pub(super) fn experiment_request(limits: Limits) -> Value {
@@ -421,7 +422,7 @@ pub(super) fn experiment_request(limits: Limits) -> Value {
 }
 
 /// `Experiment`: an experiment as the REST API answers it (`POST
-/// /api/experiments`' 201 included).
+/// /api/experiments`' 201 and the bus command's reply to it included).
 pub(super) fn experiment() -> Value {
     json!({
         "type": "object",
