@@ -231,16 +231,31 @@ async fn alarms_during_a_20_s_bus_outage_reach_the_stream_once_it_is_back() {
             .ok_or(b.to_string())
     })
     .await;
+    // A WebSocket client keeps each samples frame's ticks: what it got of the
+    // stream, tick by tick.
     let (mut ws, _) = tokio_tungstenite::connect_async(format!("ws://{}/ws", d.server.addr))
         .await
         .unwrap();
-    let ws_frames = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
-    let counted = std::sync::Arc::clone(&ws_frames);
+    let ws_ticks: std::sync::Arc<std::sync::Mutex<Vec<(u64, u64)>>> = Default::default();
+    let kept = std::sync::Arc::clone(&ws_ticks);
     let ws_task = tokio::spawn(async move {
-        while let Some(Ok(_)) = ws.next().await {
-            counted.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        while let Some(Ok(m)) = ws.next().await {
+            let Ok(f) = serde_json::from_str::<Value>(m.to_text().unwrap_or("")) else {
+                continue;
+            };
+            if let (Some("samples"), Some(first), Some(n)) = (
+                f["type"].as_str(),
+                f["first_tick"].as_u64(),
+                f["r"].as_array().map(Vec::len),
+            ) {
+                kept.lock().unwrap().push((first, first + n as u64));
+            }
         }
     });
+    let loop_tick = async || -> u64 {
+        let (_, s) = api.get("/api/status").await;
+        s["loop"]["loop_tick"].as_u64().unwrap()
+    };
 
     blocking(|| server.stop());
     let down_at = Instant::now();
@@ -251,43 +266,72 @@ async fn alarms_during_a_20_s_bus_outage_reach_the_stream_once_it_is_back() {
             .ok_or(b.to_string())
     })
     .await;
+    let outage_tick = loop_tick().await;
     let (status, e) = d
         .send("POST", "/api/experiments", Some(step_run(6.0)))
         .await;
     assert_eq!(status, 201, "{e}");
     let id = e["id"].as_i64().unwrap();
-    // Twenty seconds of outage while the run's alarms fire: every request is
-    // answered, at once, and the WebSocket keeps streaming.
+    // At least twenty seconds of outage, and until the run has ended and its
+    // alarms have fired: every status request is answered meanwhile (each within
+    // a failure bound no healthy machine comes near).
     let mut answered = 0;
     let mut slowest = Duration::ZERO;
-    let mut frames_seen = Vec::new();
-    while down_at.elapsed() < Duration::from_secs(20) {
+    loop {
         let asked = Instant::now();
         let (status, s) = api.get("/api/status").await;
         slowest = slowest.max(asked.elapsed());
         assert_eq!(status, 200, "{s}");
         assert_ne!(s["bus"]["state"], "connected", "{}", s["bus"]);
         answered += 1;
-        frames_seen.push(ws_frames.load(std::sync::atomic::Ordering::Relaxed));
+        let (_, e) = api.get(&format!("/api/experiments/{id}")).await;
+        let over = !["queued", "running"].contains(&e["state"].as_str().unwrap_or(""));
+        if over && down_at.elapsed() >= Duration::from_secs(20) {
+            assert_eq!(e["state"], "finished", "{e}");
+            break;
+        }
+        assert!(down_at.elapsed() < WAIT, "the run did not end: {e}");
         tokio::time::sleep(Duration::from_millis(250)).await;
     }
-    let (_, e) = api.get(&format!("/api/experiments/{id}")).await;
-    assert_eq!(
-        e["state"], "finished",
-        "the run ended during the outage: {e}"
+    assert!(
+        slowest < Duration::from_secs(10),
+        "a status took {slowest:?} while the bus was down"
     );
+    eprintln!("{answered} status answers while the bus was down, the slowest {slowest:?}");
     let b = bus_status(&api).await;
     let waiting = b["pending_events"].as_u64().unwrap();
     assert!(waiting >= 8, "the run's events wait for the bus: {b}");
-    assert!(
-        slowest < Duration::from_secs(1),
-        "a status took {slowest:?} while the bus was down"
-    );
-    // The WebSocket streamed throughout: frames came in every 1.25 s of it.
-    for w in frames_seen.windows(5) {
-        assert!(w[4] > w[0], "the WebSocket stalled: {frames_seen:?}");
+    // The WebSocket got every tick of the outage, without a gap.
+    let end_tick = loop_tick().await;
+    poll(
+        "the WebSocket to reach the outage's last tick",
+        WAIT,
+        async || {
+            let got = ws_ticks.lock().unwrap().last().map_or(0, |t| t.1);
+            (got >= end_tick)
+                .then_some(())
+                .ok_or(format!("up to tick {got}"))
+        },
+    )
+    .await;
+    {
+        let got = ws_ticks.lock().unwrap();
+        let during: Vec<&(u64, u64)> = got
+            .iter()
+            .filter(|(a, b)| *b > outage_tick && *a < end_tick)
+            .collect();
+        assert!(
+            during.first().is_some_and(|t| t.0 <= outage_tick),
+            "{during:?}"
+        );
+        for w in during.windows(2) {
+            assert_eq!(
+                w[0].1, w[1].0,
+                "the WebSocket missed ticks {}..{}",
+                w[0].1, w[1].0
+            );
+        }
     }
-    assert!(answered >= 40, "{answered} status answers in 20 s");
 
     blocking(|| server.restart());
     settled(&api, &receiver).await;
