@@ -345,6 +345,34 @@ async fn sample_daemon(pid: u32, clk_tck: u64, start: Instant, deadline: Instant
 
 type Ws = WebSocketStream<MaybeTlsStream<TcpStream>>;
 
+/// Opens one client's WebSocket: waits for a handshake slot, then connects,
+/// bounded by the connect timeout and the run's end. The socket and when the
+/// attempt began, or why not, in words.
+pub(crate) async fn handshake(
+    url: &str,
+    handshakes: &Semaphore,
+    deadline: Instant,
+    connect_timeout: Duration,
+) -> Result<(Ws, Instant), String> {
+    let permit = tokio::select! {
+        p = handshakes.acquire() => p.map_err(|_| "internal: handshake semaphore closed".to_string())?,
+        () = sleep_until(deadline) => return Err("the run ended before a connection slot was free".into()),
+    };
+    let t0 = Instant::now();
+    let until = (t0 + connect_timeout).min(deadline);
+    let res = timeout_at(until, connect_async(url)).await;
+    drop(permit);
+    match res {
+        Ok(Ok((ws, _response))) => Ok((ws, t0)),
+        Ok(Err(e)) => Err(e.to_string()),
+        Err(_) if until < t0 + connect_timeout => Err("the run ended during the handshake".into()),
+        Err(_) => Err(format!(
+            "connect timeout ({:.1} s)",
+            connect_timeout.as_secs_f64()
+        )),
+    }
+}
+
 /// One client: connect (bounded by the connect timeout and the run), then read or sit.
 async fn client(shared: Arc<Shared>, slow: bool) -> ClientResult {
     let failed = |error: String| ClientResult {
@@ -354,29 +382,16 @@ async fn client(shared: Arc<Shared>, slow: bool) -> ClientResult {
         connected_s: 0.0,
         disconnect: None,
     };
-    let permit = tokio::select! {
-        p = shared.handshakes.acquire() => match p {
-            Ok(p) => p,
-            Err(_) => return failed("internal: handshake semaphore closed".into()),
-        },
-        () = sleep_until(shared.deadline) => return failed("the run ended before a connection slot was free".into()),
-    };
-    let t0 = Instant::now();
-    let until = (t0 + shared.connect_timeout).min(shared.deadline);
-    let res = timeout_at(until, connect_async(shared.url.as_str())).await;
-    drop(permit);
-    let ws = match res {
-        Ok(Ok((ws, _response))) => ws,
-        Ok(Err(e)) => return failed(e.to_string()),
-        Err(_) if until < t0 + shared.connect_timeout => {
-            return failed("the run ended during the handshake".into());
-        }
-        Err(_) => {
-            return failed(format!(
-                "connect timeout ({:.1} s)",
-                shared.connect_timeout.as_secs_f64()
-            ));
-        }
+    let (ws, t0) = match handshake(
+        &shared.url,
+        &shared.handshakes,
+        shared.deadline,
+        shared.connect_timeout,
+    )
+    .await
+    {
+        Ok(w) => w,
+        Err(e) => return failed(e),
     };
     let connected_at = Instant::now();
     let ms = (connected_at - t0).as_secs_f64() * 1000.0;

@@ -19,7 +19,6 @@ use motorlab_wsload::{
 };
 use tokio::sync::Semaphore;
 use tokio::time::{Instant, sleep_until, timeout, timeout_at};
-use tokio_tungstenite::connect_async;
 use tokio_tungstenite::tungstenite::Message;
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 
@@ -153,29 +152,16 @@ async fn viewer(shared: Arc<Shared>) -> NatsClientResult {
         connected_s: 0.0,
         disconnect: None,
     };
-    let permit = tokio::select! {
-        p = shared.handshakes.acquire() => match p {
-            Ok(p) => p,
-            Err(_) => return failed("internal: handshake semaphore closed".into()),
-        },
-        () = sleep_until(shared.deadline) => return failed("the run ended before a connection slot was free".into()),
-    };
-    let t0 = Instant::now();
-    let until = (t0 + shared.connect_timeout).min(shared.deadline);
-    let res = timeout_at(until, connect_async(shared.url.as_str())).await;
-    drop(permit);
-    let mut ws = match res {
-        Ok(Ok((ws, _response))) => ws,
-        Ok(Err(e)) => return failed(e.to_string()),
-        Err(_) if until < t0 + shared.connect_timeout => {
-            return failed("the run ended during the handshake".into());
-        }
-        Err(_) => {
-            return failed(format!(
-                "connect timeout ({:.1} s)",
-                shared.connect_timeout.as_secs_f64()
-            ));
-        }
+    let (mut ws, t0) = match crate::handshake(
+        &shared.url,
+        &shared.handshakes,
+        shared.deadline,
+        shared.connect_timeout,
+    )
+    .await
+    {
+        Ok(w) => w,
+        Err(e) => return failed(e),
     };
     let connected_at = Instant::now();
     let ms = (connected_at - t0).as_secs_f64() * 1000.0;
