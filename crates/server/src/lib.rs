@@ -13,7 +13,11 @@
 //! Dependencies point one way, downwards (`tests/layering.rs` checks it):
 //! - [`http`]: the edge. The router and its layers, one module per resource, the
 //!   one error type ([`http::error::ApiError`], a leaf), and the state only HTTP
-//!   needs (calibrations) as a router substate.
+//!   needs (calibrations) as a router substate; also the lab view's server
+//!   (`http::lab`) and the bus commands' way into the router (`http::bus_commands`).
+//! - [`bus`]: the lab bus (`[nats]`), beside the core: it reads the daemon's state
+//!   and the outbox's bus rows and publishes them; nothing in the core calls it,
+//!   and the daemon holds only its health (`bus::health`, a leaf).
 //! - [`daemon`]: the core. Shared state, the hub thread, the experiment manager,
 //!   the stream's frames, start-up and re-arm. It knows no HTTP.
 //! - [`frames`]: the WebSocket frames' types and their one encoder, below the

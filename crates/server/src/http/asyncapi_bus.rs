@@ -12,11 +12,11 @@
 //! bench). Each document is then whole for its reader (a NATS code generator or
 //! viewer is not handed a WebSocket channel, nor the dashboard a subject), while
 //! the schemas are still written once: the event bodies are the webhooks'
-//! ([`super::schemas::webhook_events`]), a full-rate samples message is the
-//! WebSocket's frame ([`super::schemas::samples_frame`]), the status's alarms the
+//! (`schemas::webhook_events`), a full-rate samples message is the
+//! WebSocket's frame (`schemas::samples_frame`), the status's alarms the
 //! hello's raises in force, and the experiment command's request and reply are
-//! `POST /api/experiments`' body and answers ([`super::schemas::experiment_request`],
-//! [`super::schemas::experiment`], [`super::schemas::error`]), under the OpenAPI
+//! `POST /api/experiments`' body and answers (`schemas::experiment_request`,
+//! `schemas::experiment`, `schemas::error`), under the OpenAPI
 //! document's own schema names.
 //!
 //! The command is the one operation the daemon receives: a NATS request (core
