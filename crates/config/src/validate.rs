@@ -28,6 +28,12 @@ fn design_error(section: &str, e: DesignError) -> String {
     }
 }
 
+/// Whether the daemon will have a token: the file's, or `MOTORLAB_TOKEN` (which
+/// the binary puts in its place).
+fn has_token(c: &Config) -> bool {
+    c.server.token.is_some() || std::env::var("MOTORLAB_TOKEN").is_ok_and(|t| !t.is_empty())
+}
+
 fn validate_daemon(c: &Config) -> Result<(), String> {
     let listen = &c.server.listen;
     let addr: std::net::SocketAddr = listen.parse().map_err(|_| {
@@ -35,10 +41,7 @@ fn validate_daemon(c: &Config) -> Result<(), String> {
     })?;
     // The file's own check; the daemon checks again on the address it really
     // listens on (`--listen`) with the token it really has (the environment's).
-    if !addr.ip().is_loopback()
-        && c.server.token.is_none()
-        && std::env::var("MOTORLAB_TOKEN").map_or(true, |t| t.is_empty())
-    {
+    if !addr.ip().is_loopback() && !has_token(c) {
         return Err(format!(
             "server.listen = {listen:?}: listening beyond this machine needs server.token (or MOTORLAB_TOKEN)"
         ));
@@ -137,9 +140,7 @@ fn validate_daemon(c: &Config) -> Result<(), String> {
         }
     }
     if let Some(n) = &c.nats {
-        let has_token = c.server.token.is_some()
-            || std::env::var("MOTORLAB_TOKEN").is_ok_and(|t| !t.is_empty());
-        crate::nats::validate(n, has_token)?;
+        crate::nats::validate(n, has_token(c))?;
     }
     Ok(())
 }

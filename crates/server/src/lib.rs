@@ -215,6 +215,25 @@ pub async fn start(setup: Setup, opts: RunOptions) -> Result<Server, ServeError>
     })
 }
 
+/// Waits, at most 2 s, until `pending` counts nothing left in the outbox (the
+/// webhooks' deliveries, or the bus's events) at a shutdown.
+async fn drained(
+    outbox: &Arc<crate::webhook::Outbox>,
+    pending: fn(&crate::webhook::Outbox) -> Result<u64, crate::webhook::WebhookError>,
+) {
+    let since = Instant::now();
+    while since.elapsed() < Duration::from_secs(2) {
+        let outbox = Arc::clone(outbox);
+        let left = tokio::task::spawn_blocking(move || pending(&outbox).unwrap_or(0))
+            .await
+            .unwrap_or(0);
+        if left == 0 {
+            return;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
 impl Server {
     /// Stops everything in order: no new experiment; the queued ones `not_run`; the
     /// running one stopped (and marked so); the loop to 0 V; the alarms still
@@ -276,32 +295,11 @@ impl Server {
         {
             tokio::time::sleep(Duration::from_millis(10)).await;
         }
-        let since = Instant::now();
-        while since.elapsed() < Duration::from_secs(2) {
-            let outbox = Arc::clone(&d.outbox);
-            let pending = tokio::task::spawn_blocking(move || outbox.pending().unwrap_or(0))
-                .await
-                .unwrap_or(0);
-            if pending == 0 {
-                break;
-            }
-            tokio::time::sleep(Duration::from_millis(20)).await;
-        }
+        drained(&d.outbox, crate::webhook::Outbox::pending).await;
         // The bus likewise: the end events reach the stream now, or at the next
         // start (they wait in the database).
         if d.bus.as_ref().is_some_and(|b| b.is_connected()) {
-            let since = Instant::now();
-            while since.elapsed() < Duration::from_secs(2) {
-                let outbox = Arc::clone(&d.outbox);
-                let pending =
-                    tokio::task::spawn_blocking(move || outbox.bus_pending().unwrap_or(0))
-                        .await
-                        .unwrap_or(0);
-                if pending == 0 {
-                    break;
-                }
-                tokio::time::sleep(Duration::from_millis(20)).await;
-            }
+            drained(&d.outbox, crate::webhook::Outbox::bus_pending).await;
         }
         let _ = shutdown.send(true);
         let _ = manager.await;

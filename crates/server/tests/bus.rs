@@ -793,3 +793,68 @@ async fn the_shipped_permissions_let_a_bench_publish_and_a_viewer_only_read() {
     assert_eq!(after.len(), stream.len(), "the viewer changed the stream");
     d.server.shutdown().await.unwrap();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_stream_is_made_with_the_configured_limits_and_a_foreign_one_is_reported() {
+    // Made by the first daemon: file storage, the bench subjects, [nats]'s limits.
+    let server = blocking(NatsServer::start);
+    let extra = "stream_max_age_h = 48\nstream_max_bytes = 2097152\nduplicate_window_s = 90\nsamples = \"off\"\nstatus_interval_s = 0.2";
+    let d = daemon_with(setup(&nats_toml(&server.url(), "bench-1", extra))).await;
+    let api = d.api();
+    let b = poll(
+        "the stream ready and three statuses sent",
+        WAIT,
+        async || {
+            let b = bus_status(&api).await;
+            (b["stream_ready"] == true && b["status_sent"].as_u64() >= Some(3))
+                .then_some(b.clone())
+                .ok_or(b.to_string())
+        },
+    )
+    .await;
+    // samples = "off": the heartbeat went out three times, not one samples message.
+    assert_eq!(b["samples_sent"], 0, "{b}");
+    let config =
+        blocking(|| server.stream("motorlab_events")).expect("the stream")["config"].clone();
+    assert_eq!(config["storage"], "file", "{config}");
+    assert_eq!(
+        config["subjects"],
+        json!(["motorlab.*.alarm", "motorlab.*.experiment"])
+    );
+    assert_eq!(config["max_age"], 48 * 3600 * 1_000_000_000_u64, "{config}");
+    assert_eq!(config["max_bytes"], 2_097_152, "{config}");
+    assert_eq!(
+        config["duplicate_window"],
+        90 * 1_000_000_000_u64,
+        "{config}"
+    );
+    d.server.shutdown().await.unwrap();
+
+    // A stream of that name that does not take this bench's subjects: the daemon
+    // says so, and sends nothing there.
+    let other = blocking(NatsServer::start);
+    blocking(|| {
+        nats::python(
+            &other.url(),
+            &Auth::None,
+            "await js.add_stream(name='motorlab_events', subjects=['elsewhere.>'])",
+        )
+    });
+    let d = daemon_with(setup(&nats_toml(&other.url(), "bench-1", ""))).await;
+    let api = d.api();
+    let b = poll("the foreign stream reported", WAIT, async || {
+        let b = bus_status(&api).await;
+        b["last_error"]
+            .as_str()
+            .is_some_and(|e| e.contains("does not take motorlab.bench-1.alarm"))
+            .then_some(b.clone())
+            .ok_or(b.to_string())
+    })
+    .await;
+    assert_eq!(b["stream_ready"], false, "{b}");
+    assert!(
+        b["last_error"].as_str().unwrap().contains("elsewhere.>"),
+        "{b}"
+    );
+    d.server.shutdown().await.unwrap();
+}

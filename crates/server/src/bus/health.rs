@@ -13,16 +13,17 @@ use serde::Serialize;
 /// The connection's state.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
+#[repr(u8)]
 pub enum LinkState {
     /// Not connected yet since start-up.
-    Connecting,
+    Connecting = 0,
     /// Connected.
-    Connected,
+    Connected = 1,
     /// Lost; reconnecting.
-    Disconnected,
+    Disconnected = 2,
     /// The server refused the credentials; the client keeps trying (they may be
     /// added to the server), and `last_error` says which keys to check.
-    Refused,
+    Refused = 3,
 }
 
 impl LinkState {
@@ -32,16 +33,6 @@ impl LinkState {
             2 => LinkState::Disconnected,
             3 => LinkState::Refused,
             _ => LinkState::Connecting,
-        }
-    }
-
-    /// `/metrics`'s label.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            LinkState::Connecting => "connecting",
-            LinkState::Connected => "connected",
-            LinkState::Disconnected => "disconnected",
-            LinkState::Refused => "refused",
         }
     }
 }
@@ -139,12 +130,7 @@ impl BusHealth {
 
     /// Sets the connection's state (a change restarts `since`).
     pub fn set_state(&self, s: LinkState) {
-        let v = match s {
-            LinkState::Connecting => 0,
-            LinkState::Connected => 1,
-            LinkState::Disconnected => 2,
-            LinkState::Refused => 3,
-        };
+        let v = s as u8;
         if self.state.swap(v, Ordering::AcqRel) != v {
             self.since_ms.store(now_ms(), Ordering::Release);
         }

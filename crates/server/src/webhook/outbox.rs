@@ -254,13 +254,8 @@ impl Outbox {
         })
     }
 
-    /// Whether events get a row for the bus.
+    /// Whether events get a row for the bus (every event does, when it has one).
     pub fn has_bus(&self) -> bool {
-        self.bus
-    }
-
-    /// Whether the bus takes `event_type`: every outbox event does.
-    pub(super) fn bus_takes(&self, _event_type: &str) -> bool {
         self.bus
     }
 
@@ -321,8 +316,7 @@ impl Outbox {
         if !WEBHOOK_EVENTS.contains(&event_type) && !BUS_ONLY_EVENTS.contains(&event_type) {
             return Err(WebhookError::UnknownEvent(event_type.to_string()));
         }
-        if !self.bus_takes(event_type) && !self.endpoints.iter().any(|e| e.takes(event_type, &data))
-        {
+        if !self.bus && !self.endpoints.iter().any(|e| e.takes(event_type, &data)) {
             return Ok(Vec::new());
         }
         let event = Unwritten {
@@ -465,7 +459,7 @@ impl Outbox {
                 .map_err(db(format!("enqueueing {event_type} for {}", redact::url(&endpoint.url))))?;
                 ids.push(tx.last_insert_rowid());
             }
-            if self.bus_takes(event_type) {
+            if self.bus {
                 tx.execute(
                     "INSERT INTO bus_events (msg_id, event_type, body, created_ms)
                      VALUES (?1, ?2, ?3, ?4)",
@@ -475,7 +469,7 @@ impl Outbox {
             }
             tx.commit().map_err(db("committing an enqueue"))?;
         }
-        if self.bus_takes(event_type) {
+        if self.bus {
             self.bus_wake.notify_one();
         }
         if any_pending {
