@@ -75,6 +75,24 @@ export async function startDaemon({ config = 'config/default.toml', listen = '12
   const args = ['run', '--config', isAbsolute(config) ? config : join(REPO, config), '--listen', listen, '--storage', storage, ...extra];
   // While working on web/: serve a fresh `npm run build` without rebuilding the daemon.
   if (process.env.MOTORLAB_E2E_WEB_DIR) args.push('--web-dir', process.env.MOTORLAB_E2E_WEB_DIR);
+  const p = await spawnListening('the daemon', args, /^motorlab: listening on (http:\/\/(127\.0\.0\.1:(\d+)))$/, 30_000);
+  return {
+    base: p.match[1],
+    addr: p.match[2],
+    port: Number(p.match[3]),
+    pid: p.pid,
+    stderr: p.stderr,
+    /** SIGTERM and wait for the exit (the daemon's clean stop, 0 V on the card). */
+    stop: () => p.stop(15_000),
+  };
+}
+
+/**
+ * `motorlab ARGS`, up once its first stdout line matches `pattern` (the address
+ * it listens on). stderr is kept for the failure message; stdout is drained.
+ * `stop(ms)` sends SIGTERM and waits for the exit (SIGKILL and an error after ms).
+ */
+async function spawnListening(name, args, pattern, within_ms) {
   const child = spawn(daemonBinary(), args, { stdio: ['ignore', 'pipe', 'pipe'] });
   let stderr = '';
   child.stderr.on('data', (d) => {
@@ -85,26 +103,23 @@ export async function startDaemon({ config = 'config/default.toml', listen = '12
   const first = await Promise.race([
     new Promise((res) => lines.once('line', res)),
     exited.then(({ code, signal }) => {
-      throw new Error(`the daemon exited (${code ?? signal}) before listening: ${stderr.trim()}`);
+      throw new Error(`${name} exited (${code ?? signal}) before listening: ${stderr.trim()}`);
     }),
-    new Promise((_, rej) => setTimeout(() => rej(new Error(`the daemon did not listen within 30 s: ${stderr.trim()}`)), 30_000)),
+    new Promise((_, rej) => setTimeout(() => rej(new Error(`${name} did not listen within ${within_ms / 1000} s: ${stderr.trim()}`)), within_ms)),
   ]);
-  const m = /^motorlab: listening on (http:\/\/(127\.0\.0\.1:(\d+)))$/.exec(first.trim());
-  if (!m) throw new Error(`unexpected first line from the daemon: ${first}`);
+  const match = pattern.exec(first.trim());
+  if (!match) throw new Error(`unexpected first line from ${name}: ${first}`);
   lines.on('line', () => {}); // keep draining stdout
   return {
-    base: m[1],
-    addr: m[2],
-    port: Number(m[3]),
+    match,
     pid: child.pid,
     stderr: () => stderr,
-    /** SIGTERM and wait for the exit (the daemon's clean stop, 0 V on the card). */
-    async stop() {
+    async stop(ms) {
       if (child.exitCode === null && child.signalCode === null) child.kill('SIGTERM');
-      const r = await Promise.race([exited, new Promise((res) => setTimeout(() => res(null), 15_000))]);
+      const r = await Promise.race([exited, new Promise((res) => setTimeout(() => res(null), ms))]);
       if (r === null) {
         child.kill('SIGKILL');
-        throw new Error('the daemon did not stop within 15 s of SIGTERM');
+        throw new Error(`${name} did not stop within ${ms / 1000} s of SIGTERM`);
       }
       return r;
     },
@@ -196,29 +211,7 @@ export async function startNats({ include, env = {} } = {}) {
 
 /** `motorlab lab --nats WS` on a loopback port; the address from its first line. */
 export async function startLab({ nats, extra = [] }) {
-  const child = spawn(daemonBinary(), ['lab', '--nats', nats, '--listen', '127.0.0.1:0', ...extra], {
-    stdio: ['ignore', 'pipe', 'pipe'],
-  });
-  let stderr = '';
-  child.stderr.on('data', (d) => (stderr = (stderr + d).slice(-8000)));
-  const exited = new Promise((res) => child.once('exit', (code, signal) => res({ code, signal })));
-  const lines = createInterface({ input: child.stdout });
-  const first = await Promise.race([
-    new Promise((res) => lines.once('line', res)),
-    exited.then(({ code, signal }) => {
-      throw new Error(`motorlab lab exited (${code ?? signal}): ${stderr.trim()}`);
-    }),
-  ]);
-  const m = /^motorlab lab: listening on (http:\/\/127\.0\.0\.1:\d+)$/.exec(first.trim());
-  if (!m) throw new Error(`unexpected first line from motorlab lab: ${first}`);
-  lines.on('line', () => {});
-  return {
-    base: m[1],
-    pid: child.pid,
-    stderr: () => stderr,
-    async stop() {
-      if (child.exitCode === null) child.kill('SIGTERM');
-      return exited;
-    },
-  };
+  const args = ['lab', '--nats', nats, '--listen', '127.0.0.1:0', ...extra];
+  const p = await spawnListening('motorlab lab', args, /^motorlab lab: listening on (http:\/\/127\.0\.0\.1:\d+)$/, 30_000);
+  return { base: p.match[1], pid: p.pid, stderr: p.stderr, stop: () => p.stop(15_000) };
 }
