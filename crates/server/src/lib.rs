@@ -96,6 +96,11 @@ pub enum ServeError {
         /// The token's minimum length.
         min_chars: usize,
     },
+    /// Bus commands without a token to check them with.
+    #[error(
+        "nats.commands = true needs a token: set MOTORLAB_TOKEN or server.token (at least 16 characters); commands carry it as REST requests do"
+    )]
+    CommandsNeedToken,
     /// `[server] listen` is not an address.
     #[error("server.listen = {0:?}: not an address")]
     BadListen(String),
@@ -173,6 +178,11 @@ pub async fn start(setup: Setup, opts: RunOptions) -> Result<Server, ServeError>
             .map_err(|_| ServeError::BadListen(setup.config.server.listen.clone()))?,
     };
     guard_listen(listen, setup.config.server.token.as_deref())?;
+    // As guard_listen: the file's check cannot see the token the daemon really has.
+    if setup.config.nats.as_ref().is_some_and(|n| n.commands) && setup.config.server.token.is_none()
+    {
+        return Err(ServeError::CommandsNeedToken);
+    }
     let storage = opts
         .storage_dir
         .unwrap_or_else(|| setup.config.storage.dir.clone());

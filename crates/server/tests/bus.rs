@@ -858,3 +858,23 @@ async fn the_stream_is_made_with_the_configured_limits_and_a_foreign_one_is_repo
     );
     d.server.shutdown().await.unwrap();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn commands_without_a_token_are_refused_at_start() {
+    // The file's check passed (it had a token); the daemon is started without
+    // one, as a program may start it: one error, nothing started.
+    let mut s = setup(&format!(
+        "[server]\ntoken = \"a-token-of-sixteen-or-more\"\n\n{}commands = true\n",
+        nats_toml("nats://127.0.0.1:4222", "bench-1", "")
+    ));
+    s.config.server.token = None;
+    let dir = tempfile::tempdir().unwrap();
+    let e = start_on(s, dir.path())
+        .await
+        .expect_err("started without a token");
+    assert!(
+        e.to_string()
+            .starts_with("nats.commands = true needs a token"),
+        "{e}"
+    );
+}

@@ -93,15 +93,8 @@ pub async fn start(
             shutdown.clone(),
         )),
     ];
-    // The configuration asks for a token with commands; a setup made otherwise
-    // (by a program, not a file) gets none rather than unguarded ones.
-    let token = d.setup.config.server.token.is_some();
-    if n.commands && !token {
-        tracing::error!(
-            "lab bus: nats.commands = true but the daemon has no server.token: no commands are taken"
-        );
-    }
-    if let Some(handler) = commands.filter(|_| n.commands && token) {
+    // A token is there (crate::start refuses commands without one).
+    if let Some(handler) = commands.filter(|_| n.commands) {
         tasks.push(tokio::spawn(commands::run(
             link.clone(),
             handler,
