@@ -32,11 +32,12 @@ pub struct NatsSection {
     /// User name (with `password`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub user: Option<String>,
-    /// Password (with `user`; env `MOTORLAB_NATS_PASSWORD` overrides). Never shown.
+    /// Password (with `user`; env `MOTORLAB_NATS_PASSWORD`, which the binary puts
+    /// here, overrides). Never shown.
     #[serde(default, skip_serializing)]
     pub password: Option<String>,
-    /// Token, instead of a user and password (env `MOTORLAB_NATS_TOKEN`
-    /// overrides). Never shown.
+    /// Token, instead of a user and password (env `MOTORLAB_NATS_TOKEN`, likewise).
+    /// Never shown.
     #[serde(default, skip_serializing)]
     pub token: Option<String>,
     /// What of the samples goes to `<prefix>.<bench>.samples` (default decimated).
@@ -151,23 +152,12 @@ impl NatsSection {
     pub fn bucket(&self) -> String {
         format!("{}_benches", self.subject_prefix)
     }
-
-    /// The password in force: `MOTORLAB_NATS_PASSWORD`, else the file's.
-    pub fn password_in_force(&self) -> Option<String> {
-        env_or("MOTORLAB_NATS_PASSWORD", &self.password)
-    }
-
-    /// The token in force: `MOTORLAB_NATS_TOKEN`, else the file's.
-    pub fn token_in_force(&self) -> Option<String> {
-        env_or("MOTORLAB_NATS_TOKEN", &self.token)
-    }
 }
 
-fn env_or(var: &str, file: &Option<String>) -> Option<String> {
-    std::env::var(var)
-        .ok()
-        .filter(|v| !v.is_empty())
-        .or_else(|| file.clone())
+/// Whether the environment variable `var` is set and not empty (the binary then
+/// puts it in the configuration's place).
+fn env_set(var: &str) -> bool {
+    std::env::var(var).is_ok_and(|v| !v.is_empty())
 }
 
 /// Whether `name` is one NATS subject token that is also a stream, bucket and key
@@ -203,7 +193,9 @@ pub(crate) fn validate(n: &NatsSection, has_token: bool) -> Result<(), String> {
         ));
     }
     match (&n.user, &n.password, &n.token) {
-        (Some(_), None, _) => return Err("nats.user: needs nats.password".to_string()),
+        (Some(_), None, _) if !env_set("MOTORLAB_NATS_PASSWORD") => {
+            return Err("nats.user: needs nats.password (or MOTORLAB_NATS_PASSWORD)".to_string());
+        }
         (None, Some(_), _) => return Err("nats.password: needs nats.user".to_string()),
         (Some(_), Some(_), Some(_)) => {
             return Err(

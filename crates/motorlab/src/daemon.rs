@@ -20,6 +20,15 @@ pub fn run(
     if let Some(token) = env_token()? {
         setup.config.server.token = Some(token);
     }
+    // Likewise the bus's credentials (a service's EnvironmentFile).
+    if let Some(n) = setup.config.nats.as_mut() {
+        if let Some(p) = env_value("MOTORLAB_NATS_PASSWORD")? {
+            n.password = Some(p);
+        }
+        if let Some(t) = env_value("MOTORLAB_NATS_TOKEN")? {
+            n.token = Some(t);
+        }
+    }
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_env("MOTORLAB_LOG")
@@ -87,6 +96,19 @@ pub fn lab(config: motorlab_server::http::lab::LabConfig, listen: SocketAddr) ->
             .await
             .context("serving the lab view")
     })
+}
+
+/// The environment variable `var` when set and not empty.
+fn env_value(var: &str) -> Result<Option<String>> {
+    match std::env::var_os(var) {
+        None => Ok(None),
+        Some(raw) => {
+            let v = raw
+                .into_string()
+                .map_err(|_| anyhow!("{var}: not valid UTF-8"))?;
+            Ok(Some(v).filter(|v| !v.is_empty()))
+        }
+    }
 }
 
 /// `MOTORLAB_TOKEN`, held to the file token's rule. Set but empty (`MOTORLAB_TOKEN=`,

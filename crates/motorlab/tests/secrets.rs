@@ -142,3 +142,83 @@ fn webhook_urls_are_redacted_in_every_answer_and_log_line() {
     );
     assert_hidden("check-config", &explained);
 }
+
+/// The bus's password from the environment (a service's EnvironmentFile), never
+/// from the file and never shown: the daemon connects with it, and neither
+/// /api/status nor the log says it.
+#[test]
+fn the_bus_password_comes_from_the_environment_and_is_never_shown() {
+    const PASSWORD: &str = "bus-password-from-env";
+    let nats = motorlab_testkit::nats::NatsServer::builder()
+        .user("bench", PASSWORD)
+        .start();
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("motorlab.toml");
+    let text = std::fs::read_to_string(repo("config/default.toml")).unwrap();
+    std::fs::write(
+        &config,
+        format!(
+            "{text}\n[nats]\nurl = \"{}\"\nbench = \"bench-1\"\nuser = \"bench\"\n",
+            nats.url()
+        ),
+    )
+    .unwrap();
+    // Without the variable, the file's user alone is one error naming both ways.
+    let out = Command::new(env!("CARGO_BIN_EXE_motorlab"))
+        .args(["check-config"])
+        .arg(&config)
+        .env_remove("MOTORLAB_NATS_PASSWORD")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success()
+            && err.contains("nats.user: needs nats.password (or MOTORLAB_NATS_PASSWORD)"),
+        "{err}"
+    );
+
+    let log = dir.path().join("daemon.log");
+    let child = Command::new(env!("CARGO_BIN_EXE_motorlab"))
+        .args(["run", "--config"])
+        .arg(&config)
+        .args(["--listen", "127.0.0.1:0", "--storage"])
+        .arg(dir.path().join("data"))
+        .env_remove("MOTORLAB_TOKEN")
+        .env("MOTORLAB_NATS_PASSWORD", PASSWORD)
+        .env("MOTORLAB_LOG", "debug")
+        .stdout(Stdio::piped())
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .unwrap();
+    let mut child = Running(child);
+    let base = util::listening_address(&mut child.0);
+    let since = Instant::now();
+    let status = loop {
+        let (code, body) = get(&base, "/api/status");
+        assert_eq!(code, 200, "{body}");
+        let v: serde_json::Value = serde_json::from_str(&body).unwrap();
+        if v["bus"]["state"] == "connected" {
+            break body;
+        }
+        assert!(
+            since.elapsed() < Duration::from_secs(60),
+            "never connected: {}",
+            v["bus"]
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert!(
+        !status.contains(PASSWORD),
+        "/api/status shows the password: {status}"
+    );
+    let _ = Command::new("kill")
+        .args(["-INT", &child.0.id().to_string()])
+        .status();
+    let _ = child.0.wait();
+    let logged = std::fs::read_to_string(&log).unwrap();
+    assert!(logged.contains("connected to the lab bus"), "{logged}");
+    assert!(
+        !logged.contains(PASSWORD),
+        "the log shows the password:\n{logged}"
+    );
+}

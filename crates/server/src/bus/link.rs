@@ -33,7 +33,7 @@ pub(super) const JS_TIMEOUT: Duration = Duration::from_secs(5);
 
 /// Which credentials the bench gives, to name them in an error.
 fn credentials(n: &NatsSection) -> &'static str {
-    match (&n.user, n.token_in_force()) {
+    match (&n.user, &n.token) {
         (Some(_), _) => "nats.user and nats.password",
         (None, Some(_)) => "nats.token (or MOTORLAB_NATS_TOKEN)",
         (None, None) => {
@@ -47,7 +47,7 @@ pub(super) async fn connect(
     n: Arc<NatsSection>,
     health: Arc<BusHealth>,
 ) -> Result<Link, async_nats::ConnectError> {
-    let options = match (&n.user, n.password_in_force(), n.token_in_force()) {
+    let options = match (&n.user, n.password.clone(), n.token.clone()) {
         (Some(user), Some(password), _) => {
             ConnectOptions::with_user_and_password(user.clone(), password)
         }
