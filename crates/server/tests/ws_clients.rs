@@ -194,7 +194,13 @@ async fn a_client_slower_than_the_stream_gets_gaps_then_is_disconnected() {
     let d = common::daemon("").await;
     let addr = d.server.addr;
     let mut broadcast = d.server.daemon.frames.subscribe();
-    let mut ws = client(addr, 2048, &Arc::new(AtomicBool::new(false))).await;
+    // A receive buffer of 64 KiB, not the 2 KiB of the client that reads nothing:
+    // with a window that small, Linux's receiver withholds the window updates of a
+    // client that does read (silly-window avoidance), and the daemon's sends wait
+    // on TCP's persist timer, seconds apart, until its 5 s send timeout drops the
+    // connection without a close. 64 KiB is still nothing beside the daemon's
+    // channel (FRAME_BUFFER frames of ~40 kB), so the lag happens there.
+    let mut ws = client(addr, 64 * 1024, &Arc::new(AtomicBool::new(false))).await;
     let (stop, read) = reader(addr);
     wait_clients(&d, 2, Duration::from_secs(30)).await;
     // A day of samples, unpaced: far longer than the test needs.
