@@ -2,8 +2,8 @@
 //! loopback ports with JetStream in a temporary directory), read by an independent
 //! client (nats-py): every event of every bench in the stream once by its
 //! `Nats-Msg-Id`, and the same ids its webhooks carry; the bus stopped, restarted,
-//! absent at start-up, refusing the credentials; the status heartbeat, the bucket
-//! and the decimated samples.
+//! absent at start-up, refusing the credentials, an acknowledgement lost (the
+//! resend stored once); the status heartbeat, the bucket and the decimated samples.
 
 mod common;
 
@@ -447,6 +447,104 @@ async fn a_bus_down_at_start_and_a_restart_meanwhile_lose_no_event() {
     );
     assert_eq!(ids, outbox_ids(dir.path()), "every event of both daemons");
     second.shutdown().await.unwrap();
+}
+
+// The stream stored the last events, but the daemon died before it recorded their
+// acknowledgements (here: those rows are set back to waiting, as a crash between
+// the stream's answer and the database's commit leaves them). The next daemon
+// sends them again under the same `Nats-Msg-Id`: the stream stores none twice, and
+// answers with the sequences it gave them the first time, which the daemon records
+// as resends.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn events_resent_after_a_lost_acknowledgement_are_stored_once() {
+    const LOST: i64 = 3;
+    let server = blocking(NatsServer::start);
+    let url = server.url();
+    let dir = tempfile::tempdir().unwrap();
+    let s = || setup(&nats_toml(&url, "bench-1", ""));
+    let first = start_on(s(), dir.path()).await.unwrap();
+    let api = Api::of(&first);
+    let (status, e) = api
+        .send("POST", "/api/experiments", Some(&step_run(6.0).to_string()))
+        .await;
+    assert_eq!(status, 201, "{e}");
+    let e = api.wait_final(e["id"].as_i64().unwrap()).await;
+    assert_eq!(e["state"], "finished", "{e}");
+    poll("every event to be acknowledged", WAIT, async || {
+        let b = bus_status(&api).await;
+        (b["pending_events"] == 0 && b["events_acked"].as_u64() > Some(LOST as u64))
+            .then_some(())
+            .ok_or(b.to_string())
+    })
+    .await;
+    first.shutdown().await.unwrap();
+    let before = stream_of(&url, "bench-1");
+    let seq_of = |messages: &[Value]| -> BTreeMap<String, u64> {
+        messages
+            .iter()
+            .map(|m| {
+                (
+                    m["msg_id"].as_str().unwrap().to_string(),
+                    m["seq"].as_u64().unwrap(),
+                )
+            })
+            .collect()
+    };
+    let db = rusqlite::Connection::open(dir.path().join(motorlab_server::store::DB_FILE)).unwrap();
+    let lost: Vec<(String, u64)> = {
+        let mut stmt = db
+            .prepare("SELECT msg_id, stream_seq FROM bus_events ORDER BY id DESC LIMIT ?1")
+            .unwrap();
+        stmt.query_map([LOST], |r| Ok((r.get(0)?, r.get::<_, i64>(1)? as u64)))
+            .unwrap()
+            .collect::<Result<_, _>>()
+            .unwrap()
+    };
+    let changed = db
+        .execute(
+            "UPDATE bus_events SET acked_ms = NULL, stream_seq = NULL, duplicate = NULL
+             WHERE id IN (SELECT id FROM bus_events ORDER BY id DESC LIMIT ?1)",
+            [LOST],
+        )
+        .unwrap();
+    assert_eq!(changed as i64, LOST);
+    drop(db);
+
+    let second = start_on(s(), dir.path()).await.unwrap();
+    let api = Api::of(&second);
+    let b = poll("the resends to be acknowledged", WAIT, async || {
+        let b = bus_status(&api).await;
+        (b["pending_events"] == 0 && b["events_acked"].as_u64() >= Some(LOST as u64))
+            .then_some(b.clone())
+            .ok_or(b.to_string())
+    })
+    .await;
+    assert_eq!(b["events_duplicate"], LOST, "{b}");
+    second.shutdown().await.unwrap();
+    let after = stream_of(&url, "bench-1");
+    ids_once(&after, "the stream after the resends");
+    // Nothing stored anew: the second daemon ran no experiment, so the stream is
+    // as the first one left it.
+    assert_eq!(
+        seq_of(&after),
+        seq_of(&before),
+        "the stream after the resends"
+    );
+    let db = rusqlite::Connection::open(dir.path().join(motorlab_server::store::DB_FILE)).unwrap();
+    for (msg_id, seq) in lost {
+        let (again, duplicate): (i64, bool) = db
+            .query_row(
+                "SELECT stream_seq, duplicate FROM bus_events WHERE msg_id = ?1",
+                [&msg_id],
+                |r| Ok((r.get(0)?, r.get(1)?)),
+            )
+            .unwrap();
+        assert_eq!(
+            again as u64, seq,
+            "{msg_id}: the sequence it was first stored at"
+        );
+        assert!(duplicate, "{msg_id}: recorded as a resend");
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
