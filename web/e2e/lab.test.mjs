@@ -30,11 +30,12 @@ after(async () => {
   nats?.remove();
 });
 
-/** A bench daemon on the shipped configuration with `[nats]` for `bench`. */
-async function bench(t, name) {
+/** A bench daemon on the shipped configuration with `[nats]` for `bench`;
+ * `loop` are lines for its `[loop]` section. */
+async function bench(t, name, loop = '') {
   const dir = tempDir();
   const config = join(dir, 'motorlab.toml');
-  const shipped = readFileSync(join(REPO, 'config/default.toml'), 'utf8');
+  const shipped = readFileSync(join(REPO, 'config/default.toml'), 'utf8').replace('[loop]', `[loop]\n${loop}`);
   writeFileSync(config, `${shipped}\n[nats]\nurl = "${nats.url}"\nbench = "${name}"\nstatus_interval_s = 0.5\nuser = "bench"\npassword = "bench-secret"\n`);
   const d = await startDaemon({ config, storage: join(dir, 'data') });
   t.after(async () => {
@@ -152,6 +153,22 @@ test('three benches: tiles, an alarm in colour, the feed, its history after a re
   assert.match(stale, /^no heartbeat for \d+ s$/);
   assert.equal(await page.textContent('[data-testid=stale-benches]'), '1');
   await page.screenshot({ path: join(SHOTS, 'lab-3-bench-3-stale.png'), fullPage: true });
+  assert.deepEqual(errors, [], 'no console errors');
+});
+
+// A bench whose loop tripped (an over-speed limit below the motor's speed at the
+// monitoring voltage) runs on and says why: its tile is red, labelled LOOP
+// STOPPED, with the loop's own reason.
+test('a bench whose loop stopped shows LOOP STOPPED and the reason', async (t) => {
+  await bench(t, 'bench-tripped', 'max_speed_rad_s = 1.0');
+  const lab = await startLab({ nats: nats.ws, extra: ['--user', 'viewer', '--password', 'viewer-secret'] });
+  t.after(() => lab.stop());
+  const { page, errors } = await open(t, lab.base);
+  await until(page, () => document.querySelector('[data-bench=bench-tripped]')?.dataset.state === 'alarm');
+  const [x] = (await tiles(page)).filter((x) => x.bench === 'bench-tripped');
+  assert.equal(await page.textContent('[data-bench=bench-tripped] [data-testid=tile-state]'), 'LOOP STOPPED');
+  assert.match(x.facts, /^stopped · loop stopped: over-speed trip at tick \d+: measured [\d.]+ rad\/s, limit 1 rad\/s; output set to 0 V$/, x.facts);
+  await page.screenshot({ path: join(SHOTS, 'lab-4-loop-stopped.png'), fullPage: true });
   assert.deepEqual(errors, [], 'no console errors');
 });
 
