@@ -30,13 +30,14 @@ after(async () => {
   nats?.remove();
 });
 
-/** A bench daemon on the shipped configuration with `[nats]` for `bench`;
+/** A bench daemon on the shipped configuration with `[nats]` for `bench` on
+ * `server` (the shipped users' one unless given), signed in with `auth`;
  * `loop` are lines for its `[loop]` section. */
-async function bench(t, name, loop = '') {
+async function bench(t, name, { loop = '', server = nats, auth = 'user = "bench"\npassword = "bench-secret"' } = {}) {
   const dir = tempDir();
   const config = join(dir, 'motorlab.toml');
   const shipped = readFileSync(join(REPO, 'config/default.toml'), 'utf8').replace('[loop]', `[loop]\n${loop}`);
-  writeFileSync(config, `${shipped}\n[nats]\nurl = "${nats.url}"\nbench = "${name}"\nstatus_interval_s = 0.5\nuser = "bench"\npassword = "bench-secret"\n`);
+  writeFileSync(config, `${shipped}\n[nats]\nurl = "${server.url}"\nbench = "${name}"\nstatus_interval_s = 0.5\n${auth}\n`);
   const d = await startDaemon({ config, storage: join(dir, 'data') });
   t.after(async () => {
     await d.stop().catch(() => {});
@@ -160,7 +161,7 @@ test('three benches: tiles, an alarm in colour, the feed, its history after a re
 // monitoring voltage) runs on and says why: its tile is red, labelled LOOP
 // STOPPED, with the loop's own reason.
 test('a bench whose loop stopped shows LOOP STOPPED and the reason', async (t) => {
-  await bench(t, 'bench-tripped', 'max_speed_rad_s = 1.0');
+  await bench(t, 'bench-tripped', { loop: 'max_speed_rad_s = 1.0' });
   const lab = await startLab({ nats: nats.ws, extra: ['--user', 'viewer', '--password', 'viewer-secret'] });
   t.after(() => lab.stop());
   const { page, errors } = await open(t, lab.base);
@@ -169,6 +170,38 @@ test('a bench whose loop stopped shows LOOP STOPPED and the reason', async (t) =
   assert.equal(await page.textContent('[data-bench=bench-tripped] [data-testid=tile-state]'), 'LOOP STOPPED');
   assert.match(x.facts, /^stopped · loop stopped: over-speed trip at tick \d+: measured [\d.]+ rad\/s, limit 1 rad\/s; output set to 0 V$/, x.facts);
   await page.screenshot({ path: join(SHOTS, 'lab-4-loop-stopped.png'), fullPage: true });
+  assert.deepEqual(errors, [], 'no console errors');
+});
+
+// A lab whose nats-server takes one token (`authorization { token }`) instead of
+// users: the bench signs in with `[nats] token`, the lab view with the token from
+// MOTORLAB_LAB_TOKEN (what a unit's secret sets), and the page reads the bench.
+test('a token-only nats-server: the bench and the lab view sign in with the token', async (t) => {
+  const dir = tempDir();
+  t.after(() => rmSync(dir, { recursive: true, force: true }));
+  const auth = join(dir, 'token.conf');
+  writeFileSync(auth, 'authorization { token: "lab-token-4711" }\n');
+  const server = await startNats({ include: auth });
+  t.after(async () => {
+    await server.stop();
+    server.remove();
+  });
+  await bench(t, 'bench-t', { server, auth: 'token = "lab-token-4711"' });
+  // Without the token the page is refused, and says so.
+  const refused = await startLab({ nats: server.ws });
+  t.after(() => refused.stop());
+  const page = await browser.context.newPage();
+  t.after(() => page.close().catch(() => {}));
+  await page.goto(`${refused.base}/`);
+  await page.waitForSelector('[data-testid=bus-state][data-state=refused]', { timeout: 30_000 });
+  assert.match(
+    await page.textContent('[data-testid=lab-notice]'),
+    /^The lab's NATS server at ws:\/\/127\.0\.0\.1:\d+ refused this view's sign-in \(.*[Aa]uthorization [Vv]iolation.*\): check motorlab lab's --user and --password, or --token\. Retrying in 5 s\.$/,
+  );
+  const lab = await startLab({ nats: server.ws, env: { MOTORLAB_LAB_TOKEN: 'lab-token-4711' } });
+  t.after(() => lab.stop());
+  const { page: signed, errors } = await open(t, lab.base);
+  await until(signed, () => document.querySelector('[data-bench=bench-t]')?.dataset.state === 'ok');
   assert.deepEqual(errors, [], 'no console errors');
 });
 

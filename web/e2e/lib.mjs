@@ -92,8 +92,8 @@ export async function startDaemon({ config = 'config/default.toml', listen = '12
  * it listens on). stderr is kept for the failure message; stdout is drained.
  * `stop(ms)` sends SIGTERM and waits for the exit (SIGKILL and an error after ms).
  */
-async function spawnListening(name, args, pattern, within_ms) {
-  const child = spawn(daemonBinary(), args, { stdio: ['ignore', 'pipe', 'pipe'] });
+async function spawnListening(name, args, pattern, within_ms, env = {}) {
+  const child = spawn(daemonBinary(), args, { stdio: ['ignore', 'pipe', 'pipe'], env: { ...process.env, ...env } });
   let stderr = '';
   child.stderr.on('data', (d) => {
     stderr = (stderr + d).slice(-8000);
@@ -209,9 +209,10 @@ export async function startNats({ include, env = {} } = {}) {
   };
 }
 
-/** `motorlab lab --nats WS` on a loopback port; the address from its first line. */
-export async function startLab({ nats, extra = [] }) {
+/** `motorlab lab --nats WS` on a loopback port (`env` added to its environment);
+ * the address from its first line. */
+export async function startLab({ nats, extra = [], env = {} }) {
   const args = ['lab', '--nats', nats, '--listen', '127.0.0.1:0', ...extra];
-  const p = await spawnListening('motorlab lab', args, /^motorlab lab: listening on (http:\/\/127\.0\.0\.1:\d+)$/, 30_000);
+  const p = await spawnListening('motorlab lab', args, /^motorlab lab: listening on (http:\/\/127\.0\.0\.1:\d+)$/, 30_000, env);
   return { base: p.match[1], pid: p.pid, stderr: p.stderr, stop: () => p.stop(15_000) };
 }

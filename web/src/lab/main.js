@@ -9,7 +9,7 @@
 // `<prefix>.*.status` (the heartbeat), `<prefix>.*.samples`, `<prefix>.*.alarm`.
 
 import './lab.css';
-import { wsconnect } from '@nats-io/nats-core';
+import { AuthorizationError, wsconnect } from '@nats-io/nats-core';
 import { jetstream, jetstreamManager } from '@nats-io/jetstream';
 import { Kvm } from '@nats-io/kv';
 import { $, setText } from '../dom.js';
@@ -97,8 +97,17 @@ async function start() {
       reconnectTimeWait: 1000,
     });
   } catch (e) {
-    busState('disconnected');
-    notice(`Cannot reach the lab's NATS server at ${servers}: ${e.message}. Retrying in 5 s.`);
+    // A server that answered and refused the sign-in is not "unreachable": the
+    // fix is the view's credentials, not the network (the daemon's `refused`).
+    if (e instanceof AuthorizationError) {
+      busState('refused');
+      notice(
+        `The lab's NATS server at ${servers} refused this view's sign-in (${e.message}): check motorlab lab's --user and --password, or --token. Retrying in 5 s.`,
+      );
+    } else {
+      busState('disconnected');
+      notice(`Cannot reach the lab's NATS server at ${servers}: ${e.message}. Retrying in 5 s.`);
+    }
     setTimeout(start, 5000);
     return;
   }
