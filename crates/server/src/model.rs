@@ -18,6 +18,16 @@ pub enum Mode {
     Stopped,
 }
 
+/// The experiment in progress, as the status answers show it (REST's
+/// `/api/status` and the bus's `status`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CurrentExperiment {
+    /// Its id.
+    pub id: i64,
+    /// `running`, or `resting` while the motor comes to rest before it.
+    pub phase: &'static str,
+}
+
 /// Where an experiment is in its life.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]

@@ -706,6 +706,74 @@ async fn the_status_heartbeat_the_bucket_and_the_samples_are_on_the_bus() {
     d.server.shutdown().await.unwrap();
 }
 
+// With `[residual] latch = true`, an alarm whose residual is back in the band
+// stays open until someone acknowledges it: the bench's status keeps it among its
+// open alarms (what the lab view's tile shows), as the WebSocket's `hello` does,
+// and drops it once it is acknowledged.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_latched_alarm_stays_in_the_status_until_acknowledged() {
+    let server = blocking(NatsServer::start);
+    let url = server.url();
+    let status = blocking(|| Subscriber::start(&url, "motorlab.bench-1.status", &Auth::None));
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/default.toml");
+    let text = std::fs::read_to_string(&path)
+        .unwrap()
+        .replacen("[residual]", "[residual]\nlatch = true", 1)
+        .replacen("[loop]", "[loop]\npace = \"free\"", 1);
+    let nats = nats_toml(&url, "bench-1", "status_interval_s = 0.2");
+    let d = daemon_with(motorlab_config::parse(&format!("{text}\n{nats}"), &path).unwrap()).await;
+    let e = d.run(step_run(6.0)).await;
+    assert_eq!(e["state"], "finished", "{e}");
+    // The run is over and every detector's condition has cleared; the episodes
+    // are open, latched.
+    let (_, page) = d.send("GET", "/api/alarms?state=open", None).await;
+    let items = page["items"].as_array().unwrap();
+    assert!(!items.is_empty(), "{page}");
+    assert!(
+        items.iter().all(|a| a["cleared_tick"].is_u64()),
+        "each condition has cleared: {page}"
+    );
+    let open: BTreeSet<i64> = items.iter().map(|a| a["id"].as_i64().unwrap()).collect();
+    let shown = |m: &Value| -> BTreeSet<i64> {
+        m["data"]["open_alarms"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|a| a["alarm_id"].as_i64().unwrap())
+            .collect()
+    };
+    // The next status to arrive (each is sent after what came before it).
+    let next_beat = || {
+        let n = status.received().len();
+        blocking(|| status.wait_for(n + 1, WAIT)).pop().unwrap()
+    };
+    let beat = next_beat();
+    assert_eq!(
+        shown(&beat),
+        open,
+        "the latched alarms in the status: {beat}"
+    );
+
+    let (code, acked) = d
+        .send(
+            "POST",
+            "/api/alarms/ack",
+            Some(json!({"by": "bench tester", "comment": "seen"})),
+        )
+        .await;
+    assert_eq!(code, 200, "{acked}");
+    poll(
+        "a status without the acknowledged alarms",
+        WAIT,
+        async || {
+            let m = next_beat();
+            shown(&m).is_empty().then_some(()).ok_or(m.to_string())
+        },
+    )
+    .await;
+    d.server.shutdown().await.unwrap();
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn full_samples_are_the_websockets_frames() {
     let server = blocking(NatsServer::start);

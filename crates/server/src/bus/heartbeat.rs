@@ -16,7 +16,7 @@ use motorlab_config::nats::{NatsSection, Subject};
 use tokio::sync::watch;
 
 use super::link::{JS_TIMEOUT, Link};
-use super::messages::{BandNow, BenchStatus, ExperimentNow, LoopHealth, encode};
+use super::messages::{BenchStatus, LoopHealth, encode};
 use crate::daemon::Daemon;
 
 /// Revisions the bucket keeps per bench.
@@ -56,7 +56,7 @@ async fn open_bucket(js: &jetstream::Context, n: &NatsSection) -> Result<kv::Sto
 pub(super) fn status(d: &Daemon, n: &NatsSection, dashboard_url: &str) -> BenchStatus {
     let st = d.status.snapshot();
     let live = d.live();
-    BenchStatus {
+    let mut status = BenchStatus {
         type_: "status",
         bench: n.bench.clone(),
         unix_ms: crate::clock::now_ms_f64(),
@@ -73,18 +73,19 @@ pub(super) fn status(d: &Daemon, n: &NatsSection, dashboard_url: &str) -> BenchS
             overruns: st.late_ticks,
             missed_periods: st.missed_periods,
         },
-        experiment: live.current.as_ref().map(|c| ExperimentNow {
-            id: c.id,
-            phase: if c.started { "running" } else { "resting" },
-        }),
+        experiment: live.current.as_ref().map(|c| c.view()),
         queue: live.queue.iter().map(|q| q.id).collect(),
-        band: BandNow {
+        band: crate::frames::BandLimits {
             lower: live.alarm.band.lower,
             upper: live.alarm.band.upper,
         },
-        open_alarms: live.open_alarms(),
+        // Filled below, after the live state's lock is released.
+        open_alarms: Vec::new(),
         alarms_raised: live.alarms_raised,
-    }
+    };
+    drop(live);
+    status.open_alarms = d.raises_in_force();
+    status
 }
 
 /// Sends the status every interval until `shutdown`.

@@ -10,7 +10,7 @@
 use serde::Serialize;
 
 use crate::frames;
-use crate::model::Mode;
+use crate::model::{CurrentExperiment, Mode};
 
 /// `<prefix>.<bench>.status`, and the bench's value in `<prefix>_benches`.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -35,11 +35,11 @@ pub struct BenchStatus {
     #[serde(rename = "loop")]
     pub loop_: LoopHealth,
     /// The experiment in progress.
-    pub experiment: Option<ExperimentNow>,
+    pub experiment: Option<CurrentExperiment>,
     /// The queued experiments' ids, in order.
     pub queue: Vec<i64>,
     /// The band in force (rad/s), for a chart of the residual.
-    pub band: BandNow,
+    pub band: frames::BandLimits,
     /// The alarms raised now: their raise frames.
     pub open_alarms: Vec<frames::Alarm>,
     /// Alarms raised since the daemon started.
@@ -63,24 +63,6 @@ pub struct LoopHealth {
     pub overruns: u64,
     /// Sample instants skipped.
     pub missed_periods: u64,
-}
-
-/// The experiment in progress.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct ExperimentNow {
-    /// Its id.
-    pub id: i64,
-    /// `resting` (the motor coming to rest) or `running`.
-    pub phase: &'static str,
-}
-
-/// The band in force.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct BandNow {
-    /// Lower threshold (rad/s).
-    pub lower: f64,
-    /// Upper threshold (rad/s).
-    pub upper: f64,
 }
 
 /// `<prefix>.<bench>.samples` with `samples = "decimated"`: for each bucket of

@@ -49,6 +49,16 @@ pub struct Current {
     pub(super) episodes: EpisodeLog,
 }
 
+impl Current {
+    /// Its id and phase, for the status answers.
+    pub fn view(&self) -> crate::model::CurrentExperiment {
+        crate::model::CurrentExperiment {
+            id: self.id,
+            phase: if self.started { "running" } else { "resting" },
+        }
+    }
+}
+
 /// The daemon's mutable state, behind one short-held lock.
 #[derive(Debug)]
 pub struct Live {
@@ -152,11 +162,6 @@ impl Live {
     pub(super) fn take_raised(&mut self, source: AlarmSource) -> Option<frames::Alarm> {
         let i = self.raised_at.iter().position(|(s, _)| *s == source)?;
         Some(self.raised_at.swap_remove(i).1)
-    }
-
-    /// The raise frames of the alarms in force.
-    pub fn open_alarms(&self) -> Vec<frames::Alarm> {
-        self.raised_at.iter().map(|(_, a)| a.clone()).collect()
     }
 
     /// The raise in force of `source`.
@@ -669,6 +674,21 @@ impl Daemon {
         (frames, last)
     }
 
+    /// The raise frames of every alarm in force: those the detector holds raised,
+    /// then the latched episodes awaiting their acknowledgement (the alarm log's).
+    /// The live state's lock is released before the log's is taken, the order the
+    /// hub takes them in.
+    pub fn raises_in_force(&self) -> Vec<frames::Alarm> {
+        let mut alarms: Vec<frames::Alarm> = self
+            .live()
+            .raised_at
+            .iter()
+            .map(|(_, a)| a.clone())
+            .collect();
+        alarms.extend(self.alarm_log.held_raises());
+        alarms
+    }
+
     /// The `hello` frame.
     pub fn hello(&self) -> String {
         let live = self.live();
@@ -682,12 +702,12 @@ impl Daemon {
             mode: live.mode,
             experiment_id: live.current.as_ref().map(|c| c.id),
             backfill_s: BACKFILL_S,
-            alarms: live.raised_at.iter().map(|(_, a)| a.clone()).collect(),
+            alarms: Vec::new(),
             shelving: None,
         };
         drop(live);
         let mut hello = hello;
-        hello.alarms.extend(self.alarm_log.held_raises());
+        hello.alarms = self.raises_in_force();
         hello.shelving = self.alarm_log.shelving(crate::clock::now_ms_f64());
         frames::encode(&frames::Frame::Hello(hello))
     }

@@ -13,6 +13,7 @@ use std::path::Path;
 use motorlab_rt::RealtimeReport;
 use serde::Serialize;
 
+use crate::model::CurrentExperiment;
 use crate::model::ExperimentState;
 use crate::model::Mode;
 use crate::webhook::{Delivery, OutboxStats};
@@ -135,15 +136,6 @@ pub struct LoopView {
     pub speed_rad_s: f64,
     /// Why it stopped, once it has.
     pub stop: Option<String>,
-}
-
-/// The experiment in progress, in [`Status`].
-#[derive(Debug, Serialize)]
-pub struct CurrentExperiment {
-    /// Its id.
-    pub id: i64,
-    /// `running`, or `resting` while the motor comes to rest before it.
-    pub phase: &'static str,
 }
 
 /// The recorder's backlog, in [`Status`].

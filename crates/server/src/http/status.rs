@@ -12,8 +12,8 @@ use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 
 use super::answers::{
-    AlarmLogStatus, CardStatus, CurrentExperiment, Health, LoopView, RecorderStatus, Status,
-    StorageStatus, WebhookStatus,
+    AlarmLogStatus, CardStatus, Health, LoopView, RecorderStatus, Status, StorageStatus,
+    WebhookStatus,
 };
 use crate::daemon::Daemon;
 
@@ -72,10 +72,7 @@ pub(super) async fn status(State(d): State<Arc<Daemon>>) -> Response {
     };
     let failing = d.recorder.failing();
     let live = d.live();
-    let current = live.current.as_ref().map(|c| CurrentExperiment {
-        id: c.id,
-        phase: if c.started { "running" } else { "resting" },
-    });
+    let current = live.current.as_ref().map(|c| c.view());
     let us = |ns: u64| ns as f64 / 1000.0;
     axum::Json(Status {
         version: d.version,
