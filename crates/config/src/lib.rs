@@ -26,6 +26,7 @@
 
 #![forbid(unsafe_code)]
 
+pub mod environment;
 pub mod nats;
 pub mod redact;
 pub mod secret;
@@ -34,6 +35,7 @@ mod validate;
 
 use std::path::{Path, PathBuf};
 
+pub use environment::Environment;
 pub use motorlab_daq::CardSetup;
 use motorlab_fdd::{AlarmConfig, ArlCalibration, MotorDesign, SequentialConfig};
 pub use sections::*;
@@ -64,6 +66,9 @@ pub struct Setup {
     pub detectors: Vec<DetectorSetup>,
     /// The card.
     pub card: CardSetup,
+    /// The environment's variables that took a key's place (`MOTORLAB_TOKEN`, …),
+    /// for `check-config` to say where a secret came from.
+    pub from_environment: Vec<&'static str>,
 }
 
 /// One validated `[[detectors]]` entry.
@@ -137,26 +142,40 @@ impl Setup {
             alarm: v.alarm,
             detectors: v.detectors,
             card: v.card,
+            from_environment: self.from_environment.clone(),
         })
     }
 }
 
-/// Reads, parses and validates a configuration file.
+/// Reads, parses and validates a configuration file, as written (no environment).
 pub fn load(path: &Path) -> Result<Setup, ConfigError> {
+    load_in(path, &Environment::default())
+}
+
+/// Reads a configuration file, puts `env`'s secrets in the file's place, and
+/// validates the result: what the daemon will run with.
+pub fn load_in(path: &Path, env: &Environment) -> Result<Setup, ConfigError> {
     let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
         file: path.display().to_string(),
         message: format!("cannot read the configuration file: {e}"),
     })?;
-    parse(&text, path)
+    parse_in(&text, path, env)
 }
 
-/// Parses and validates configuration text; `source` names it in errors.
+/// Parses and validates configuration text, as written; `source` names it in
+/// errors.
 pub fn parse(text: &str, source: &Path) -> Result<Setup, ConfigError> {
+    parse_in(text, source, &Environment::default())
+}
+
+/// [`parse`], with `env`'s secrets in the file's place before the validation.
+pub fn parse_in(text: &str, source: &Path, env: &Environment) -> Result<Setup, ConfigError> {
     let err = |message: String| ConfigError {
         file: source.display().to_string(),
         message,
     };
-    let config: Config = toml::from_str(text).map_err(|e| err(toml_message(&e)))?;
+    let mut config: Config = toml::from_str(text).map_err(|e| err(toml_message(&e)))?;
+    let from_environment = env.apply(&mut config).map_err(err)?;
     let v = validate(&config).map_err(err)?;
     Ok(Setup {
         source: source.to_path_buf(),
@@ -165,6 +184,7 @@ pub fn parse(text: &str, source: &Path) -> Result<Setup, ConfigError> {
         alarm: v.alarm,
         detectors: v.detectors,
         card: v.card,
+        from_environment,
     })
 }
 

@@ -32,12 +32,12 @@ pub struct NatsSection {
     /// User name (with `password`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub user: Option<String>,
-    /// Password (with `user`; env `MOTORLAB_NATS_PASSWORD`, which the binary puts
-    /// here, overrides). Never shown.
+    /// Password (with `user`; `MOTORLAB_NATS_PASSWORD` takes its place, see
+    /// [`crate::environment`]). Never shown.
     #[serde(default, skip_serializing)]
     pub password: Option<String>,
-    /// Token, instead of a user and password (env `MOTORLAB_NATS_TOKEN`, likewise).
-    /// Never shown.
+    /// Token, instead of a user and password (`MOTORLAB_NATS_TOKEN` takes its
+    /// place). Never shown.
     #[serde(default, skip_serializing)]
     pub token: Option<String>,
     /// What of the samples goes to `<prefix>.<bench>.samples` (default decimated).
@@ -154,12 +154,6 @@ impl NatsSection {
     }
 }
 
-/// Whether the environment variable `var` is set and not empty (the binary then
-/// puts it in the configuration's place).
-fn env_set(var: &str) -> bool {
-    std::env::var(var).is_ok_and(|v| !v.is_empty())
-}
-
 /// Whether `name` is one NATS subject token that is also a stream, bucket and key
 /// name: `[A-Za-z0-9_-]+`.
 pub fn is_name(name: &str) -> bool {
@@ -169,8 +163,8 @@ pub fn is_name(name: &str) -> bool {
             .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_')
 }
 
-/// Checks `[nats]` (`has_token`: the daemon will have a `[server] token`, from
-/// the file or the environment); the message names the key and the value.
+/// Checks `[nats]`, the environment's secrets already in place (`has_token`: the
+/// daemon has a `[server] token`); the message names the key and the value.
 pub(crate) fn validate(n: &NatsSection, has_token: bool) -> Result<(), String> {
     if n.commands && !has_token {
         return Err(
@@ -193,7 +187,7 @@ pub(crate) fn validate(n: &NatsSection, has_token: bool) -> Result<(), String> {
         ));
     }
     match (&n.user, &n.password, &n.token) {
-        (Some(_), None, _) if !env_set("MOTORLAB_NATS_PASSWORD") => {
+        (Some(_), None, _) => {
             return Err("nats.user: needs nats.password (or MOTORLAB_NATS_PASSWORD)".to_string());
         }
         (None, Some(_), _) => return Err("nats.password: needs nats.user".to_string()),

@@ -28,20 +28,14 @@ fn design_error(section: &str, e: DesignError) -> String {
     }
 }
 
-/// Whether the daemon will have a token: the file's, or `MOTORLAB_TOKEN` (which
-/// the binary puts in its place).
-fn has_token(c: &Config) -> bool {
-    c.server.token.is_some() || std::env::var("MOTORLAB_TOKEN").is_ok_and(|t| !t.is_empty())
-}
-
 fn validate_daemon(c: &Config) -> Result<(), String> {
     let listen = &c.server.listen;
     let addr: std::net::SocketAddr = listen.parse().map_err(|_| {
         format!("server.listen = {listen:?}: not an address and port like \"127.0.0.1:8080\"")
     })?;
-    // The file's own check; the daemon checks again on the address it really
-    // listens on (`--listen`) with the token it really has (the environment's).
-    if !addr.ip().is_loopback() && !has_token(c) {
+    // `server.token` is the file's or MOTORLAB_TOKEN's (crate::environment); the
+    // daemon checks again on the address it really listens on (`--listen`).
+    if !addr.ip().is_loopback() && c.server.token.is_none() {
         return Err(format!(
             "server.listen = {listen:?}: listening beyond this machine needs server.token (or MOTORLAB_TOKEN)"
         ));
@@ -140,7 +134,7 @@ fn validate_daemon(c: &Config) -> Result<(), String> {
         }
     }
     if let Some(n) = &c.nats {
-        crate::nats::validate(n, has_token(c))?;
+        crate::nats::validate(n, c.server.token.is_some())?;
     }
     Ok(())
 }

@@ -45,7 +45,7 @@ pub fn loop_bench(args: &Args) -> Result<()> {
             args.seconds
         );
     }
-    let mut setup = motorlab_config::load(args.config)?;
+    let mut setup = crate::setup::load(args.config)?;
     if let Some(p) = args.period_s {
         if !(10e-6..=1.0).contains(&p) {
             bail!("--period-s {p}: must be a number of seconds in [0.00001, 1]");
@@ -198,7 +198,7 @@ fn report_json(
 
 /// `motorlab safe-state`.
 pub fn safe_state(config: &Path) -> Result<()> {
-    let setup = motorlab_config::load(config)?;
+    let setup = crate::setup::load(config)?;
     let done = motorlab_daq::force_safe_state(&setup.card)?;
     println!("{done}");
     Ok(())

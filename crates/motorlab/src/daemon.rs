@@ -13,33 +13,12 @@ pub fn run(
     storage: Option<PathBuf>,
     web_dir: Option<PathBuf>,
 ) -> Result<()> {
-    let mut setup = motorlab_config::load(config)?;
-    // The environment's token wins over the file's (a container's secret need not
-    // be written into its configuration). Read here, at the edge: the daemon's
-    // library takes its token from the setup only.
-    if let Some(token) = env_token()? {
-        setup.config.server.token = Some(token);
-    }
-    // Likewise the bus's credentials (a service's EnvironmentFile).
-    if let Some(n) = setup.config.nats.as_mut() {
-        if let Some(p) = env_value("MOTORLAB_NATS_PASSWORD")? {
-            n.password = Some(p);
-        }
-        if let Some(t) = env_value("MOTORLAB_NATS_TOKEN")? {
-            n.token = Some(t);
-        }
-    }
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_env("MOTORLAB_LOG")
-                // The NATS client logs every reconnect attempt (one a second while
-                // the bus is down); the daemon logs each change of the bus's state
-                // once (`motorlab_server::bus`). MOTORLAB_LOG=async_nats=info shows them.
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,async_nats=off")),
-        )
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .init();
+    // The environment's secrets are in the setup already (crate::setup).
+    let setup = crate::setup::load(config)?;
+    // The NATS client logs every reconnect attempt (one a second while the bus is
+    // down); the daemon logs each change of the bus's state once
+    // (`motorlab_server::bus`). MOTORLAB_LOG=async_nats=info shows them.
+    init_logging("info,async_nats=off");
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
@@ -69,13 +48,7 @@ pub fn run(
 /// `motorlab lab`: the lab view's page until SIGINT or SIGTERM.
 pub fn lab(config: motorlab_server::http::lab::LabConfig, listen: SocketAddr) -> Result<()> {
     config.check()?;
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_env("MOTORLAB_LOG")
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    init_logging("info");
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
         .enable_all()
@@ -98,42 +71,17 @@ pub fn lab(config: motorlab_server::http::lab::LabConfig, listen: SocketAddr) ->
     })
 }
 
-/// The environment variable `var` when set and not empty.
-fn env_value(var: &str) -> Result<Option<String>> {
-    match std::env::var_os(var) {
-        None => Ok(None),
-        Some(raw) => {
-            let v = raw
-                .into_string()
-                .map_err(|_| anyhow!("{var}: not valid UTF-8"))?;
-            Ok(Some(v).filter(|v| !v.is_empty()))
-        }
-    }
-}
-
-/// `MOTORLAB_TOKEN`, held to the file token's rule. Set but empty (`MOTORLAB_TOKEN=`,
-/// a compose file's unset variable) is an error, not "no token": it used to pass the
-/// guard on a non-loopback address and then leave every change unauthenticated.
-fn env_token() -> Result<Option<String>> {
-    let Some(raw) = std::env::var_os("MOTORLAB_TOKEN") else {
-        return Ok(None);
-    };
-    let token = raw
-        .into_string()
-        .map_err(|_| anyhow!("MOTORLAB_TOKEN: not valid UTF-8"))?;
-    let chars = token.chars().count();
-    if chars < motorlab_config::MIN_TOKEN_CHARS {
-        return Err(anyhow!(
-            "MOTORLAB_TOKEN is set but {}: a token must be at least {} characters (unset the variable to run without one on loopback)",
-            if chars == 0 {
-                "empty".to_string()
-            } else {
-                format!("{chars} characters")
-            },
-            motorlab_config::MIN_TOKEN_CHARS
-        ));
-    }
-    Ok(Some(token))
+/// The log on stderr, filtered by `MOTORLAB_LOG` (else `default_filter`), in
+/// colour on a terminal.
+fn init_logging(default_filter: &str) {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_env("MOTORLAB_LOG")
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default_filter)),
+        )
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .init();
 }
 
 /// SIGINT (Ctrl-C) and SIGTERM, caught from the moment they are installed.

@@ -7,6 +7,7 @@ mod bench;
 mod daemon;
 mod evaluate;
 mod model;
+mod setup;
 mod simulate;
 
 use std::path::PathBuf;

@@ -72,7 +72,7 @@ pub fn design_text(d: &MotorDesign) -> String {
 
 /// `motorlab model`.
 pub fn run(config: &Path, json: bool) -> Result<()> {
-    let setup = motorlab_config::load(config)?;
+    let setup = crate::setup::load(config)?;
     if json {
         println!("{}", design_json(&setup.design));
     } else {
@@ -83,7 +83,7 @@ pub fn run(config: &Path, json: bool) -> Result<()> {
 
 /// `motorlab check-config`: validates, then explains what the file sets up.
 pub fn check_config(file: &Path) -> Result<()> {
-    let setup = motorlab_config::load(file)?;
+    let setup = crate::setup::load(file)?;
     print!("{}", explain(&setup));
     Ok(())
 }
@@ -250,10 +250,12 @@ fn explain(s: &Setup) -> String {
         out,
         "daemon: listens on {} ({}); records in {}; {}",
         srv.listen,
-        if srv.token.is_some() {
-            "changes need the bearer token"
-        } else if std::env::var("MOTORLAB_TOKEN").is_ok_and(|t| !t.is_empty()) {
+        if s.from_environment
+            .contains(&motorlab_config::environment::TOKEN_VAR)
+        {
             "changes need the bearer token (from MOTORLAB_TOKEN)"
+        } else if srv.token.is_some() {
+            "changes need the bearer token"
         } else {
             "no token: anyone who can reach it may change things"
         },

@@ -134,7 +134,7 @@ fn diagnoser(setup: &Setup) -> Diagnoser {
 
 /// `motorlab simulate`.
 pub fn run(args: &Args) -> Result<()> {
-    let setup = motorlab_config::load(&args.config)?;
+    let setup = crate::setup::load(&args.config)?;
     let (name, schedule) = match (&args.scenario, &args.schedule) {
         (Some(name), None) => {
             let sc: Scenario = name.parse()?;

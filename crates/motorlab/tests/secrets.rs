@@ -25,6 +25,24 @@ fn request(base: &str, method: &str, path: &str, body: &str) -> (u16, String) {
 /// The daemon, killed if the test fails before stopping it.
 struct Running(std::process::Child);
 
+impl Running {
+    /// Sends `signal` (`-TERM`, `-INT`) and waits for the exit (≤ 30 s, a failure
+    /// bound).
+    fn stop(&mut self, signal: &str) {
+        let _ = Command::new("kill")
+            .args([signal, &self.0.id().to_string()])
+            .status();
+        let since = Instant::now();
+        while self.0.try_wait().unwrap().is_none() {
+            assert!(
+                since.elapsed() < Duration::from_secs(30),
+                "the daemon did not stop on {signal}"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
 impl Drop for Running {
     fn drop(&mut self) {
         if self.0.try_wait().ok().flatten().is_none() {
@@ -120,16 +138,7 @@ fn webhook_urls_are_redacted_in_every_answer_and_log_line() {
     let (_, provenance) = get(&base, &format!("/api/experiments/{id}/provenance"));
     assert!(provenance.contains("127.0.0.1"), "{provenance}");
 
-    let _ = Command::new("kill")
-        .args(["-TERM", &child.0.id().to_string()])
-        .status();
-    let since = Instant::now();
-    while child.0.try_wait().unwrap().is_none() {
-        if since.elapsed() > Duration::from_secs(30) {
-            panic!("the daemon did not stop on SIGTERM");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    child.stop("-TERM");
     let log = std::fs::read_to_string(&log).unwrap();
     assert!(log.contains("webhook"), "the log has the attempts: {log}");
     assert_hidden("the daemon's log", &log);
@@ -177,6 +186,36 @@ fn the_bus_password_comes_from_the_environment_and_is_never_shown() {
         "{err}"
     );
 
+    // A token variable beside the file's user is one way too many (it used to be
+    // taken and then ignored for the user); so is an empty variable.
+    for (var, value, says) in [
+        (
+            "MOTORLAB_NATS_TOKEN",
+            "a-bus-token",
+            "MOTORLAB_NATS_TOKEN is set, but [nats] signs in as nats.user = \"bench\"",
+        ),
+        (
+            "MOTORLAB_NATS_PASSWORD",
+            "",
+            "MOTORLAB_NATS_PASSWORD is set but empty",
+        ),
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_motorlab"))
+            .args(["check-config"])
+            .arg(&config)
+            .env_remove("MOTORLAB_NATS_PASSWORD")
+            .env_remove("MOTORLAB_NATS_TOKEN")
+            .env(var, value)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && err.contains(says),
+            "{var}={value:?}: {err}"
+        );
+        assert!(!err.contains("a-bus-token"), "{err}");
+    }
+
     let log = dir.path().join("daemon.log");
     let child = Command::new(env!("CARGO_BIN_EXE_motorlab"))
         .args(["run", "--config"])
@@ -184,6 +223,7 @@ fn the_bus_password_comes_from_the_environment_and_is_never_shown() {
         .args(["--listen", "127.0.0.1:0", "--storage"])
         .arg(dir.path().join("data"))
         .env_remove("MOTORLAB_TOKEN")
+        .env_remove("MOTORLAB_NATS_TOKEN")
         .env("MOTORLAB_NATS_PASSWORD", PASSWORD)
         .env("MOTORLAB_LOG", "debug")
         .stdout(Stdio::piped())
@@ -211,10 +251,7 @@ fn the_bus_password_comes_from_the_environment_and_is_never_shown() {
         !status.contains(PASSWORD),
         "/api/status shows the password: {status}"
     );
-    let _ = Command::new("kill")
-        .args(["-INT", &child.0.id().to_string()])
-        .status();
-    let _ = child.0.wait();
+    child.stop("-INT");
     let logged = std::fs::read_to_string(&log).unwrap();
     assert!(logged.contains("connected to the lab bus"), "{logged}");
     assert!(

@@ -98,9 +98,12 @@ pub enum ServeError {
     },
     /// Bus commands without a token to check them with.
     #[error(
-        "nats.commands = true needs a token: set MOTORLAB_TOKEN or server.token (at least 16 characters); commands carry it as REST requests do"
+        "nats.commands = true needs a token: set MOTORLAB_TOKEN or server.token (at least {min_chars} characters); commands carry it as REST requests do"
     )]
-    CommandsNeedToken,
+    CommandsNeedToken {
+        /// The token's minimum length.
+        min_chars: usize,
+    },
     /// `[server] listen` is not an address.
     #[error("server.listen = {0:?}: not an address")]
     BadListen(String),
@@ -147,9 +150,10 @@ pub struct Server {
 pub use http::serve::SEND_BUFFER_BYTES;
 
 /// The token guard on the address the daemon will really listen on (the file's
-/// `listen` or `--listen`) with the token it really has (the file's or, put there
-/// by the binary, `MOTORLAB_TOKEN`). The configuration's own check sees only the
-/// file: `--listen 0.0.0.0:P` on a loopback file started unauthenticated.
+/// `listen` or `--listen`) with the token it has (the file's or
+/// `MOTORLAB_TOKEN`, put in its place before the configuration's check). That
+/// check sees only the file's address: `--listen 0.0.0.0:P` on a loopback file
+/// started unauthenticated.
 fn guard_listen(listen: SocketAddr, token: Option<&str>) -> Result<(), ServeError> {
     match token {
         Some(t) if t.chars().count() < motorlab_config::MIN_TOKEN_CHARS => {
@@ -178,10 +182,14 @@ pub async fn start(setup: Setup, opts: RunOptions) -> Result<Server, ServeError>
             .map_err(|_| ServeError::BadListen(setup.config.server.listen.clone()))?,
     };
     guard_listen(listen, setup.config.server.token.as_deref())?;
-    // As guard_listen: the file's check cannot see the token the daemon really has.
+    // The configuration's check refused this already; a setup changed after it
+    // (its fields are public: a program may clear the token) must not start taking
+    // commands no one checks, which would let anyone on the bus drive the motor.
     if setup.config.nats.as_ref().is_some_and(|n| n.commands) && setup.config.server.token.is_none()
     {
-        return Err(ServeError::CommandsNeedToken);
+        return Err(ServeError::CommandsNeedToken {
+            min_chars: motorlab_config::MIN_TOKEN_CHARS,
+        });
     }
     let storage = opts
         .storage_dir

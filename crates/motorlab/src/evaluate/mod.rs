@@ -601,7 +601,7 @@ pub fn evaluate(setup: &Setup, runs: usize, seed: u64, hours: f64) -> Result<Val
 
 /// `motorlab evaluate`.
 pub fn run(args: &Args) -> Result<()> {
-    let setup = motorlab_config::load(&args.config)?;
+    let setup = crate::setup::load(&args.config)?;
     let report = evaluate(&setup, args.runs, args.seed, args.hours)?;
     if let Some(dir) = &args.plot {
         plot::write_all(&report, dir)?;
