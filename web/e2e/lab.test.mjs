@@ -121,16 +121,24 @@ test('three benches: tiles, an alarm in colour, the feed, its history after a re
   shown = await tiles(page);
   assert.match(shown[1].alarm, /^⚠ .*band upper/, shown[1].alarm);
   assert.deepEqual(shown.map((x) => x.state), ['ok', 'alarm', 'ok']);
-  const raised = await until(page, () =>
-    [...document.querySelectorAll('[data-testid=feed-item][data-event="alarm.raised"]')].map((li) => ({
+  // The tile's state comes with the status, the feed's items with the alarm
+  // subject: wait for the items themselves (an empty list is no answer).
+  const raised = await until(page, () => {
+    const items = [...document.querySelectorAll('[data-testid=feed-item][data-event="alarm.raised"]')].map((li) => ({
       bench: li.dataset.bench,
       id: li.dataset.msgId,
       text: li.textContent,
-    })),
-  );
+    }));
+    return items.length > 0 && items;
+  });
   assert.ok(raised.length >= 1 && raised.every((r) => r.bench === 'bench-2'), JSON.stringify(raised));
   assert.ok(raised.every((r) => /^msg_[0-9a-f]{32}$/.test(r.id)), 'each item is the event of its Nats-Msg-Id');
   assert.ok(raised.some((r) => /raised: alarm \d+ band upper/.test(r.text)), JSON.stringify(raised));
+  // Each residual raise is diagnosed 1.5 s later, in the dashboard's words.
+  const diagnosed = await until(page, () =>
+    [...document.querySelectorAll('[data-testid=feed-item][data-event="alarm.diagnosed"]')].map((li) => li.textContent).find((t) => /band/.test(t)),
+  );
+  assert.match(diagnosed, /diagnosed: alarm \d+ band upper → abrupt on the sensor, [\d.]+ rad\/s/, diagnosed);
   await page.screenshot({ path: join(SHOTS, 'lab-2-bench-2-in-alarm.png'), fullPage: true });
 
   // After a reload, the feed's history comes from the stream: the same events, once.
@@ -203,6 +211,31 @@ test('a token-only nats-server: the bench and the lab view sign in with the toke
   const { page: signed, errors } = await open(t, lab.base);
   await until(signed, () => document.querySelector('[data-bench=bench-t]')?.dataset.state === 'ok');
   assert.deepEqual(errors, [], 'no console errors');
+});
+
+// The page's settings (/lab.json) do not come (the lab process restarting, a
+// proxy's error page): it says so and tries again, then goes on by itself.
+test('a page whose settings fail to load says so and retries', async (t) => {
+  const lab = await startLab({ nats: nats.ws, extra: ['--user', 'viewer', '--password', 'viewer-secret'] });
+  t.after(() => lab.stop());
+  const page = await browser.context.newPage();
+  t.after(() => page.close().catch(() => {}));
+  let refused = 0;
+  await page.route('**/lab.json', (route) => {
+    refused += 1;
+    return route.fulfill({ status: 503, body: 'restarting' });
+  });
+  await page.goto(`${lab.base}/`);
+  await page.waitForSelector('[data-testid=lab-notice]:not([hidden])', { timeout: 30_000 });
+  assert.match(
+    await page.textContent('[data-testid=lab-notice]'),
+    /^Cannot read this page's settings \(\/lab\.json\) from motorlab lab: 503 .*Retrying in 5 s\.$/,
+  );
+  await page.unroute('**/lab.json');
+  await page.waitForSelector('[data-testid=bus-state][data-state=connected]', { timeout: 30_000 });
+  await page.waitForSelector('body[data-ready=true]', { timeout: 30_000 });
+  await noNotice(page);
+  assert.ok(refused >= 1);
 });
 
 test('motorlab lab refuses a NATS URL that is not a WebSocket one, in one line', async () => {

@@ -2,10 +2,10 @@
 // live ones, newest first, each event once (by its Nats-Msg-Id: the history and the
 // live subscription overlap at load).
 
-import { h } from '../dom.js';
+import { diagnosisText, h } from '../dom.js';
 
 /** Events the feed keeps. */
-export const FEED_MAX = 200;
+const FEED_MAX = 200;
 
 const VERB = {
   'alarm.raised': 'raised',
@@ -14,12 +14,12 @@ const VERB = {
   'alarm.diagnosed': 'diagnosed',
 };
 
-function line(bench, body) {
+function line(body) {
   const d = body.data || {};
   const verb = VERB[body.type] || body.type;
   const what = d.kind === 'residual' ? `${d.detector} ${d.side ?? ''}`.trim() : d.kind || '';
   let more = '';
-  if (body.type === 'alarm.diagnosed' && d.diagnosis) more = ` → ${d.diagnosis.kind} on the ${d.diagnosis.target}`;
+  if (body.type === 'alarm.diagnosed' && d.diagnosis) more = ` → ${diagnosisText(d.diagnosis)}`;
   if (body.type === 'alarm.acknowledged' && d.acknowledged_by) more = ` by ${d.acknowledged_by}`;
   if (body.type === 'alarm.raised' && typeof d.residual === 'number') more = ` (r = ${d.residual.toFixed(3)} rad/s)`;
   return `${verb}: alarm ${d.alarm_id ?? d.id ?? '?'} ${what}${more}`;
@@ -46,7 +46,7 @@ export class Feed {
       { 'data-testid': 'feed-item', 'data-bench': bench, 'data-event': body.type, 'data-msg-id': msgId || '' },
       h('span', { class: 'when' }, when),
       h('span', { class: 'bench' }, bench),
-      line(bench, body),
+      line(body),
     );
     // In time order, newest first, wherever a late one falls.
     const i = this.items.findIndex((it) => it.at_ms < at_ms);

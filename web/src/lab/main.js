@@ -82,8 +82,21 @@ async function lastStatuses(nc, bucket) {
   }
 }
 
-async function start() {
-  const cfg = await (await fetch('/lab.json', { cache: 'no-store' })).json();
+/** The lab process's settings for this page; tried again every 5 s until they come. */
+async function labConfig() {
+  for (;;) {
+    try {
+      const r = await fetch('/lab.json', { cache: 'no-store' });
+      if (!r.ok) throw new Error(`${r.status} ${r.statusText}`);
+      return await r.json();
+    } catch (e) {
+      notice(`Cannot read this page's settings (/lab.json) from motorlab lab: ${e.message}. Retrying in 5 s.`);
+      await new Promise((res) => setTimeout(res, 5000));
+    }
+  }
+}
+
+async function start(cfg) {
   const { nats_ws: servers, prefix } = cfg;
   let nc;
   try {
@@ -108,7 +121,7 @@ async function start() {
       busState('disconnected');
       notice(`Cannot reach the lab's NATS server at ${servers}: ${e.message}. Retrying in 5 s.`);
     }
-    setTimeout(start, 5000);
+    setTimeout(() => start(cfg), 5000);
     return;
   }
   busState('connected');
@@ -145,4 +158,4 @@ async function start() {
 
 // Staleness and the sparklines move with the clock, not only with messages.
 setInterval(() => tiles.refresh(Date.now()), 500);
-start();
+labConfig().then(start);

@@ -2,7 +2,7 @@
 // canvas and nothing else (a wall screen of a dozen tiles redraws cheaply).
 
 /** Seconds of residual a sparkline shows. */
-export const SPAN_S = 30;
+const SPAN_S = 30;
 
 /** The buckets kept for one bench: [{t_ms, lo, hi, alarm}], oldest first. */
 export class Residual {

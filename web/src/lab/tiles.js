@@ -6,7 +6,7 @@ import { $, h, setText } from '../dom.js';
 import { Residual, draw } from './sparkline.js';
 
 /** Heartbeats a bench may miss before its tile goes stale. */
-export const STALE_AFTER_BEATS = 3;
+const STALE_AFTER_BEATS = 3;
 
 /** The tiles of the lab, by bench name. */
 export class Tiles {
