@@ -115,16 +115,19 @@ pub enum Subject {
     Experiment,
     /// The heartbeat, core NATS (and the bucket).
     Status,
+    /// Experiment commands, core NATS request/reply (`commands = true`).
+    CmdExperiment,
 }
 
 impl Subject {
-    /// Its last token.
+    /// What follows `<prefix>.<bench>.`.
     pub fn token(self) -> &'static str {
         match self {
             Subject::Samples => "samples",
             Subject::Alarm => "alarm",
             Subject::Experiment => "experiment",
             Subject::Status => "status",
+            Subject::CmdExperiment => "cmd.experiment",
         }
     }
 }

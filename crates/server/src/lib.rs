@@ -218,7 +218,7 @@ pub async fn start(setup: Setup, opts: RunOptions) -> Result<Server, ServeError>
         axum::middleware::from_fn_with_state(access, http::access::check),
     );
     let commands = http::bus_commands::handler(app.clone(), addr);
-    let bus = bus::start(&daemon, addr, Some(commands), started.shutdown.subscribe()).await?;
+    let bus = bus::start(&daemon, addr, commands, started.shutdown.subscribe()).await?;
     let (stop_http, stopped) = tokio::sync::oneshot::channel::<()>();
     let max_connections = daemon.setup.config.server.max_connections;
     let http = tokio::spawn(http::serve::serve(listener, app, max_connections, stopped));

@@ -15,7 +15,7 @@ use std::pin::Pin;
 use std::sync::Arc;
 
 use futures_util::StreamExt;
-use motorlab_config::nats::NatsSection;
+use motorlab_config::nats::Subject;
 use tokio::sync::watch;
 
 use super::link::Link;
@@ -29,8 +29,9 @@ pub struct Request {
     pub body: bytes::Bytes,
 }
 
-/// The answer to a command: the REST answer's status and JSON.
-#[derive(Debug, Clone, PartialEq)]
+/// The answer to a command: the REST answer's status and JSON, sent as
+/// `{"status": …, "body": …}`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Reply {
     /// The HTTP status REST would have answered.
     pub status: u16,
@@ -42,19 +43,11 @@ pub struct Reply {
 pub type Handler =
     Arc<dyn Fn(Request) -> Pin<Box<dyn Future<Output = Reply> + Send>> + Send + Sync>;
 
-/// The subject of the experiment command.
-pub fn subject(n: &NatsSection) -> String {
-    format!("{}.{}.cmd.experiment", n.subject_prefix, n.bench)
-}
-
-/// The reply's JSON: `{"status": …, "body": …}`.
-pub fn encode(reply: &Reply) -> String {
-    serde_json::json!({"status": reply.status, "body": reply.body}).to_string()
-}
-
-/// Answers the commands until `shutdown`; subscribes again after a failure.
+/// Answers the commands until `shutdown`. A subscription that cannot be made or
+/// ends (the client is gone) is logged and not made again: the client's own
+/// reconnects keep a subscription alive across a bus outage.
 pub(super) async fn run(link: Link, handler: Handler, mut shutdown: watch::Receiver<bool>) {
-    let subject = subject(&link.n);
+    let subject = link.n.subject(Subject::CmdExperiment);
     let mut sub = match link.client.subscribe(subject.clone()).await {
         Ok(s) => s,
         Err(e) => {
@@ -68,7 +61,12 @@ pub(super) async fn run(link: Link, handler: Handler, mut shutdown: watch::Recei
             m = sub.next() => m,
             _ = shutdown.changed() => return,
         };
-        let Some(msg) = msg else { return };
+        let Some(msg) = msg else {
+            tracing::error!(
+                "lab bus: the subscription to {subject} ended; no more commands until a restart"
+            );
+            return;
+        };
         let Some(reply_to) = msg.reply.clone() else {
             // A publish, not a request: there is no one to tell.
             continue;
@@ -83,7 +81,11 @@ pub(super) async fn run(link: Link, handler: Handler, mut shutdown: watch::Recei
             body: msg.payload.clone(),
         })
         .await;
-        if let Err(e) = link.client.publish(reply_to, encode(&reply).into()).await {
+        if let Err(e) = link
+            .client
+            .publish(reply_to, super::messages::encode(&reply).into())
+            .await
+        {
             tracing::warn!("lab bus: a command's reply was not sent: {e}");
         }
     }

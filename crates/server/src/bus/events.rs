@@ -48,33 +48,16 @@ pub(super) fn stream_config(n: &NatsSection) -> stream::Config {
 }
 
 /// Finds the events stream, or makes it, and checks that it takes this bench's
-/// event subjects; the error says what is wrong with it.
+/// event subjects; the error says what is wrong with it. One request when the
+/// stream exists (its info comes with it), two when this daemon makes it; another
+/// bench's daemon making it at the same moment is fine (the same configuration).
 pub(super) async fn ensure_stream(js: &jetstream::Context, n: &NatsSection) -> Result<(), String> {
     let name = n.stream();
-    let info = match js.get_stream(&name).await {
-        Ok(mut s) => s
-            .info()
-            .await
-            .map(|i| i.config.clone())
-            .map_err(|e| format!("reading stream {name}: {e}"))?,
-        Err(e)
-            if matches!(e.kind(), jetstream::context::GetStreamErrorKind::JetStream(j)
-                if j.error_code() == jetstream::ErrorCode::STREAM_NOT_FOUND) =>
-        {
-            // Another bench's daemon may make it at the same moment: then get it.
-            match js.get_or_create_stream(stream_config(n)).await {
-                Ok(mut s) => {
-                    tracing::info!("lab bus: created stream {name}");
-                    s.info()
-                        .await
-                        .map(|i| i.config.clone())
-                        .map_err(|e| format!("reading stream {name}: {e}"))?
-                }
-                Err(e) => return Err(format!("creating stream {name}: {e}")),
-            }
-        }
-        Err(e) => return Err(format!("looking up stream {name}: {e}")),
-    };
+    let stream = js
+        .get_or_create_stream(stream_config(n))
+        .await
+        .map_err(|e| format!("finding or creating stream {name}: {e}"))?;
+    let info = &stream.cached_info().config;
     for kind in [Subject::Alarm, Subject::Experiment] {
         let subject = n.subject(kind);
         if !info.subjects.iter().any(|p| subject_matches(p, &subject)) {
@@ -164,7 +147,13 @@ pub(super) async fn run(link: Link, outbox: Arc<Outbox>, mut shutdown: watch::Re
                 pause(&mut retry, &mut shutdown).await;
                 continue;
             }
-            Err(_) => return,
+            // A panic while reading the queue (a bug): said, and tried again, not
+            // a sender that ends without a word.
+            Err(e) => {
+                tracing::error!("lab bus: reading the queue: {e}");
+                pause(&mut retry, &mut shutdown).await;
+                continue;
+            }
         };
         if head.is_empty() {
             if last_prune.elapsed() > Duration::from_secs(600) {

@@ -6,7 +6,7 @@
 //! the bus is doing never waits for the bus.
 
 use std::sync::Mutex;
-use std::sync::atomic::{AtomicU8, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, Ordering};
 
 use serde::Serialize;
 
@@ -50,21 +50,21 @@ pub struct BusHealth {
     since_ms: AtomicU64,
     last_error: Mutex<Option<String>>,
     /// Connections made (the first and every reconnect).
-    pub connects: AtomicU64,
+    pub(super) connects: AtomicU64,
     /// Events the stream acknowledged.
-    pub events_acked: AtomicU64,
+    pub(super) events_acked: AtomicU64,
     /// Of those, the ones it already had (a resend after a lost acknowledgement).
-    pub events_duplicate: AtomicU64,
+    pub(super) events_duplicate: AtomicU64,
     /// Attempts at an event that failed (each retried).
-    pub event_failures: AtomicU64,
+    pub(super) event_failures: AtomicU64,
     /// Status messages sent.
-    pub status_sent: AtomicU64,
+    pub(super) status_sent: AtomicU64,
     /// Samples messages sent.
-    pub samples_sent: AtomicU64,
+    pub(super) samples_sent: AtomicU64,
     /// Samples messages not sent because the bus was down or behind.
-    pub samples_dropped: AtomicU64,
+    pub(super) samples_dropped: AtomicU64,
     /// Whether the events stream was found or made as the bench needs it.
-    stream_ready: AtomicU8,
+    stream_ready: AtomicBool,
 }
 
 /// A snapshot of [`BusHealth`], for `/api/status`.
@@ -109,7 +109,7 @@ impl BusHealth {
             url,
             bench,
             stream,
-            state: AtomicU8::new(0),
+            state: AtomicU8::new(LinkState::Connecting as u8),
             since_ms: AtomicU64::new(now_ms()),
             last_error: Mutex::new(None),
             connects: AtomicU64::new(0),
@@ -119,7 +119,7 @@ impl BusHealth {
             status_sent: AtomicU64::new(0),
             samples_sent: AtomicU64::new(0),
             samples_dropped: AtomicU64::new(0),
-            stream_ready: AtomicU8::new(0),
+            stream_ready: AtomicBool::new(false),
         }
     }
 
@@ -163,12 +163,12 @@ impl BusHealth {
 
     /// Whether the events stream is ready.
     pub fn stream_ready(&self) -> bool {
-        self.stream_ready.load(Ordering::Acquire) == 1
+        self.stream_ready.load(Ordering::Acquire)
     }
 
     /// Sets [`BusHealth::stream_ready`].
     pub fn set_stream_ready(&self, ready: bool) {
-        self.stream_ready.store(u8::from(ready), Ordering::Release);
+        self.stream_ready.store(ready, Ordering::Release);
     }
 
     /// A snapshot, with the pending count the caller read from the outbox.

@@ -1,6 +1,6 @@
 //! What the bus carries besides the outbox's events (whose bodies are the
 //! webhooks'): the bench's status, its heartbeat, and the decimated samples. The
-//! types and their one encoder.
+//! types and their one encoder (which the commands' replies go through too).
 //!
 //! Key decision: every message is JSON with a `type`, as the WebSocket's frames
 //! and the webhooks' bodies are, and these carry the bench's name too, so a

@@ -24,12 +24,12 @@
 //! credentials is reported there, and the daemon runs on.
 
 pub mod commands;
-pub mod events;
+mod events;
 pub mod health;
-pub mod heartbeat;
-pub mod link;
+mod heartbeat;
+mod link;
 pub mod messages;
-pub mod samples;
+mod samples;
 
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -57,11 +57,12 @@ pub struct BusError {
 
 /// Starts the bus of `d` (when it has `[nats]`): connects in the background and
 /// runs its tasks until `shutdown`. `listen` is where the daemon serves its
-/// dashboard, named in the status.
+/// dashboard, named in the status; `commands` runs a command (used with
+/// `[nats] commands = true` only).
 pub async fn start(
     d: &Arc<Daemon>,
     listen: SocketAddr,
-    commands: Option<commands::Handler>,
+    commands: commands::Handler,
     shutdown: watch::Receiver<bool>,
 ) -> Result<Option<Bus>, BusError> {
     let (Some(n), Some(health)) = (d.setup.config.nats.clone(), d.bus.clone()) else {
@@ -94,10 +95,10 @@ pub async fn start(
         )),
     ];
     // A token is there (crate::start refuses commands without one).
-    if let Some(handler) = commands.filter(|_| n.commands) {
+    if n.commands {
         tasks.push(tokio::spawn(commands::run(
             link.clone(),
-            handler,
+            commands,
             shutdown.clone(),
         )));
     }

@@ -88,24 +88,13 @@ async fn run_experiment(d: &Daemon, q: Queued, lifecycle: &mut mpsc::UnboundedRe
         live.monitor_voltage_v
     };
     d.experiment_frame(id, ExperimentState::Running);
-    // The bus's life-cycle event (no webhook takes it: their end event says all).
-    if d.outbox.has_bus() {
-        let outbox = Arc::clone(&d.outbox);
-        let data = serde_json::json!({
-            "id": id, "state": "running",
-            "duration_s": schedule.duration_s, "voltage_v": voltage_v,
-        });
-        match tokio::task::spawn_blocking(move || outbox.enqueue("experiment.started", data)).await
-        {
-            Ok(Ok(_)) => {}
-            Ok(Err(e)) => {
-                tracing::error!("experiment {id}'s start could not be queued for the bus: {e}")
-            }
-            Err(e) => {
-                tracing::error!("experiment {id}'s start could not be queued for the bus: {e}")
-            }
-        }
-    }
+    // The bus's life-cycle event (no webhook takes it: their end event says all;
+    // without a bus the outbox keeps nothing of it).
+    let data = serde_json::json!({
+        "id": id, "state": "running",
+        "duration_s": schedule.duration_s, "voltage_v": voltage_v,
+    });
+    queue_event(d, id, "experiment.started", data).await;
     let outcome = drive(d, id, schedule.duration_s, prepared, lifecycle).await;
     // Every row the hub handed over has been tried once the writer answers: an
     // experiment with a hole is never finished, nor scored as if whole.
@@ -182,16 +171,7 @@ async fn run_experiment(d: &Daemon, q: Queued, lifecycle: &mut mpsc::UnboundedRe
         pending_score.as_ref(),
         None,
     );
-    let outbox = Arc::clone(&d.outbox);
-    match tokio::task::spawn_blocking(move || outbox.enqueue("experiment.finished", data)).await {
-        Ok(Ok(_)) => {}
-        Ok(Err(e)) => {
-            tracing::error!("experiment {id}'s end could not be queued for its webhooks: {e}")
-        }
-        Err(e) => {
-            tracing::error!("experiment {id}'s end could not be queued for its webhooks: {e}")
-        }
-    }
+    queue_event(d, id, "experiment.finished", data).await;
     // Back to the previous mode: the monitoring voltage (monitoring time counts from
     // the experiment's end, which the hub set when the loop said so).
     let _ = d.command(Command::SetVoltage(monitor_v));
@@ -330,4 +310,16 @@ pub fn provenance(d: &Daemon, schedule: &Value) -> Value {
         "thresholds": motorlab_run::report::alarm_json(&d.live().alarm),
         "schedule": schedule,
     })
+}
+
+/// Queues experiment `id`'s event for its webhooks and the bus, on the blocking
+/// pool (a SQLite transaction); a failure is logged and the run goes on.
+async fn queue_event(d: &Daemon, id: i64, event_type: &'static str, data: serde_json::Value) {
+    let outbox = Arc::clone(&d.outbox);
+    let e = match tokio::task::spawn_blocking(move || outbox.enqueue(event_type, data)).await {
+        Ok(Ok(_)) => return,
+        Ok(Err(e)) => e.to_string(),
+        Err(e) => e.to_string(),
+    };
+    tracing::error!("experiment {id}'s {event_type} could not be queued: {e}");
 }

@@ -306,7 +306,7 @@ pub fn document(version: &str, nats: Option<&NatsSection>, limits: Limits) -> Va
         },
         Channel {
             key: "experiment_command",
-            address: Some(crate::bus::commands::subject(&names)),
+            address: Some(names.subject(Subject::CmdExperiment)),
             title: "The bench's experiment commands",
             description: "Core NATS request-reply, answered only by a daemon with [nats] commands = true (off by default: then nobody answers, and the requester hears no responders). A request queues an experiment as POST /api/experiments does: its payload is that request's body, its Authorization header carries the daemon's [server] token (a daemon that takes commands has one). The daemon runs it through its own REST API, so the checks, the admission and the answer are REST's, and replies once to the request's reply subject. One request at a time, in arrival order; a publish without a reply subject is dropped.".to_string(),
             messages: vec!["experiment_command"],
@@ -536,7 +536,7 @@ mod tests {
         assert_eq!(bench(address("samples")), n.subject(Subject::Samples));
         assert_eq!(
             bench(address("experiment_command")),
-            crate::bus::commands::subject(&n)
+            n.subject(Subject::CmdExperiment)
         );
         assert_eq!(address("benches"), "$KV.lab_benches.{bench}");
         assert_eq!(

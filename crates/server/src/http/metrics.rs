@@ -50,23 +50,8 @@ pub(super) async fn metrics(State(d): State<Arc<Daemon>>) -> Response {
     };
     let (alarms_open, alarms_unacknowledged) = d.alarm_log.counts();
     let stats = d.outbox.stats();
-    let pending = {
-        let outbox = Arc::clone(&d.outbox);
-        tokio::task::spawn_blocking(move || outbox.pending().ok())
-            .await
-            .ok()
-            .flatten()
-    };
-    let bus_pending = match &d.bus {
-        Some(_) => {
-            let outbox = Arc::clone(&d.outbox);
-            tokio::task::spawn_blocking(move || outbox.bus_pending().ok())
-                .await
-                .ok()
-                .flatten()
-        }
-        None => None,
-    };
+    let (pending, bus_pending) = super::status::waiting(&d).await;
+    let bus = d.bus.as_ref().map(|b| b.snapshot(bus_pending));
     let flag = |b: bool| f64::from(u8::from(b));
     let s = |ns: u64| ns as f64 / 1e9;
     let rec = &d.recorder;
@@ -114,21 +99,20 @@ pub(super) async fn metrics(State(d): State<Arc<Daemon>>) -> Response {
         if let Some(p) = pending {
             m.gauge("motorlab_webhook_pending", "Webhook deliveries waiting.", p as f64);
         }
-        if let Some(b) = &d.bus {
-            let n = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed) as f64;
-            m.gauge("motorlab_bus_connected", "1 while the lab bus (NATS) is connected.", flag(b.is_connected()));
-            m.gauge("motorlab_bus_stream_ready", "1 once the events stream takes this bench's events.", flag(b.stream_ready()));
-            if let Some(p) = bus_pending {
+        if let Some(b) = &bus {
+            m.gauge("motorlab_bus_connected", "1 while the lab bus (NATS) is connected.", flag(b.state == crate::bus::health::LinkState::Connected));
+            m.gauge("motorlab_bus_stream_ready", "1 once the events stream takes this bench's events.", flag(b.stream_ready));
+            if let Some(p) = b.pending_events {
                 m.gauge("motorlab_bus_events_pending", "Events waiting for the stream's acknowledgement (kept in the database).", p as f64);
             }
-            m.counter("motorlab_bus_events_acked_total", "Events the stream acknowledged.", n(&b.events_acked));
-            m.counter("motorlab_bus_events_duplicate_total", "Resent events the stream already had.", n(&b.events_duplicate));
-            m.counter("motorlab_bus_event_failures_total", "Attempts at an event that failed (each retried).", n(&b.event_failures));
-            m.counter("motorlab_bus_connects_total", "Connections to the bus made.", n(&b.connects));
-            m.counter("motorlab_bus_status_sent_total", "Status messages sent.", n(&b.status_sent));
+            m.counter("motorlab_bus_events_acked_total", "Events the stream acknowledged.", b.events_acked as f64);
+            m.counter("motorlab_bus_events_duplicate_total", "Resent events the stream already had.", b.events_duplicate as f64);
+            m.counter("motorlab_bus_event_failures_total", "Attempts at an event that failed (each retried).", b.event_failures as f64);
+            m.counter("motorlab_bus_connects_total", "Connections to the bus made.", b.connects as f64);
+            m.counter("motorlab_bus_status_sent_total", "Status messages sent.", b.status_sent as f64);
             m.family("motorlab_bus_samples_total", "counter", "Samples messages by outcome.", &[
-                ("{outcome=\"sent\"}", n(&b.samples_sent)),
-                ("{outcome=\"dropped\"}", n(&b.samples_dropped)),
+                ("{outcome=\"sent\"}", b.samples_sent as f64),
+                ("{outcome=\"dropped\"}", b.samples_dropped as f64),
             ]);
         }
     };

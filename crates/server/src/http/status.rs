@@ -42,16 +42,25 @@ pub(super) async fn health(State(d): State<Arc<Daemon>>) -> Response {
     }
 }
 
+/// The outbox's waiting rows, in one trip to the blocking pool: webhook
+/// deliveries, and events for the bus when the daemon has one. `None` for a count
+/// the database would not give.
+pub(super) async fn waiting(d: &Daemon) -> (Option<u64>, Option<u64>) {
+    let outbox = Arc::clone(&d.outbox);
+    let bus = d.bus.is_some();
+    tokio::task::spawn_blocking(move || {
+        let deliveries = outbox.pending().ok();
+        let events = if bus { outbox.bus_pending().ok() } else { None };
+        (deliveries, events)
+    })
+    .await
+    .unwrap_or((None, None))
+}
+
 pub(super) async fn status(State(d): State<Arc<Daemon>>) -> Response {
     let st = d.status.snapshot();
     // The outbox query first, outside the state lock (the hub waits on that lock).
-    let queue_depth = {
-        let outbox = Arc::clone(&d.outbox);
-        tokio::task::spawn_blocking(move || outbox.pending().ok())
-            .await
-            .ok()
-            .flatten()
-    };
+    let (queue_depth, bus_pending) = waiting(&d).await;
     let stats = {
         let d = Arc::clone(&d);
         tokio::task::spawn_blocking(move || d.store.stats().ok())
@@ -59,17 +68,7 @@ pub(super) async fn status(State(d): State<Arc<Daemon>>) -> Response {
             .ok()
             .flatten()
     };
-    let bus = match &d.bus {
-        Some(health) => {
-            let outbox = Arc::clone(&d.outbox);
-            let pending = tokio::task::spawn_blocking(move || outbox.bus_pending().ok())
-                .await
-                .ok()
-                .flatten();
-            Some(health.snapshot(pending))
-        }
-        None => None,
-    };
+    let bus = d.bus.as_ref().map(|health| health.snapshot(bus_pending));
     let failing = d.recorder.failing();
     let live = d.live();
     let current = live.current.as_ref().map(|c| c.view());

@@ -26,8 +26,6 @@ pub struct BusEvent {
     pub event_type: String,
     /// The JSON body, as the webhooks get it.
     pub body: String,
-    /// Attempts made so far.
-    pub attempts: i64,
 }
 
 impl Outbox {
@@ -41,7 +39,7 @@ impl Outbox {
         let conn = self.conn();
         let mut stmt = conn
             .prepare(
-                "SELECT id, msg_id, event_type, body, attempts FROM bus_events
+                "SELECT id, msg_id, event_type, body FROM bus_events
                  WHERE acked_ms IS NULL ORDER BY id LIMIT ?1",
             )
             .map_err(db("reading the bus queue"))?;
@@ -53,7 +51,6 @@ impl Outbox {
                     msg_id: r.get(1)?,
                     event_type: r.get(2)?,
                     body: r.get(3)?,
-                    attempts: r.get(4)?,
                 })
             })
             .map_err(db("reading the bus queue"))?;

@@ -84,7 +84,7 @@ pub struct Outbox {
 /// The events only the bus carries (no webhook subscribes to them).
 pub const BUS_ONLY_EVENTS: [&str; 1] = ["experiment.started"];
 
-pub(super) const BUS_SCHEMA: &str = "
+const BUS_SCHEMA: &str = "
 CREATE TABLE IF NOT EXISTS bus_events (
     id INTEGER PRIMARY KEY AUTOINCREMENT,
     msg_id TEXT NOT NULL,
@@ -252,11 +252,6 @@ impl Outbox {
             bus: false,
             bus_wake: Notify::new(),
         })
-    }
-
-    /// Whether events get a row for the bus (every event does, when it has one).
-    pub fn has_bus(&self) -> bool {
-        self.bus
     }
 
     /// From now on every event gets a row for the lab bus as well (`[nats]`), in
