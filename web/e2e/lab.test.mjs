@@ -21,7 +21,11 @@ before(async () => {
   browser = await launchBrowser();
   nats = await startNats({
     include: join(REPO, 'config/nats/auth.conf'),
-    env: { MOTORLAB_NATS_BENCH_PASSWORD: 'bench-secret', MOTORLAB_NATS_VIEWER_PASSWORD: 'viewer-secret' },
+    env: {
+      MOTORLAB_NATS_BENCH_PASSWORD: 'bench-secret',
+      MOTORLAB_NATS_VIEWER_PASSWORD: 'viewer-secret',
+      MOTORLAB_NATS_CONTROLLER_PASSWORD: 'controller-secret',
+    },
   });
 });
 after(async () => {

@@ -684,6 +684,7 @@ fn nats_server_check(env: &[(&str, &str)]) -> (bool, String) {
         .arg(repo("config/nats/nats-server.conf"))
         .env_remove("MOTORLAB_NATS_BENCH_PASSWORD")
         .env_remove("MOTORLAB_NATS_VIEWER_PASSWORD")
+        .env_remove("MOTORLAB_NATS_CONTROLLER_PASSWORD")
         .envs(env.iter().copied()))
 }
 
@@ -692,9 +693,13 @@ fn the_shipped_nats_server_configuration_is_valid_and_needs_its_passwords() {
     let (ok, said) = nats_server_check(&[
         ("MOTORLAB_NATS_BENCH_PASSWORD", "b"),
         ("MOTORLAB_NATS_VIEWER_PASSWORD", "v"),
+        ("MOTORLAB_NATS_CONTROLLER_PASSWORD", "c"),
     ]);
     assert!(ok && said.contains("is valid"), "{said}");
-    let (ok, said) = nats_server_check(&[("MOTORLAB_NATS_BENCH_PASSWORD", "b")]);
+    let (ok, said) = nats_server_check(&[
+        ("MOTORLAB_NATS_BENCH_PASSWORD", "b"),
+        ("MOTORLAB_NATS_CONTROLLER_PASSWORD", "c"),
+    ]);
     assert!(
         !ok && said.contains("MOTORLAB_NATS_VIEWER_PASSWORD"),
         "a missing password must be named: {said}"

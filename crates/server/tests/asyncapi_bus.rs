@@ -31,16 +31,6 @@ use common::*;
 use motorlab_testkit::nats::{self, Auth, NatsServer, Subscriber};
 use serde_json::{Value, json};
 
-/// Blocking work (a nats-py reader, the server's start) off the test's async
-/// workers.
-fn blocking<T>(f: impl FnOnce() -> T) -> T {
-    tokio::task::block_in_place(f)
-}
-
-fn nats_toml(url: &str, bench: &str, extra: &str) -> String {
-    format!("[nats]\nurl = \"{url}\"\nbench = \"{bench}\"\n{extra}\n")
-}
-
 /// Runs the contract script on `doc` and `messages` (as nats-py read them:
 /// `subject`, `reply`, `headers`, `data`), and when there are messages, checks
 /// that every message of the document is among them: its report, or a panic with
@@ -53,29 +43,6 @@ fn check(doc: &Value, messages: &[Value]) -> String {
         &["--bus", "--every"]
     };
     asyncapi_contract(args, doc, &lines, "the lab bus's contract is broken")
-}
-
-/// Waits until a client of `server` subscribes to `subject` itself, not through a
-/// wildcard (the daemon's command subscription, not the test's subscriber), as
-/// the server's monitoring endpoint lists them.
-async fn subscribed(server: &NatsServer, subject: &str) {
-    poll(&format!("a subscription to {subject}"), WAIT, async || {
-        let connz = blocking(|| server.monitor_json("/connz?subs=true"));
-        let subjects: Vec<&str> = connz["connections"]
-            .as_array()
-            .into_iter()
-            .flatten()
-            .filter_map(|c| c["subscriptions_list"].as_array())
-            .flatten()
-            .filter_map(Value::as_str)
-            .collect();
-        if subjects.contains(&subject) {
-            Ok(())
-        } else {
-            Err(format!("only {subjects:?}"))
-        }
-    })
-    .await;
 }
 
 /// The `type` of each message.
@@ -174,7 +141,7 @@ async fn every_message_the_daemon_puts_on_the_bus_is_in_the_document() {
     let d = daemon_with(paced(&format!("[server]\ntoken = \"{TOKEN}\"\n\n{bus}"))).await;
     messages.extend(blocking(|| full.wait_for(3, WAIT)));
     let subject = "motorlab.bench-2.cmd.experiment";
-    subscribed(&server, subject).await;
+    blocking(|| server.wait_subscribed(subject, 1, WAIT));
     let schedule = json!({"name": "the bus contract", "duration_s": 1.0, "faults": [
         {"kind": "abrupt", "target": "sensor", "start_s": 0.5, "magnitude": 0.5}
     ]});

@@ -15,21 +15,11 @@ use futures_util::StreamExt;
 use motorlab_testkit::nats::{self, Auth, NatsServer, Subscriber};
 use serde_json::{Value, json};
 
-fn nats_toml(url: &str, bench: &str, extra: &str) -> String {
-    format!("[nats]\nurl = \"{url}\"\nbench = \"{bench}\"\n{extra}\n")
-}
-
 /// A sensor step: band, CUSUM and ramp GLR each raise, are diagnosed and clear.
 fn step_run(duration_s: f64) -> Value {
     json!({"duration_s": duration_s, "faults": [
         {"kind": "abrupt", "target": "sensor", "start_s": 2.0, "magnitude": 0.5, "end_s": 4.0}
     ]})
-}
-
-/// Blocking work (a nats-py reader, the server's start and stop) off the test's
-/// async workers.
-fn blocking<T>(f: impl FnOnce() -> T) -> T {
-    tokio::task::block_in_place(f)
 }
 
 /// The stream's messages on `bench`'s subjects.
@@ -838,6 +828,9 @@ async fn experiment_commands_over_the_bus_are_checked_as_rest_checks_them() {
             .ok_or(format!("{a} {b}"))
     })
     .await;
+    // The command task subscribes after the connection: wait for it, or the first
+    // request could find no responder.
+    blocking(|| server.wait_subscribed("motorlab.bench-1.cmd.experiment", 1, WAIT));
     let run = step_run(3.0);
     // Off by default: nobody answers on bench-2's subject.
     let r = command(&url, "motorlab.bench-2.cmd.experiment", Some(TOKEN), &run);
@@ -883,6 +876,7 @@ fn shipped_lab_server() -> NatsServer {
             .include(&auth.canonicalize().unwrap())
             .env("MOTORLAB_NATS_BENCH_PASSWORD", "bench-secret")
             .env("MOTORLAB_NATS_VIEWER_PASSWORD", "viewer-secret")
+            .env("MOTORLAB_NATS_CONTROLLER_PASSWORD", "controller-secret")
             .start()
     })
 }
@@ -891,21 +885,40 @@ fn shipped_lab_server() -> NatsServer {
 async fn the_shipped_permissions_let_a_bench_publish_and_a_viewer_only_read() {
     let server = shipped_lab_server();
     let url = server.url();
+    const TOKEN: &str = "lab-controller-token-0123456789";
     let receiver = Receiver::start().await;
     let extra = format!(
-        "{}{}",
+        "[server]\ntoken = \"{TOKEN}\"\n\n{}{}",
         receiver.config_for(&motorlab_config::WEBHOOK_EVENTS),
         // One status a minute: the bucket's history (5 revisions) then still holds
-        // every write made while the viewer tries its own below.
+        // every write made while the viewer tries its own below. Commands on, so
+        // that only the permissions keep a viewer's command out.
         nats_toml(
             &url,
             "bench-1",
-            "user = \"bench\"\npassword = \"bench-secret\"\nstatus_interval_s = 60"
+            "user = \"bench\"\npassword = \"bench-secret\"\nstatus_interval_s = 60\ncommands = true"
         )
     );
     let d = daemon_with(setup(&extra)).await;
-    // The bench creates the stream and the bucket, and its events all land.
-    let e = d.run(step_run(6.0)).await;
+    blocking(|| server.wait_subscribed("motorlab.bench-1.cmd.experiment", 1, WAIT));
+    // The controller may command: its run is queued, as REST would queue it.
+    let r = blocking(|| {
+        nats::request(
+            &url,
+            &Auth::user("controller", "controller-secret"),
+            "motorlab.bench-1.cmd.experiment",
+            &[("Authorization", &format!("Bearer {TOKEN}"))],
+            &step_run(6.0).to_string(),
+            WAIT,
+        )
+    })
+    .expect("the bench answers the controller");
+    assert_eq!(r["data"]["status"], 201, "{r}");
+    // The bench creates the stream and the bucket, and the run's events all land.
+    let e = d
+        .api()
+        .wait_final(r["data"]["body"]["id"].as_i64().unwrap())
+        .await;
     assert_eq!(e["state"], "finished", "{e}");
     settled(&d.api(), &receiver).await;
     let b = bus_status(&d.api()).await;
@@ -937,10 +950,20 @@ async fn the_shipped_permissions_let_a_bench_publish_and_a_viewer_only_read() {
         "kv = await js.key_value('motorlab_benches'); await kv.put('bench-1', b'{}')",
         "await js.delete_stream('motorlab_events')",
         "await js.purge_stream('motorlab_events')",
-        "await nc.request('motorlab.bench-1.cmd.experiment', b'{\"duration_s\": 1}', timeout=2)",
     ] {
         let _ = blocking(|| nats::try_python(&url, &viewer, code));
     }
+    // A viewer's command, with the bench's own token: the server drops it (no
+    // reply comes; the list of runs below shows that none was queued).
+    let _ = blocking(|| {
+        nats::try_python(
+            &url,
+            &viewer,
+            &format!(
+                "await nc.request('motorlab.bench-1.cmd.experiment', b'{{\"duration_s\": 1}}', timeout=3, headers={{'Authorization': 'Bearer {TOKEN}'}})"
+            ),
+        )
+    });
     let writes = blocking(|| nats::read_stream(&url, "KV_motorlab_benches", &viewer));
     assert!(!writes.is_empty());
     for w in &writes {
@@ -953,7 +976,7 @@ async fn the_shipped_permissions_let_a_bench_publish_and_a_viewer_only_read() {
     assert_eq!(
         list["items"].as_array().map(Vec::len),
         Some(1),
-        "a viewer queued a run: {list}"
+        "a viewer queued a run (the controller's only): {list}"
     );
     let after = blocking(|| nats::read_stream(&url, "motorlab_events", &viewer));
     assert_eq!(after.len(), stream.len(), "the viewer changed the stream");

@@ -420,6 +420,34 @@ impl NatsServer {
             .unwrap_or_else(|e| panic!("GET {}{path}: not JSON ({e}): {body}", self.monitor_url()))
     }
 
+    /// Waits until `n` clients subscribe to `subject` itself (not through a
+    /// wildcard: a daemon's own subscription, not a test's `motorlab.>`), as the
+    /// monitoring endpoint's `/connz` lists them; panics after `timeout` (a
+    /// failure bound) with what it lists.
+    pub fn wait_subscribed(&self, subject: &str, n: usize, timeout: Duration) {
+        let since = Instant::now();
+        loop {
+            let connz = self.monitor_json("/connz?subs=1");
+            let subscribed = connz["connections"].as_array().map_or(0, |cs| {
+                cs.iter()
+                    .filter(|c| {
+                        c["subscriptions_list"]
+                            .as_array()
+                            .is_some_and(|s| s.iter().any(|s| s == subject))
+                    })
+                    .count()
+            });
+            if subscribed >= n {
+                return;
+            }
+            assert!(
+                since.elapsed() < timeout,
+                "{subscribed} of {n} clients subscribed to {subject} after {timeout:?}: {connz}"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
     fn monitor_addr(&self) -> SocketAddr {
         SocketAddr::from(([127, 0, 0, 1], self.ports.http))
     }

@@ -72,32 +72,6 @@ fn json_of(stdout: &str) -> Value {
         .unwrap_or_else(|e| panic!("not one JSON object ({e}): {stdout}"))
 }
 
-/// Waits until the server has `n` clients subscribed to `subject` (its `/connz`
-/// says so), at most 20 s.
-fn wait_subscribed(server: &NatsServer, n: usize, subject: &str) {
-    let t0 = Instant::now();
-    loop {
-        let connz = server.monitor_json("/connz?subs=1");
-        let subscribed = connz["connections"].as_array().map_or(0, |cs| {
-            cs.iter()
-                .filter(|c| {
-                    c["subscriptions_list"]
-                        .as_array()
-                        .is_some_and(|s| s.iter().any(|s| s == subject))
-                })
-                .count()
-        });
-        if subscribed >= n {
-            return;
-        }
-        assert!(
-            t0.elapsed() < Duration::from_secs(20),
-            "{subscribed} of {n} viewers subscribed: {connz}"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
-
 #[test]
 fn viewers_count_every_message_of_a_real_nats_server() {
     let server = NatsServer::builder().websocket(true).start();
@@ -114,7 +88,7 @@ fn viewers_count_every_message_of_a_real_nats_server() {
         &server_pid,
         "--json",
     ]);
-    wait_subscribed(&server, 3, "motorlab.>");
+    server.wait_subscribed("motorlab.>", 3, Duration::from_secs(20));
     nats::python(
         &server.url(),
         &Auth::None,

@@ -10,6 +10,17 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
+/// `[nats]` for `bench` on the server at `url`, with `extra` lines.
+pub fn nats_toml(url: &str, bench: &str, extra: &str) -> String {
+    format!("[nats]\nurl = \"{url}\"\nbench = \"{bench}\"\n{extra}\n")
+}
+
+/// Blocking work (a nats-py reader, a server's start or stop) off the test's
+/// async workers.
+pub fn blocking<T>(f: impl FnOnce() -> T) -> T {
+    tokio::task::block_in_place(f)
+}
+
 /// The default configuration with experiments accelerated (the simulated card's
 /// experiments run as fast as the daemon records them).
 pub fn setup(extra: &str) -> motorlab_config::Setup {
