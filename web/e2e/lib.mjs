@@ -138,21 +138,26 @@ export function screenshotDir() {
   return dir;
 }
 
-/** A TCP port free on 127.0.0.1 now (the kernel's pick; released before use). */
-export async function freePort() {
-  return new Promise((res, rej) => {
-    const s = createServer();
-    s.once('error', rej);
-    s.listen(0, '127.0.0.1', () => {
-      const { port } = s.address();
-      s.close(() => res(port));
-    });
-  });
+/** `n` distinct free loopback ports: all held open at once, then released (one
+ * after the other could be handed the same port twice). */
+export async function freePorts(n) {
+  const servers = await Promise.all(
+    Array.from({ length: n }, () => new Promise((res, rej) => {
+      const s = createServer();
+      s.once('error', rej);
+      s.listen(0, '127.0.0.1', () => res(s));
+    })),
+  );
+  const ports = servers.map((s) => s.address().port);
+  await Promise.all(servers.map((s) => new Promise((res) => s.close(res))));
+  return ports;
 }
 
-/** Debian's nats-server: $NATS_SERVER, else on PATH's usual places. */
+/** nats-server as the Rust tests find it (testkit's server_program): $NATS_SERVER,
+ * else on PATH, else Debian's /usr/sbin. */
 export function natsServerPath() {
-  const candidates = [process.env.NATS_SERVER, '/usr/sbin/nats-server', '/usr/bin/nats-server', '/usr/local/bin/nats-server'].filter(Boolean);
+  const onPath = (process.env.PATH || '').split(':').filter(Boolean).map((d) => join(d, 'nats-server'));
+  const candidates = [process.env.NATS_SERVER, ...onPath, '/usr/sbin/nats-server', '/sbin/nats-server'].filter(Boolean);
   const found = candidates.find((p) => existsSync(p));
   if (!found) throw new Error(`no nats-server at ${candidates.join(' or ')}: run \`cargo xtask setup\` (it installs Debian's nats-server)`);
   return found;
@@ -168,7 +173,7 @@ export function natsServerPath() {
  */
 export async function startNats({ include, env = {} } = {}) {
   const dir = tempDir('motorlab-nats-');
-  const [client, ws, http] = [await freePort(), await freePort(), await freePort()];
+  const [client, ws, http] = await freePorts(3);
   const conf = join(dir, 'nats.conf');
   writeFileSync(
     conf,

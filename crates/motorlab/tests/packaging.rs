@@ -15,7 +15,6 @@ mod util;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
 
 use motorlab_testkit::tools;
 use serde_json::Value;
@@ -531,23 +530,8 @@ fn the_units_commands_serve_stop_cleanly_on_its_kill_signal_and_reach_the_safe_s
     util::listening_address(&mut child);
     // Stopped at once, as `systemctl stop` right after a start would: the daemon
     // catches SIGTERM from before it says it listens.
-    let pid = child.id().to_string();
     // KillSignal: a clean stop is exit 0, which Restart=on-failure leaves stopped.
-    Command::new("kill")
-        .args(["-TERM", &pid])
-        .status()
-        .expect("kill runs");
-    let since = Instant::now();
-    let status = loop {
-        if let Some(s) = child.try_wait().unwrap() {
-            break s;
-        }
-        if since.elapsed() > Duration::from_secs(20) {
-            let _ = child.kill();
-            panic!("the daemon did not stop within 20 s of SIGTERM");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let status = util::stop(&mut child, "-TERM");
     assert!(status.success(), "SIGTERM ended the daemon with {status}");
     // ExecStopPost is `safe-state` on the very configuration ExecStart serves, and
     // runs. On this simulated card there is nothing to drive, and it says exactly
@@ -630,17 +614,7 @@ fn the_lab_units_command_serves_the_lab_view_and_stops_on_its_kill_signal() {
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
-    let mut first = String::new();
-    std::io::BufRead::read_line(
-        &mut std::io::BufReader::new(child.stdout.take().unwrap()),
-        &mut first,
-    )
-    .unwrap();
-    let base = first
-        .trim()
-        .strip_prefix("motorlab lab: listening on ")
-        .unwrap_or_else(|| panic!("unexpected first line: {first:?}"))
-        .to_string();
+    let base = util::first_line_after(&mut child, "motorlab lab: listening on ");
     let addr = base.trim_start_matches("http://").to_string();
     let mut s = std::net::TcpStream::connect(&addr).unwrap();
     std::io::Write::write_all(
@@ -666,20 +640,13 @@ fn the_lab_units_command_serves_the_lab_view_and_stops_on_its_kill_signal() {
         .find_map(|l| l.strip_prefix("KillSignal="))
         .unwrap();
     assert_eq!(kill, "SIGTERM");
-    run(Command::new("kill").args(["-TERM", &child.id().to_string()]));
-    let status = child.wait().unwrap();
+    let status = util::stop(&mut child, "-TERM");
     assert!(status.success(), "motorlab lab on SIGTERM: {status}");
 }
 
 /// `nats-server -t` on the shipped lab server configuration, with `env`.
 fn nats_server_check(env: &[(&str, &str)]) -> (bool, String) {
-    let program = ["/usr/sbin/nats-server", "/usr/bin/nats-server"]
-        .into_iter()
-        .find(|p| Path::new(p).exists())
-        .map(PathBuf::from)
-        .or_else(|| find_tool("nats-server"))
-        .unwrap_or_else(|| panic!("nats-server not found: {}", tools::SETUP));
-    run(Command::new(program)
+    run(Command::new(motorlab_testkit::nats::server_program())
         .args(["-t", "-c"])
         .arg(repo("config/nats/nats-server.conf"))
         .env_remove("MOTORLAB_NATS_BENCH_PASSWORD")

@@ -25,24 +25,6 @@ fn request(base: &str, method: &str, path: &str, body: &str) -> (u16, String) {
 /// The daemon, killed if the test fails before stopping it.
 struct Running(std::process::Child);
 
-impl Running {
-    /// Sends `signal` (`-TERM`, `-INT`) and waits for the exit (≤ 30 s, a failure
-    /// bound).
-    fn stop(&mut self, signal: &str) {
-        let _ = Command::new("kill")
-            .args([signal, &self.0.id().to_string()])
-            .status();
-        let since = Instant::now();
-        while self.0.try_wait().unwrap().is_none() {
-            assert!(
-                since.elapsed() < Duration::from_secs(30),
-                "the daemon did not stop on {signal}"
-            );
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
-}
-
 impl Drop for Running {
     fn drop(&mut self) {
         if self.0.try_wait().ok().flatten().is_none() {
@@ -138,7 +120,7 @@ fn webhook_urls_are_redacted_in_every_answer_and_log_line() {
     let (_, provenance) = get(&base, &format!("/api/experiments/{id}/provenance"));
     assert!(provenance.contains("127.0.0.1"), "{provenance}");
 
-    child.stop("-TERM");
+    util::stop(&mut child.0, "-TERM");
     let log = std::fs::read_to_string(&log).unwrap();
     assert!(log.contains("webhook"), "the log has the attempts: {log}");
     assert_hidden("the daemon's log", &log);
@@ -251,7 +233,7 @@ fn the_bus_password_comes_from_the_environment_and_is_never_shown() {
         !status.contains(PASSWORD),
         "/api/status shows the password: {status}"
     );
-    child.stop("-INT");
+    util::stop(&mut child.0, "-INT");
     let logged = std::fs::read_to_string(&log).unwrap();
     assert!(logged.contains("connected to the lab bus"), "{logged}");
     assert!(

@@ -770,6 +770,16 @@ async fn full_samples_are_the_websockets_frames() {
     let url = server.url();
     let samples = blocking(|| Subscriber::start(&url, "motorlab.bench-1.samples", &Auth::None));
     let d = daemon_with(paced(&nats_toml(&url, "bench-1", "samples = \"full\""))).await;
+    // A WebSocket client beside it, its samples frames by first tick: live ones
+    // only (a since_tick ahead of the stream asks for no backfill, whose frames
+    // are cut anew from the kept samples, not the ones broadcast).
+    let (mut ws, _) = tokio_tungstenite::connect_async(format!(
+        "ws://{}/ws?since_tick={}",
+        d.server.addr,
+        1u64 << 60
+    ))
+    .await
+    .unwrap();
     let got = blocking(|| samples.wait_for(5, WAIT));
     let mut next = None;
     for m in &got {
@@ -782,6 +792,35 @@ async fn full_samples_are_the_websockets_frames() {
         }
         next = Some(first + n);
     }
+    // Each bus message is the WebSocket's frame of the same ticks, field for field
+    // (the client connected before the bus messages read: it has them all).
+    let last = got.last().unwrap()["data"]["first_tick"].as_u64().unwrap();
+    let mut frames = std::collections::HashMap::new();
+    while !frames.contains_key(&last) {
+        let m = tokio::time::timeout(WAIT, ws.next())
+            .await
+            .expect("the WebSocket's frames")
+            .expect("the WebSocket open")
+            .unwrap();
+        let f: Value = serde_json::from_str(m.to_text().unwrap_or("")).unwrap_or(Value::Null);
+        if f["type"] == "samples" {
+            frames.insert(f["first_tick"].as_u64().unwrap(), f);
+        }
+    }
+    for m in &got {
+        let first = m["data"]["first_tick"].as_u64().unwrap();
+        if let Some(f) = frames.get(&first) {
+            assert_eq!(&m["data"], f, "the bus's message and the WebSocket's frame");
+        } else {
+            // Only before the client's first live frame (it connected a moment
+            // after the bus's first message).
+            assert!(
+                frames.keys().all(|&k| k > first),
+                "no frame for ticks from {first}"
+            );
+        }
+    }
+    assert!(frames.contains_key(&last));
     d.server.shutdown().await.unwrap();
 }
 

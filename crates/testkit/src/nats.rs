@@ -253,8 +253,9 @@ impl Ports {
 struct PortInUse;
 
 /// `nats-server` on PATH, else Debian's `/usr/sbin/nats-server`; panics with
-/// [`INSTALL_SERVER`] when neither is there.
-fn server_program() -> PathBuf {
+/// [`INSTALL_SERVER`] when neither is there. Every test that runs one finds it
+/// here.
+pub fn server_program() -> PathBuf {
     tools::find("nats-server")
         .or_else(|| {
             ["/usr/sbin/nats-server", "/sbin/nats-server"]
@@ -827,11 +828,17 @@ async def read(nc, js, stream):
         ack_policy=api.AckPolicy.NONE, deliver_policy=api.DeliverPolicy.ALL,
         inactive_threshold=30.0, mem_storage=True))
     sub = await js.pull_subscribe_bind(consumer=ci.name, stream=stream)
+    # At least what the stream held when asked: a fetch that times out before
+    # then is an error, not a shorter stream.
+    last = info.state.last_seq
     out = []
     while True:
         try:
             msgs = await sub.fetch(256, timeout=5)
         except nats.errors.TimeoutError:
+            got = out[-1]["seq"] if out else 0
+            if got < last:
+                raise RuntimeError(f"stream {stream}: the read stopped at seq {got} of {last}")
             break
         for m in msgs:
             out.append({

@@ -82,8 +82,10 @@ fn viewers_count_every_message_of_a_real_nats_server() {
         &ws,
         "--clients",
         "3",
+        // The window must hold the subscriptions, python's start and the
+        // publishing; 10 s leaves a loaded machine room (it ran in 4 idle).
         "--seconds",
-        "4",
+        "10",
         "--also-pid",
         &server_pid,
         "--json",
@@ -102,7 +104,7 @@ fn viewers_count_every_message_of_a_real_nats_server() {
         await nc.publish('elsewhere.b1.status', b'not for the viewers')
         ",
     );
-    let (code, out, err) = tool.finish(Duration::from_secs(4) + SLACK);
+    let (code, out, err) = tool.finish(Duration::from_secs(10) + SLACK);
     assert_eq!(code, Some(0), "stderr: {err}");
     let r = json_of(&out);
     assert_eq!(r["connect"]["connected"], 3, "{r}");

@@ -3,7 +3,8 @@
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output};
+use std::process::{Child, Command, ExitStatus, Output};
+use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
@@ -52,17 +53,56 @@ pub fn fails(args: &[&str]) -> String {
     stderr
 }
 
+/// How long a child may take to say where it listens, or to stop once told: a
+/// failure bound, never a pace.
+pub const CHILD_BOUND: Duration = Duration::from_secs(60);
+
 /// The base URL (`http://127.0.0.1:PORT`) of a `motorlab run` child started with
 /// piped stdout, from its first line.
 pub fn listening_address(child: &mut Child) -> String {
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().expect("stdout is piped"))
-        .read_line(&mut line)
-        .unwrap();
+    first_line_after(child, "motorlab: listening on ")
+}
+
+/// The rest of `child`'s first line on stdout (piped), which must start with
+/// `prefix`; a child that prints nothing within [`CHILD_BOUND`] is killed and
+/// the test fails, instead of waiting for ever.
+pub fn first_line_after(child: &mut Child, prefix: &str) -> String {
+    let stdout = child.stdout.take().expect("stdout is piped");
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let mut line = String::new();
+        let _ = BufReader::new(stdout).read_line(&mut line);
+        let _ = tx.send(line);
+    });
+    let Ok(line) = rx.recv_timeout(CHILD_BOUND) else {
+        let _ = child.kill();
+        let _ = child.wait();
+        panic!("no first line within {CHILD_BOUND:?}");
+    };
     line.trim()
-        .strip_prefix("motorlab: listening on ")
+        .strip_prefix(prefix)
         .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
         .to_string()
+}
+
+/// Sends `signal` (`-TERM`, `-INT`) to `child` and waits for its exit, at most
+/// [`CHILD_BOUND`] (then it is killed and the test fails).
+pub fn stop(child: &mut Child, signal: &str) -> ExitStatus {
+    let _ = Command::new("kill")
+        .args([signal, &child.id().to_string()])
+        .status();
+    let since = Instant::now();
+    loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            return s;
+        }
+        if since.elapsed() > CHILD_BOUND {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("still running {CHILD_BOUND:?} after {signal}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
 }
 
 /// One HTTP/1.0 request on loopback (with the bearer `token` when given, the body
