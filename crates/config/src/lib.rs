@@ -21,7 +21,7 @@
 //!              # ao_subdevice, ao_channel, ao_range, calibration, tach_v_per_rad_s
 //! [nats]       # url, bench, subject_prefix, user/password or token, samples,
 //!              # status_interval_s, stream_max_age_h, stream_max_bytes,
-//!              # duplicate_window_s (the lab bus; absent: none)
+//!              # duplicate_window_s, commands (the lab bus; absent: none)
 //! ```
 
 #![forbid(unsafe_code)]

@@ -157,8 +157,14 @@ impl NatsSection {
     }
 }
 
+/// [`is_name`]'s rule as a regular expression (for the schemas that document it).
+pub const NAME_PATTERN: &str = "^[A-Za-z0-9_-]+$";
+
+/// The shortest and longest `status_interval_s` (s).
+pub const STATUS_INTERVAL_S: (f64, f64) = (0.1, 60.0);
+
 /// Whether `name` is one NATS subject token that is also a stream, bucket and key
-/// name: `[A-Za-z0-9_-]+`.
+/// name: `[A-Za-z0-9_-]+` ([`NAME_PATTERN`]).
 pub fn is_name(name: &str) -> bool {
     !name.is_empty()
         && name
@@ -186,7 +192,7 @@ pub(crate) fn validate(n: &NatsSection, has_token: bool) -> Result<(), String> {
         return Err(format!(
             "nats.subject_prefix = {:?}: must be letters, digits, '-' and '_' (it is the first token of every subject and names the stream {:?})",
             n.subject_prefix,
-            format!("{}_events", n.subject_prefix)
+            n.stream()
         ));
     }
     match (&n.user, &n.password, &n.token) {
@@ -209,9 +215,10 @@ pub(crate) fn validate(n: &NatsSection, has_token: bool) -> Result<(), String> {
         return Err("nats.token = \"\": give the token, or leave the key out".to_string());
     }
     let s = n.status_interval_s;
-    if !(s.is_finite() && (0.1..=60.0).contains(&s)) {
+    let (least, most) = STATUS_INTERVAL_S;
+    if !(s.is_finite() && (least..=most).contains(&s)) {
         return Err(format!(
-            "nats.status_interval_s = {s}: must be from 0.1 to 60 seconds"
+            "nats.status_interval_s = {s}: must be from {least} to {most} seconds"
         ));
     }
     let h = n.stream_max_age_h;

@@ -168,11 +168,7 @@ fn validate_detectors(
     for (i, d) in c.detectors.iter().enumerate() {
         let name = d.name();
         let at = format!("detectors[{i}] ({name:?})");
-        let ok_name = !name.is_empty()
-            && name.chars().count() <= MAX_DETECTOR_NAME
-            && name
-                .chars()
-                .all(|ch| ch.is_ascii_alphanumeric() || ch == '-' || ch == '_');
+        let ok_name = crate::nats::is_name(name) && name.chars().count() <= MAX_DETECTOR_NAME;
         if !ok_name {
             return Err(format!(
                 "detectors[{i}].name = {name:?}: must be 1 to {MAX_DETECTOR_NAME} letters, digits, '-' or '_'"

@@ -101,9 +101,9 @@ fn status() -> Value {
         "status",
         &[],
         json!({
-            "bench": {"description": "The bench ([nats] bench): its subjects' second token, its key in the bucket.", "type": "string", "pattern": "^[A-Za-z0-9_-]+$"},
+            "bench": {"description": "The bench ([nats] bench): its subjects' second token, its key in the bucket.", "type": "string", "pattern": motorlab_config::nats::NAME_PATTERN},
             "unix_ms": {"description": "When this was sent (Unix ms). A viewer takes a bench as gone when no status came for a few interval_s.", "type": "number"},
-            "interval_s": {"description": "Seconds between status messages ([nats] status_interval_s).", "type": "number", "minimum": 0.1, "maximum": 60},
+            "interval_s": {"description": "Seconds between status messages ([nats] status_interval_s).", "type": "number", "minimum": motorlab_config::nats::STATUS_INTERVAL_S.0, "maximum": motorlab_config::nats::STATUS_INTERVAL_S.1},
             "version": {"description": "motorlab's version.", "type": "string"},
             "dashboard_url": {"description": "The bench's own dashboard; its REST API (/api/openapi.json) and WebSocket (/api/asyncapi.json) are there too.", "type": "string"},
             "mode": mode(),
@@ -134,7 +134,7 @@ fn samples_minmax() -> Value {
         "samples_minmax",
         &[],
         json!({
-            "bench": {"description": "The bench ([nats] bench).", "type": "string", "pattern": "^[A-Za-z0-9_-]+$"},
+            "bench": {"description": "The bench ([nats] bench).", "type": "string", "pattern": motorlab_config::nats::NAME_PATTERN},
             "first_tick": {"description": "The loop tick of the first bucket's first sample.", "type": "integer", "minimum": 0},
             "ticks_per_bucket": {"description": "Ticks in a bucket (20 a second: 10 at a 5 ms period); the buckets follow each other without a gap.", "type": "integer", "minimum": 1},
             "unix_ms": {"description": "When this was sent (Unix ms).", "type": "number"},
