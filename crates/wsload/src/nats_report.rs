@@ -32,16 +32,9 @@ pub struct NatsClientResult {
 /// Messages received by the connected viewers.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct NatsMessageSummary {
-    /// All messages, all viewers.
-    pub total: u64,
-    /// Fewest received by one viewer.
-    pub per_client_min: Option<u64>,
-    /// Mean per viewer.
-    pub per_client_mean: Option<f64>,
-    /// Most received by one viewer.
-    pub per_client_max: Option<u64>,
-    /// Mean over viewers of messages / seconds connected.
-    pub rate_hz_mean: Option<f64>,
+    /// Messages per viewer: in all, per viewer, per second connected.
+    #[serde(flatten)]
+    pub counts: PerClient,
     /// Of all messages, those with headers (`HMSG`).
     pub with_headers: u64,
     /// All messages by subject.
@@ -138,13 +131,6 @@ impl NatsReport {
             .iter()
             .filter(|c| matches!(c.connect, ConnectOutcome::Connected { .. }))
             .collect();
-        let per: Vec<u64> = connected.iter().map(|c| c.stats.messages).collect();
-        let total: u64 = per.iter().sum();
-        let rates: Vec<f64> = connected
-            .iter()
-            .filter(|c| c.connected_s > 0.0)
-            .map(|c| c.stats.messages as f64 / c.connected_s)
-            .collect();
         let mut by_kind = NatsKindCounts::default();
         let mut bytes = NatsByteSummary {
             payload_total: 0,
@@ -183,12 +169,7 @@ impl NatsReport {
             ),
             subscribed: connected.iter().filter(|c| c.stats.subscribed).count() as u64,
             messages: NatsMessageSummary {
-                total,
-                per_client_min: per.iter().copied().min(),
-                per_client_mean: (!per.is_empty()).then(|| total as f64 / per.len() as f64),
-                per_client_max: per.iter().copied().max(),
-                rate_hz_mean: (!rates.is_empty())
-                    .then(|| rates.iter().sum::<f64>() / rates.len() as f64),
+                counts: PerClient::of(connected.iter().map(|c| (c.stats.messages, c.connected_s))),
                 with_headers,
                 by_kind,
             },
@@ -224,15 +205,15 @@ impl NatsReport {
         let _ = writeln!(
             t,
             "messages    {} total ({} samples, {} status, {} alarm, {} experiment, {} other; {} with headers)",
-            m.total, k.samples, k.status, k.alarm, k.experiment, k.other, m.with_headers
+            m.counts.total, k.samples, k.status, k.alarm, k.experiment, k.other, m.with_headers
         );
         let _ = writeln!(
             t,
             "per viewer  min {} / mean {} / max {}; mean rate {} msg/s",
-            u(m.per_client_min),
-            o(m.per_client_mean, 1),
-            u(m.per_client_max),
-            o(m.rate_hz_mean, 2)
+            u(m.counts.per_client_min),
+            o(m.counts.per_client_mean, 1),
+            u(m.counts.per_client_max),
+            o(m.counts.rate_hz_mean, 2)
         );
         let _ = writeln!(
             t,
@@ -366,11 +347,11 @@ mod tests {
         let r = NatsReport::build(&params, 10.2, &results, 0, &lat, procs);
         assert_eq!((r.connect.connected, r.connect.failed), (2, 1));
         assert_eq!(r.subscribed, 2);
-        assert_eq!(r.messages.total, 50);
-        assert_eq!(r.messages.per_client_min, Some(10));
-        assert_eq!(r.messages.per_client_max, Some(40));
-        assert_eq!(r.messages.per_client_mean, Some(25.0));
-        assert_eq!(r.messages.rate_hz_mean, Some(3.0));
+        assert_eq!(r.messages.counts.total, 50);
+        assert_eq!(r.messages.counts.per_client_min, Some(10));
+        assert_eq!(r.messages.counts.per_client_max, Some(40));
+        assert_eq!(r.messages.counts.per_client_mean, Some(25.0));
+        assert_eq!(r.messages.counts.rate_hz_mean, Some(3.0));
         assert_eq!(r.messages.with_headers, 2);
         assert_eq!(r.messages.by_kind.samples, 48);
         assert_eq!(r.bytes.payload_total, 5000);
@@ -406,7 +387,7 @@ mod tests {
         };
         let r = NatsReport::build(&params, 5.0, &[], 0, &LatencyHistogram::new(), vec![]);
         assert_eq!(r.connect.connected, 0);
-        assert_eq!(r.messages.per_client_mean, None);
+        assert_eq!(r.messages.counts.per_client_mean, None);
         assert!(r.samples_latency_ms.is_none());
         let text = r.to_text();
         assert!(text.contains("viewers     0 requested"), "{text}");

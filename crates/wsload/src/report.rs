@@ -112,10 +112,12 @@ impl ConnectSummary {
     }
 }
 
-/// Samples received by the connected reading clients.
+/// Things counted per connected client (samples, messages): in all, per client,
+/// and as a rate over each client's time connected (≈ 200 samples per second for
+/// a 200 Hz loop).
 #[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct SampleSummary {
-    /// All samples.
+pub struct PerClient {
+    /// All of them, all clients.
     pub total: u64,
     /// Fewest received by one client.
     pub per_client_min: Option<u64>,
@@ -123,8 +125,30 @@ pub struct SampleSummary {
     pub per_client_mean: Option<f64>,
     /// Most received by one client.
     pub per_client_max: Option<u64>,
-    /// Mean over clients of samples / seconds connected (≈ 200 for a 200 Hz loop).
+    /// Mean over clients of count / seconds connected (clients connected 0 s left
+    /// out).
     pub rate_hz_mean: Option<f64>,
+}
+
+impl PerClient {
+    /// The summary of `(count, seconds connected)`, one pair per client.
+    pub fn of(clients: impl IntoIterator<Item = (u64, f64)>) -> PerClient {
+        let clients: Vec<(u64, f64)> = clients.into_iter().collect();
+        let total: u64 = clients.iter().map(|c| c.0).sum();
+        let rates: Vec<f64> = clients
+            .iter()
+            .filter(|c| c.1 > 0.0)
+            .map(|&(n, s)| n as f64 / s)
+            .collect();
+        PerClient {
+            total,
+            per_client_min: clients.iter().map(|c| c.0).min(),
+            per_client_mean: (!clients.is_empty()).then(|| total as f64 / clients.len() as f64),
+            per_client_max: clients.iter().map(|c| c.0).max(),
+            rate_hz_mean: (!rates.is_empty())
+                .then(|| rates.iter().sum::<f64>() / rates.len() as f64),
+        }
+    }
 }
 
 /// Lost samples of the connected reading clients (see [`crate::Continuity`]).
@@ -196,7 +220,7 @@ pub struct Report {
     /// Frames received by the reading clients.
     pub frames: FrameCounts,
     /// Samples received by the reading clients.
-    pub samples: SampleSummary,
+    pub samples: PerClient,
     /// Latency of the reading clients' `samples` frames (`null` when none).
     pub latency_ms: Option<LatencySummary>,
     /// Lost samples.
@@ -320,7 +344,6 @@ impl Report {
             frames: 0,
             missed: 0,
         };
-        let mut rates = Vec::new();
         for c in &reading {
             frames.add(&c.stats.frames);
             let k = &c.stats.continuity;
@@ -332,20 +355,8 @@ impl Report {
             lost.rewinds += k.rewinds();
             gaps.frames += k.gap_frames();
             gaps.missed += k.gap_missed();
-            if c.connected_s > 0.0 {
-                rates.push(c.stats.samples as f64 / c.connected_s);
-            }
         }
-        let per: Vec<u64> = reading.iter().map(|c| c.stats.samples).collect();
-        let total: u64 = per.iter().sum();
-        let samples = SampleSummary {
-            total,
-            per_client_min: per.iter().copied().min(),
-            per_client_mean: (!per.is_empty()).then(|| total as f64 / per.len() as f64),
-            per_client_max: per.iter().copied().max(),
-            rate_hz_mean: (!rates.is_empty())
-                .then(|| rates.iter().sum::<f64>() / rates.len() as f64),
-        };
+        let samples = PerClient::of(reading.iter().map(|c| (c.stats.samples, c.connected_s)));
 
         Report {
             url: params.url.clone(),

@@ -5,72 +5,16 @@
 //! enough to come in several pieces. The tool's JSON report must count each of them
 //! once per viewer, and sample nats-server's CPU and RSS.
 
-use std::io::Read;
-use std::process::{Child, Command, Stdio};
-use std::thread::JoinHandle;
-use std::time::{Duration, Instant};
+mod common;
+
+use std::time::Duration;
+
+use common::{Tool, json_of};
 
 use motorlab_testkit::nats::{self, Auth, NatsServer};
-use serde_json::Value;
 
 /// How long the tool may take past its `--seconds` (its grace is 2 s).
 const SLACK: Duration = Duration::from_secs(20);
-
-/// The tool, running, its output read by threads (so a full pipe never stalls it).
-struct Tool {
-    child: Child,
-    out: JoinHandle<String>,
-    err: JoinHandle<String>,
-}
-
-impl Tool {
-    fn start(args: &[&str]) -> Tool {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_motorlab-wsload"))
-            .args(args)
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
-        let read = |mut r: Box<dyn Read + Send>| {
-            std::thread::spawn(move || {
-                let mut s = String::new();
-                let _ = r.read_to_string(&mut s);
-                s
-            })
-        };
-        let out = read(Box::new(child.stdout.take().unwrap()));
-        let err = read(Box::new(child.stderr.take().unwrap()));
-        Tool { child, out, err }
-    }
-
-    /// Waits for the exit, at most `limit` (then kills it and fails); the exit
-    /// code, stdout and stderr.
-    fn finish(mut self, limit: Duration) -> (Option<i32>, String, String) {
-        let t0 = Instant::now();
-        let status = loop {
-            if let Some(st) = self.child.try_wait().unwrap() {
-                break st;
-            }
-            if t0.elapsed() > limit {
-                let _ = self.child.kill();
-                let _ = self.child.wait();
-                panic!("motorlab-wsload still running after {limit:?}");
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        };
-        (
-            status.code(),
-            self.out.join().unwrap(),
-            self.err.join().unwrap(),
-        )
-    }
-}
-
-fn json_of(stdout: &str) -> Value {
-    serde_json::from_str(stdout.trim())
-        .unwrap_or_else(|e| panic!("not one JSON object ({e}): {stdout}"))
-}
 
 #[test]
 fn viewers_count_every_message_of_a_real_nats_server() {
