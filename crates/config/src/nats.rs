@@ -261,18 +261,25 @@ fn check_url(url: &str) -> Result<(), String> {
     if rest.contains(['/', '?', '#', ',', ' ']) {
         return bad("must be one server, nats://HOST[:PORT], with nothing after the port");
     }
-    let (host, port) = match rest.rsplit_once(':') {
+    host_and_port(rest).or_else(bad)
+}
+
+/// Checks a URL's `HOST[:PORT]` (the part after `scheme://`, before any path):
+/// a host, and a port from 1 to 65535 when one is given. Shared with
+/// `motorlab lab`'s `--nats ws://…`.
+pub fn host_and_port(authority: &str) -> Result<(), &'static str> {
+    let (host, port) = match authority.rsplit_once(':') {
         // An IPv6 address in brackets has colons of its own.
         Some((h, p)) if !p.contains(']') => (h, Some(p)),
-        _ => (rest, None),
+        _ => (authority, None),
     };
     if host.is_empty() || host == "[]" {
-        return bad("names no host");
+        return Err("names no host");
     }
     if let Some(p) = port
         && !p.parse::<u16>().is_ok_and(|p| p > 0)
     {
-        return bad("the port must be a number from 1 to 65535");
+        return Err("the port must be a number from 1 to 65535");
     }
     Ok(())
 }

@@ -247,6 +247,7 @@ async fn alarms_during_a_20_s_bus_outage_reach_the_stream_once_it_is_back() {
         s["loop"]["loop_tick"].as_u64().unwrap()
     };
 
+    let dropped_before = bus_status(&api).await["samples_dropped"].as_u64().unwrap();
     blocking(|| server.stop());
     let down_at = Instant::now();
     poll("the daemon to see the bus go", WAIT, async || {
@@ -291,7 +292,7 @@ async fn alarms_during_a_20_s_bus_outage_reach_the_stream_once_it_is_back() {
     let b = bus_status(&api).await;
     let waiting = b["pending_events"].as_u64().unwrap();
     assert!(waiting >= 8, "the run's events wait for the bus: {b}");
-    // The WebSocket got every tick of the outage, without a gap.
+    // The WebSocket got every tick of the outage the loop made.
     let end_tick = loop_tick().await;
     poll(
         "the WebSocket to reach the outage's last tick",
@@ -304,6 +305,9 @@ async fn alarms_during_a_20_s_bus_outage_reach_the_stream_once_it_is_back() {
         },
     )
     .await;
+    let missed = api.get("/api/status").await.1["loop"]["missed_periods"]
+        .as_u64()
+        .unwrap();
     {
         let got = ws_ticks.lock().unwrap();
         let during: Vec<&(u64, u64)> = got
@@ -314,15 +318,26 @@ async fn alarms_during_a_20_s_bus_outage_reach_the_stream_once_it_is_back() {
             during.first().is_some_and(|t| t.0 <= outage_tick),
             "{during:?}"
         );
-        for w in during.windows(2) {
-            assert_eq!(
-                w[0].1, w[1].0,
-                "the WebSocket missed ticks {}..{}",
-                w[0].1, w[1].0
-            );
-        }
+        // A hole is a period the loop itself missed (a loaded machine), never a
+        // frame the WebSocket lost: there are at most as many as the loop counts.
+        let holes: u64 = during.windows(2).map(|w| w[1].0 - w[0].1).sum();
+        assert!(
+            during.windows(2).all(|w| w[1].0 >= w[0].1),
+            "ticks out of order: {during:?}"
+        );
+        assert!(
+            holes <= missed,
+            "the WebSocket missed {holes} ticks of the outage; the loop missed {missed} periods"
+        );
     }
 
+    // The samples of the outage were dropped, not kept to be sent in a burst
+    // when the bus is back (the status and samples are snapshots).
+    let dropped = bus_status(&api).await["samples_dropped"].as_u64().unwrap();
+    assert!(
+        dropped > dropped_before,
+        "no samples messages dropped while the bus was down ({dropped_before} → {dropped})"
+    );
     blocking(|| server.restart());
     settled(&api, &receiver).await;
     let stream = stream_of(&url, "bench-1");

@@ -55,6 +55,14 @@ impl LabConfig {
                 "--nats {shown:?}: give the viewer's credentials with --user and --password, or --token"
             )));
         }
+        // A path may follow (a wss:// listener behind a proxy); the host and port
+        // are held to [nats] url's rule, so a typo is refused here, not in every
+        // browser.
+        let rest = url.split_once("://").map_or("", |(_, r)| r);
+        let authority = rest.split(['/', '?', '#']).next().unwrap_or("");
+        if let Err(why) = motorlab_config::nats::host_and_port(authority) {
+            return Err(LabError(format!("--nats {shown:?}: {why}")));
+        }
         if !motorlab_config::nats::is_name(&self.prefix) {
             return Err(LabError(format!(
                 "--prefix {:?}: letters, digits, '-' and '_' (the benches' [nats] subject_prefix)",
@@ -138,6 +146,14 @@ mod tests {
     fn the_settings_are_checked_one_by_one() {
         config("ws://127.0.0.1:8443").check().unwrap();
         config("wss://lab.example:443").check().unwrap();
+        config("wss://lab.example/nats").check().unwrap();
+        for (url, says) in [
+            ("ws://:8443", "names no host"),
+            ("ws://h:99999", "the port must be a number from 1 to 65535"),
+        ] {
+            let e = config(url).check().unwrap_err().to_string();
+            assert_eq!(e, format!("--nats {url:?}: {says}"));
+        }
         let e = config("nats://127.0.0.1:4222")
             .check()
             .unwrap_err()
