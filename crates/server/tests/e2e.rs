@@ -1323,6 +1323,11 @@ async fn monitoring_time_counts_from_the_end_of_an_experiment() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_end_of_an_injected_step_is_diagnosed_from_the_run_before_it() {
     let d = daemon("").await;
+    let missed = async || {
+        let (_, s) = d.send("GET", "/api/status", None).await;
+        s["loop"]["missed_periods"].as_u64().unwrap()
+    };
+    let missed_before = missed().await;
     let done = d
         .run(json!({"duration_s": 5.0, "faults": [
             {"kind": "abrupt", "target": "sensor", "start_s": 2.0, "magnitude": 0.5}
@@ -1347,11 +1352,16 @@ async fn the_end_of_an_injected_step_is_diagnosed_from_the_run_before_it() {
         .unwrap()
         .clone();
     let x = &alarm["diagnosis"];
-    assert_eq!(
-        (&x["kind"], &x["target"]),
-        (&json!("abrupt"), &json!("sensor")),
-        "{alarm}"
-    );
+    assert_eq!(x["kind"], "abrupt", "{alarm}");
+    // Which of sensor and actuator shows in the ticks after the raise. A window is
+    // cut at a missed period (a gap would shift every signature), so when the
+    // monitoring loop, not real-time here, skipped one on a loaded machine, fewer
+    // ticks may leave it ambiguous; never the actuator.
+    if missed().await == missed_before {
+        assert_eq!(x["target"], "sensor", "{alarm}");
+    } else {
+        assert_ne!(x["target"], "actuator", "{alarm}");
+    }
     let m = x["magnitude"].as_f64().unwrap();
     assert!((m + 0.5).abs() < 0.05, "{alarm}");
 }
