@@ -354,18 +354,11 @@ fn refused_start(storage: &Path, extra: &[&str], token: Option<&str>) -> String 
         None => cmd.env_remove("MOTORLAB_TOKEN"),
     };
     let mut child = cmd.spawn().expect("the daemon starts");
-    let since = Instant::now();
-    let status = loop {
-        if let Some(status) = child.try_wait().unwrap() {
-            break status;
-        }
-        if since.elapsed() > Duration::from_secs(30) {
-            let _ = child.kill();
-            let _ = child.wait();
-            panic!("motorlab run {extra:?} (MOTORLAB_TOKEN={token:?}) started instead of refusing");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let status = util::exited(
+        &mut child,
+        Duration::from_secs(30),
+        &format!("as motorlab run {extra:?} (MOTORLAB_TOKEN={token:?}): it should have refused"),
+    );
     let mut stdout = String::new();
     let mut stderr = String::new();
     use std::io::Read;

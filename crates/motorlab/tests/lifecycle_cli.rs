@@ -162,18 +162,11 @@ fn a_second_daemon_on_the_same_storage_exits_naming_the_lock_and_its_holder() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let since = Instant::now();
-    let status = loop {
-        if let Some(status) = second.try_wait().unwrap() {
-            break status;
-        }
-        if since.elapsed() > WAIT {
-            let _ = second.kill();
-            let _ = second.wait();
-            panic!("a second daemon started on the same storage and kept running");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let status = util::exited(
+        &mut second,
+        WAIT,
+        "as a second daemon on the same storage: it should have refused",
+    );
     let mut stderr = String::new();
     second
         .stderr

@@ -91,15 +91,21 @@ pub fn stop(child: &mut Child, signal: &str) -> ExitStatus {
     let _ = Command::new("kill")
         .args([signal, &child.id().to_string()])
         .status();
+    exited(child, CHILD_BOUND, &format!("after {signal}"))
+}
+
+/// Waits for `child`'s exit, at most `bound` (a failure bound): past it the child
+/// is killed and the test fails, saying it was still running `what`.
+pub fn exited(child: &mut Child, bound: Duration, what: &str) -> ExitStatus {
     let since = Instant::now();
     loop {
         if let Some(s) = child.try_wait().unwrap() {
             return s;
         }
-        if since.elapsed() > CHILD_BOUND {
+        if since.elapsed() > bound {
             let _ = child.kill();
             let _ = child.wait();
-            panic!("still running {CHILD_BOUND:?} after {signal}");
+            panic!("still running {bound:?} {what}");
         }
         std::thread::sleep(Duration::from_millis(20));
     }
